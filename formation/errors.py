@@ -1,0 +1,15 @@
+"""Errors raised by the core for bad user input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A configuration file is invalid: names the file, the field and the reason."""
+
+    def __init__(self, path: str | Path | None, field: str, reason: str) -> None:
+        self.path = str(path) if path is not None else "<config>"
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{self.path}: field '{field}': {reason}")

@@ -1,0 +1,66 @@
+"""Trivial motions of a formation and the mapping (12) to each agent's velocity and yaw rate.
+
+Convention (documented choice, see docs/math.md): a positive scale rate s_F' expands the
+formation, and the offset from the centroid is divided by the current scale s_F so that the
+mean inter-agent distance changes at exactly s_F'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from formation.quaternion import rot_z
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class TrivialMotion:
+    """A desired trivial motion M_d of the whole formation."""
+
+    velocity_world: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """v_F in m/s, world frame."""
+    yaw_rate_rad_s: float = 0.0
+    """psi_F', rad/s, about z0."""
+    scale_rate_m_s: float = 0.0
+    """s_F', m/s: rate of change of the mean inter-agent distance (positive expands)."""
+
+    def as_array(self) -> np.ndarray:
+        return np.array([*self.velocity_world, self.yaw_rate_rad_s, self.scale_rate_m_s])
+
+
+def formation_scale(positions: np.ndarray) -> float:
+    """s_F: the mean distance over all pairs of agents."""
+    positions = np.asarray(positions, float)
+    n = len(positions)
+    if n < 2:
+        return 1.0
+    i, j = np.triu_indices(n, 1)
+    return float(np.mean(np.linalg.norm(positions[i] - positions[j], axis=1)))
+
+
+def agent_velocity_world(
+    motion: TrivialMotion, offset_from_centroid_world: np.ndarray, scale_m: float
+) -> np.ndarray:
+    """(12) before the yaw-frame rotation: v_F + psi_F' z0 x r + (s_F'/s_F) r."""
+    r = np.asarray(offset_from_centroid_world, float)
+    return (
+        np.asarray(motion.velocity_world, float)
+        + motion.yaw_rate_rad_s * np.cross(E3, r)
+        + (motion.scale_rate_m_s / max(scale_m, 1e-6)) * r
+    )
+
+
+def map_trivial_motion(
+    motion: TrivialMotion, positions: np.ndarray, yaws: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(12) for all agents: yaw-frame velocities (n, 3) and yaw rates (n,)."""
+    positions = np.asarray(positions, float)
+    offsets = positions - positions.mean(axis=0)
+    scale = formation_scale(positions)
+    velocities_yaw = np.array(
+        [rot_z(psi).T @ agent_velocity_world(motion, r, scale) for r, psi in zip(offsets, yaws)]
+    )
+    return velocities_yaw, np.full(len(positions), motion.yaw_rate_rad_s)
