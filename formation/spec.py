@@ -96,7 +96,8 @@ def formation_from_dict(data: dict, path: Path | str | None = None) -> Formation
             raise ConfigError(path, f"agents[{k}]", "expected a table")
         agent_id = _require(agent, "id", where, path)
         if isinstance(agent_id, bool) or not isinstance(agent_id, int) or agent_id < 0:
-            raise ConfigError(path, where + "id", f"expected a non-negative integer, got {agent_id!r}")
+            raise ConfigError(path, where + "id",
+                              f"expected a non-negative integer, got {agent_id!r}")
         if agent_id in ids:
             raise ConfigError(path, where + "id", f"duplicate id {agent_id}")
         ids.append(agent_id)

@@ -90,7 +90,8 @@ def vehicle_params_from_dict(data: dict, path: str | Path | None = None) -> Vehi
         if key == "inertia_kg_m2":
             if not (isinstance(value, list) and len(value) == 3
                     and all(isinstance(v, int | float) and v > 0 for v in value)):
-                raise ConfigError(path, f"vehicle.{key}", f"expected 3 positive numbers, got {value!r}")
+                raise ConfigError(path, f"vehicle.{key}",
+                                  f"expected 3 positive numbers, got {value!r}")
             value = tuple(float(v) for v in value)
         elif isinstance(value, bool) or not isinstance(value, int | float) \
                 or not math.isfinite(value):
