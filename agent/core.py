@@ -1,0 +1,259 @@
+"""AgentCore: the one piece of agent logic.
+
+The agent process, `formation fly` and the Monte Carlo all run this class; they differ only in
+where its inputs come from (Zenoh, or the in-process simulator) and where its commands go.
+It holds the latest data, estimates relative yaw, zeroes stale measurements, runs the chosen
+controller and falls back to a level hover when nothing usable is left.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.fallback import clamp_thrust_rates, level_hover_command
+from agent.reference import FormationReference
+from agent.relative_yaw import relative_yaw_from_mutual_bearings
+from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
+from formation.bearings import body_to_yaw_frame
+from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
+from formation.trivial import TrivialMotion
+from formation.types import ThrustRates, VehicleState, VelocityYawRate
+from formation.vehicle import VehicleParams
+
+CONTROLLERS = ("mpc", "rigidity")
+
+
+@dataclass(frozen=True)
+class AgentCoreConfig:
+    controller: str = "mpc"
+    max_measurement_age_s: float = 0.3
+    """Older bearings (own or neighbours') get weight 0."""
+    max_yaw_age_s: float = 0.5
+    """Older neighbour yaws are not used for relative yaw."""
+    max_state_age_s: float = 0.3
+    slots: int = 4
+    d_hat_mode: str = "constant"
+    """'constant' (d_hat_m), 'desired' (the desired distance) or 'one'."""
+    d_hat_m: float = 2.0
+    use_mutual_bearings: bool = True
+    rigidity: RigidityConfig = field(default_factory=RigidityConfig)
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One control step's output and what the status message reports."""
+
+    thrust_rates: ThrustRates | None
+    velocity_yaw_rate: VelocityYawRate | None
+    mode: str
+    """'flying', 'hold_no_data' or 'hold_no_state'."""
+    solver_status: str = "ok"
+    solve_ms: float = 0.0
+    iterations: int = 0
+    cost: float = 0.0
+    active_slots: int = 0
+    predicted_positions_yaw: np.ndarray | None = field(default=None, repr=False)
+    data_ages_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _Stamped:
+    value: object
+    stamp_s: float
+
+
+class AgentCore:
+    """Agent `agent_id`'s decentralised controller with its data bookkeeping."""
+
+    def __init__(self, agent_id: int, params: VehicleParams, config: AgentCoreConfig,
+                 nmpc: object | None = None) -> None:
+        if config.controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {config.controller!r}")
+        if config.controller == "mpc" and nmpc is None:
+            raise ValueError("the mpc controller needs a BearingNmpc instance")
+        self.agent_id = agent_id
+        self.params = params
+        self.config = config
+        self.nmpc = nmpc
+        self.reference: FormationReference | None = None
+        self.motion = TrivialMotion()
+        self._state: _Stamped | None = None
+        self._own_bearings: dict[int, _Stamped] = {}
+        self._neighbour_yaws: dict[int, _Stamped] = {}
+        self._measurements_of_others: dict[tuple[int, int], _Stamped] = {}
+        self.relative_yaw_sources: dict[int, str] = {}
+
+    # ---- inputs -------------------------------------------------------------------------
+    def set_reference(self, reference: FormationReference) -> None:
+        if self.reference is None or reference.version != self.reference.version:
+            if self.nmpc is not None:
+                self.nmpc.reset()
+        self.reference = reference
+
+    def set_motion(self, motion: TrivialMotion) -> None:
+        self.motion = motion
+
+    def on_state(self, state: VehicleState) -> None:
+        self._state = _Stamped(state, state.stamp_s)
+
+    def on_own_bearings(self, targets: list[int], bearings: np.ndarray, stamp_s: float,
+                        frame: str = "yaw") -> None:
+        """Bearings this agent measures (sim, mocap or camera); body ones are re-projected (6)."""
+        bearings = np.asarray(bearings, float).reshape(-1, 3)
+        if frame == "body":
+            if self._state is None:
+                return
+            bearings = body_to_yaw_frame(bearings, self._state.value.quaternion)
+        for target, beta in zip(targets, bearings):
+            self._own_bearings[int(target)] = _Stamped(beta, stamp_s)
+
+    def on_neighbour_yaw(self, agent_id: int, yaw_rad: float, stamp_s: float) -> None:
+        self._neighbour_yaws[agent_id] = _Stamped(float(yaw_rad), stamp_s)
+
+    def on_neighbour_bearings(self, observer: int, targets: list[int], bearings: np.ndarray,
+                              stamps_s: list[float]) -> None:
+        """Bearings another agent measured (yaw frame of the observer)."""
+        for target, beta, stamp in zip(targets, np.asarray(bearings, float).reshape(-1, 3),
+                                       stamps_s):
+            self._measurements_of_others[(observer, int(target))] = _Stamped(beta, stamp)
+
+    def forget_agent(self, agent_id: int) -> None:
+        """A neighbour left (liveliness): drop everything it provided."""
+        self._neighbour_yaws.pop(agent_id, None)
+        for key in [k for k in self._measurements_of_others if k[0] == agent_id]:
+            del self._measurements_of_others[key]
+
+    # ---- derived quantities -------------------------------------------------------------
+    @property
+    def state(self) -> VehicleState | None:
+        return None if self._state is None else self._state.value
+
+    def own_yaw(self) -> float:
+        return float(yaw_from_quaternion(self._state.value.quaternion)) if self._state else 0.0
+
+    def _fresh(self, item: _Stamped | None, now_s: float, max_age_s: float) -> bool:
+        return item is not None and now_s - item.stamp_s <= max_age_s
+
+    def fresh_own_bearings(self, now_s: float) -> dict[int, np.ndarray]:
+        wanted = self.reference.out_neighbours(self.agent_id) if self.reference else []
+        return {j: self._own_bearings[j].value for j in wanted
+                if self._fresh(self._own_bearings.get(j), now_s,
+                               self.config.max_measurement_age_s)
+                and np.all(np.isfinite(self._own_bearings[j].value))}
+
+    def relative_yaw(self, other: int, now_s: float) -> float | None:
+        """psi_other - psi_self: from mutual bearings if both are fresh, else exchanged yaws."""
+        if self.config.use_mutual_bearings:
+            mine = self._own_bearings.get(other)
+            theirs = self._measurements_of_others.get((other, self.agent_id))
+            max_age = self.config.max_measurement_age_s
+            if self._fresh(mine, now_s, max_age) and self._fresh(theirs, now_s, max_age):
+                estimate = relative_yaw_from_mutual_bearings(mine.value, theirs.value)
+                if estimate is not None:
+                    self.relative_yaw_sources[other] = "mutual_bearings"
+                    return estimate
+        yaw = self._neighbour_yaws.get(other)
+        if self._fresh(yaw, now_s, self.config.max_yaw_age_s) and self._state is not None:
+            self.relative_yaw_sources[other] = "exchanged_yaw"
+            return float(wrap_angle(yaw.value - self.own_yaw()))
+        self.relative_yaw_sources[other] = "none"
+        return None
+
+    def observed_bearings(self, now_s: float) -> list[ObservedBearing]:
+        """The fresh measurements others make of this agent, with relative yaw (rigidity)."""
+        observed = []
+        for observer in self.reference.in_neighbours(self.agent_id) if self.reference else []:
+            item = self._measurements_of_others.get((observer, self.agent_id))
+            if not self._fresh(item, now_s, self.config.max_measurement_age_s):
+                continue
+            relative = self.relative_yaw(observer, now_s)
+            if relative is None or not np.all(np.isfinite(item.value)):
+                continue
+            desired = self.reference.desired_bearings[(observer, self.agent_id)]
+            observed.append(ObservedBearing(item.value, desired, relative))
+        return observed
+
+    def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
+        """(12) for this agent: its yaw-frame velocity, yaw rate, and v_F in its yaw frame."""
+        rz_t = rot_z(self.own_yaw()).T
+        v_formation_yaw = rz_t @ np.asarray(self.motion.velocity_world, float)
+        if self.reference is None:
+            return v_formation_yaw, self.motion.yaw_rate_rad_s, v_formation_yaw
+        offset_yaw = self.reference.offset_from_centroid_yaw(self.agent_id)
+        scale = self.reference.desired_scale()
+        velocity_yaw = (v_formation_yaw
+                        + self.motion.yaw_rate_rad_s * np.cross([0.0, 0.0, 1.0], offset_yaw)
+                        + self.motion.scale_rate_m_s / max(scale, 1e-6) * offset_yaw)
+        return velocity_yaw, self.motion.yaw_rate_rad_s, v_formation_yaw
+
+    def data_ages(self, now_s: float) -> dict[str, float]:
+        ages = {"state": now_s - self._state.stamp_s if self._state else math.inf}
+        for j, item in self._own_bearings.items():
+            ages[f"bearing/{j}"] = now_s - item.stamp_s
+        for j, item in self._neighbour_yaws.items():
+            ages[f"yaw/{j}"] = now_s - item.stamp_s
+        return {k: (v if math.isfinite(v) else -1.0) for k, v in ages.items()}
+
+    # ---- the control step ---------------------------------------------------------------
+    def step(self, now_s: float) -> ControlStep:
+        ages = self.data_ages(now_s)
+        if not self._fresh(self._state, now_s, self.config.max_state_age_s):
+            return ControlStep(level_hover_command(self.state, self.params), None,
+                               "hold_no_state", solver_status="no_state", data_ages_s=ages)
+        bearings = self.fresh_own_bearings(now_s)
+        observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []
+        if not bearings and not observed:
+            return ControlStep(level_hover_command(self.state, self.params), None,
+                               "hold_no_data", solver_status="no_data", data_ages_s=ages)
+        if self.config.controller == "rigidity":
+            return self._rigidity_step(bearings, observed, ages)
+        return self._mpc_step(bearings, ages)
+
+    def _rigidity_step(self, bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
+                       ages: dict[str, float]) -> ControlStep:
+        velocity_yaw, yaw_rate, _ = self.desired_motion_yaw()
+        targets = sorted(bearings)
+        command = rigidity_command(
+            [bearings[j] for j in targets],
+            [self.reference.desired_bearings[(self.agent_id, j)] for j in targets],
+            observed, self.config.rigidity, velocity_yaw, yaw_rate)
+        return ControlStep(None, command, "flying", active_slots=len(targets) + len(observed),
+                           data_ages_s=ages)
+
+    def _d_hat(self, target: int) -> float:
+        if self.config.d_hat_mode == "desired":
+            return self.reference.desired_distance(self.agent_id, target)
+        if self.config.d_hat_mode == "one":
+            return 1.0
+        return self.config.d_hat_m
+
+    def _mpc_step(self, bearings: dict[int, np.ndarray], ages: dict[str, float]) -> ControlStep:
+        from agent.nmpc import NmpcInputs
+
+        slots = self.config.slots
+        targets = sorted(bearings)[:slots]
+        measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
+        desired = np.tile([1.0, 0.0, 0.0], (slots, 1))
+        weights = np.zeros(slots)
+        d_hat = np.full(slots, self.config.d_hat_m)
+        for k, j in enumerate(targets):
+            measured[k] = bearings[j]
+            desired[k] = self.reference.desired_bearings[(self.agent_id, j)]
+            weights[k] = 1.0
+            d_hat[k] = self._d_hat(j)
+        velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
+        state = self.state
+        result = self.nmpc.solve(NmpcInputs(
+            quaternion_world=np.asarray(state.quaternion, float),
+            velocity_world=np.asarray(state.velocity_world_m_s, float),
+            bearings_yaw=measured, desired_bearings_yaw=desired, slot_weights=weights,
+            d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
+            yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw))
+        return ControlStep(
+            clamp_thrust_rates(result.command, self.params), None, "flying",
+            solver_status=result.status, solve_ms=result.solve_ms,
+            iterations=result.iterations, cost=result.cost, active_slots=len(targets),
+            predicted_positions_yaw=result.predicted_positions_yaw, data_ages_s=ages)

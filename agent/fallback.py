@@ -1,0 +1,33 @@
+"""Safe commands used when the controller cannot be trusted."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.quaternion import euler_from_quaternion
+from formation.types import ThrustRates, VehicleState
+from formation.vehicle import VehicleParams
+
+LEVELLING_GAIN_1_S = 2.0
+
+
+def level_hover_command(state: VehicleState | None, params: VehicleParams) -> ThrustRates:
+    """Hover thrust, body rates that level the vehicle, no yaw rate."""
+    if state is None or not np.all(np.isfinite(state.quaternion)):
+        return ThrustRates(params.weight_n, np.zeros(3))
+    roll, pitch, _ = euler_from_quaternion(state.quaternion)
+    tilt_cos = max(float(np.cos(roll) * np.cos(pitch)), 0.5)
+    rates = np.array([-LEVELLING_GAIN_1_S * float(roll), -LEVELLING_GAIN_1_S * float(pitch), 0.0])
+    return clamp_thrust_rates(ThrustRates(params.weight_n / tilt_cos, rates), params)
+
+
+def clamp_thrust_rates(command: ThrustRates, params: VehicleParams) -> ThrustRates:
+    """Clamp to the vehicle's bounds (20); a non-finite command becomes hover."""
+    if not command.is_finite():
+        return ThrustRates(params.weight_n, np.zeros(3))
+    limits = np.array([params.rates_xy_max_rad_s, params.rates_xy_max_rad_s,
+                       params.rate_z_max_rad_s])
+    return ThrustRates(
+        float(np.clip(command.thrust_n, params.thrust_min_n, params.thrust_max_n)),
+        np.clip(np.asarray(command.rates_body_rad_s, float), -limits, limits),
+    )

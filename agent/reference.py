@@ -1,0 +1,62 @@
+"""What the ground station tells an agent: its desired bearings and the trivial motion."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from formation.spec import FormationSpec
+
+
+@dataclass(frozen=True)
+class FormationReference:
+    """A formation as an agent sees it: edges by agent id, desired bearings, desired poses."""
+
+    version: int
+    name: str
+    edges: tuple[tuple[int, int], ...]
+    desired_bearings: dict[tuple[int, int], np.ndarray] = field(repr=False)
+    """Desired beta_ij in i's yaw frame, per edge (i, j) of agent ids."""
+    desired_positions: dict[int, np.ndarray] = field(repr=False)
+    desired_yaws_rad: dict[int, float] = field(repr=False)
+
+    def out_neighbours(self, agent_id: int) -> list[int]:
+        return [j for i, j in self.edges if i == agent_id]
+
+    def in_neighbours(self, agent_id: int) -> list[int]:
+        return [i for i, j in self.edges if j == agent_id]
+
+    def desired_distance(self, i: int, j: int) -> float:
+        return float(np.linalg.norm(self.desired_positions[j] - self.desired_positions[i]))
+
+    def offset_from_centroid_yaw(self, agent_id: int) -> np.ndarray:
+        """The documented estimate of r_i = p_i - c_F for (12), in i's yaw frame.
+
+        Agents know no absolute positions. At the desired formation, r_i expressed in i's yaw
+        frame is Rz(psi_d_i)^T (p_d_i - c_d), whatever the formation's overall yaw; the
+        estimate is exact once the bearings converge (at the desired scale).
+        """
+        from formation.quaternion import rot_z
+
+        centroid = np.mean(list(self.desired_positions.values()), axis=0)
+        offset_world = self.desired_positions[agent_id] - centroid
+        return rot_z(self.desired_yaws_rad[agent_id]).T @ offset_world
+
+    def desired_scale(self) -> float:
+        from formation.trivial import formation_scale
+
+        return formation_scale(np.array(list(self.desired_positions.values())))
+
+
+def reference_from_spec(spec: FormationSpec, version: int = 1) -> FormationReference:
+    desired = spec.desired_bearings()
+    edges = tuple(spec.edge_ids())
+    return FormationReference(
+        version=version,
+        name=spec.name,
+        edges=edges,
+        desired_bearings={edge: desired[k] for k, edge in enumerate(edges)},
+        desired_positions={agent_id: spec.positions[k] for k, agent_id in enumerate(spec.ids)},
+        desired_yaws_rad={agent_id: float(spec.yaws_rad[k]) for k, agent_id in enumerate(spec.ids)},
+    )
