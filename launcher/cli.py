@@ -2,7 +2,10 @@
 
 import typer
 
+from campaign.fly_cli import fly
+from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
+from launcher.demo import demo
 
 app = typer.Typer(no_args_is_help=True, help="Bearing-formation NMPC runtime.",
                   pretty_exceptions_show_locals=False)
@@ -14,3 +17,10 @@ def main() -> None:
 
 
 app.command("rigidity")(rigidity)
+app.command("fly")(fly)
+app.command("demo")(demo)
+app.command("montecarlo")(montecarlo)
+
+bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print ratios and rates.")
+app.add_typer(bench_app, name="bench")
+bench_app.command("montecarlo")(bench_montecarlo)

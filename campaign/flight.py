@@ -1,0 +1,175 @@
+"""A decentralised flight in lock-step: the simulator, and one AgentCore per vehicle.
+
+No processes, no Zenoh, no wall clock. Every agent sees only what its process would see: its
+own noisy bearings, its own vehicle's sensed state, its neighbours' published yaws and
+bearings. Every error reported here comes from the true simulated state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from agent.core import AgentCore, AgentCoreConfig, ControlStep
+from agent.reference import reference_from_spec
+from formation.bearings import edge_bearings
+from formation.metrics import error_to_angle_deg, normalized_bearing_error, time_to_threshold
+from formation.spec import FormationSpec
+from formation.trivial import TrivialMotion
+from formation.vehicle import VehicleParams
+from simulator.sensors import emulate_bearings
+from simulator.world import SimulatedSwarm
+from simulator.yaw_bias import apply_yaw_bias
+
+FIVE_DEG_ERROR = 2.0 * np.sin(np.radians(5.0) / 2.0)
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    controller: str = "mpc"
+    duration_s: float = 10.0
+    control_rate_hz: float = 50.0
+    seed: int = 0
+    noise: bool = True
+    bearing_frame: str = "yaw"
+    physics_dt_s: float = 1e-3
+    inner_loop_hz: float = 200.0
+    sample_rate_hz: float = 10.0
+    yaw_bias_deg: tuple[float, ...] = ()
+    """Per-agent yaw-estimate bias; empty for none."""
+    motion: TrivialMotion = field(default_factory=TrivialMotion)
+    core: AgentCoreConfig = field(default_factory=AgentCoreConfig)
+
+
+@dataclass
+class FlightResult:
+    times_s: np.ndarray
+    errors: np.ndarray
+    """Normalised bearing error (true state) at sample_rate_hz."""
+    solve_ms: np.ndarray
+    failure: str | None = None
+    """None, 'crash', 'non_finite' or 'controller_error: ...'."""
+    fallbacks: int = 0
+    final_positions: np.ndarray | None = None
+
+    @property
+    def final_error(self) -> float:
+        return float(self.errors[-1]) if len(self.errors) else float("nan")
+
+    @property
+    def final_error_deg(self) -> float:
+        return float(error_to_angle_deg(self.final_error))
+
+    @property
+    def time_to_5deg(self) -> float | None:
+        return time_to_threshold(self.times_s, self.errors, FIVE_DEG_ERROR)
+
+    def error_at(self, t_s: float) -> float:
+        k = int(np.argmin(np.abs(self.times_s - t_s)))
+        return float(self.errors[k])
+
+
+NmpcFactory = Callable[[int], object]
+"""Given an agent index, return a BearingNmpc (reset) for it; may reuse instances."""
+
+
+def make_cores(desired: FormationSpec, setup: FlightSetup, params: VehicleParams,
+               nmpc_factory: NmpcFactory | None) -> list[AgentCore]:
+    core_config = replace(setup.core, controller=setup.controller)
+    reference = reference_from_spec(desired)
+    cores = []
+    for index, agent_id in enumerate(desired.ids):
+        nmpc = nmpc_factory(index) if setup.controller == "mpc" and nmpc_factory else None
+        core = AgentCore(agent_id, params, core_config, nmpc)
+        core.set_reference(reference)
+        core.set_motion(setup.motion)
+        cores.append(core)
+    return cores
+
+
+def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
+                         setup: FlightSetup, params: VehicleParams,
+                         rng: np.random.Generator) -> None:
+    """Feed every core what its process would receive at this instant."""
+    now = swarm.time_s
+    biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
+    for index, core in enumerate(cores):
+        core.on_state(apply_yaw_bias(swarm.sensed_state(index), float(biases[index])))
+    measurements = emulate_bearings(
+        swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
+        noise_sigma=params.noise_bearing if setup.noise else 0.0, rng=rng, stamp_s=now)
+    by_observer: dict[int, list] = {}
+    for m in measurements:
+        by_observer.setdefault(m.observer, []).append(m)
+    for index, core in enumerate(cores):
+        own = by_observer.get(index, [])
+        core.on_own_bearings([desired.ids[m.target] for m in own],
+                             np.array([m.bearing for m in own]).reshape(-1, 3), now,
+                             setup.bearing_frame)
+    for index, publisher in enumerate(cores):
+        published = publisher.fresh_own_bearings(now)
+        targets = sorted(published)
+        for other, core in enumerate(cores):
+            if other == index:
+                continue
+            core.on_neighbour_yaw(publisher.agent_id, publisher.own_yaw(), now)
+            core.on_neighbour_bearings(publisher.agent_id, targets,
+                                       np.array([published[j] for j in targets]).reshape(-1, 3),
+                                       [now] * len(targets))
+
+
+def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
+    if step.velocity_yaw_rate is not None:
+        swarm.command_velocity_yaw_rate(index, step.velocity_yaw_rate)
+    else:
+        swarm.command_thrust_rates(index, step.thrust_rates)
+
+
+def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: np.ndarray
+               ) -> float:
+    bearings = edge_bearings(swarm.positions_world, swarm.yaws_rad, desired.edges)
+    return normalized_bearing_error(bearings, desired_bearings)
+
+
+def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
+               setup: FlightSetup, params: VehicleParams | None = None,
+               nmpc_factory: NmpcFactory | None = None) -> FlightResult:
+    """Fly `desired` from the given start; returns the true-state error series."""
+    params = params or VehicleParams()
+    rng = np.random.default_rng(setup.seed + 7919)
+    swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
+                           inner_loop_hz=setup.inner_loop_hz, seed=setup.seed,
+                           noise=setup.noise)
+    swarm.reset_hover(np.asarray(start_positions, float), np.asarray(start_yaws, float))
+    cores = make_cores(desired, setup, params, nmpc_factory)
+    desired_bearings = desired.desired_bearings()
+    control_dt = 1.0 / setup.control_rate_hz
+    steps = int(round(setup.duration_s * setup.control_rate_hz))
+    sample_every = max(int(round(setup.control_rate_hz / setup.sample_rate_hz)), 1)
+    times, errors, solve_ms = [0.0], [true_error(swarm, desired, desired_bearings)], []
+    failure, fallbacks = None, 0
+    for k in range(1, steps + 1):
+        deliver_measurements(cores, swarm, desired, setup, params, rng)
+        try:
+            for index, core in enumerate(cores):
+                step = core.step(swarm.time_s)
+                solve_ms.append(step.solve_ms)
+                fallbacks += step.solver_status.startswith("fallback")
+                apply_command(swarm, index, step)
+        except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
+            failure = f"controller_error: {type(exc).__name__}: {exc}"
+            break
+        swarm.advance(control_dt)
+        if not np.all(np.isfinite(swarm.positions_world)):
+            failure = "non_finite"
+            break
+        if np.any(swarm.crashed()):
+            failure = "crash"
+            break
+        if k % sample_every == 0:
+            times.append(k * control_dt)
+            errors.append(true_error(swarm, desired, desired_bearings))
+    return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
+                        fallbacks, swarm.positions_world.copy())

@@ -1,0 +1,121 @@
+"""`formation fly`: one decentralised flight in the in-process simulator, lock-step."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from campaign.flight import FlightResult, FlightSetup, run_flight
+from campaign.starts import perturbed_start, random_start
+from formation.errors import ConfigError
+from formation.metrics import error_to_angle_deg
+from formation.spec import load_formation, resolve_formation
+from formation.vehicle import VehicleParams, load_vehicle_params
+
+
+def flight_summary(result: FlightResult) -> dict:
+    solve = result.solve_ms[result.solve_ms > 0] if len(result.solve_ms) else np.zeros(1)
+    solve = solve if len(solve) else np.zeros(1)
+    return {
+        "final_error": result.final_error,
+        "final_error_deg": result.final_error_deg,
+        "time_to_5deg": result.time_to_5deg,
+        "solve_ms_p50": float(np.percentile(solve, 50)),
+        "solve_ms_p95": float(np.percentile(solve, 95)),
+        "failure": result.failure,
+        "fallbacks": result.fallbacks,
+        "error_series": [[round(float(t), 3), float(e)]
+                         for t, e in zip(result.times_s, result.errors)],
+    }
+
+
+def print_flight(console: Console, name: str, controller: str, summary: dict) -> None:
+    table = Table(title=f"{name} with {controller}: normalised bearing error (true state)")
+    table.add_column("t (s)", justify="right")
+    table.add_column("error", justify="right")
+    table.add_column("deg", justify="right")
+    series = summary["error_series"]
+    for t, e in series[:: max(len(series) // 12, 1)] + [series[-1]]:
+        table.add_row(f"{t:.1f}", f"{e:.4f}", f"{float(error_to_angle_deg(e)):.2f}")
+    console.print(table)
+    t5 = summary["time_to_5deg"]
+    console.print(
+        f"final error {summary['final_error']:.4f} ({summary['final_error_deg']:.2f} deg), "
+        f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}, solve ms p50 "
+        f"{summary['solve_ms_p50']:.2f} p95 {summary['solve_ms_p95']:.2f}"
+        + (f", FAILED: {summary['failure']}" if summary["failure"] else ""))
+
+
+def plot_error(result: FlightResult, title: str, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(result.times_s, result.errors)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("normalised bearing error")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def fly(
+    formation: str = typer.Option("fig4-4", help="Formation TOML or a shipped name."),
+    controller: str = typer.Option("mpc", help="mpc or rigidity."),
+    duration: float = typer.Option(10.0, help="Simulated seconds."),
+    seed: int = typer.Option(0),
+    perturb: float = typer.Option(0.5, help="Std of the start position perturbation (m)."),
+    perturb_yaw_deg: float = typer.Option(20.0, help="Std of the start yaw perturbation."),
+    random_start_: bool = typer.Option(False, "--random-start",
+                                       help="The Monte Carlo's random start instead."),
+    rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
+    noise: bool = typer.Option(True, help="Sensor and bearing noise."),
+    bearing_frame: str = typer.Option("yaw", help="yaw (mocap, (7)) or body (camera)."),
+    vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),
+    plot: Path | None = typer.Option(None, help="Write the error curve PNG."),
+    json_file: Path | None = typer.Option(None, "--json", help="Write the summary JSON."),
+) -> None:
+    """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
+    console = Console()
+    try:
+        spec = load_formation(resolve_formation(formation))
+        params = load_vehicle_params(vehicle) if vehicle else VehicleParams()
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    if controller not in ("mpc", "rigidity"):
+        raise typer.BadParameter("controller must be mpc or rigidity")
+    rng = np.random.default_rng(seed)
+    start = random_start(spec.n, rng) if random_start_ else perturbed_start(
+        spec, rng, perturb, perturb_yaw_deg)
+    setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
+                        seed=seed, noise=noise, bearing_frame=bearing_frame)
+    factory = None
+    if controller == "mpc":
+        from campaign.solvers import NmpcPool
+
+        with console.status("building the NMPC solver (cached after the first build)"):
+            factory = NmpcPool(params)
+            factory(0)
+    with console.status(f"flying {spec.name} for {duration:.0f} s"):
+        result = run_flight(spec, *start, setup, params, factory)
+    summary = flight_summary(result)
+    print_flight(console, spec.name, controller, summary)
+    if plot:
+        plot_error(result, f"{spec.name}, {controller}", plot)
+        console.print(f"wrote {plot}")
+    if json_file:
+        json_file.write_text(json.dumps(summary, indent=1))
+        console.print(f"wrote {json_file}")
+    if result.failure:
+        raise typer.Exit(1)

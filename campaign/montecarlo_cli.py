@@ -1,0 +1,141 @@
+"""`formation montecarlo` and `formation bench montecarlo`."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from campaign.figures import plot_fig5a, plot_fig5b
+from campaign.montecarlo import (
+    ERROR_TIMES_S,
+    CampaignConfig,
+    RunRecord,
+    RunTask,
+    results_document,
+    run_one,
+)
+
+
+def _parse_list(text: str, kind=int) -> tuple:
+    return tuple(kind(x.strip()) for x in text.split(",") if x.strip())
+
+
+def run_local(tasks: list[RunTask], config: CampaignConfig, workers: int
+              ) -> Iterator[RunRecord]:
+    if workers <= 1:
+        for task in tasks:
+            yield run_one(task, config)
+        return
+    with ProcessPoolExecutor(workers, mp_context=get_context("fork")) as pool:
+        futures = [pool.submit(run_one, task, config) for task in tasks]
+        for future in as_completed(futures):
+            yield future.result()
+
+
+def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str
+             ) -> Iterator[RunRecord]:
+    from distributed import Client
+    from distributed import as_completed as dask_completed
+
+    with Client(scheduler) as client:
+        futures = client.map(run_one, tasks, config=config, pure=False)
+        for future in dask_completed(futures):
+            yield future.result()
+
+
+def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local",
+                 scheduler: str | None = None, console: Console | None = None
+                 ) -> tuple[list[RunRecord], float]:
+    """All runs with a rich progress bar: runs done, runs per second, failure rate so far."""
+    console = console or Console()
+    tasks = config.tasks()
+    records: list[RunRecord] = []
+    start = time.perf_counter()
+    stream = (run_dask(tasks, config, scheduler) if executor == "dask"
+              else run_local(tasks, config, workers))
+    columns = (TextColumn("[bold]monte carlo"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]:.2f} runs/s"),
+               TextColumn("failed {task.fields[fail]:.1%}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as progress:
+        bar = progress.add_task("runs", total=len(tasks), rate=0.0, fail=0.0)
+        for record in stream:
+            records.append(record)
+            elapsed = time.perf_counter() - start
+            failed = sum(not r.converged for r in records)
+            progress.update(bar, advance=1, rate=len(records) / max(elapsed, 1e-9),
+                            fail=failed / len(records))
+    order = {(t.seed, t.agents, t.controller): k for k, t in enumerate(tasks)}
+    records.sort(key=lambda r: order[(r.seed, r.agents, r.controller)])
+    return records, time.perf_counter() - start
+
+
+def summary_table(summary: dict) -> Table:
+    table = Table(title="Monte Carlo: failures and median normalised error (converged runs)")
+    for column in ("controller", "agents", "runs", "failed", "fail %",
+                   *[f"e({int(t)}s)" for t in ERROR_TIMES_S], "t->5deg"):
+        table.add_column(column, justify="right")
+    for controller, groups in summary.items():
+        for key, s in groups.items():
+            medians = [s[f"median_error_{int(t)}s"] for t in ERROR_TIMES_S]
+            t5 = s["median_time_to_5deg"]
+            table.add_row(controller, key, str(s["runs"]), str(s["failed"]),
+                          f"{100 * s['fail_rate']:.1f}",
+                          *["-" if m is None else f"{m:.3f}" for m in medians],
+                          "-" if t5 is None else f"{t5:.2f}")
+    return table
+
+
+def montecarlo(
+    agents: str = typer.Option("3,4,5", help="Agent counts (the Fig. 4 graphs)."),
+    runs: int = typer.Option(10, help="Seeds per agent count (each flown by every controller)."),
+    controllers: str = typer.Option("mpc,rigidity"),
+    duration: float = typer.Option(5.0, help="Seconds per run."),
+    rate: float = typer.Option(30.0, help="Formation controller rate (Hz)."),
+    seed: int = typer.Option(0, help="First seed."),
+    out: Path = typer.Option(Path("runs/montecarlo"), help="Output directory."),
+    workers: int = typer.Option(os.cpu_count() or 1, help="Local worker processes."),
+    executor: str = typer.Option("local", help="local or dask."),
+    scheduler: str | None = typer.Option(None, help="Dask scheduler address (executor dask)."),
+) -> None:
+    """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
+    console = Console()
+    if executor == "dask" and not scheduler:
+        raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
+    config = CampaignConfig(agents=_parse_list(agents), runs=runs,
+                            controllers=_parse_list(controllers, str), duration_s=duration,
+                            rate_hz=rate, seed=seed)
+    records, wall_s = run_campaign(config, workers=workers, executor=executor,
+                                   scheduler=scheduler, console=console)
+    out.mkdir(parents=True, exist_ok=True)
+    document = results_document(records, config, wall_s)
+    (out / "results.json").write_text(json.dumps(document, indent=1))
+    plot_fig5a(records, config.controllers, out / "fig5a.png")
+    plot_fig5b(records, config.controllers, out / "fig5b.png")
+    console.print(summary_table(document["summary"]))
+    console.print(f"{len(records)} runs in {wall_s:.1f} s wall; wrote {out}/results.json, "
+                  "fig5a.png, fig5b.png")
+
+
+def bench_montecarlo(
+    runs: int = typer.Option(4, help="Seeds per agent count in the fixed benchmark campaign."),
+    workers: int = typer.Option(os.cpu_count() or 1),
+) -> None:
+    """Throughput of a small fixed campaign: runs per second, simulated s per wall s."""
+    console = Console()
+    config = CampaignConfig(runs=runs)
+    records, wall_s = run_campaign(config, workers=workers, console=console)
+    simulated = len(records) * config.duration_s
+    full = 1110 / max(len(records) / wall_s, 1e-9)
+    console.print(f"{len(records)} runs ({simulated:.0f} simulated s) in {wall_s:.1f} s wall: "
+                  f"{len(records) / wall_s:.2f} runs/s, {simulated / wall_s:.2f} simulated s "
+                  f"per wall s; the 1110-run campaign would take about {full / 60:.1f} min")

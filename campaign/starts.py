@@ -1,0 +1,55 @@
+"""Initial conditions and desired formations for in-process flights and the Monte Carlo.
+
+Random starts follow the first author's public model (equations.md), lifted 1 m so that no
+vehicle starts on the ground:
+- initial positions uniform in x, y in [-2, 2] m and z in [1, 5] m;
+- desired positions uniform in x, y in [-1.5, 1.5] m and z in [1, 4] m;
+- initial and desired yaws uniform in +-30 deg;
+- every pair of agents at least 0.5 m apart in both sets (rejection sampling).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.spec import FormationSpec
+
+MIN_SEPARATION_M = 0.5
+INITIAL_BOX = (np.array([-2.0, -2.0, 1.0]), np.array([2.0, 2.0, 5.0]))
+DESIRED_BOX = (np.array([-1.5, -1.5, 1.0]), np.array([1.5, 1.5, 4.0]))
+YAW_RANGE_RAD = np.radians(30.0)
+
+
+def separated_uniform(n: int, box: tuple[np.ndarray, np.ndarray], rng: np.random.Generator,
+                      min_separation_m: float = MIN_SEPARATION_M) -> np.ndarray:
+    """n points uniform in the box, redrawn until every pair is min_separation_m apart."""
+    low, high = box
+    for _ in range(10_000):
+        points = rng.uniform(low, high, (n, 3))
+        gaps = np.linalg.norm(points[:, None] - points[None], axis=-1)
+        if np.all(gaps[np.triu_indices(n, 1)] >= min_separation_m):
+            return points
+    raise RuntimeError("could not place agents with the minimum separation")
+
+
+def random_start(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random initial positions and yaws (the Monte Carlo's distribution)."""
+    return separated_uniform(n, INITIAL_BOX, rng), rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, n)
+
+
+def random_desired(spec: FormationSpec, rng: np.random.Generator) -> FormationSpec:
+    """The same graph with desired poses drawn from the desired distribution."""
+    positions = separated_uniform(spec.n, DESIRED_BOX, rng)
+    return spec.with_poses(positions, rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, spec.n))
+
+
+def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: float,
+                    perturb_yaw_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """The desired formation perturbed by a seeded normal draw (keeps 0.3 m clearance)."""
+    for _ in range(1000):
+        positions = spec.positions + rng.normal(0.0, perturb_m, spec.positions.shape)
+        gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+        if spec.n < 2 or np.min(gaps[np.triu_indices(spec.n, 1)]) >= 0.3:
+            break
+    yaws = spec.yaws_rad + rng.normal(0.0, np.radians(perturb_yaw_deg), spec.n)
+    return positions, yaws
