@@ -144,6 +144,9 @@ class AgentCore:
                                self.config.max_measurement_age_s)
                 and np.all(np.isfinite(self._own_bearings[j].value))}
 
+    def newest_bearing_stamp(self) -> float:
+        return max((item.stamp_s for item in self._own_bearings.values()), default=0.0)
+
     def relative_yaw(self, other: int, now_s: float) -> float | None:
         """psi_other - psi_self: from mutual bearings if both are fresh, else exchanged yaws."""
         if self.config.use_mutual_bearings:

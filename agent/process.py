@@ -1,0 +1,259 @@
+"""The agent process: AgentCore plus I/O. One per vehicle.
+
+Inputs (Zenoh): its bearings (sim/<id>/bearings or the mocap bridge), its neighbours' yaws and
+bearings (agent/*/yaw, agent/*/bearings), the ground station's formation, motion, commands
+and heartbeat. Its vehicle's state and commands go through a vehicle backend (zenoh, mavsdk).
+Outputs: agent/<id>/{yaw,bearings,status,trajectory} and a liveliness token.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.core import AgentCore, ControlStep
+from agent.fallback import clamp_thrust_rates, level_hover_command
+from agent.messages_io import motion_from_message, reference_from_message
+from formation.cascade import velocity_to_thrust_rates
+from formation.metrics import normalized_bearing_error
+from formation.quaternion import yaw_from_quaternion
+from formation.trivial import TrivialMotion
+from formation.types import ThrustRates
+from protocol import keys
+from protocol import messages as m
+from transport.bus import Bus
+
+LOG = logging.getLogger("agent")
+FLYING, HOVER, HOLD, EMERGENCY, LANDING = "flying", "hover", "hold", "emergency", "landing"
+
+
+@dataclass(frozen=True)
+class AgentLoopConfig:
+    rate_hz: float = 50.0
+    status_hz: float = 5.0
+    trajectory_hz: float = 10.0
+    motion_timeout_s: float = 0.5
+    """No MotionRef for this long: the trivial motion goes to zero."""
+    gs_timeout_s: float = 5.0
+    """No ground-station heartbeat for this long (after one was seen): hold."""
+    autostart: bool = False
+    """Fly as soon as a formation arrives, without waiting for the 'start' command."""
+
+
+class AgentProcess:
+    """Wires one AgentCore to the bus and a vehicle; `run()` is the 50 Hz control loop."""
+
+    def __init__(self, core: AgentCore, bus: Bus, vehicle, config: AgentLoopConfig) -> None:
+        self.core = core
+        self.bus = bus
+        self.vehicle = vehicle
+        self.config = config
+        self.id = core.agent_id
+        self.mode = FLYING if config.autostart else HOVER
+        self.deadline_misses = 0
+        self.steps = 0
+        self.last_step: ControlStep | None = None
+        self._lock = threading.Lock()
+        self._motion_s = 0.0
+        self._gs_seen_s: float | None = None
+        self._alive_agents: set[int] = set()
+        self._publish = self._declare_publishers()
+        self._subscribe()
+
+    # ---- wiring -------------------------------------------------------------------------
+    def _declare_publishers(self) -> dict[str, object]:
+        swarm, i = self.bus.swarm, self.id
+        self.bus.declare_token(keys.agent_alive(swarm, i))
+        return {
+            "yaw": self.bus.publisher(keys.agent_yaw(swarm, i), m.AgentYaw),
+            "bearings": self.bus.publisher(keys.agent_bearings(swarm, i), m.AgentBearings),
+            "status": self.bus.publisher(keys.agent_status(swarm, i), m.AgentStatus),
+            "trajectory": self.bus.publisher(keys.agent_trajectory(swarm, i),
+                                             m.AgentTrajectory),
+        }
+
+    def _subscribe(self) -> None:
+        swarm = self.bus.swarm
+        sub = self.bus.subscribe
+        sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
+        sub(keys.expr(swarm, keys.Kind.AGENT_YAW), m.AgentYaw, self._on_neighbour_yaw)
+        sub(keys.expr(swarm, keys.Kind.AGENT_BEARINGS), m.AgentBearings,
+            self._on_neighbour_bearings)
+        sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
+        sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion)
+        sub(keys.gs_command(swarm), m.Command, self._on_command)
+        sub(keys.gs_heartbeat(swarm), m.GsHeartbeat, self._on_heartbeat)
+        self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
+                                  self._on_leave)
+
+    def _on_own_bearings(self, msg: m.SimBearings, _key: str) -> None:
+        if msg.agent_id != self.id:
+            return
+        with self._lock:
+            self.core.on_own_bearings(list(msg.targets), np.asarray(msg.bearings),
+                                      msg.measured_stamp_s, msg.frame)
+
+    def _on_neighbour_yaw(self, msg: m.AgentYaw, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        if agent_id != self.id and msg.sender == f"agent/{agent_id}":
+            with self._lock:
+                self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
+
+    def _on_neighbour_bearings(self, msg: m.AgentBearings, _key: str) -> None:
+        if msg.agent_id != self.id and msg.sender == f"agent/{msg.agent_id}":
+            with self._lock:
+                self.core.on_neighbour_bearings(msg.agent_id, list(msg.targets),
+                                                np.asarray(msg.bearings),
+                                                list(msg.measured_stamp_s))
+
+    def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
+        if self.id not in msg.ids:
+            LOG.warning("formation %r (v%d) has no agent %d", msg.name, msg.version, self.id)
+            return
+        with self._lock:
+            self.core.set_reference(reference_from_message(msg))
+
+    def _on_motion(self, msg: m.MotionRef, _key: str) -> None:
+        with self._lock:
+            self.core.set_motion(motion_from_message(msg))
+            self._motion_s = time.time()
+
+    def _on_heartbeat(self, _msg: m.GsHeartbeat, _key: str) -> None:
+        self._gs_seen_s = time.time()
+
+    def _on_command(self, msg: m.Command, _key: str) -> None:
+        if msg.target not in ("all", self.id):
+            return
+        self._gs_seen_s = time.time()
+        self.apply_command(msg.command)
+
+    def apply_command(self, command: str) -> None:
+        """Mode changes; an emergency stop latches until 'land'."""
+        if command == "emergency_stop":
+            self.mode = EMERGENCY
+            self.vehicle.hold()
+            self._send(level_hover_command(self.vehicle.state(), self.core.params))
+        elif command == "land":
+            self.mode = LANDING
+            self.vehicle.land()
+        elif self.mode in (EMERGENCY, LANDING):
+            return
+        elif command == "hold":
+            self.mode = HOLD
+        elif command in ("start", "takeoff"):
+            self.mode = FLYING if command == "start" else HOVER
+
+    def _on_join(self, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        self._alive_agents.add(agent_id)
+
+    def _on_leave(self, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        self._alive_agents.discard(agent_id)
+        with self._lock:
+            self.core.forget_agent(agent_id)
+        LOG.info("agent %s left: its data is dropped", agent_id)
+
+    # ---- the loop -----------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> None:
+        period = 1.0 / self.config.rate_hz
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            started = time.monotonic()
+            self.tick(time.time())
+            if time.monotonic() - started > period:
+                self.deadline_misses += 1
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -period:
+                self.deadline_misses += 1
+                next_tick = time.monotonic()
+            elif delay > 0:
+                stop.wait(delay)
+
+    def _effective_mode(self, now: float) -> str:
+        if self.mode == FLYING and self._gs_seen_s is not None \
+                and now - self._gs_seen_s > self.config.gs_timeout_s:
+            return HOLD
+        return self.mode
+
+    def tick(self, now: float) -> ControlStep:
+        state = self.vehicle.state()
+        with self._lock:
+            if state is not None:
+                self.core.on_state(state)
+            if now - self._motion_s > self.config.motion_timeout_s:
+                self.core.set_motion(TrivialMotion())
+            mode = self._effective_mode(now)
+            if mode == FLYING and self.core.reference is not None:
+                step = self.core.step(now)
+            else:
+                step = ControlStep(level_hover_command(state, self.core.params), None,
+                                   "hold_" + mode, solver_status=mode)
+            published_bearings = self.core.fresh_own_bearings(now)
+            source_stamp = self.core.newest_bearing_stamp()
+        command = step.thrust_rates
+        if step.velocity_yaw_rate is not None:
+            command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
+        if mode not in (LANDING,):
+            self.vehicle.source_bearing_stamp_s = source_stamp
+            self._send(command)
+        self.last_step = step
+        self.steps += 1
+        self._publish_outputs(now, state, step, published_bearings)
+        return step
+
+    def _send(self, command: ThrustRates) -> None:
+        self.vehicle.send(clamp_thrust_rates(command, self.core.params))
+
+    # ---- outputs ------------------------------------------------------------------------
+    def _publish_outputs(self, now: float, state, step: ControlStep,
+                         bearings: dict[int, np.ndarray]) -> None:
+        if state is not None:
+            yaw = float(yaw_from_quaternion(state.quaternion))
+            self._publish["yaw"].put(yaw_rad=yaw,
+                                     yaw_rate_rad_s=float(state.rates_body_rad_s[2]))
+        targets = tuple(sorted(bearings))
+        with self._lock:
+            stamps = [self.core._own_bearings[j].stamp_s for j in targets]
+        self._publish["bearings"].put(
+            agent_id=self.id, targets=targets,
+            bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
+            measured_stamp_s=np.array(stamps, float))
+        every_status = max(int(self.config.rate_hz / self.config.status_hz), 1)
+        if self.steps % every_status == 0:
+            self.publish_status(now, step, bearings)
+        every_traj = max(int(self.config.rate_hz / self.config.trajectory_hz), 1)
+        if step.predicted_positions_yaw is not None and self.steps % every_traj == 0 \
+                and state is not None:
+            self._publish["trajectory"].put(
+                agent_id=self.id, positions_yaw=np.asarray(step.predicted_positions_yaw),
+                yaw_rad=float(yaw_from_quaternion(state.quaternion)))
+
+    def own_bearing_error(self, bearings: dict[int, np.ndarray]) -> float:
+        reference = self.core.reference
+        if reference is None or not bearings:
+            return -1.0
+        targets = sorted(bearings)
+        desired = np.array([reference.desired_bearings[(self.id, j)] for j in targets])
+        return normalized_bearing_error(np.array([bearings[j] for j in targets]), desired)
+
+    def publish_status(self, now: float, step: ControlStep,
+                       bearings: dict[int, np.ndarray]) -> None:
+        mode = self._effective_mode(now)
+        status_mode = {FLYING: "flying" if step.mode == "flying" else "hold",
+                       HOVER: "hover", HOLD: "hold", EMERGENCY: "emergency",
+                       LANDING: "landing"}[mode]
+        self._publish["status"].put(
+            agent_id=self.id, mode=status_mode,
+            controller=self.core.config.controller,
+            solve_ms=float(step.solve_ms), iterations=int(step.iterations),
+            solver_status=step.solver_status[:64], deadline_misses=self.deadline_misses,
+            rejected_messages=self.bus.rejects.total, dropped_messages=self.bus.callback_errors,
+            data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},
+            bearing_error=float(self.own_bearing_error(bearings)), battery_fraction=-1.0,
+            link_ok=bool(self.vehicle.link_ok))

@@ -1,0 +1,75 @@
+"""The direct `zenoh` vehicle backend: sensed state from sim/<id>/state, commands to
+sim/<id>/command. The simulator plays the flight controller's rate loop."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from formation.types import ThrustRates, VehicleState
+from protocol import keys
+from protocol.messages import VehicleCommand, VehicleStateMsg
+from transport.bus import Bus
+
+LINK_TIMEOUT_S = 0.5
+
+
+class ZenohVehicle:
+    """A simulated vehicle reached over Zenoh (no MAVLink)."""
+
+    def __init__(self, bus: Bus, agent_id: int) -> None:
+        self.agent_id = agent_id
+        self._bus = bus
+        self._lock = threading.Lock()
+        self._state: VehicleState | None = None
+        self._received_s = 0.0
+        self._command = bus.publisher(keys.sim_command(bus.swarm, agent_id), VehicleCommand)
+        bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg, self._on_state)
+        self.mode = "offboard"
+        self.source_bearing_stamp_s = 0.0
+
+    def _on_state(self, msg: VehicleStateMsg, _key: str) -> None:
+        state = VehicleState(stamp_s=msg.stamp_s, quaternion=np.asarray(msg.quaternion),
+                             rates_body_rad_s=np.asarray(msg.rates_body),
+                             velocity_world_m_s=np.asarray(msg.velocity_world),
+                             accel_body_m_s2=np.asarray(msg.accel_body))
+        with self._lock:
+            self._state = state
+            self._received_s = time.time()
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Wait for the simulator's first state message."""
+        deadline = time.monotonic() + timeout_s
+        while self.state() is None:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no state from the simulator for agent {self.agent_id} "
+                                   f"within {timeout_s:.0f} s (is `formation sim` running?)")
+            time.sleep(0.02)
+
+    def state(self) -> VehicleState | None:
+        with self._lock:
+            return self._state
+
+    @property
+    def link_ok(self) -> bool:
+        return time.time() - self._received_s < LINK_TIMEOUT_S
+
+    def send(self, command: ThrustRates) -> None:
+        if not command.is_finite():
+            raise ValueError("refusing to send a non-finite command")
+        now = time.time()
+        self._command.put(agent_id=self.agent_id, thrust_n=float(command.thrust_n),
+                          rates_body=np.asarray(command.rates_body_rad_s, float),
+                          built_stamp_s=now,
+                          source_bearing_stamp_s=self.source_bearing_stamp_s or now)
+
+    def hold(self) -> None:
+        self.mode = "hold"
+
+    def land(self) -> None:
+        self.mode = "land"
+
+    def shutdown(self) -> None:
+        """The simulator's failsafe takes over when commands stop."""

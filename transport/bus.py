@@ -1,0 +1,136 @@
+"""A Bus: one process's Zenoh session with typed publishers, validating subscribers and
+liveliness, and counters for everything rejected or dropped."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from protocol.codec import encode
+from protocol.keys import Congestion, Kind, Priority, parse_key, qos_for
+from protocol.messages import Message, Stamper
+from protocol.receive import RejectCounter, SequenceTracker, receive
+
+LOG = logging.getLogger("transport")
+
+_PRIORITY = {
+    Priority.REAL_TIME: zenoh.Priority.REAL_TIME,
+    Priority.INTERACTIVE_HIGH: zenoh.Priority.INTERACTIVE_HIGH,
+    Priority.INTERACTIVE_LOW: zenoh.Priority.INTERACTIVE_LOW,
+    Priority.DATA_HIGH: zenoh.Priority.DATA_HIGH,
+    Priority.DATA: zenoh.Priority.DATA,
+    Priority.DATA_LOW: zenoh.Priority.DATA_LOW,
+    Priority.BACKGROUND: zenoh.Priority.BACKGROUND,
+}
+_CONGESTION = {Congestion.BLOCK: zenoh.CongestionControl.BLOCK,
+               Congestion.DROP: zenoh.CongestionControl.DROP}
+
+
+class TypedPublisher:
+    """Publishes one message type on one key, with this sender's header (seq, stamp)."""
+
+    def __init__(self, session: zenoh.Session, key: str, message_type: type[Message],
+                 sender: str, kind: Kind) -> None:
+        qos = qos_for(kind)
+        self.key = key
+        self.message_type = message_type
+        self._stamper = Stamper(sender)
+        self._publisher = session.declare_publisher(
+            key, congestion_control=_CONGESTION[qos.congestion],
+            priority=_PRIORITY[qos.priority], express=qos.express)
+        self._lock = threading.Lock()
+
+    def put(self, **fields: Any) -> Message:
+        with self._lock:
+            msg = self.message_type(**fields, **self._stamper.header())
+            self._publisher.put(encode(msg))
+        return msg
+
+    def undeclare(self) -> None:
+        self._publisher.undeclare()
+
+
+class Bus:
+    """A process's connection to the swarm: `bus.publisher(...)`, `bus.subscribe(...)`."""
+
+    def __init__(self, session: zenoh.Session, swarm: str, sender: str,
+                 logger: logging.Logger | None = None) -> None:
+        self.session = session
+        self.swarm = swarm
+        self.sender = sender
+        self.rejects = RejectCounter(logger or LOG)
+        self.tracker = SequenceTracker()
+        self.received = 0
+        self.callback_errors = 0
+        self._subscribers: list[Any] = []
+        self._tokens: list[Any] = []
+        self._publishers: list[TypedPublisher] = []
+        self._closed = False
+
+    def publisher(self, key: str, message_type: type[Message]) -> TypedPublisher:
+        kind, _ = parse_key(key, self.swarm)
+        publisher = TypedPublisher(self.session, key, message_type, self.sender, kind)
+        self._publishers.append(publisher)
+        return publisher
+
+    def subscribe(self, key_expr: str, message_type: type[Message] | None,
+                  callback: Callable[[Message, str], None]) -> None:
+        """Decode, validate and sequence-check each sample; call back with (msg, key).
+
+        A rejected sample is counted (self.rejects) and logged at most once a second per key;
+        it never reaches the callback. An exception in the callback is counted and logged.
+        """
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            msg = receive(sample.payload.to_bytes(), message_type, key=key,
+                          tracker=self.tracker, rejects=self.rejects)
+            if msg is None:
+                return
+            self.received += 1
+            try:
+                callback(msg, key)
+            except Exception:  # noqa: BLE001 - a bad message must not kill the subscriber
+                self.callback_errors += 1
+                LOG.exception("callback for %s failed", key)
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def declare_token(self, key: str) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(key))
+
+    def watch_liveliness(self, key_expr: str, on_join: Callable[[str], None],
+                         on_leave: Callable[[str], None]) -> None:
+        """Calls on_join(key) for present and new tokens, on_leave(key) when one goes."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    on_join(key)
+                else:
+                    on_leave(key)
+            except Exception:  # noqa: BLE001
+                LOG.exception("liveliness callback for %s failed", key)
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_sample, history=True))
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (needed for a clean interpreter exit)."""
+        if self._closed:
+            return
+        self._closed = True
+        for item in [*self._subscribers, *self._tokens, *self._publishers]:
+            try:
+                item.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
