@@ -1,0 +1,80 @@
+"""Wire encoding: one msgpack map per message, validated completely at decode.
+
+    {"v": SCHEMA_VERSION, "type": "<class name>", "sender": str, "seq": int, "stamp_s": float,
+     <field>: <value>, ...}
+
+Arrays are {"shape": [...], "data": <bin, little-endian float64>}; id tuples are lists; edges
+are lists of [i, j]. Any failure in decode raises ProtocolError and nothing else.
+"""
+
+from __future__ import annotations
+
+from typing import Any, TypeVar
+
+import msgpack
+
+from protocol.errors import ProtocolError
+from protocol.messages import MESSAGE_TYPES, SCHEMA_VERSION, Message
+
+MAX_PAYLOAD = 64 * 1024
+"""Bytes; larger payloads are rejected before unpacking (and refused by encode)."""
+
+M = TypeVar("M", bound=Message)
+
+
+def encode(msg: Message) -> bytes:
+    """The msgpack payload of a (validated-at-construction) message."""
+    if not isinstance(msg, Message):
+        raise ProtocolError(f"encode: not a message: {type(msg).__name__}")
+    body: dict[str, Any] = {"v": SCHEMA_VERSION, "type": type(msg).__name__}
+    for name, spec in type(msg).field_specs():
+        body[name] = spec.to_wire(getattr(msg, name))
+    payload = msgpack.packb(body, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD:
+        raise ProtocolError(f"encode: {len(payload)} bytes, above {MAX_PAYLOAD}")
+    return payload
+
+
+def decode(payload: Any, expected_type: type[M] | None = None) -> M:
+    """The message in `payload` (bytes-like), checked to be `expected_type` if given."""
+    try:
+        return _decode(payload, expected_type)
+    except ProtocolError:
+        raise
+    except Exception as exc:  # defensive: nothing but ProtocolError ever escapes
+        raise ProtocolError(f"decode: {type(exc).__name__}: {str(exc)[:100]}") from None
+
+
+def _decode(payload: Any, expected_type: type[M] | None) -> M:
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise ProtocolError(f"decode: payload is {type(payload).__name__}, not bytes")
+    if len(payload) > MAX_PAYLOAD:
+        raise ProtocolError(f"decode: {len(payload)} bytes, above {MAX_PAYLOAD}")
+    try:
+        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:
+        raise ProtocolError(f"decode: not msgpack ({type(exc).__name__})") from None
+    if not isinstance(raw, dict):
+        raise ProtocolError(f"decode: top level is {type(raw).__name__}, not a map")
+    version = raw.get("v")
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ProtocolError("decode: missing or non-integer schema version 'v'")
+    if version != SCHEMA_VERSION:
+        raise ProtocolError(f"decode: schema version {version}, this build speaks "
+                            f"{SCHEMA_VERSION}")
+    tag = raw.get("type")
+    cls = MESSAGE_TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise ProtocolError(f"decode: unknown message type {str(tag)[:40]!r}")
+    if expected_type is not None and cls is not expected_type:
+        raise ProtocolError(f"decode: got {tag}, expected {expected_type.__name__}")
+    specs = cls.field_specs()
+    names = {name for name, _ in specs}
+    missing = names - raw.keys()
+    if missing:
+        raise ProtocolError(f"decode: {tag} lacks {sorted(missing)}")
+    unknown = raw.keys() - names - {"v", "type"}
+    if unknown:
+        raise ProtocolError(f"decode: {tag} has unknown fields {sorted(map(str, unknown))[:5]}")
+    kwargs = {name: spec.from_wire(raw[name], f"{tag}.{name}") for name, spec in specs}
+    return cls(**kwargs)  # __post_init__ re-checks and runs the cross-field checks

@@ -1,0 +1,235 @@
+"""Field validators: each checks a Python value, and converts it to and from its wire form.
+
+`check(value, where)` returns the normalised value (plain `int`/`float`/`str`/`tuple`, or a
+read-only float64 array) or raises ProtocolError; messages call it for every field when built.
+`from_wire(raw, where)` only undoes the wire form (the message's check follows);
+`to_wire(value)` is its inverse.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+
+from protocol.errors import ProtocolError
+
+MAX_ID = 1023
+"""Agent ids are integers in 0..MAX_ID."""
+UNIT_TOL = 1e-3
+"""Allowed |norm - 1| of unit vectors (bearings) and quaternions."""
+
+
+class Spec:
+    """Base: the wire form is the value itself."""
+
+    def check(self, value: Any, where: str) -> Any:
+        raise NotImplementedError
+
+    def from_wire(self, raw: Any, where: str) -> Any:
+        return raw
+
+    def to_wire(self, value: Any) -> Any:
+        return value
+
+
+@dataclass(frozen=True)
+class Float(Spec):
+    """A finite float in [lo, hi]; `unknown` (e.g. -1.0) is also allowed when given."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    unknown: float | None = None
+
+    def check(self, value: Any, where: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, Real):
+            raise ProtocolError(f"{where}: expected a number, got {type(value).__name__}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise ProtocolError(f"{where}: not finite ({x})")
+        if x == self.unknown:
+            return x
+        if not self.lo <= x <= self.hi:
+            raise ProtocolError(f"{where}: {x} outside [{self.lo}, {self.hi}]")
+        return x
+
+
+@dataclass(frozen=True)
+class Int(Spec):
+    """An integer in [lo, hi] (bools are rejected)."""
+
+    lo: int = 0
+    hi: int = 2**63 - 1
+
+    def check(self, value: Any, where: str) -> int:
+        if isinstance(value, bool) or not isinstance(value, Integral):
+            raise ProtocolError(f"{where}: expected an integer, got {type(value).__name__}")
+        n = int(value)
+        if not self.lo <= n <= self.hi:
+            raise ProtocolError(f"{where}: {n} outside [{self.lo}, {self.hi}]")
+        return n
+
+
+ID = Int(0, MAX_ID)
+
+
+@dataclass(frozen=True)
+class Bool(Spec):
+    def check(self, value: Any, where: str) -> bool:
+        if not isinstance(value, bool | np.bool_):
+            raise ProtocolError(f"{where}: expected a bool, got {type(value).__name__}")
+        return bool(value)
+
+
+@dataclass(frozen=True)
+class Str(Spec):
+    """A string of at most max_len characters, optionally one of `choices`."""
+
+    max_len: int = 64
+    choices: frozenset[str] | None = None
+    min_len: int = 0
+
+    def check(self, value: Any, where: str) -> str:
+        if not isinstance(value, str):
+            raise ProtocolError(f"{where}: expected a string, got {type(value).__name__}")
+        if not self.min_len <= len(value) <= self.max_len:
+            raise ProtocolError(f"{where}: length {len(value)} outside "
+                                f"[{self.min_len}, {self.max_len}]")
+        if self.choices is not None and value not in self.choices:
+            raise ProtocolError(f"{where}: {value[:32]!r} not one of {sorted(self.choices)}")
+        if not value.isprintable():
+            raise ProtocolError(f"{where}: contains non-printable characters")
+        return value
+
+
+@dataclass(frozen=True)
+class Ids(Spec):
+    """A tuple of distinct agent ids, at most max_len of them; a list on the wire."""
+
+    max_len: int = 64
+
+    def check(self, value: Any, where: str) -> tuple[int, ...]:
+        if not isinstance(value, list | tuple | np.ndarray):
+            raise ProtocolError(f"{where}: expected a list of ids, got {type(value).__name__}")
+        if len(value) > self.max_len:
+            raise ProtocolError(f"{where}: {len(value)} ids, at most {self.max_len}")
+        ids = tuple(ID.check(v, f"{where}[{k}]") for k, v in enumerate(value))
+        if len(set(ids)) != len(ids):
+            raise ProtocolError(f"{where}: duplicate ids")
+        return ids
+
+    def to_wire(self, value: tuple[int, ...]) -> list[int]:
+        return list(value)
+
+
+@dataclass(frozen=True)
+class Edges(Spec):
+    """A tuple of distinct directed (i, j) id pairs, i != j; a list of [i, j] on the wire."""
+
+    max_len: int = 1024
+
+    def check(self, value: Any, where: str) -> tuple[tuple[int, int], ...]:
+        if not isinstance(value, list | tuple | np.ndarray):
+            raise ProtocolError(f"{where}: expected a list of edges, got {type(value).__name__}")
+        if len(value) > self.max_len:
+            raise ProtocolError(f"{where}: {len(value)} edges, at most {self.max_len}")
+        edges = []
+        for k, pair in enumerate(value):
+            if not isinstance(pair, list | tuple | np.ndarray) or len(pair) != 2:
+                raise ProtocolError(f"{where}[{k}]: expected a pair of ids")
+            i, j = ID.check(pair[0], f"{where}[{k}][0]"), ID.check(pair[1], f"{where}[{k}][1]")
+            if i == j:
+                raise ProtocolError(f"{where}[{k}]: self edge ({i}, {j})")
+            edges.append((i, j))
+        if len(set(edges)) != len(edges):
+            raise ProtocolError(f"{where}: duplicate edges")
+        return tuple(edges)
+
+    def to_wire(self, value: tuple[tuple[int, int], ...]) -> list[list[int]]:
+        return [[i, j] for i, j in value]
+
+
+@dataclass(frozen=True)
+class FloatMap(Spec):
+    """A dict str -> finite float (at most max_len entries, keys at most 32 characters)."""
+
+    value: Float = Float()
+    max_len: int = 32
+
+    def check(self, value: Any, where: str) -> dict[str, float]:
+        if not isinstance(value, dict):
+            raise ProtocolError(f"{where}: expected a map, got {type(value).__name__}")
+        if len(value) > self.max_len:
+            raise ProtocolError(f"{where}: {len(value)} entries, at most {self.max_len}")
+        key = Str(32, min_len=1)
+        return {key.check(k, f"{where} key"): self.value.check(v, f"{where}[{k!r}]")
+                for k, v in value.items()}
+
+    def to_wire(self, value: dict[str, float]) -> dict[str, float]:
+        return dict(value)
+
+
+@dataclass(frozen=True)
+class Array(Spec):
+    """A float64 array of `shape` (None = any length up to max_rows), finite, |x| <= limit.
+
+    With unit=True every row (or the vector) has norm 1 within UNIT_TOL. On the wire:
+    {"shape": [d0, ...], "data": <bin: little-endian float64, C order>}.
+    """
+
+    shape: tuple[int | None, ...]
+    limit: float = 1e6
+    unit: bool = False
+    max_rows: int = 64
+    lo: float | None = None
+
+    def check(self, value: Any, where: str) -> np.ndarray:
+        if isinstance(value, str | bytes | dict):
+            raise ProtocolError(f"{where}: expected an array, got {type(value).__name__}")
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except Exception as exc:  # ragged lists, objects, strings...
+            raise ProtocolError(f"{where}: not a float array ({type(exc).__name__})") from None
+        self._check_shape(arr.shape, where)
+        if arr.size and not float(np.max(np.abs(arr))) <= self.limit:  # NaN fails too
+            if not np.all(np.isfinite(arr)):
+                raise ProtocolError(f"{where}: contains NaN or inf")
+            raise ProtocolError(f"{where}: magnitude above {self.limit}")
+        if self.lo is not None and arr.size and float(np.min(arr)) < self.lo:
+            raise ProtocolError(f"{where}: value below {self.lo}")
+        if self.unit and arr.size:
+            norms = np.linalg.norm(arr, axis=-1)
+            worst = float(np.max(np.abs(norms - 1.0)))
+            if worst > UNIT_TOL:
+                raise ProtocolError(f"{where}: not unit (|norm - 1| = {worst:.3g})")
+        arr.setflags(write=False)
+        return arr
+
+    def _check_shape(self, shape: tuple[int, ...], where: str) -> None:
+        if len(shape) != len(self.shape) or any(
+                want is not None and got != want
+                for got, want in zip(shape, self.shape, strict=True)):
+            raise ProtocolError(f"{where}: shape {shape}, expected {self._shape_text()}")
+        if shape and self.shape[0] is None and shape[0] > self.max_rows:
+            raise ProtocolError(f"{where}: {shape[0]} rows, at most {self.max_rows}")
+
+    def _shape_text(self) -> str:
+        return "(" + ", ".join("n" if d is None else str(d) for d in self.shape) + ")"
+
+    def from_wire(self, raw: Any, where: str) -> np.ndarray:
+        if not isinstance(raw, dict) or set(raw) != {"shape", "data"}:
+            raise ProtocolError(f"{where}: expected {{'shape', 'data'}} array map")
+        shape, data = raw["shape"], raw["data"]
+        if not isinstance(shape, list) or len(shape) != len(self.shape):
+            raise ProtocolError(f"{where}: bad shape {str(shape)[:40]}")
+        dims = tuple(Int(0, self.max_rows).check(d, f"{where}.shape") for d in shape)
+        self._check_shape(dims, where)
+        if not isinstance(data, bytes) or len(data) != 8 * math.prod(dims):
+            raise ProtocolError(f"{where}: data must be {8 * math.prod(dims)} bytes of float64")
+        return np.frombuffer(data, dtype="<f8").reshape(dims)
+
+    def to_wire(self, value: np.ndarray) -> dict[str, Any]:
+        return {"shape": list(value.shape), "data": value.astype("<f8").tobytes()}

@@ -1,0 +1,330 @@
+"""Message schemas: one frozen dataclass per message, validated when built and when decoded.
+
+Every message carries a header: `sender` ("agent/3", "sim", "gs"), `seq` (monotonic per sender
+and key, >= 0) and `stamp_s` (sender's wall clock, time.time(), s). Header fields are
+keyword-only: `AgentYaw(0.1, 0.0, sender="agent/3", seq=7, stamp_s=time.time())`, or with a
+Stamper: `AgentYaw(0.1, 0.0, **stamper.header())`. The wire also carries SCHEMA_VERSION.
+
+Frames and units: world ENU (m, m/s), body FLU (rad/s, m/s^2), yaw frame = world rotated by the
+agent's yaw; quaternions [qw, qx, qy, qz] Hamilton, body -> world; angles in rad.
+Arrays are read-only float64 numpy arrays; id lists are tuples of int.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+import time
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar
+
+import numpy as np
+
+from protocol.errors import ProtocolError
+from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
+
+SCHEMA_VERSION = 1
+MAX_AGENTS = 64
+"""At most this many bearings per message, agents per formation or mocap frame."""
+MAX_TRAJECTORY = 256
+MAX_EDGES = 1024
+
+MODES = frozenset({"idle", "takeoff", "hover", "flying", "hold", "landing", "landed",
+                   "emergency", "failsafe"})
+COMMANDS = frozenset({"takeoff", "start", "hold", "land", "emergency_stop"})
+BEARING_FRAMES = frozenset({"yaw", "body"})
+
+STAMP = Float(0.0, 1e10)
+POSITION = 1e5  # m
+VELOCITY = 1e3  # m/s
+RATE = 1e3  # rad/s
+ACCEL = 1e4  # m/s^2
+YAW = Float(-2 * math.pi, 2 * math.pi)
+YAW_RATE = Float(-RATE, RATE)
+COUNT = Int(0, 2**63 - 1)
+
+_SENDER_RE = re.compile(r"[A-Za-z0-9_.\-/]{1,32}")
+
+
+class _Sender(Str):
+    def check(self, value: Any, where: str) -> str:
+        value = super().check(value, where)
+        if not _SENDER_RE.fullmatch(value):
+            raise ProtocolError(f"{where}: {value!r} is not a sender name ([A-Za-z0-9_./-])")
+        return value
+
+
+class _Target(Spec):
+    """'all' or an agent id."""
+
+    def check(self, value: Any, where: str) -> str | int:
+        if isinstance(value, str):
+            if value == "all":
+                return "all"
+            raise ProtocolError(f"{where}: expected 'all' or an agent id")
+        return ID.check(value, where)
+
+
+def _f(spec: Spec, **kwargs: Any) -> Any:
+    return field(metadata={"spec": spec}, **kwargs)
+
+
+def _a(spec: Array) -> Any:
+    return field(metadata={"spec": spec}, repr=False)
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {}
+"""Type tag (the class name) -> class."""
+
+
+@dataclass(frozen=True, eq=False)
+class Message:
+    """Base of every message: the header, and validation in __post_init__."""
+
+    sender: str = _f(_Sender(32, min_len=1), kw_only=True)
+    seq: int = _f(COUNT, kw_only=True)
+    stamp_s: float = _f(STAMP, kw_only=True)
+
+    schema_version: ClassVar[int] = SCHEMA_VERSION
+    _specs: ClassVar[tuple[tuple[str, Spec], ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        MESSAGE_TYPES[cls.__name__] = cls
+
+    @classmethod
+    def field_specs(cls) -> tuple[tuple[str, Spec], ...]:
+        """(name, validator) of every field, header first, in wire order."""
+        if not cls.__dict__.get("_specs"):
+            cls._specs = tuple((f.name, f.metadata["spec"]) for f in fields(cls))
+        return cls._specs
+
+    def __post_init__(self) -> None:
+        cls = type(self)
+        for name, spec in cls.field_specs():
+            value = spec.check(getattr(self, name), f"{cls.__name__}.{name}")
+            object.__setattr__(self, name, value)
+        self._validate()
+
+    def _validate(self) -> None:
+        """Cross-field checks (lengths agree, ids disjoint...)."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_same(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray):
+        return isinstance(b, np.ndarray) and a.shape == b.shape and bool(np.array_equal(a, b))
+    return bool(a == b)
+
+
+def _lengths(msg: Message, *names: str) -> None:
+    sizes = {n: len(getattr(msg, n)) for n in names}
+    if len(set(sizes.values())) > 1:
+        raise ProtocolError(f"{type(msg).__name__}: lengths differ {sizes}")
+
+
+def _disjoint(msg: Message, a: str, b: str) -> None:
+    if set(getattr(msg, a)) & set(getattr(msg, b)):
+        raise ProtocolError(f"{type(msg).__name__}: {a} and {b} overlap")
+
+
+class Stamper:
+    """Publisher side: the header for the next message of one sender on one key."""
+
+    def __init__(self, sender: str, clock: Any = time.time) -> None:
+        self.sender = _Sender(32, min_len=1).check(sender, "Stamper.sender")
+        self._seq = itertools.count()
+        self._clock = clock
+
+    def header(self) -> dict[str, Any]:
+        return {"sender": self.sender, "seq": next(self._seq), "stamp_s": float(self._clock())}
+
+
+# ---------------------------------------------------------------------------- agent/<id>/...
+
+@dataclass(frozen=True, eq=False)
+class AgentYaw(Message):
+    """agent/<id>/yaw: the agent's own yaw (rad, ENU, wrapped; |yaw| <= 2 pi) and rate."""
+
+    yaw_rad: float = _f(YAW)
+    yaw_rate_rad_s: float = _f(YAW_RATE)
+
+
+@dataclass(frozen=True, eq=False)
+class AgentBearings(Message):
+    """agent/<id>/bearings: the bearings agent_id measured, republished for its neighbours.
+
+    Row k of `bearings` (unit, agent_id's yaw frame) points to targets[k] and was measured at
+    measured_stamp_s[k] (the stamp of the sensor message it came from).
+    """
+
+    agent_id: int = _f(ID)
+    targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    bearings: np.ndarray = _a(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
+    measured_stamp_s: np.ndarray = _a(Array((None,), limit=1e10, lo=0.0, max_rows=MAX_AGENTS))
+
+    def _validate(self) -> None:
+        _lengths(self, "targets", "bearings", "measured_stamp_s")
+        if self.agent_id in self.targets:
+            raise ProtocolError("AgentBearings: an agent cannot measure itself")
+
+
+@dataclass(frozen=True, eq=False)
+class AgentStatus(Message):
+    """agent/<id>/status: mode, controller health and link state.
+
+    bearing_error and battery_fraction are -1.0 when unknown (never NaN). data_ages_s maps a
+    stream name ("state", "bearings", "yaw/2", ...) to the age of its newest sample (s); a
+    stream never received is left out.
+    """
+
+    agent_id: int = _f(ID)
+    mode: str = _f(Str(16, MODES))
+    controller: str = _f(Str(32))
+    solve_ms: float = _f(Float(0.0, 1e6))
+    iterations: int = _f(COUNT)
+    solver_status: str = _f(Str(64))
+    deadline_misses: int = _f(COUNT)
+    rejected_messages: int = _f(COUNT)
+    dropped_messages: int = _f(COUNT)
+    data_ages_s: dict[str, float] = _f(FloatMap(Float(-1e9, 1e9)))
+    bearing_error: float = _f(Float(0.0, 1e6, unknown=-1.0))
+    battery_fraction: float = _f(Float(0.0, 1.0, unknown=-1.0))
+    link_ok: bool = _f(Bool())
+
+
+@dataclass(frozen=True, eq=False)
+class AgentTrajectory(Message):
+    """agent/<id>/trajectory: the NMPC's predicted positions (N,3) in the agent's yaw frame
+    at the solve (m, relative to the agent), and the yaw (rad) the frame was taken at."""
+
+    agent_id: int = _f(ID)
+    positions_yaw: np.ndarray = _a(Array((None, 3), limit=POSITION, max_rows=MAX_TRAJECTORY))
+    yaw_rad: float = _f(YAW)
+
+
+# ---------------------------------------------------------------------------- sim/...
+
+@dataclass(frozen=True, eq=False)
+class SimBearings(Message):
+    """sim/<id>/bearings: emulated onboard bearings of agent_id, all measured at
+    measured_stamp_s. Row k (unit, in `frame`: 'yaw' or 'body') points to targets[k];
+    `missing` lists targets the sensor did not see this time (occluded, out of view)."""
+
+    agent_id: int = _f(ID)
+    targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    bearings: np.ndarray = _a(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
+    frame: str = _f(Str(8, BEARING_FRAMES))
+    measured_stamp_s: float = _f(STAMP)
+    missing: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+
+    def _validate(self) -> None:
+        _lengths(self, "targets", "bearings")
+        _disjoint(self, "targets", "missing")
+        if self.agent_id in self.targets or self.agent_id in self.missing:
+            raise ProtocolError("SimBearings: an agent cannot measure itself")
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleStateMsg(Message):
+    """sim/<id>/state: what the vehicle's onboard sensors report (no position: an agent
+    never sees its world position; truth is on sim/mocap, for the monitor only).
+
+    quaternion [qw, qx, qy, qz] unit, body->world; rates_body (rad/s, FLU); velocity_world
+    (m/s, ENU); accel_body (specific force, m/s^2, FLU).
+    """
+
+    agent_id: int = _f(ID)
+    quaternion: np.ndarray = _a(Array((4,), unit=True))
+    rates_body: np.ndarray = _a(Array((3,), limit=RATE))
+    velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
+    accel_body: np.ndarray = _a(Array((3,), limit=ACCEL))
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleCommand(Message):
+    """sim/<id>/command: collective thrust (N, >= 0) and body rates (rad/s, FLU) for the rate
+    loop. built_stamp_s: when the command was computed; source_bearing_stamp_s: stamp of the
+    newest bearing it used (0.0 if none), for end-to-end latency."""
+
+    agent_id: int = _f(ID)
+    thrust_n: float = _f(Float(0.0, 1e4))
+    rates_body: np.ndarray = _a(Array((3,), limit=RATE))
+    built_stamp_s: float = _f(STAMP)
+    source_bearing_stamp_s: float = _f(STAMP)
+
+
+@dataclass(frozen=True, eq=False)
+class MocapFrame(Message):
+    """sim/mocap: truth for monitor, report and autopilot (never agents): positions (n,3) m
+    ENU and yaws (n,) rad of the visible vehicles `ids`; `missing` ids were not seen."""
+
+    ids: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    positions: np.ndarray = _a(Array((None, 3), limit=POSITION, max_rows=MAX_AGENTS))
+    yaws: np.ndarray = _a(Array((None,), limit=2 * math.pi, max_rows=MAX_AGENTS))
+    missing: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+
+    def _validate(self) -> None:
+        _lengths(self, "ids", "positions", "yaws")
+        _disjoint(self, "ids", "missing")
+        if len(self.ids) + len(self.missing) > MAX_AGENTS:
+            raise ProtocolError(f"MocapFrame: more than {MAX_AGENTS} vehicles")
+
+
+# ---------------------------------------------------------------------------- gs/...
+
+@dataclass(frozen=True, eq=False)
+class FormationRef(Message):
+    """gs/formation: the desired formation. `version` (>= 0) is the formation's revision, not
+    the schema version. edges are directed (i, j) *ids* (i measures j); desired_bearings
+    (E,3) unit, yaw frame of i; desired_positions (n,3) m ENU, row k for ids[k], already
+    scaled; scale (> 0) is the factor applied."""
+
+    version: int = _f(COUNT)
+    name: str = _f(Str(64))
+    ids: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    edges: tuple[tuple[int, int], ...] = _f(Edges(MAX_EDGES))
+    desired_bearings: np.ndarray = _a(Array((None, 3), unit=True, max_rows=MAX_EDGES))
+    desired_positions: np.ndarray = _a(Array((None, 3), limit=POSITION, max_rows=MAX_AGENTS))
+    scale: float = _f(Float(1e-6, 1e3))
+
+    def _validate(self) -> None:
+        _lengths(self, "ids", "desired_positions")
+        _lengths(self, "edges", "desired_bearings")
+        known = set(self.ids)
+        for i, j in self.edges:
+            if i not in known or j not in known:
+                raise ProtocolError(f"FormationRef: edge ({i}, {j}) names an unknown id")
+
+
+@dataclass(frozen=True, eq=False)
+class MotionRef(Message):
+    """gs/motion: the formation's trivial motion: centroid velocity (m/s, ENU), yaw rate
+    (rad/s) and scale rate (m/s)."""
+
+    velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
+    yaw_rate_rad_s: float = _f(YAW_RATE)
+    scale_rate_m_s: float = _f(Float(-VELOCITY, VELOCITY))
+
+
+@dataclass(frozen=True, eq=False)
+class Command(Message):
+    """gs/command: a mode command for 'all' agents or one agent id."""
+
+    command: str = _f(Str(16, COMMANDS))
+    target: str | int = _f(_Target())
+
+    def applies_to(self, agent_id: int) -> bool:
+        return self.target == "all" or self.target == agent_id
+
+
+@dataclass(frozen=True, eq=False)
+class GsHeartbeat(Message):
+    """gs/heartbeat: the ground station is alive and its link is up (header only)."""
