@@ -1,0 +1,294 @@
+"""The mavsdk vehicle backend: PX4 (SITL, real, or the simulator's endpoint) over MAVSDK 4.
+
+The agent's ENU/FLU commands and states cross to PX4's NED/FRD through formation/frames.py
+only. Thrust newtons -> PX4's 0..1 thrust is agent/thrust_model.py. Offboard setpoints are
+SET_ATTITUDE_TARGET body rates + thrust (Offboard.set_attitude_rate).
+
+Watchdog: MAVSDK re-sends the last setpoint at 20 Hz forever, so a stalled control loop
+would never trip PX4's offboard-loss failsafe. A thread here checks that send() was called
+within watchdog_s; if not it sends a level hover setpoint (zero rates, hover thrust) and
+stops offboard, which puts PX4 in HOLD. After that, send() no longer reaches the vehicle's
+controller until resume_offboard(). The same thread counts telemetry link losses.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.offboard import AttitudeRate, Offboard, OffboardError
+from mavsdk.plugins.param import Param, ParamError
+from mavsdk.plugins.telemetry import LandedState, Telemetry
+
+from agent.thrust_model import ThrustModel
+from agent.vehicle import VehicleError, VehicleStatus
+from agent.vehicle_mavsdk_telemetry import TelemetryCache
+from formation.frames import flu_to_frd
+from formation.types import ThrustRates, VehicleState
+from formation.vehicle import VehicleParams
+
+log = logging.getLogger(__name__)
+
+
+def default_url(index: int, host: str = "0.0.0.0", base_port: int = 14540) -> str:
+    """PX4 SITL instance i talks to the companion computer on UDP base_port + i."""
+    return f"udpin://{host}:{base_port + index}"
+
+
+@dataclass(frozen=True)
+class MavsdkConfig:
+    url: str = "udpin://0.0.0.0:14540"
+    """MAVSDK connection URL: udpin://HOST:PORT (SITL), serial:///dev/ttyUSB0:921600 (radio)."""
+    takeoff_height_m: float = 2.0
+    accept_flying: bool = True
+    """An armed vehicle already in the air is taken over as is (no arm, no takeoff)."""
+    watchdog_s: float = 0.3
+    link_timeout_s: float = 0.5
+    """Telemetry older than this means the link is down."""
+    connect_timeout_s: float = 20.0
+    step_timeout_s: float = 10.0
+    """Telemetry, parameter, arm and offboard steps."""
+    takeoff_timeout_s: float = 30.0
+    land_timeout_s: float = 60.0
+    hover_stream_s: float = 1.2
+    """Hover setpoints streamed before offboard (PX4 wants > 1 s)."""
+
+
+class MavsdkVehicle:
+    """VehicleInterface over MAVSDK. One instance (and one UDP port) per vehicle."""
+
+    def __init__(self, params: VehicleParams, config: MavsdkConfig | None = None):
+        self.params, self.config = params, config or MavsdkConfig()
+        self.thrust_model = ThrustModel.from_params(params)
+        self._mavsdk: Mavsdk | None = None
+        self._telemetry = TelemetryCache(self.config.link_timeout_s)
+        self._cmd_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+        self._offboard_active = False
+        self._last_send_s = 0.0
+        self._counts = dict(sends=0, replaced_nonfinite=0, clamped=0, watchdog_trips=0,
+                            link_losses=0)
+
+    # -- start-up: the story of a flight, one step per line ---------------------------------
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Connect, arm, take off and enter offboard; the vehicle then hovers on send()."""
+        deadline = time.monotonic() + timeout_s
+        self._connect(self._budget(deadline, self.config.connect_timeout_s))
+        self._wait_for_telemetry(self._budget(deadline, self.config.step_timeout_s))
+        self._read_hover_thrust(self._budget(deadline, self.config.step_timeout_s))
+        if self._already_flying():
+            log.info("vehicle already flying: taking it over without arming or takeoff")
+        else:
+            self._arm(self._budget(deadline, self.config.step_timeout_s))
+            self._take_off(self._budget(deadline, self.config.takeoff_timeout_s))
+        self._stream_hover(self.config.hover_stream_s)
+        self._start_offboard(self._budget(deadline, self.config.step_timeout_s))
+
+    def _connect(self, timeout_s: float) -> None:
+        config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(config)
+        result = self._mavsdk.add_any_connection(self.config.url)
+        if int(result) != 0:
+            raise VehicleError(f"connect: cannot open {self.config.url}: {result!r}")
+        system = self._mavsdk.first_autopilot(timeout_s)
+        if system is None:
+            raise VehicleError(f"connect: no autopilot on {self.config.url} "
+                               f"within {timeout_s:.1f} s")
+        self._telemetry_plugin = Telemetry(system)
+        self._action, self._offboard, self._param = Action(system), Offboard(system), \
+            Param(system)
+        self._telemetry.subscribe(self._telemetry_plugin)
+        self._stop.clear()
+        self._watchdog = threading.Thread(target=self._watch, name="mavsdk-watchdog",
+                                          daemon=True)
+        self._watchdog.start()
+
+    def _wait_for_telemetry(self, timeout_s: float) -> None:
+        _wait_until(lambda: self._telemetry.state() is not None and self._telemetry.link_ok(),
+                    timeout_s, "telemetry: no attitude, rates and velocity")
+
+    def _read_hover_thrust(self, timeout_s: float) -> None:
+        try:
+            thr_hover = self._param.get_param_float("MPC_THR_HOVER")
+        except ParamError as exc:
+            raise VehicleError(f"parameters: cannot read MPC_THR_HOVER: {exc}") from None
+        self.thrust_model = ThrustModel.from_params(self.params, thr_hover)
+        log.info("MPC_THR_HOVER %.3f: max thrust %.2f N", thr_hover,
+                 self.thrust_model.max_thrust_n)
+
+    def _already_flying(self) -> bool:
+        t = self._telemetry
+        return self.config.accept_flying and t.armed and t.landed_state == LandedState.IN_AIR
+
+    def _arm(self, timeout_s: float) -> None:
+        _action("arm", self._action.arm)
+        _wait_until(lambda: self._telemetry.armed, timeout_s, "arm: not reported armed")
+
+    def _take_off(self, timeout_s: float) -> None:
+        height_m = self.config.takeoff_height_m
+        start_up_m = self._telemetry.up_m
+        _action("takeoff", lambda: self._action.set_takeoff_altitude(height_m))
+        _action("takeoff", self._action.takeoff)
+        _wait_until(lambda: self._telemetry.up_m - start_up_m >= height_m - 0.3
+                    and self._telemetry.landed_state == LandedState.IN_AIR,
+                    timeout_s, f"takeoff: {height_m:.1f} m not reached")
+
+    def _stream_hover(self, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self._set_rate(self._hover_rate())
+            time.sleep(0.02)
+
+    def _start_offboard(self, timeout_s: float) -> None:
+        try:
+            self._offboard.start()
+        except OffboardError as exc:
+            raise VehicleError(f"offboard: PX4 refused to start offboard: {exc}") from None
+        _wait_until(lambda: self._telemetry.mode == "offboard", timeout_s,
+                    "offboard: mode not reported")
+        self._last_send_s = time.monotonic()
+        self._offboard_active = True
+
+    def resume_offboard(self, timeout_s: float = 5.0) -> None:
+        """Back to offboard after hold() or a watchdog trip (streams hover first)."""
+        self._stream_hover(self.config.hover_stream_s)
+        self._start_offboard(timeout_s)
+
+    # -- the control loop ------------------------------------------------------------------
+    def state(self) -> VehicleState | None:
+        return self._telemetry.state()
+
+    def send(self, command: ThrustRates) -> None:
+        """One offboard setpoint; non-finite values become hover, the rest is clamped."""
+        self._counts["sends"] += 1
+        self._last_send_s = time.monotonic()
+        self._set_rate(self._attitude_rate(command))
+
+    def _attitude_rate(self, command: ThrustRates) -> AttitudeRate:
+        p = self.params
+        if not command.is_finite():
+            self._counts["replaced_nonfinite"] += 1
+            return self._hover_rate()
+        rates = np.asarray(command.rates_body_rad_s, float)
+        limits = np.array([p.rates_xy_max_rad_s, p.rates_xy_max_rad_s, p.rate_z_max_rad_s])
+        rates_flu = np.clip(rates, -limits, limits)
+        thrust_n = min(max(float(command.thrust_n), 0.0), self.thrust_model.max_thrust_n)
+        if thrust_n != command.thrust_n or np.any(rates_flu != rates):
+            self._counts["clamped"] += 1
+        roll, pitch, yaw = (math.degrees(float(r)) for r in flu_to_frd(rates_flu))
+        return AttitudeRate(roll, pitch, yaw, self.thrust_model.normalized(thrust_n))
+
+    def _hover_rate(self) -> AttitudeRate:
+        return AttitudeRate(0.0, 0.0, 0.0, self.thrust_model.thr_hover)
+
+    def _set_rate(self, rate: AttitudeRate) -> None:
+        with self._cmd_lock:
+            try:
+                self._offboard.set_attitude_rate(rate)
+            except OffboardError as exc:
+                log.debug("set_attitude_rate failed: %s", exc)
+
+    # -- handing back to the autopilot -----------------------------------------------------
+    def hold(self) -> None:
+        self._offboard_active = False
+        try:
+            self._offboard.stop()
+        except OffboardError:
+            _action("hold", self._action.hold)
+
+    def land(self) -> None:
+        self._offboard_active = False
+        _action("land", self._action.land)
+
+    def shutdown(self) -> None:
+        """Land and disarm (or hold if landing fails), then release MAVSDK."""
+        if self._mavsdk is None:
+            return
+        try:
+            if self._telemetry.armed and self._telemetry.landed_state != LandedState.ON_GROUND:
+                self.land()
+                _wait_until(lambda: self._telemetry.landed_state == LandedState.ON_GROUND,
+                            self.config.land_timeout_s, "shutdown: not landed")
+            if self._telemetry.armed:
+                _action("disarm", self._action.disarm)
+        except VehicleError as exc:
+            log.error("%s; leaving the vehicle in HOLD", exc)
+            try:
+                self.hold()
+            except VehicleError:
+                pass
+        finally:
+            self._stop.set()
+            if self._watchdog is not None:
+                self._watchdog.join(timeout=2.0)
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    # -- status ----------------------------------------------------------------------------
+    @property
+    def link_ok(self) -> bool:
+        return self._telemetry.link_ok()
+
+    @property
+    def mode(self) -> str:
+        return self._telemetry.mode
+
+    @property
+    def armed(self) -> bool:
+        return self._telemetry.armed
+
+    def status(self) -> VehicleStatus:
+        return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=self.armed,
+                             offboard=self._offboard_active, **self._counts)
+
+    def _watch(self) -> None:
+        was_ok = True
+        while not self._stop.wait(0.05):
+            ok = self._telemetry.link_ok()
+            if was_ok and not ok:
+                self._counts["link_losses"] += 1
+                log.warning("telemetry link lost")
+            was_ok = ok
+            stale_s = time.monotonic() - self._last_send_s
+            if self._offboard_active and stale_s > self.config.watchdog_s:
+                self._trip(stale_s)
+
+    def _trip(self, stale_s: float) -> None:
+        log.warning("no command for %.2f s: hover, then HOLD", stale_s)
+        self._offboard_active = False
+        self._counts["watchdog_trips"] += 1
+        self._set_rate(self._hover_rate())
+        try:
+            self._offboard.stop()
+        except OffboardError as exc:
+            log.error("watchdog: offboard stop failed: %s", exc)
+
+    @staticmethod
+    def _budget(deadline: float, step_s: float) -> float:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            raise VehicleError("start: overall timeout exceeded")
+        return min(step_s, remaining)
+
+
+def _action(step: str, call: Callable[[], object]) -> None:
+    try:
+        call()
+    except ActionError as exc:
+        raise VehicleError(f"{step}: {exc}") from None
+
+
+def _wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > end:
+            raise VehicleError(f"{what} within {timeout_s:.1f} s")
+        time.sleep(0.02)

@@ -1,0 +1,319 @@
+"""A PX4-compatible MAVLink 2 endpoint (UDP) for each simulated vehicle.
+
+Vehicle i is MAVLink system i + 1 (component 1, the autopilot). Like PX4 SITL's offboard
+link it sends from its own UDP port (local_base_port + i, default 14580 + i) to the
+companion computer at remote_base_port + i (default 14540 + i) on 127.0.0.1. One
+MavlinkEndpoint serves all n vehicles; pump() is called from one thread (simulator/
+realtime.py's RealTimeRunner), which also advances the physics, so there is no locking
+between the physics and the links. The mode logic is simulator/px4_modes.py; message
+contents are simulator/mavlink_telemetry.py.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from formation.frames import frd_to_flu, yaw_enu_to_ned
+from formation.quaternion import yaw_from_quaternion
+from formation.types import ThrustRates, VehicleState, VelocityYawRate
+from formation.vehicle import VehicleParams
+from simulator import mavlink_telemetry as tm
+from simulator.px4_commands import handle_command
+from simulator.px4_modes import (
+    DEFAULT_PARAMS,
+    FailsafeHold,
+    Idle,
+    Px4Mode,
+    Px4ModeLogic,
+    RateSetpoint,
+    VelocityWorld,
+)
+
+
+class VehicleSimulation(Protocol):
+    """The part of simulator.world.SimulatedSwarm the endpoint uses."""
+
+    @property
+    def positions_world(self) -> np.ndarray: ...
+    @property
+    def velocities_world(self) -> np.ndarray: ...
+    @property
+    def quaternions(self) -> np.ndarray: ...
+    def command_thrust_rates(self, index: int, command: ThrustRates) -> None: ...
+    def command_velocity_yaw_rate(self, index: int, command: VelocityYawRate) -> None: ...
+    def command_failsafe_hold(self, index: int) -> None: ...
+    def sensed_state(self, index: int) -> VehicleState: ...
+
+
+@dataclass(frozen=True)
+class EndpointConfig:
+    host: str = "127.0.0.1"
+    remote_base_port: int = 14540
+    """Vehicle i sends to host:remote_base_port + i (where the agent's udpin listens)."""
+    local_base_port: int = 14580
+    """Vehicle i sends from (and listens on) local_base_port + i."""
+    remote_ports: tuple[int, ...] | None = None
+    """Explicit remote port per vehicle (overrides remote_base_port)."""
+    local_ports: tuple[int, ...] | None = None
+    telemetry_hz: float = 50.0
+    status_hz: float = 1.0
+    home: tm.Home = tm.Home()
+
+    def ports(self, index: int) -> tuple[int, int]:
+        local = self.local_ports[index] if self.local_ports else self.local_base_port + index
+        remote = self.remote_ports[index] if self.remote_ports else self.remote_base_port + index
+        return local, remote
+
+
+SetpointListener = Callable[[int, RateSetpoint], None]
+_log = logging.getLogger(__name__)
+
+
+class _Link:
+    """One vehicle: its socket, MAVLink codec, commander and battery."""
+
+    def __init__(self, index: int, px4_params: dict[str, float]):
+        self.index, self.sysid = index, index + 1
+        self.mav = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.logic = Px4ModeLogic(px4_params)
+        self.battery = tm.Battery()
+        self.sock: socket.socket | None = None
+        self.remote: tuple[str, int] = ("127.0.0.1", 0)
+        self.next_fast_s = self.next_slow_s = 0.0
+        self.applied: type | None = None
+
+
+class MavlinkEndpoint:
+    def __init__(self, sim: VehicleSimulation, params: VehicleParams, n: int,
+                 config: EndpointConfig | None = None,
+                 px4_params: dict[str, float] | None = None):
+        self.sim, self.params, self.n = sim, params, n
+        self.config = config or EndpointConfig()
+        defaults = dict(DEFAULT_PARAMS, MPC_THR_HOVER=params.hover_thrust_normalized)
+        defaults.update(px4_params or {})
+        self._links = [_Link(i, dict(defaults)) for i in range(n)]
+        self._listeners: list[SetpointListener] = []
+        self._lock = threading.RLock()
+        self._boot_s = time.monotonic()
+        self._last_pump_s: float | None = None
+        self.open()
+
+    # -- life cycle ------------------------------------------------------------------------
+    def open(self) -> None:
+        """Bind the vehicles' sockets (again, after close(): the vehicles come back)."""
+        with self._lock:
+            for link in self._links:
+                if link.sock is not None:
+                    continue
+                local, remote = self.config.ports(link.index)
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind((self.config.host, local))
+                sock.setblocking(False)
+                link.sock, link.remote = sock, (self.config.host, remote)
+                link.next_fast_s = link.next_slow_s = 0.0
+
+    def close(self) -> None:
+        """Close the sockets: the vehicles fall silent (their physics and logic go on)."""
+        with self._lock:
+            for link in self._links:
+                if link.sock is not None:
+                    link.sock.close()
+                    link.sock = None
+
+    @property
+    def is_open(self) -> bool:
+        return any(link.sock is not None for link in self._links)
+
+    # -- what tests and reports read -------------------------------------------------------
+    def mode(self, index: int) -> Px4Mode:
+        return self._links[index].logic.mode
+
+    def armed(self, index: int) -> bool:
+        return self._links[index].logic.armed
+
+    def in_failsafe(self, index: int) -> bool:
+        return self._links[index].logic.failsafe
+
+    def last_setpoint(self, index: int) -> RateSetpoint | None:
+        return self._links[index].logic.last_setpoint
+
+    def logic(self, index: int) -> Px4ModeLogic:
+        return self._links[index].logic
+
+    def local_port(self, index: int) -> int:
+        return self.config.ports(index)[0]
+
+    def add_setpoint_listener(self, listener: SetpointListener) -> None:
+        """listener(index, setpoint) runs on the pump thread right after each receipt."""
+        self._listeners.append(listener)
+
+    # -- the pump --------------------------------------------------------------------------
+    def wait(self, timeout_s: float) -> None:
+        """Block until a datagram arrives or timeout_s passes."""
+        socks = [link.sock for link in self._links if link.sock is not None]
+        try:
+            if socks:
+                select.select(socks, [], [], timeout_s)
+                return
+        except (OSError, ValueError):
+            pass
+        time.sleep(timeout_s)
+
+    def pump(self, now_s: float | None = None) -> None:
+        """Receive and handle messages, run each commander, command the sim, send telemetry."""
+        now_s = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            dt_s = 0.0 if self._last_pump_s is None else now_s - self._last_pump_s
+            self._last_pump_s = now_s
+            positions, velocities = self.sim.positions_world, self.sim.velocities_world
+            yaws = yaw_from_quaternion(self.sim.quaternions)
+            for link in self._links:
+                self._receive(link, now_s)
+                self._control(link, now_s, positions[link.index], velocities[link.index],
+                              float(np.atleast_1d(yaws)[link.index]))
+                link.battery.drain(dt_s, armed=link.logic.armed, flying=not link.logic.landed)
+                self._telemetry(link, now_s, positions[link.index], velocities[link.index])
+
+    def _control(self, link: _Link, now_s: float, position: np.ndarray, velocity: np.ndarray,
+                 yaw_rad: float) -> None:
+        command = link.logic.step(now_s, position, velocity, yaw_rad)
+        if link.logic.changed:
+            self._heartbeat(link)
+        i = link.index
+        if isinstance(command, RateSetpoint):
+            thrust_n = command.thrust_normalized * self.params.rotor_thrust_peak_n
+            self.sim.command_thrust_rates(i, ThrustRates(thrust_n,
+                                                         frd_to_flu(command.rates_frd_rad_s)))
+        elif isinstance(command, VelocityWorld):
+            c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+            vx, vy, vz = command.velocity_world_m_s
+            v_yaw = np.array([c * vx + s * vy, -s * vx + c * vy, vz])
+            self.sim.command_velocity_yaw_rate(i, VelocityYawRate(v_yaw, command.yaw_rate_rad_s))
+        elif isinstance(command, FailsafeHold):
+            if link.applied is not FailsafeHold:
+                self.sim.command_failsafe_hold(i)
+        elif isinstance(command, Idle):
+            self.sim.command_thrust_rates(i, ThrustRates(0.0, np.zeros(3)))
+        link.applied = type(command)
+
+    # -- sending ---------------------------------------------------------------------------
+    def _send(self, link: _Link, msg: mavlink.MAVLink_message) -> None:
+        if link.sock is None:
+            return
+        try:
+            link.sock.sendto(msg.pack(link.mav), link.remote)
+        except OSError:
+            pass  # nobody listening yet: like UDP to a closed port, nothing to do
+
+    def _boot_ms(self, now_s: float | None = None) -> int:
+        now_s = time.monotonic() if now_s is None else now_s
+        return int((now_s - self._boot_s) * 1000) & 0xFFFFFFFF
+
+    def _heartbeat(self, link: _Link) -> None:
+        logic = link.logic
+        logic.changed = False
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if logic.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        state = (mavlink.MAV_STATE_CRITICAL if logic.failsafe else
+                 mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY)
+        self._send(link, link.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+            logic.mode.custom_mode, state))
+
+    def _telemetry(self, link: _Link, now_s: float, position: np.ndarray,
+                   velocity: np.ndarray) -> None:
+        if link.sock is None:
+            return
+        boot_ms = self._boot_ms(now_s)
+        if now_s >= link.next_slow_s:
+            link.next_slow_s = max(link.next_slow_s + 1.0 / self.config.status_hz, now_s)
+            self._heartbeat(link)
+            for msg in tm.status_messages(link.mav, link.battery, link.logic.landed_state):
+                self._send(link, msg)
+        if now_s >= link.next_fast_s:
+            link.next_fast_s = max(link.next_fast_s + 1.0 / self.config.telemetry_hz, now_s)
+            sensed = self.sim.sensed_state(link.index)
+            for msg in tm.fast_messages(link.mav, boot_ms, position, sensed):
+                self._send(link, msg)
+            heading = yaw_enu_to_ned(float(yaw_from_quaternion(sensed.quaternion)))
+            self._send(link, tm.global_position(link.mav, boot_ms, self.config.home,
+                                                position, velocity, heading))
+
+    # -- receiving -------------------------------------------------------------------------
+    def _receive(self, link: _Link, now_s: float) -> None:
+        while link.sock is not None:
+            try:
+                data, _ = link.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable from an earlier send
+            try:
+                messages = link.mav.parse_buffer(data) or []
+            except mavlink.MAVError:
+                continue
+            for msg in messages:
+                try:
+                    self._handle(link, msg, now_s)
+                except Exception:  # one bad message must not stop the vehicle
+                    _log.exception("vehicle %d: failed to handle %s", link.index, msg)
+
+    def _handle(self, link: _Link, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", link.sysid)
+        if target not in (0, link.sysid):
+            return
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(link, msg, now_s)
+        elif kind == "SET_ATTITUDE_TARGET":
+            self._attitude_target(link, msg, now_s)
+        elif kind.startswith("PARAM_"):
+            for reply in tm.param_replies(link.mav, link.logic.params, msg):
+                self._send(link, reply)
+        elif kind == "SET_MODE":
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            mode = Px4Mode.from_main_sub(main, sub)
+            if mode is not None:
+                link.logic.request_mode(mode, now_s)
+        elif kind == "PING" and msg.target_system == 0:
+            self._send(link, link.mav.ping_encode(msg.time_usec, msg.seq,
+                                                  msg.get_srcSystem(), msg.get_srcComponent()))
+        elif kind == "TIMESYNC" and msg.tc1 == 0:
+            self._send(link, link.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+        if link.logic.changed:
+            self._heartbeat(link)
+
+    def _attitude_target(self, link: _Link, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        mask = msg.type_mask
+        if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE or mask & 0x47:
+            return  # only body rates + thrust are supported (the way the agent flies)
+        rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
+        if not (np.all(np.isfinite(rates_frd)) and math.isfinite(msg.thrust)):
+            return
+        setpoint = RateSetpoint(rates_frd, min(max(float(msg.thrust), 0.0), 1.0), now_s)
+        link.logic.on_setpoint(setpoint)
+        for listener in self._listeners:
+            listener(link.index, setpoint)
+
+    def _command(self, link: _Link, msg: mavlink.MAVLink_message, now_s: float) -> None:
+        result, reply = handle_command(link.mav, msg, link.logic, now_s, sysid=link.sysid,
+                                       home=self.config.home, battery=link.battery)
+        self._send(link, link.mav.command_ack_encode(msg.command, int(result), 0, 0,
+                                                     msg.get_srcSystem(),
+                                                     msg.get_srcComponent()))
+        if reply is not None:
+            self._send(link, reply)
