@@ -1,0 +1,201 @@
+"""`formation bench mpc`: the shipped RTI NMPC against ipopt to convergence, same process.
+
+Instances: a fixed seeded set of closed loops. Each scenario draws a tilted (up to 30 deg),
+moving agent, 1-4 neighbours 1-3 m away moving at v_F, and desired bearings from a displaced
+and turned pose; the loop then runs the shipped NMPC at 50 Hz on the model itself (RK4), so
+every measured step is warm-started as in flight. At every step after the first (cold) one,
+ipopt solves the same problem to convergence from the same initial guess. Suboptimality is
+(J(rti) - J*) / J*, J(rti) the cost of the trajectory the RTI inputs produce from x(0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from agent.nmpc import STATUS_OK, BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
+from agent.nmpc_model import rk4_step_function, split_variables
+from formation.bearings import bearing_yaw
+from formation.quaternion import quat_from_euler, rot_z, yaw_from_quaternion
+from formation.vehicle import VehicleParams
+
+MAX_TILT_RAD = math.radians(30.0)
+
+
+@dataclass(frozen=True)
+class BenchReport:
+    mpc_step_ms_p50: float
+    mpc_step_ms_p95: float
+    ipopt_ms_p50: float
+    ipopt_ms_p95: float
+    speedup: float
+    suboptimality_p50: float
+    suboptimality_p95: float
+    build_s: float
+    build_cached: bool
+    compiled: bool
+    samples: int
+    scenarios: int
+    steps_per_scenario: int
+    mpc_not_ok: int
+    ipopt_failures: int
+    seed: int
+
+
+@dataclass
+class Scenario:
+    state: np.ndarray
+    """[q, v, p] in the world."""
+    neighbours_world: np.ndarray
+    desired_bearings_yaw: np.ndarray
+    formation_velocity_world: np.ndarray
+    yaw_rate_desired_rad_s: float
+
+
+def draw_scenario(rng: np.random.Generator) -> Scenario:
+    tilt, tilt_heading = rng.uniform(0, MAX_TILT_RAD), rng.uniform(-np.pi, np.pi)
+    yaw = rng.uniform(-np.pi, np.pi)
+    q = quat_from_euler(tilt * math.cos(tilt_heading), tilt * math.sin(tilt_heading), yaw)
+    velocity = rng.uniform(-1.0, 1.0, 3) * [1.0, 1.0, 0.5]
+    count = int(rng.integers(1, 5))
+    directions = rng.normal(size=(count, 3)) * [1.0, 1.0, 0.4]
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    neighbours = directions * rng.uniform(1.0, 3.0, (count, 1))
+    goal_position = rng.uniform(-0.8, 0.8, 3) * [1.0, 1.0, 0.5]
+    goal_yaw = yaw + rng.uniform(-0.5, 0.5)
+    desired = np.array([bearing_yaw(goal_position, goal_yaw, n) for n in neighbours])
+    formation_velocity = rng.uniform(-0.5, 0.5, 3) * [1.0, 1.0, 0.3]
+    return Scenario(np.concatenate([q, velocity, np.zeros(3)]), neighbours, desired,
+                    formation_velocity, float(rng.uniform(-0.3, 0.3)))
+
+
+def scenario_inputs(scenario: Scenario, slots: int, d_hat_m: float) -> NmpcInputs:
+    q, velocity, position = scenario.state[:4], scenario.state[4:7], scenario.state[7:10]
+    psi = float(yaw_from_quaternion(q))
+    count = len(scenario.neighbours_world)
+    bearings, desired, weights = np.zeros((slots, 3)), np.zeros((slots, 3)), np.zeros(slots)
+    bearings[:count] = [bearing_yaw(position, psi, n) for n in scenario.neighbours_world]
+    desired[:count] = scenario.desired_bearings_yaw
+    weights[:count] = 1.0
+    v_f_yaw = rot_z(psi).T @ scenario.formation_velocity_world
+    return NmpcInputs(q, velocity, bearings, desired, weights, np.full(slots, d_hat_m),
+                      velocity_desired_yaw=v_f_yaw,
+                      yaw_rate_desired_rad_s=scenario.yaw_rate_desired_rad_s,
+                      formation_velocity_yaw=v_f_yaw)
+
+
+@dataclass(frozen=True)
+class RecordedStep:
+    parameters: np.ndarray
+    initial_guess: np.ndarray
+    rti_inputs: np.ndarray
+    rti_ms: float
+
+
+def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
+                        ) -> tuple[list[RecordedStep], int]:
+    """Run the shipped NMPC in seeded closed loops; record every warm-started ok step."""
+    config = nmpc.config
+    simulate = rk4_step_function(nmpc.params.mass_kg, substeps=2)
+    rng = np.random.default_rng(seed)
+    records, not_ok = [], 0
+    for _ in range(scenarios):
+        scenario = draw_scenario(rng)
+        nmpc.reset()
+        for step in range(steps):
+            inputs = scenario_inputs(scenario, config.slots, config.d_hat_constant_m)
+            parameters, psi0 = nmpc.parameters_for(inputs)
+            guess = nmpc.initial_guess(parameters, psi0)
+            start = time.perf_counter()
+            result = nmpc.solve(inputs)
+            elapsed_ms = (time.perf_counter() - start) * 1e3
+            if step > 0 and result.status == STATUS_OK:  # step 0 is a cold start
+                records.append(RecordedStep(parameters, guess, nmpc.plan.inputs.copy(),
+                                            elapsed_ms))
+            not_ok += step > 0 and result.status != STATUS_OK
+            u = np.concatenate([[result.command.thrust_n], result.command.rates_body_rad_s])
+            scenario.state = np.asarray(
+                simulate(scenario.state, u, config.control_period_s)).ravel()
+            scenario.neighbours_world = (scenario.neighbours_world
+                                         + scenario.formation_velocity_world
+                                         * config.control_period_s)
+    return records, not_ok
+
+
+def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
+                  config: NmpcConfig | None = None,
+                  params: VehicleParams | None = None) -> BenchReport:
+    """Phase 1: the RTI closed loops (timed alone). Phase 2: ipopt on every recorded step."""
+    nmpc = BearingNmpc(config or NmpcConfig(), params or VehicleParams())
+    records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed)
+    reference = IpoptReference(nmpc)
+    mpc_ms, ipopt_ms, suboptimality, ipopt_failures = [], [], [], 0
+    for record in records:
+        optimum = reference.solve(record.parameters, record.initial_guess)
+        if not optimum.success:
+            ipopt_failures += 1
+            continue
+        mpc_ms.append(record.rti_ms)
+        ipopt_ms.append(optimum.solve_ms)
+        rti_cost = nmpc.rollout_cost(record.rti_inputs, record.parameters)
+        optimum_inputs = split_variables(optimum.w, nmpc.structure.horizon_steps)[1]
+        optimum_cost = nmpc.rollout_cost(optimum_inputs, record.parameters)
+        suboptimality.append(max(rti_cost - optimum_cost, 0.0) / max(optimum_cost, 1e-12))
+    mpc_p50, ipopt_p50 = float(np.median(mpc_ms)), float(np.median(ipopt_ms))
+    return BenchReport(
+        mpc_step_ms_p50=mpc_p50, mpc_step_ms_p95=float(np.percentile(mpc_ms, 95)),
+        ipopt_ms_p50=ipopt_p50, ipopt_ms_p95=float(np.percentile(ipopt_ms, 95)),
+        speedup=ipopt_p50 / mpc_p50,
+        suboptimality_p50=float(np.median(suboptimality)),
+        suboptimality_p95=float(np.percentile(suboptimality, 95)),
+        build_s=nmpc.build.build_s, build_cached=nmpc.build.cache_hit,
+        compiled=nmpc.build.compiled, samples=len(mpc_ms), scenarios=scenarios,
+        steps_per_scenario=steps, mpc_not_ok=not_ok, ipopt_failures=ipopt_failures, seed=seed)
+
+
+def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> None:
+    table = Table(title=(f"bearing NMPC step: shipped RTI ({config.sqp_iterations} GN-SQP "
+                         f"iterations, hpipm) vs ipopt to convergence"))
+    table.add_column("solver")
+    table.add_column("p50 ms", justify="right")
+    table.add_column("p95 ms", justify="right")
+    table.add_row("shipped RTI", f"{report.mpc_step_ms_p50:.3f}", f"{report.mpc_step_ms_p95:.3f}")
+    table.add_row("ipopt", f"{report.ipopt_ms_p50:.3f}", f"{report.ipopt_ms_p95:.3f}")
+    console.print(table)
+    console.print(
+        f"{report.samples} warm-started steps ({report.scenarios} closed loops x "
+        f"{report.steps_per_scenario - 1}, seed {report.seed}); speedup "
+        f"[bold]{report.speedup:.1f}x[/] (ipopt p50 / RTI p50); relative suboptimality p50 "
+        f"{report.suboptimality_p50:.2e}, p95 {report.suboptimality_p95:.2e}; "
+        f"RTI steps not ok {report.mpc_not_ok}, ipopt failures {report.ipopt_failures}")
+    console.print(f"build {report.build_s:.2f} s ("
+                  + ("cached library" if report.build_cached else
+                     "compiled" if report.compiled else "uncompiled fallback") + ")")
+
+
+def bench_mpc(
+    json_file: Path | None = typer.Option(None, "--json", help="Also write the report here."),
+    scenarios: int = typer.Option(12, help="Closed loops (seeded random instances)."),
+    steps: int = typer.Option(25, help="50 Hz steps per closed loop (the first is cold)."),
+    seed: int = typer.Option(0, help="Seed of the instance set."),
+    iterations: int = typer.Option(2, help="Gauss-Newton SQP iterations per RTI step."),
+    fresh_build: bool = typer.Option(False, help="Compile into an empty cache (time a build)."),
+) -> None:
+    """Time the shipped NMPC step against ipopt and measure its suboptimality."""
+    config = NmpcConfig(sqp_iterations=iterations)
+    with tempfile.TemporaryDirectory() as tmp:
+        if fresh_build:
+            config = replace(config, cache_dir=Path(tmp))
+        report = run_benchmark(scenarios, steps, seed, config)
+    print_report(report, config, Console())
+    if json_file is not None:
+        json_file.write_text(json.dumps(asdict(report), indent=2) + "\n")

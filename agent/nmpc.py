@@ -1,0 +1,477 @@
+"""Per-agent decentralised bearing NMPC (paper section IV): Gauss-Newton real-time iteration.
+
+Each `BearingNmpc.solve` call:
+1. expresses the vehicle's attitude and velocity in its yaw frame (psi0 from (8));
+2. warm-starts from the previous plan shifted by `control_period_s` (and re-expressed in
+   the new yaw frame), or on the first call from a hover roll-out;
+3. runs a fixed number of Gauss-Newton SQP iterations: the QP data (residual Jacobians,
+   dynamics linearisation) come from a CasADi function compiled with gcc (agent/nmpc_cache),
+   the QP is solved by CasADi's `hpipm` conic; full steps, no line search;
+4. checks the result (solver status, finiteness, time budget) and otherwise falls back to
+   the shifted previous plan, then to hover. Every command is clamped to the bounds (20).
+
+`IpoptReference` solves the same problem to convergence with ipopt (benchmark and tests).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from enum import StrEnum
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from agent.nmpc_cache import CompiledFunctions, CompileOptions, compile_cached
+from agent.nmpc_model import (
+    INPUT_SIZE,
+    STATE_SIZE,
+    OcpFunctions,
+    OcpStructure,
+    build_ocp,
+    hpipm_structure,
+    merge_variables,
+    pack_parameters,
+    parameter_slices,
+    split_variables,
+)
+from formation.quaternion import quat_multiply, wrap_angle, yaw_from_quaternion
+from formation.types import ThrustRates
+from formation.vehicle import VehicleParams
+
+STATUS_OK = "ok"
+STATUS_FALLBACK_SHIFTED = "fallback_shifted"
+STATUS_FALLBACK_HOVER = "fallback_hover"
+STATUS_INVALID_INPUT = "invalid_input"
+
+
+class DHatSource(StrEnum):
+    """How the caller fills `NmpcInputs.d_hat_m`, the neighbour distance of (15)."""
+
+    CONSTANT = "constant"
+    """`NmpcConfig.d_hat_constant_m` for every slot (2.0 m, as in the paper's experiments)."""
+    DESIRED = "desired"
+    """The desired distance of the edge (from the formation file)."""
+    ESTIMATE = "estimate"
+    """An online distance estimate."""
+    UNIT = "unit"
+    """1.0 for every slot."""
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    """Every weight, bound and solver option of the NMPC; defaults fly the 1 kg vehicle."""
+
+    horizon_steps: int = 15
+    """Np, shooting intervals."""
+    horizon_s: float = 1.5
+    """Tp."""
+    slots: int = 4
+    """K, observation slots; unused ones get weight 0."""
+    rk4_substeps: int = 1
+    """RK4 steps per shooting interval (dt = Tp/Np = 0.1 s)."""
+    sqp_iterations: int = 2
+    """Gauss-Newton SQP iterations per step (real-time iteration)."""
+    cold_start_iterations: int = 10
+    """Iterations on the first step after construction or reset()."""
+    control_period_s: float = 0.02
+    """Time between solves: the warm start is shifted by this much (50 Hz loop)."""
+    time_budget_ms: float = 20.0
+    """A solve slower than this falls back to the shifted previous plan."""
+    bearing_weight: float = 10.0
+    """Q_beta = bearing_weight * I3, times each slot's weight."""
+    motion_weight: float = 1.0
+    """w of (16)."""
+    motion_q: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.1)
+    """diag(Q_M) for [v_x, v_y, v_z (m/s, yaw frame), psi (rad)]."""
+    input_weights: tuple[float, float, float, float] = (0.02, 0.05, 0.05, 0.05)
+    """Regularisation of [f (N), w_x, w_y, w_z (rad/s)] around hover [m g, 0, 0, 0]."""
+    thrust_min_n: float | None = None
+    """None: VehicleParams.thrust_min_n."""
+    thrust_max_n: float | None = None
+    """None: VehicleParams.thrust_max_n."""
+    rates_xy_max_rad_s: float | None = None
+    """None: VehicleParams.rates_xy_max_rad_s."""
+    rate_z_max_rad_s: float | None = None
+    """None: VehicleParams.rate_z_max_rad_s."""
+    d_hat_source: DHatSource = DHatSource.CONSTANT
+    d_hat_constant_m: float = 2.0
+    compile: bool = True
+    """Compile the QP data with a C compiler (falls back to uncompiled if there is none)."""
+    compiler: str = "gcc"
+    compiler_flags: tuple[str, ...] = ("-O3", "-march=native")
+    cache_dir: Path | None = None
+    """None: $FORMATION_CACHE_DIR or ~/.cache/bearing-formations."""
+    hpipm_mode: str = "speed_abs"
+    """HPIPM preset: speed_abs, speed, balance or robust (the others over-iterate here)."""
+    hpipm_max_iterations: int = 30
+
+    def structure(self, params: VehicleParams) -> OcpStructure:
+        return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
+                            slots=self.slots, mass_kg=params.mass_kg,
+                            rk4_substeps=self.rk4_substeps)
+
+    def compile_options(self) -> CompileOptions:
+        return CompileOptions(compiler=self.compiler, flags=self.compiler_flags,
+                              enabled=self.compile)
+
+    def input_bounds(self, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of [f, w_x, w_y, w_z], from (20)."""
+        f_min = params.thrust_min_n if self.thrust_min_n is None else self.thrust_min_n
+        f_max = params.thrust_max_n if self.thrust_max_n is None else self.thrust_max_n
+        xy = params.rates_xy_max_rad_s if self.rates_xy_max_rad_s is None \
+            else self.rates_xy_max_rad_s
+        z = params.rate_z_max_rad_s if self.rate_z_max_rad_s is None else self.rate_z_max_rad_s
+        return np.array([f_min, -xy, -xy, -z]), np.array([f_max, xy, xy, z])
+
+    def d_hat_for(self, desired_m: np.ndarray | None = None,
+                  estimate_m: np.ndarray | None = None) -> np.ndarray:
+        """d_hat per slot (K,) following `d_hat_source`; unknown entries get the constant."""
+        constant = np.full(self.slots, self.d_hat_constant_m)
+        source = {DHatSource.DESIRED: desired_m, DHatSource.ESTIMATE: estimate_m}.get(
+            self.d_hat_source)
+        if self.d_hat_source is DHatSource.UNIT:
+            return np.ones(self.slots)
+        if source is None:
+            return constant
+        values = np.full(self.slots, np.nan)
+        given = np.asarray(source, float).reshape(-1)[: self.slots]
+        values[: given.size] = given
+        return np.where(np.isfinite(values) & (values > 0), values, constant)
+
+
+@dataclass(frozen=True)
+class NmpcInputs:
+    """One step's measurements and references; bearings are unit vectors in the yaw frame."""
+
+    quaternion_world: np.ndarray
+    """(4,) [qw, qx, qy, qz], body (FLU) to world (ENU)."""
+    velocity_world: np.ndarray
+    """(3,) m/s, world frame."""
+    bearings_yaw: np.ndarray
+    """(K, 3) measured beta_ij in the agent's yaw frame."""
+    desired_bearings_yaw: np.ndarray
+    """(K, 3) beta_d_ij."""
+    slot_weights: np.ndarray
+    """(K,) >= 0; 0 disables a slot (its contents are then ignored)."""
+    d_hat_m: np.ndarray
+    """(K,) neighbour distance used by the prediction (15), see DHatSource."""
+    velocity_desired_yaw: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """(3,) v_d from (12), m/s, yaw frame."""
+    yaw_rate_desired_rad_s: float = 0.0
+    formation_velocity_yaw: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """(3,) v_F, m/s, in the agent's yaw frame: the neighbours' predicted velocity."""
+
+
+@dataclass(frozen=True)
+class NmpcResult:
+    command: ThrustRates
+    status: str
+    """ok | fallback_shifted | fallback_hover | invalid_input (command from a fallback)."""
+    iterations: int
+    solve_ms: float
+    cost: float
+    """Objective at the returned plan; inf when no new plan was computed."""
+    predicted_positions_yaw: np.ndarray = field(repr=False)
+    """(Np+1, 3) predicted positions in the yaw frame at solve time, p(0) = 0."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A state and input trajectory in the yaw frame of the solve that produced it."""
+
+    states: np.ndarray
+    inputs: np.ndarray
+    yaw_world_rad: float
+    age_s: float = 0.0
+
+
+def yaw_frame_state(quaternion_world: np.ndarray, velocity_world: np.ndarray
+                    ) -> tuple[np.ndarray, float]:
+    """x(0) = [q, v, 0] in the yaw frame at t0, and psi0."""
+    q = np.asarray(quaternion_world, float)
+    q = q / np.linalg.norm(q)
+    psi0 = float(yaw_from_quaternion(q))
+    q_yaw = quat_multiply(np.array([math.cos(-psi0 / 2), 0.0, 0.0, math.sin(-psi0 / 2)]), q)
+    v_yaw = _turn_about_z(np.asarray(velocity_world, float).reshape(1, 3), psi0)[0]
+    return np.concatenate([q_yaw, v_yaw, np.zeros(3)]), psi0
+
+
+def _turn_about_z(vectors: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rz(angle)^T applied to rows (..., 3)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    out = vectors.copy()
+    out[:, 0] = c * vectors[:, 0] + s * vectors[:, 1]
+    out[:, 1] = -s * vectors[:, 0] + c * vectors[:, 1]
+    return out
+
+
+def shift_plan(plan: Plan, delta_t_s: float, delta_yaw_rad: float, interval_s: float) -> Plan:
+    """The plan seen delta_t later from a yaw frame turned by delta_yaw (positions re-zeroed).
+
+    States are interpolated linearly between nodes (past the end: the last node, moving at
+    its velocity); inputs are piecewise constant, the last one repeated.
+    """
+    n_steps = len(plan.inputs)
+    steps_ahead = delta_t_s / interval_s
+    query = np.arange(n_steps + 1) + steps_ahead
+    lower = np.minimum(np.floor(query + 1e-9).astype(int), n_steps)
+    upper = np.minimum(lower + 1, n_steps)
+    fraction = np.clip(query - lower, 0.0, 1.0)[:, None]
+    states = (1 - fraction) * plan.states[lower] + fraction * plan.states[upper]
+    beyond = np.maximum(query - n_steps, 0.0) * interval_s
+    states[:, 7:10] += beyond[:, None] * plan.states[-1, 4:7]
+    inputs = plan.inputs[np.minimum(lower[:-1], n_steps - 1)].copy()
+    half = -delta_yaw_rad / 2
+    q = quat_multiply(np.array([math.cos(half), 0.0, 0.0, math.sin(half)]), states[:, 0:4])
+    states[:, 0:4] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    states[:, 4:7] = _turn_about_z(states[:, 4:7], delta_yaw_rad)
+    states[:, 7:10] = _turn_about_z(states[:, 7:10] - states[0, 7:10], delta_yaw_rad)
+    return Plan(states, inputs, plan.yaw_world_rad + delta_yaw_rad, plan.age_s + delta_t_s)
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Silence C-level writes to stdout (file descriptor 1) for the duration."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class InvalidInputs(ValueError):
+    pass
+
+
+class BearingNmpc:
+    """The shipped NMPC: one solver for any neighbourhood of up to K slots."""
+
+    def __init__(self, config: NmpcConfig | None = None,
+                 params: VehicleParams | None = None) -> None:
+        self.config = config or NmpcConfig()
+        self.params = params or VehicleParams()
+        self.structure = self.config.structure(self.params)
+        self.ocp: OcpFunctions = build_ocp(self.structure)
+        self.build: CompiledFunctions = compile_cached(
+            [self.ocp.qp_data, self.ocp.objective], "nmpc", self.config.compile_options(),
+            self.config.cache_dir)
+        self._qp_data = self.build.functions["nmpc_qp_data"]
+        self._objective = self.build.functions["nmpc_objective"]
+        with _quiet_stdout():  # the hpipm interface prints its stage structure on creation
+            self._qp = self._create_qp()
+        self.input_lower, self.input_upper = self.config.input_bounds(self.params)
+        self.variable_lower, self.variable_upper = self._variable_bounds()
+        self._variable_lower_dm = ca.DM(self.variable_lower)
+        self._variable_upper_dm = ca.DM(self.variable_upper)
+        self._weight_parameters = self._cost_weight_parameters()
+        self._plan: Plan | None = None
+
+    # ------------------------------------------------------------------ public
+    def reset(self) -> None:
+        """Forget the previous plan: the next step is a cold start."""
+        self._plan = None
+
+    @property
+    def plan(self) -> Plan | None:
+        return self._plan
+
+    def solve(self, inputs: NmpcInputs) -> NmpcResult:
+        start = time.perf_counter()
+        try:
+            parameters, psi0 = self.parameters_for(inputs)
+        except InvalidInputs:
+            return self._fallback(STATUS_INVALID_INPUT, None, start)
+        cold = self._plan is None
+        guess = self.initial_guess(parameters, psi0)
+        iterations = self.config.cold_start_iterations if cold else self.config.sqp_iterations
+        w, ok, done = self._iterate(guess, parameters, iterations)
+        solve_ms = (time.perf_counter() - start) * 1e3
+        if not ok:
+            return self._fallback(STATUS_FALLBACK_SHIFTED, psi0, start, done)
+        states, plan_inputs = split_variables(w, self.structure.horizon_steps)
+        previous = self._plan
+        self._plan = Plan(states, plan_inputs, psi0)
+        if solve_ms > self.config.time_budget_ms and not cold:
+            self._plan, fresh = previous, self._plan
+            result = self._fallback(STATUS_FALLBACK_SHIFTED, psi0, start, done)
+            self._plan = fresh  # the late plan is still the best warm start
+            return result
+        cost = float(self._objective(w, parameters))
+        return NmpcResult(self._command(plan_inputs[0]), STATUS_OK, done, solve_ms, cost,
+                          states[:, 7:10].copy())
+
+    def parameters_for(self, inputs: NmpcInputs) -> tuple[np.ndarray, float]:
+        """Parameter vector of the problem (and psi0); raises InvalidInputs."""
+        k = self.config.slots
+        try:
+            q = np.asarray(inputs.quaternion_world, float).reshape(4)
+            v = np.asarray(inputs.velocity_world, float).reshape(3)
+            bearings = np.asarray(inputs.bearings_yaw, float).reshape(k, 3)
+            desired = np.asarray(inputs.desired_bearings_yaw, float).reshape(k, 3)
+            weights = np.asarray(inputs.slot_weights, float).reshape(k)
+            d_hat = np.asarray(inputs.d_hat_m, float).reshape(k)
+            v_d = np.asarray(inputs.velocity_desired_yaw, float).reshape(3)
+            v_f = np.asarray(inputs.formation_velocity_yaw, float).reshape(3)
+            yaw_rate = float(inputs.yaw_rate_desired_rad_s)
+        except (ValueError, TypeError) as exc:
+            raise InvalidInputs(str(exc)) from None
+        if not (np.all(np.isfinite(weights)) and np.all(weights >= 0)):
+            raise InvalidInputs("slot weights must be finite and >= 0")
+        used = weights > 0
+        bearings, desired = bearings.copy(), desired.copy()
+        bearings[~used], desired[~used] = (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)
+        d_hat = np.where(used, d_hat, 1.0)
+        checked = np.concatenate([q, v, bearings.ravel(), desired.ravel(), d_hat, v_d, v_f,
+                                  [yaw_rate]])
+        if not np.all(np.isfinite(checked)) or np.linalg.norm(q) < 1e-6 \
+                or np.any(d_hat <= 0):
+            raise InvalidInputs("non-finite or degenerate measurement")
+        x0, psi0 = yaw_frame_state(q, v)
+        parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
+                                     d_hat, v_d, [yaw_rate], v_f, self._weight_parameters])
+        return parameters, psi0
+
+    def initial_guess(self, parameters: np.ndarray, psi0: float) -> np.ndarray:
+        """Shifted previous plan, or a hover roll-out from x(0) on a cold start."""
+        x0 = parameters[:STATE_SIZE]
+        if self._plan is None:
+            hover = np.tile(self.structure.hover_input[:, None], (1, self.structure.horizon_steps))
+            states = np.hstack([x0[:, None], np.asarray(self.ocp.rollout(x0, hover))]).T
+            inputs = hover.T
+        else:
+            shifted = shift_plan(self._plan, self.config.control_period_s,
+                                 float(wrap_angle(psi0 - self._plan.yaw_world_rad)),
+                                 self.structure.interval_s)
+            states, inputs = shifted.states, shifted.inputs
+        states = states.copy()
+        states[0] = x0
+        return merge_variables(states, np.clip(inputs, self.input_lower, self.input_upper))
+
+    def trajectory_cost(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        return float(self._objective(w, parameters))
+
+    def rollout_cost(self, plan_inputs: np.ndarray, parameters: np.ndarray) -> float:
+        """Objective of the dynamically feasible trajectory the inputs produce from x(0)."""
+        x0 = parameters[:STATE_SIZE]
+        states = np.hstack([x0[:, None], np.asarray(self.ocp.rollout(x0, plan_inputs.T))]).T
+        return self.trajectory_cost(merge_variables(states, plan_inputs), parameters)
+
+    # ------------------------------------------------------------------ internals
+    def _create_qp(self) -> ca.Function:
+        sparsity = {"h": self.ocp.qp_data.sparsity_out("H"),
+                    "a": self.ocp.qp_data.sparsity_out("A")}
+        return ca.conic("nmpc_qp", "hpipm", sparsity, {
+            **hpipm_structure(self.structure), "error_on_fail": False,
+            "hpipm": {"mode": self.config.hpipm_mode,
+                      "iter_max": self.config.hpipm_max_iterations}})
+
+    def _cost_weight_parameters(self) -> np.ndarray:
+        """The configured weights' tail of the parameter vector (checked against the layout)."""
+        c, k = self.config, self.config.slots
+        full = pack_parameters(
+            k, initial_state=np.zeros(STATE_SIZE), bearings_yaw=np.zeros(3 * k),
+            desired_bearings_yaw=np.zeros(3 * k), slot_sqrt_weights=np.zeros(k),
+            d_hat_m=np.zeros(k), velocity_desired_yaw=np.zeros(3), yaw_rate_desired=0.0,
+            formation_velocity_yaw=np.zeros(3),
+            bearing_sqrt_weight=math.sqrt(c.bearing_weight),
+            motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
+            input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)))
+        return full[parameter_slices(k)["bearing_sqrt_weight"].start:]
+
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self.structure.horizon_steps
+        inf_states = np.full((n + 1, STATE_SIZE), np.inf)
+        lower = merge_variables(-inf_states, np.tile(self.input_lower, (n, 1)))
+        upper = merge_variables(inf_states, np.tile(self.input_upper, (n, 1)))
+        return lower, upper
+
+    def _iterate(self, w: np.ndarray, parameters: np.ndarray, iterations: int
+                 ) -> tuple[np.ndarray, bool, int]:
+        """Gauss-Newton SQP with full steps; returns (w, success, iterations done)."""
+        w_dm, p_dm = ca.DM(w), ca.DM(parameters)
+        lower, upper = self._variable_lower_dm, self._variable_upper_dm
+        for done in range(iterations):
+            hessian, gradient, jac_c, c, _ = self._qp_data(w_dm, p_dm)
+            step = self._qp(h=hessian, g=gradient, a=jac_c, lba=-c, uba=-c,
+                            lbx=lower - w_dm, ubx=upper - w_dm)["x"]
+            if not self._qp.stats()["success"]:
+                return np.asarray(w_dm).ravel(), False, done
+            w_dm = w_dm + step
+        w_out = np.asarray(w_dm).ravel()
+        return w_out, bool(np.all(np.isfinite(w_out))), iterations
+
+    def _command(self, u: np.ndarray) -> ThrustRates:
+        u = np.clip(np.nan_to_num(u, nan=0.0), self.input_lower, self.input_upper)
+        return ThrustRates(float(u[0]), u[1:4].copy())
+
+    def _hover_command(self) -> ThrustRates:
+        return self._command(self.structure.hover_input)
+
+    def _fallback(self, status: str, psi0: float | None, start: float,
+                  iterations: int = 0) -> NmpcResult:
+        plan, period = self._plan, self.config.control_period_s
+        horizon_left = self.structure.horizon_s - self.structure.interval_s
+        if plan is not None and plan.age_s + period < horizon_left:
+            delta_yaw = 0.0 if psi0 is None else float(wrap_angle(psi0 - plan.yaw_world_rad))
+            self._plan = shift_plan(plan, period, delta_yaw, self.structure.interval_s)
+            command = self._command(self._plan.inputs[0])
+            positions = self._plan.states[:, 7:10].copy()
+        else:
+            self._plan = None
+            status = STATUS_INVALID_INPUT if status == STATUS_INVALID_INPUT \
+                else STATUS_FALLBACK_HOVER
+            command = self._hover_command()
+            positions = np.zeros((self.structure.horizon_steps + 1, 3))
+        solve_ms = (time.perf_counter() - start) * 1e3
+        return NmpcResult(command, status, iterations, solve_ms, math.inf, positions)
+
+
+@dataclass(frozen=True)
+class ReferenceResult:
+    w: np.ndarray = field(repr=False)
+    cost: float
+    solve_ms: float
+    success: bool
+    iterations: int
+
+
+class IpoptReference:
+    """The same problem solved to convergence by ipopt (nlpsol), warm-started."""
+
+    def __init__(self, nmpc: BearingNmpc, tolerance: float = 1e-8, max_iter: int = 300) -> None:
+        ocp = nmpc.ocp
+        self.nmpc = nmpc
+        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.objective(ocp.w, ocp.p),
+               "g": ocp.constraints(ocp.w, ocp.p)}
+        self._solver = ca.nlpsol("nmpc_reference", "ipopt", nlp, {
+            "print_time": False,
+            "ipopt": {"print_level": 0, "tol": tolerance, "max_iter": max_iter,
+                      "sb": "yes", "mu_strategy": "adaptive"}})
+        self._zeros = np.zeros(nmpc.structure.constraint_count)
+
+    def solve(self, parameters: np.ndarray, initial_guess: np.ndarray) -> ReferenceResult:
+        start = time.perf_counter()
+        solution = self._solver(x0=initial_guess, p=parameters, lbg=self._zeros,
+                                ubg=self._zeros, lbx=self.nmpc.variable_lower,
+                                ubx=self.nmpc.variable_upper)
+        solve_ms = (time.perf_counter() - start) * 1e3
+        stats = self._solver.stats()
+        return ReferenceResult(np.asarray(solution["x"]).ravel(), float(solution["f"]),
+                               solve_ms, bool(stats["success"]), int(stats["iter_count"]))
+
+
+__all__ = [
+    "BearingNmpc", "DHatSource", "IpoptReference", "NmpcConfig", "NmpcInputs", "NmpcResult",
+    "Plan", "ReferenceResult", "INPUT_SIZE", "STATE_SIZE", "shift_plan", "yaw_frame_state",
+]

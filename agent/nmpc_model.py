@@ -1,0 +1,287 @@
+"""Symbolic model and Gauss-Newton objective of the bearing NMPC (paper section IV, (13)-(20)).
+
+Everything is expressed in the agent's yaw frame at solve time t0 (Rz(-psi0) applied to the
+world attitude and velocity, p(0) = 0).
+
+- State x = [q (4), v (3), p (3)]; input u = [f (N), w (3, rad/s, body)].
+- Dynamics (1)-(3): p' = v, v' = (f/m) R(q) e3 + g, q' = 1/2 q (x) [0, w].
+- Discretisation: multiple shooting, `rk4_substeps` RK4 steps per interval (default 1:
+  dt = 0.1 s is well inside RK4's accuracy for these attitude dynamics).
+- Neighbour prediction (15): p_j(t) = beta_ij(t0) d_hat_j + v_F t.
+- Predicted bearing: beta_j(t) = Rz(psi(t))^T (p_j(t) - p(t)) / ||p_j(t) - p(t)||, with psi(t)
+  the yaw (8) of the predicted quaternion relative to the t0 yaw frame. The camera measures
+  in the *current* yaw frame, so the agent's own yaw change over the horizon rotates the
+  predicted bearing; this is what lets the objective steer yaw.
+- Objective (16)-(19) as a sum of squared residuals, for nodes n = 1..Np:
+  sqrt(q_beta w_k) (beta_d_k - beta_k(n)) and sqrt(w Q_M) ([v_d; psi_rate_d t_n] - [v; psi]),
+  plus sqrt(R) (u_n - u_hover) for n = 0..Np-1.
+
+Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
+constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
+stage layout the CasADi HPIPM interface expects (ng = [10, 0, ...]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from formation.vehicle import GRAVITY_M_S2
+
+STATE_SIZE = 10
+INPUT_SIZE = 4
+MOTION_RESIDUALS = 4
+"""[v_x, v_y, v_z, psi] of e_M (18)-(19)."""
+
+
+@dataclass(frozen=True)
+class OcpStructure:
+    """What fixes the shape of the optimal control problem (and the compiled code)."""
+
+    horizon_steps: int = 15
+    horizon_s: float = 1.5
+    slots: int = 4
+    mass_kg: float = 1.0
+    rk4_substeps: int = 1
+    bearing_softening_m: float = 1e-3
+    """Added in quadrature to ||p_j - p|| so the bearing stays smooth at zero distance."""
+    hessian_regularisation: float = 1e-8
+    """Added to the Gauss-Newton Hessian's diagonal (keeps the QP strictly convex)."""
+
+    @property
+    def interval_s(self) -> float:
+        return self.horizon_s / self.horizon_steps
+
+    @property
+    def variable_count(self) -> int:
+        return (self.horizon_steps + 1) * STATE_SIZE + self.horizon_steps * INPUT_SIZE
+
+    @property
+    def constraint_count(self) -> int:
+        return (self.horizon_steps + 1) * STATE_SIZE
+
+    @property
+    def hover_input(self) -> np.ndarray:
+        return np.array([self.mass_kg * GRAVITY_M_S2, 0.0, 0.0, 0.0])
+
+    @property
+    def node_times_s(self) -> np.ndarray:
+        return np.arange(self.horizon_steps + 1) * self.interval_s
+
+
+def parameter_sizes(slots: int) -> dict[str, int]:
+    """Run-time parameters of the problem, in the order of the parameter vector."""
+    return {
+        "initial_state": STATE_SIZE,
+        "bearings_yaw": 3 * slots,
+        "desired_bearings_yaw": 3 * slots,
+        "slot_sqrt_weights": slots,
+        "d_hat_m": slots,
+        "velocity_desired_yaw": 3,
+        "yaw_rate_desired": 1,
+        "formation_velocity_yaw": 3,
+        "bearing_sqrt_weight": 1,
+        "motion_sqrt_weights": MOTION_RESIDUALS,
+        "input_sqrt_weights": INPUT_SIZE,
+    }
+
+
+def parameter_slices(slots: int) -> dict[str, slice]:
+    slices, offset = {}, 0
+    for name, size in parameter_sizes(slots).items():
+        slices[name] = slice(offset, offset + size)
+        offset += size
+    return slices
+
+
+def pack_parameters(slots: int, **values: np.ndarray | float) -> np.ndarray:
+    """Stack named parameter values (see parameter_sizes) into the parameter vector."""
+    sizes = parameter_sizes(slots)
+    missing = set(sizes) - set(values)
+    if missing:
+        raise ValueError(f"missing parameters: {sorted(missing)}")
+    parts = []
+    for name, size in sizes.items():
+        part = np.asarray(values[name], float).reshape(-1)
+        if part.size != size:
+            raise ValueError(f"parameter {name}: expected {size} values, got {part.size}")
+        parts.append(part)
+    return np.concatenate(parts)
+
+
+def split_variables(w: np.ndarray, horizon_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Decision vector -> (states (N+1, 10), inputs (N, 4))."""
+    w = np.asarray(w, float).reshape(-1)
+    stage = STATE_SIZE + INPUT_SIZE
+    body = w[: horizon_steps * stage].reshape(horizon_steps, stage)
+    states = np.vstack([body[:, :STATE_SIZE], w[horizon_steps * stage:][None, :]])
+    return states, body[:, STATE_SIZE:].copy()
+
+
+def merge_variables(states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    body = np.hstack([np.asarray(states, float)[:-1], np.asarray(inputs, float)])
+    return np.concatenate([body.reshape(-1), np.asarray(states, float)[-1]])
+
+
+# ----------------------------------------------------------------------------- symbolic
+
+def _quat_multiply(a: ca.SX, b: ca.SX) -> ca.SX:
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return ca.vertcat(
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _yaw_terms(q: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """(cos-like, sin-like) arguments of (8): psi = atan2(sin_like, cos_like)."""
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    return 1 - 2 * (qy**2 + qz**2), 2 * (qw * qz + qx * qy)
+
+
+def yaw_symbolic(q: ca.SX) -> ca.SX:
+    cos_like, sin_like = _yaw_terms(q)
+    return ca.atan2(sin_like, cos_like)
+
+
+def dynamics_symbolic(x: ca.SX, u: ca.SX, mass_kg: float) -> ca.SX:
+    q, v = x[0:4], x[4:7]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    thrust_axis = ca.vertcat(2 * (qw * qy + qx * qz), 2 * (qy * qz - qw * qx),
+                             1 - 2 * (qx**2 + qy**2))
+    q_dot = 0.5 * _quat_multiply(q, ca.vertcat(0, u[1], u[2], u[3]))
+    v_dot = u[0] / mass_kg * thrust_axis - ca.vertcat(0, 0, GRAVITY_M_S2)
+    return ca.vertcat(q_dot, v_dot, v)
+
+
+def rk4_symbolic(x: ca.SX, u: ca.SX, dt: ca.SX | float, mass_kg: float, substeps: int) -> ca.SX:
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = dynamics_symbolic(x, u, mass_kg)
+        k2 = dynamics_symbolic(x + h / 2 * k1, u, mass_kg)
+        k3 = dynamics_symbolic(x + h / 2 * k2, u, mass_kg)
+        k4 = dynamics_symbolic(x + h * k3, u, mass_kg)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def predicted_bearing_symbolic(x: ca.SX, bearing0: ca.SX, d_hat: ca.SX, formation_velocity: ca.SX,
+                               t: ca.SX | float, softening_m: float) -> ca.SX:
+    """beta_j(t) in the agent's yaw frame at time t, from the t0-yaw-frame state x(t)."""
+    neighbour_position = bearing0 * d_hat + formation_velocity * t
+    delta = neighbour_position - x[7:10]
+    distance = ca.sqrt(ca.sumsqr(delta) + softening_m**2)
+    cos_like, sin_like = _yaw_terms(x[0:4])
+    scale = ca.sqrt(cos_like**2 + sin_like**2 + 1e-12)
+    c, s = cos_like / scale, sin_like / scale
+    rotated = ca.vertcat(c * delta[0] + s * delta[1], -s * delta[0] + c * delta[1], delta[2])
+    return rotated / distance
+
+
+def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
+    """CasADi function (x, bearing0, d_hat, v_F, t) -> beta (3,), for tests and tools."""
+    x, b0, vf = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("bearing0", 3), ca.SX.sym("v_F", 3)
+    d_hat, t = ca.SX.sym("d_hat"), ca.SX.sym("t")
+    beta = predicted_bearing_symbolic(x, b0, d_hat, vf, t, softening_m)
+    return ca.Function("predicted_bearing", [x, b0, d_hat, vf, t], [beta],
+                       ["x", "bearing0", "d_hat", "v_F", "t"], ["beta"])
+
+
+def rk4_step_function(mass_kg: float, substeps: int = 1) -> ca.Function:
+    """CasADi function (x, u, dt) -> x(t + dt): the model as a simulator."""
+    x, u, dt = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE), ca.SX.sym("dt")
+    return ca.Function("rk4_step", [x, u, dt], [rk4_symbolic(x, u, dt, mass_kg, substeps)],
+                       ["x", "u", "dt"], ["x_next"])
+
+
+@dataclass(frozen=True)
+class OcpFunctions:
+    """The problem as CasADi functions of (w, p); `qp_data` gives one Gauss-Newton QP."""
+
+    structure: OcpStructure
+    residuals: ca.Function
+    """(w, p) -> r; the cost is r^T r."""
+    constraints: ca.Function
+    """(w, p) -> c; feasible when c = 0."""
+    objective: ca.Function
+    """(w, p) -> r^T r."""
+    qp_data: ca.Function
+    """(w, p) -> (H, g, A, c, cost): min 1/2 dw^T H dw + g^T dw, s.t. c + A dw = 0."""
+    rollout: ca.Function
+    """(x0, U (4, N)) -> X (10, N) after each interval."""
+    w: ca.SX
+    p: ca.SX
+
+
+def build_ocp(structure: OcpStructure) -> OcpFunctions:
+    s = structure
+    n_steps, slots = s.horizon_steps, s.slots
+    w = ca.SX.sym("w", s.variable_count)
+    p = ca.SX.sym("p", sum(parameter_sizes(slots).values()))
+    par = {name: p[sl] for name, sl in parameter_slices(slots).items()}
+    stage = STATE_SIZE + INPUT_SIZE
+    states = [w[k * stage: k * stage + STATE_SIZE] for k in range(n_steps + 1)]
+    inputs = [w[k * stage + STATE_SIZE: (k + 1) * stage] for k in range(n_steps)]
+    hover = ca.DM(s.hover_input)
+
+    x_sym, u_sym = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("u", INPUT_SIZE)
+    step = ca.Function("F", [x_sym, u_sym],
+                       [rk4_symbolic(x_sym, u_sym, s.interval_s, s.mass_kg, s.rk4_substeps)])
+
+    constraints = []
+    for k in range(n_steps):
+        constraints.append(step(states[k], inputs[k]) - states[k + 1])
+        if k == 0:
+            constraints.append(states[0] - par["initial_state"])
+
+    residuals = []
+    for n in range(1, n_steps + 1):
+        t = n * s.interval_s
+        x = states[n]
+        for j in range(slots):
+            beta = predicted_bearing_symbolic(
+                x, par["bearings_yaw"][3 * j: 3 * j + 3], par["d_hat_m"][j],
+                par["formation_velocity_yaw"], t, s.bearing_softening_m)
+            weight = par["bearing_sqrt_weight"] * par["slot_sqrt_weights"][j]
+            residuals.append(weight * (par["desired_bearings_yaw"][3 * j: 3 * j + 3] - beta))
+        motion_desired = ca.vertcat(par["velocity_desired_yaw"], par["yaw_rate_desired"] * t)
+        motion = ca.vertcat(x[4:7], yaw_symbolic(x[0:4]))
+        residuals.append(par["motion_sqrt_weights"] * (motion_desired - motion))
+        residuals.append(par["input_sqrt_weights"] * (inputs[n - 1] - hover))
+
+    r, c = ca.vertcat(*residuals), ca.vertcat(*constraints)
+    jac_r = ca.jacobian(r, w)
+    hessian = 2 * ca.mtimes(jac_r.T, jac_r) + s.hessian_regularisation * ca.SX.eye(w.numel())
+    gradient = 2 * ca.mtimes(jac_r.T, r)
+    cost = ca.sumsqr(r)
+
+    x0, u_all = ca.SX.sym("x0", STATE_SIZE), ca.SX.sym("U", INPUT_SIZE, n_steps)
+    return OcpFunctions(
+        structure=s,
+        residuals=ca.Function("nmpc_residuals", [w, p], [r], ["w", "p"], ["r"]),
+        constraints=ca.Function("nmpc_constraints", [w, p], [c], ["w", "p"], ["c"]),
+        objective=ca.Function("nmpc_objective", [w, p], [cost], ["w", "p"], ["cost"]),
+        qp_data=ca.Function("nmpc_qp_data", [w, p],
+                            [hessian, gradient, ca.jacobian(c, w), c, cost],
+                            ["w", "p"], ["H", "g", "A", "c", "cost"]),
+        rollout=ca.Function("nmpc_rollout", [x0, u_all],
+                            [step.mapaccum("F_acc", n_steps)(x0, u_all)], ["x0", "U"], ["X"]),
+        w=w,
+        p=p,
+    )
+
+
+def hpipm_structure(structure: OcpStructure) -> dict:
+    """The `N`, `nx`, `nu`, `ng` options of CasADi's hpipm conic for this layout."""
+    n = structure.horizon_steps
+    return {
+        "N": n,
+        "nx": [STATE_SIZE] * (n + 1),
+        "nu": [INPUT_SIZE] * n + [0],
+        "ng": [STATE_SIZE] + [0] * n,
+    }
