@@ -141,7 +141,8 @@ def secure_config(role: str, agent_id: int | None, security_dir: str | Path, *,
 # --- per-vehicle agent config -------------------------------------------------------------
 
 CONTROLLERS = ("mpc", "rigidity")
-_SWARM_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+MAX_AGENT_ID = 9999
+_SWARM_NAME = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _MAVSDK_URL = re.compile(r"^(serial|udpin|udpout|tcpin|tcpout)://\S+$")
 
 
@@ -247,9 +248,12 @@ def load_agent_config(path: str | Path) -> AgentConfig:
         raise ConfigError(path, "<toml>", str(exc)) from None
     top = _Fields(path, data)
     agent_id = top.integer("id")
+    if agent_id > MAX_AGENT_ID:
+        raise top.error("id", f"must be <= {MAX_AGENT_ID} (a key chunk), got {agent_id}")
     swarm = top.string("swarm", "default")
     if not _SWARM_NAME.match(swarm):
-        raise top.error("swarm", f"must match [A-Za-z0-9_-]+ (a key chunk), got {swarm!r}")
+        raise top.error("swarm", "must match [A-Za-z0-9_-]{1,32} (a key chunk), "
+                        f"got {swarm!r}")
     url = top.string("mavsdk_url")
     if not _MAVSDK_URL.match(url):
         raise top.error("mavsdk_url", "expected serial://, udpin://, udpout://, tcpin:// or "

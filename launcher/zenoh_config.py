@@ -214,7 +214,7 @@ def router(
     listen: Annotated[
         str | None,
         typer.Option(help="Comma-separated endpoints to listen on "
-                     f"[default: the config file's, else {DEFAULT_ROUTER_LISTEN}]."),
+                     f"(default: the config file's, else {DEFAULT_ROUTER_LISTEN})."),
     ] = None,
     zenoh_config: Annotated[
         Path | None, typer.Option(help="JSON5 Zenoh config (e.g. deploy/zenoh/router.json5).")

@@ -283,3 +283,36 @@ def test_systemd_units_verify(tmp_path: Path) -> None:
                             text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "SupplementaryGroups=dialout" in (REPO / UNIT_FILES[0]).read_text()
+
+
+ROUTER_CLI = r"""
+import sys, typer
+from launcher.zenoh_config import router
+app = typer.Typer()
+app.command()(router)
+app(sys.argv[1:])
+"""
+
+
+def test_router_command_runs_a_shipped_file_and_exits_cleanly_on_sigint() -> None:
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-c", ROUTER_CLI, "--zenoh-config",
+                             str(REPO / "deploy/zenoh/router.json5"),
+                             "--listen", f"tcp/127.0.0.1:{port}"],
+                            cwd=REPO, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_line(proc, "router listening")
+        with zenoh.open(client_config([f"tcp/127.0.0.1:{port}"])) as session:
+            assert str(session.zid())
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=5) == 0, proc.stderr.read() if proc.stderr else ""
+
+
+def test_router_command_reports_a_bad_file(tmp_path: Path) -> None:
+    bad = tmp_path / "router.json5"
+    bad.write_text('{ mode: "router", listen: { endpoints: ["tcp/127.0.0.1:0"], x: 1 } }')
+    result = subprocess.run([sys.executable, "-c", ROUTER_CLI, "--zenoh-config", str(bad)],
+                            cwd=REPO, text=True, capture_output=True, timeout=30)
+    assert result.returncode == 2
+    assert str(bad) in result.stderr and "'x'" in result.stderr

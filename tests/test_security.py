@@ -270,3 +270,31 @@ def test_shipped_router_acl_matches_generated_acl() -> None:
     generated = zenoh.Config.from_json5(json.dumps({"access_control": access_control(4)}))
     assert json.loads(shipped.get_json("access_control")) == \
         json.loads(generated.get_json("access_control"))
+
+
+def test_agent_liveliness_token_only_under_its_own_id(certs: Path, router_port: int) -> None:
+    def open_as(role: str, agent_id: int | None) -> zenoh.Session:
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(
+            secure_settings(role, agent_id, certs, port=router_port))))
+
+    gs, agent = open_as("groundstation", None), open_as("agent", 0)
+    try:
+        seen: list[str] = []
+        watcher = gs.liveliness().declare_subscriber(
+            "formation/default/**", lambda s: seen.append(str(s.key_expr)), history=True)
+        own = agent.liveliness().declare_token("formation/default/agent/0/alive")
+        forged = agent.liveliness().declare_token("formation/default/gs/alive")
+        deadline = time.monotonic() + 3.0
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)
+        assert seen == ["formation/default/agent/0/alive"]
+        replies = [str(r.ok.key_expr) for r in gs.liveliness().get("formation/default/**",
+                                                                   timeout=1.0) if r.ok]
+        assert replies == ["formation/default/agent/0/alive"]
+        own.undeclare()
+        forged.undeclare()
+        watcher.undeclare()
+    finally:
+        agent.close()
+        gs.close()
