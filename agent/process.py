@@ -18,7 +18,6 @@ import numpy as np
 from agent.core import AgentCore, ControlStep
 from agent.fallback import clamp_thrust_rates, level_hover_command
 from agent.messages_io import motion_from_message, reference_from_message
-from formation.cascade import velocity_to_thrust_rates
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
@@ -198,6 +197,8 @@ class AgentProcess:
             source_stamp = self.core.newest_bearing_stamp()
         command = step.thrust_rates
         if step.velocity_yaw_rate is not None:
+            from formation.cascade import velocity_to_thrust_rates
+
             command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
         if mode not in (LANDING,):
             self.vehicle.source_bearing_stamp_s = source_stamp

@@ -11,11 +11,11 @@ from rich.console import Console
 from rich.table import Table
 
 from campaign.flight import FlightResult, FlightSetup, run_flight
-from campaign.starts import perturbed_start, random_start
 from formation.errors import ConfigError
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams, load_vehicle_params
+from simulator.starts import initial_poses
 
 
 def flight_summary(result: FlightResult) -> dict:
@@ -95,9 +95,7 @@ def fly(
         raise typer.Exit(2) from None
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
-    rng = np.random.default_rng(seed)
-    start = random_start(spec.n, rng) if random_start_ else perturbed_start(
-        spec, rng, perturb, perturb_yaw_deg)
+    start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None

@@ -1,6 +1,6 @@
 """The paper's Monte Carlo comparison (Fig. 5): many lock-step flights, both controllers.
 
-A run draws random initial poses and a random desired formation (campaign/starts.py) for a
+A run draws random initial poses and a random desired formation (simulator/starts.py) for a
 seed and an agent count; every controller flies the same draw. A run has converged when the
 average bearing error (the equivalent angle of the normalised error, Table I) is at most
 45 deg at the end; otherwise it failed, with the reason: 'crash', 'non_finite',
@@ -14,10 +14,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from campaign.flight import FlightSetup, run_flight
-from campaign.starts import random_desired, random_start
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.vehicle import VehicleParams
+from simulator.starts import random_desired, random_start
 
 CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}

@@ -2,10 +2,15 @@
 
 import typer
 
+from agent.bench_mpc import bench_mpc
+from agent.cli import agent
 from campaign.fly_cli import fly
 from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
+from groundstation.cli import gs
 from launcher.demo import demo
+from simulator.cli import sim
+from transport.zenoh_config import router
 
 app = typer.Typer(no_args_is_help=True, help="Bearing-formation NMPC runtime.",
                   pretty_exceptions_show_locals=False)
@@ -24,3 +29,8 @@ app.command("montecarlo")(montecarlo)
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print ratios and rates.")
 app.add_typer(bench_app, name="bench")
 bench_app.command("montecarlo")(bench_montecarlo)
+bench_app.command("mpc")(bench_mpc)
+app.command("agent")(agent)
+app.command("sim")(sim)
+app.command("gs")(gs)
+app.command("router")(router)

@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from formation.errors import ConfigError
-from launcher.zenoh_config import CONNECT_RETRY, base_settings, config_from_settings
+from transport.zenoh_config import CONNECT_RETRY, base_settings, config_from_settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAKE_CERTS = REPO_ROOT / "deploy" / "security" / "make-certs.sh"

@@ -17,7 +17,7 @@ import zenoh
 
 from formation.errors import ConfigError
 from launcher.deploy_config import AgentConfig, load_agent_config
-from launcher.zenoh_config import (
+from transport.zenoh_config import (
     LEASE_MS,
     client_config,
     client_settings,
@@ -58,7 +58,7 @@ session.close()
 
 ROUTER = r"""
 import sys
-from launcher.zenoh_config import run_router
+from transport.zenoh_config import run_router
 run_router([sys.argv[1]])
 """
 
@@ -287,7 +287,7 @@ def test_systemd_units_verify(tmp_path: Path) -> None:
 
 ROUTER_CLI = r"""
 import sys, typer
-from launcher.zenoh_config import router
+from transport.zenoh_config import router
 app = typer.Typer()
 app.command()(router)
 app(sys.argv[1:])

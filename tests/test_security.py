@@ -24,7 +24,7 @@ from launcher.deploy_config import (
     make_test_certificates,
     secure_settings,
 )
-from launcher.zenoh_config import load_zenoh_config
+from transport.zenoh_config import load_zenoh_config
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is absent")
@@ -59,7 +59,7 @@ session.close()
 
 ROUTER = r"""
 import sys, zenoh
-from launcher.zenoh_config import serve_router
+from transport.zenoh_config import serve_router
 serve_router(zenoh.Config.from_json5(sys.argv[1]))
 """
 

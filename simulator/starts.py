@@ -53,3 +53,13 @@ def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: fl
             break
     yaws = spec.yaws_rad + rng.normal(0.0, np.radians(perturb_yaw_deg), spec.n)
     return positions, yaws
+
+
+def initial_poses(spec: FormationSpec, seed: int, perturb_m: float = 0.5,
+                  perturb_yaw_deg: float = 20.0, random: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The start `formation fly` and `formation sim` use for the same seed and options."""
+    rng = np.random.default_rng(seed)
+    if random:
+        return random_start(spec.n, rng)
+    return perturbed_start(spec, rng, perturb_m, perturb_yaw_deg)

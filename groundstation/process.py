@@ -1,0 +1,162 @@
+"""The ground station process: references out, membership and formation error in.
+
+Publishes gs/formation (on change and at 1 Hz for late joiners, with a version number),
+gs/motion (M_d at motion_hz, zero unless an input source says otherwise), gs/command
+(events; the latest mode command is repeated at 1 Hz so late joiners follow, an emergency
+stop at once and never rate-limited) and gs/heartbeat (5 Hz). Watches agent liveliness and
+computes the formation's bearing error from the mocap truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from formation.bearings import edge_bearings
+from formation.metrics import normalized_bearing_error
+from formation.spec import FormationSpec
+from formation.trivial import TrivialMotion
+from protocol import keys
+from protocol import messages as m
+from transport.bus import Bus
+
+LOG = logging.getLogger("groundstation")
+
+
+@dataclass(frozen=True)
+class GsOptions:
+    motion_hz: float = 50.0
+    heartbeat_hz: float = 5.0
+    formation_repeat_s: float = 1.0
+    command_repeat_s: float = 1.0
+
+
+@dataclass
+class SwarmView:
+    """What the ground station knows of the swarm; read by the monitor and the report."""
+
+    alive: set[int] = field(default_factory=set)
+    left: dict[int, float] = field(default_factory=dict)
+    """agent id -> wall time it left."""
+    joined: dict[int, float] = field(default_factory=dict)
+    statuses: dict[int, m.AgentStatus] = field(default_factory=dict)
+    mocap: m.MocapFrame | None = None
+    error: float | None = None
+    error_series: list[tuple[float, float]] = field(default_factory=list)
+    sim_alive: bool = False
+
+
+class GroundStation:
+    def __init__(self, bus: Bus, spec: FormationSpec, options: GsOptions | None = None) -> None:
+        self.bus = bus
+        self.options = options or GsOptions()
+        self.view = SwarmView()
+        self.spec = spec
+        self.version = 0
+        self.motion = TrivialMotion()
+        self.motion_source: Callable[[float], TrivialMotion] | None = None
+        self.last_mode_command: str | None = None
+        self._lock = threading.Lock()
+        swarm = bus.swarm
+        self._pub = {
+            "formation": bus.publisher(keys.gs_formation(swarm), m.FormationRef),
+            "motion": bus.publisher(keys.gs_motion(swarm), m.MotionRef),
+            "command": bus.publisher(keys.gs_command(swarm), m.Command),
+            "heartbeat": bus.publisher(keys.gs_heartbeat(swarm), m.GsHeartbeat),
+        }
+        bus.declare_token(keys.gs_alive(swarm))
+        bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
+                             self._on_leave)
+        bus.watch_liveliness(keys.sim_alive(swarm), lambda _k: self._set_sim(True),
+                             lambda _k: self._set_sim(False))
+        bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus, self._on_status)
+        bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._on_mocap)
+
+    # ---- inputs -------------------------------------------------------------------------
+    def _set_sim(self, alive: bool) -> None:
+        self.view.sim_alive = alive
+
+    def _on_join(self, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        self.view.alive.add(agent_id)
+        self.view.joined[agent_id] = time.time()
+        LOG.info("agent %d joined", agent_id)
+
+    def _on_leave(self, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        self.view.alive.discard(agent_id)
+        self.view.left[agent_id] = time.time()
+        LOG.warning("agent %d left", agent_id)
+
+    def _on_status(self, msg: m.AgentStatus, _key: str) -> None:
+        self.view.statuses[msg.agent_id] = msg
+
+    def _on_mocap(self, msg: m.MocapFrame, _key: str) -> None:
+        self.view.mocap = msg
+        with self._lock:
+            spec = self.spec
+        if set(msg.ids) >= set(spec.ids):
+            index = [list(msg.ids).index(i) for i in spec.ids]
+            bearings = edge_bearings(np.asarray(msg.positions)[index],
+                                     np.asarray(msg.yaws)[index], spec.edges)
+            self.view.error = normalized_bearing_error(bearings, spec.desired_bearings())
+            self.view.error_series.append((msg.stamp_s, self.view.error))
+
+    # ---- outputs ------------------------------------------------------------------------
+    def set_formation(self, spec: FormationSpec) -> None:
+        with self._lock:
+            self.spec = spec
+            self.version += 1
+        self.publish_formation()
+
+    def publish_formation(self) -> None:
+        with self._lock:
+            spec, version = self.spec, self.version
+        self._pub["formation"].put(
+            version=version, name=spec.name[:64], ids=tuple(spec.ids),
+            edges=tuple((int(i), int(j)) for i, j in spec.edge_ids()),
+            desired_bearings=spec.desired_bearings(), desired_positions=spec.positions,
+            scale=1.0)
+
+    def command(self, name: str, target: str | int = "all") -> None:
+        """Send a mode command now (an emergency stop is never delayed or dropped)."""
+        self._pub["command"].put(command=name, target=target)
+        if target == "all" and name in ("start", "hold", "land", "emergency_stop", "takeoff"):
+            self.last_mode_command = name
+
+    def publish_motion(self, now: float) -> None:
+        motion = self.motion_source(now) if self.motion_source else self.motion
+        self.motion = motion
+        self._pub["motion"].put(velocity_world=np.asarray(motion.velocity_world, float),
+                                yaw_rate_rad_s=float(motion.yaw_rate_rad_s),
+                                scale_rate_m_s=float(motion.scale_rate_m_s))
+
+    def run(self, stop: threading.Event, on_tick: Callable[[float], None] | None = None
+            ) -> None:
+        """Publish at the configured rates until stop; on_tick(now) runs every motion tick."""
+        o = self.options
+        self.publish_formation()
+        last = {"formation": time.monotonic(), "heartbeat": 0.0, "command": time.monotonic()}
+        period = 1.0 / o.motion_hz
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            mono, now = time.monotonic(), time.time()
+            if on_tick:
+                on_tick(now)
+            self.publish_motion(now)
+            if mono - last["heartbeat"] >= 1.0 / o.heartbeat_hz:
+                self._pub["heartbeat"].put()
+                last["heartbeat"] = mono
+            if mono - last["formation"] >= o.formation_repeat_s:
+                self.publish_formation()
+                last["formation"] = mono
+            if self.last_mode_command and mono - last["command"] >= o.command_repeat_s:
+                self._pub["command"].put(command=self.last_mode_command, target="all")
+                last["command"] = mono
+            next_tick += period
+            stop.wait(max(next_tick - time.monotonic(), 0.0))

@@ -1,0 +1,78 @@
+"""`formation sim`: the simulated vehicles and their emulated bearings, in real time."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from formation.errors import ConfigError
+from formation.spec import load_formation, resolve_formation
+from formation.vehicle import VehicleParams, load_vehicle_params
+from simulator.process import SimOptions, SimProcess
+from transport.lifecycle import setup_logging, stop_on_signals
+from transport.session import DEFAULT_SWARM, open_bus
+
+
+def parse_biases(text: str, n: int) -> tuple[float, ...]:
+    """'' -> none; '10' -> the same for all; '10,-5,0' -> per agent (in formation order)."""
+    if not text:
+        return ()
+    values = [float(v) for v in text.split(",")]
+    if len(values) == 1:
+        return tuple(values * n)
+    if len(values) != n:
+        raise typer.BadParameter(f"--yaw-bias-deg needs 1 or {n} values, got {len(values)}")
+    return tuple(values)
+
+
+def sim(
+    formation: str = typer.Option("fig4-4", help="Formation TOML or a shipped name."),
+    swarm: str = typer.Option(DEFAULT_SWARM),
+    zenoh_config: Path | None = typer.Option(None),
+    zenoh_connect: list[str] = typer.Option([]),
+    security_dir: Path | None = typer.Option(None),
+    speed: float = typer.Option(1.0, help="Simulation speed (x real time)."),
+    bearing_frame: str = typer.Option("yaw", help="yaw (mocap-derived, (7)) or body (camera)."),
+    bearing_rate: float = typer.Option(30.0, help="Bearing rate (Hz)."),
+    bearing_noise: float | None = typer.Option(None, help="Bearing noise (default: vehicle's)."),
+    dropout: float = typer.Option(0.0, help="Probability that a bearing is missing."),
+    fov_deg: float | None = typer.Option(None, help="Camera field of view (deg), none = 360."),
+    yaw_bias_deg: str = typer.Option("", help="Yaw-estimate bias: one value or one per agent."),
+    perturb: float = typer.Option(0.5),
+    perturb_yaw_deg: float = typer.Option(20.0),
+    seed: int = typer.Option(0),
+    random_start_: bool = typer.Option(False, "--random-start"),
+    noise: bool = typer.Option(True),
+    command_timeout: float = typer.Option(0.5, help="Failsafe hold after this long (s)."),
+    duration: float | None = typer.Option(None, help="Stop after this much simulated time."),
+    stats_out: Path | None = typer.Option(None, help="Write command/latency stats JSON here."),
+    vehicle_params: Path | None = typer.Option(None, "--vehicle-params"),
+    log_level: str = typer.Option("INFO"),
+) -> None:
+    """Simulate the formation's vehicles in real time and emulate their bearings."""
+    log = setup_logging("sim", log_level)
+    stop = stop_on_signals()
+    try:
+        spec = load_formation(resolve_formation(formation))
+        params = load_vehicle_params(vehicle_params) if vehicle_params else VehicleParams()
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    from simulator.starts import initial_poses
+
+    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
+    options = SimOptions(speed=speed, bearing_hz=bearing_rate, bearing_frame=bearing_frame,
+                         bearing_noise=bearing_noise, dropout=dropout, fov_deg=fov_deg,
+                         yaw_bias_deg=parse_biases(yaw_bias_deg, spec.n),
+                         command_timeout_s=command_timeout, noise=noise, seed=seed)
+    bus = open_bus(swarm, "sim", zenoh_config, zenoh_connect or None, security_dir=security_dir)
+    process = SimProcess(spec, positions, yaws, bus, params, options)
+    log.info("simulating %d vehicles of %s at %.1fx real time", spec.n, spec.name, speed)
+    try:
+        process.run(stop, duration)
+    finally:
+        if stats_out:
+            process.write_stats(stats_out)
+        bus.close()
+        log.info("stopped")

@@ -1,0 +1,201 @@
+"""The `formation sim` process: vehicles in real time, emulated bearings, mocap truth.
+
+Publishes sim/<id>/state (100 Hz, onboard sensors, with the optional yaw-estimate bias),
+sim/<id>/bearings (default 30 Hz, (7) or camera frame, noise, dropout, field of view) and
+sim/mocap (30 Hz truth, for the ground station only). Takes sim/<id>/command (thrust and
+body rates) for the direct `zenoh` backend. A vehicle whose commands stop for
+command_timeout_s holds level and descends slowly, as PX4 would; a fresh command resumes it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from formation.quaternion import yaw_from_quaternion
+from formation.spec import FormationSpec
+from formation.types import ThrustRates
+from formation.vehicle import VehicleParams
+from protocol import keys
+from protocol import messages as m
+from simulator.sensors import emulate_bearings
+from simulator.world import SimulatedSwarm
+from simulator.yaw_bias import apply_yaw_bias
+from transport.bus import Bus
+
+LOG = logging.getLogger("simulator")
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    speed: float = 1.0
+    tick_s: float = 0.005
+    state_hz: float = 100.0
+    bearing_hz: float = 30.0
+    mocap_hz: float = 30.0
+    bearing_frame: str = "yaw"
+    bearing_noise: float | None = None
+    """None: the vehicle's noise_bearing."""
+    dropout: float = 0.0
+    fov_deg: float | None = None
+    yaw_bias_deg: tuple[float, ...] = ()
+    command_timeout_s: float = 0.5
+    noise: bool = True
+    seed: int = 0
+    physics_dt_s: float = 1e-3
+
+
+@dataclass
+class CommandStats:
+    latencies_ms: list[float] = field(default_factory=list)
+    received: int = 0
+    failsafes: int = 0
+
+
+class SimProcess:
+    def __init__(self, spec: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
+                 bus: Bus, params: VehicleParams, options: SimOptions) -> None:
+        self.spec = spec
+        self.ids = list(spec.ids)
+        self.edges = spec.edges.copy()
+        self.bus = bus
+        self.params = params
+        self.options = options
+        self.swarm = SimulatedSwarm(params, spec.n, physics_dt_s=options.physics_dt_s,
+                                    seed=options.seed, noise=options.noise)
+        self.swarm.reset_hover(start_positions, start_yaws)
+        self.rng = np.random.default_rng(options.seed + 1)
+        self.stats = CommandStats()
+        self._lock = threading.Lock()
+        self._last_command_s = np.full(spec.n, -np.inf)
+        self._failsafe = np.zeros(spec.n, bool)
+        self._pending: dict[int, ThrustRates] = {}
+        self._biases = np.radians(np.asarray(options.yaw_bias_deg or [0.0] * spec.n, float))
+        self._publishers = self._declare()
+        bus.subscribe(keys.expr(bus.swarm, keys.Kind.SIM_COMMAND), m.VehicleCommand,
+                      self._on_command)
+        bus.subscribe(keys.gs_formation(bus.swarm), m.FormationRef, self._on_formation)
+        bus.declare_token(keys.sim_alive(bus.swarm))
+
+    def _declare(self) -> dict:
+        swarm = self.bus.swarm
+        return {
+            "state": [self.bus.publisher(keys.sim_state(swarm, i), m.VehicleStateMsg)
+                      for i in self.ids],
+            "bearings": [self.bus.publisher(keys.sim_bearings(swarm, i), m.SimBearings)
+                         for i in self.ids],
+            "mocap": self.bus.publisher(keys.sim_mocap(swarm), m.MocapFrame),
+        }
+
+    def _on_command(self, msg: m.VehicleCommand, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        if agent_id not in self.ids or msg.agent_id != agent_id:
+            return
+        now = time.time()
+        with self._lock:
+            index = self.ids.index(agent_id)
+            self._pending[index] = ThrustRates(msg.thrust_n, np.asarray(msg.rates_body))
+            self._last_command_s[index] = now
+            self.stats.received += 1
+            if msg.source_bearing_stamp_s > 0:
+                self.stats.latencies_ms.append(1e3 * (now - msg.source_bearing_stamp_s))
+
+    def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
+        if set(msg.ids) != set(self.ids):
+            LOG.warning("formation %r has agents %s, simulating %s", msg.name, msg.ids,
+                        self.ids)
+            return
+        with self._lock:
+            self.edges = np.array([[self.ids.index(i), self.ids.index(j)]
+                                   for i, j in msg.edges], int)
+
+    def apply_commands(self, now: float) -> None:
+        with self._lock:
+            for index, command in self._pending.items():
+                self.swarm.command_thrust_rates(index, command)
+                self._failsafe[index] = False
+            self._pending.clear()
+            stale = (now - self._last_command_s > self.options.command_timeout_s) \
+                & np.isfinite(self._last_command_s) & ~self._failsafe
+            for index in np.nonzero(stale)[0]:
+                self.swarm.command_failsafe_hold(int(index))
+                self._failsafe[index] = True
+                self.stats.failsafes += 1
+                LOG.warning("vehicle %d: no command for %.1f s, failsafe hold",
+                            self.ids[index], self.options.command_timeout_s)
+
+    def publish_states(self) -> None:
+        for index, agent_id in enumerate(self.ids):
+            state = apply_yaw_bias(self.swarm.sensed_state(index), float(self._biases[index]))
+            self._publishers["state"][index].put(
+                agent_id=agent_id, quaternion=state.quaternion / np.linalg.norm(state.quaternion),
+                rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
+                accel_body=state.accel_body_m_s2)
+
+    def publish_bearings(self, now: float) -> None:
+        o = self.options
+        sigma = self.params.noise_bearing if o.bearing_noise is None else o.bearing_noise
+        with self._lock:
+            edges = self.edges.copy()
+        measured = emulate_bearings(self.swarm.positions_world, self.swarm.quaternions, edges,
+                                    frame=o.bearing_frame, noise_sigma=sigma if o.noise else 0.0,
+                                    dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,
+                                    stamp_s=now)
+        for index, agent_id in enumerate(self.ids):
+            own = [x for x in measured if x.observer == index]
+            wanted = [self.ids[j] for i, j in edges if i == index]
+            targets = tuple(self.ids[x.target] for x in own)
+            self._publishers["bearings"][index].put(
+                agent_id=agent_id, targets=targets,
+                bearings=np.array([x.bearing for x in own]).reshape(-1, 3),
+                frame=o.bearing_frame, measured_stamp_s=now,
+                missing=tuple(t for t in wanted if t not in targets))
+
+    def publish_mocap(self) -> None:
+        yaws = np.asarray(yaw_from_quaternion(self.swarm.quaternions), float)
+        self._publishers["mocap"].put(ids=tuple(self.ids),
+                                      positions=self.swarm.positions_world.copy(),
+                                      yaws=yaws, missing=())
+
+    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
+        """Advance in real time (x speed) until stop; publish at the configured rates."""
+        o = self.options
+        periods = {"state": 1 / o.state_hz, "bearings": 1 / o.bearing_hz,
+                   "mocap": 1 / o.mocap_hz}
+        due = dict.fromkeys(periods, 0.0)
+        wall_start = time.monotonic()
+        while not stop.is_set():
+            now = time.time()
+            self.apply_commands(now)
+            sim_target = (time.monotonic() - wall_start) * o.speed
+            if sim_target > self.swarm.time_s:
+                self.swarm.advance(sim_target - self.swarm.time_s)
+            t = self.swarm.time_s
+            if t >= due["state"]:
+                self.publish_states()
+                due["state"] = t + periods["state"]
+            if t >= due["bearings"]:
+                self.publish_bearings(now)
+                due["bearings"] = t + periods["bearings"]
+            if t >= due["mocap"]:
+                self.publish_mocap()
+                due["mocap"] = t + periods["mocap"]
+            if duration_s is not None and t >= duration_s:
+                break
+            stop.wait(max(o.tick_s / o.speed - (time.monotonic() - wall_start
+                                                 - t / o.speed), 0.0005))
+
+    def write_stats(self, path: Path) -> None:
+        lat = np.array(self.stats.latencies_ms) if self.stats.latencies_ms else np.zeros(1)
+        path.write_text(json.dumps({
+            "commands_received": self.stats.received, "failsafes": self.stats.failsafes,
+            "latency_ms_p50": float(np.percentile(lat, 50)),
+            "latency_ms_p99": float(np.percentile(lat, 99)),
+            "crashed": [int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]],
+        }))
