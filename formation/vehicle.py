@@ -39,13 +39,20 @@ class VehicleParams:
     """Bound on commanded roll and pitch rates (20)."""
     rate_z_max_rad_s: float = 1.5
     """Bound on commanded yaw rate (20)."""
-    rate_p_gain: float = 0.5
-    """Body-rate P gain, as angular acceleration per rad/s error scaled by inertia/1e-3."""
-    rate_d_gain: float = 0.0
-    """Body-rate D gain (PX4-like rate loop has no integrator here)."""
+    rate_p_gain: float = 50.0
+    """Roll/pitch body-rate P gain (1/s): angular acceleration per rad/s of rate error.
+    (The authors' model uses 0.5 on its own scaling; 50 with the D gain below gives a 90 %
+    rise in about 75 ms with the 40 ms motors, see simulator/README.md.)"""
+    rate_d_gain: float = 1.2
+    """Roll/pitch body-rate D gain (unitless, on the measured rate; no integrator)."""
+    rate_yaw_p_gain: float = 20.0
+    """Yaw body-rate P gain (1/s); no D (the yaw axis has little torque authority)."""
     velocity_p_gain: float = 2.0
-    attitude_p_gain: float = 2.0
+    attitude_p_gain: float = 5.0
+    """Tilt P gain (1/s), rate setpoint per rad of tilt error. The authors' model uses 2; with
+    velocity P 2 that cascade rings (about 10 % overshoot), 5 keeps it near 2 %."""
     attitude_d_gain: float = 0.1
+    """Tilt D gain (unitless), on the measured roll/pitch rate."""
     tilt_max_rad: float = math.radians(35.0)
     """Tilt limit of the cascaded velocity loop."""
     # Sensor noise (standard deviations)

@@ -1,0 +1,110 @@
+"""Emulated sensors: motion-capture bearings (6)-(7), noisy attitude, yaw estimates.
+
+Bearings. For each directed edge (i, j), agent i measures the unit vector to agent j:
+- frame='yaw': beta_ij = Rz(psi_i)^T (p_j - p_i) / d_ij, (7), via formation.bearings;
+- frame='body': what a body-fixed camera sees, R(q_i)^T (p_j - p_i) / d_ij; re-project it
+  with formation.bearings.body_to_yaw_frame (6).
+Noise of std noise_sigma is added across the line of sight only (the component along the
+bearing is removed before adding), then the bearing is renormalised. Each measurement is
+dropped with probability `dropout`. With fov_deg set, the camera looks along body +x (FLU
+forward) and sees j only when the angle between body +x and the true body-frame bearing is at
+most fov_deg / 2 (a cone of full angle fov_deg), whatever the frame of the output.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.bearings import edge_bearings
+from formation.quaternion import quat_multiply, quat_to_rotation, wrap_angle, yaw_from_quaternion
+from formation.types import BearingMeasurement
+
+
+def _require_rng(rng: np.random.Generator | None, why: str) -> np.random.Generator:
+    if rng is None:
+        raise ValueError(f"{why} needs a seeded numpy Generator (rng=...)")
+    return rng
+
+
+def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.ndarray, *,
+                     frame: str = "yaw", noise_sigma: float = 0.0, dropout: float = 0.0,
+                     fov_deg: float | None = None, rng: np.random.Generator | None = None,
+                     stamp_s: float = 0.0) -> list[BearingMeasurement]:
+    """Bearings along `edges` (|E|, 2) = (observer, target) for (n, 3) positions, (n, 4) q."""
+    if frame not in ("yaw", "body"):
+        raise ValueError(f"frame must be 'yaw' or 'body', got {frame!r}")
+    positions = np.asarray(positions, float)
+    quaternions = np.asarray(quaternions, float)
+    edges = np.asarray(edges, int).reshape(-1, 2)
+    if len(edges) == 0:
+        return []
+    delta_world = positions[edges[:, 1]] - positions[edges[:, 0]]
+    unit_world = delta_world / np.linalg.norm(delta_world, axis=1, keepdims=True)
+    rot = quat_to_rotation(quaternions[edges[:, 0]])
+    body = np.einsum("eji,ej->ei", rot, unit_world)  # R^T u
+    if frame == "yaw":
+        bearings = edge_bearings(positions, yaw_from_quaternion(quaternions), edges)
+    else:
+        bearings = body
+    keep = np.ones(len(edges), bool)
+    if fov_deg is not None:
+        keep &= body[:, 0] >= np.cos(np.radians(fov_deg) / 2.0)
+    if noise_sigma > 0.0:
+        noise = _require_rng(rng, "bearing noise").normal(0.0, noise_sigma, bearings.shape)
+        noise -= np.einsum("ei,ei->e", noise, bearings)[:, None] * bearings
+        bearings = bearings + noise
+        bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
+    if dropout > 0.0:
+        keep &= _require_rng(rng, "bearing dropout").random(len(edges)) >= dropout
+    return [BearingMeasurement(int(i), int(j), bearings[k].copy(), stamp_s, frame)
+            for k, (i, j) in enumerate(edges) if keep[k]]
+
+
+def rotation_vector_to_quaternion(rotation_vector: np.ndarray) -> np.ndarray:
+    """exp of a rotation vector (..., 3) (axis * angle, rad) as a unit quaternion (..., 4)."""
+    rv = np.asarray(rotation_vector, float)
+    angle = np.linalg.norm(rv, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    # sin(a/2)/a -> 1/2 as a -> 0
+    scale = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-300), 0.5)
+    return np.concatenate([np.cos(half), rv * scale], axis=-1)
+
+
+# Coefficients of q_a d_b in q (x) [0, d] (a: qw..qz, b: dx..dz), shape (12, 4).
+_PURE_PRODUCT = np.zeros((4, 3, 4))
+for _a, _b, _c, _k in [(1, 0, 0, -1), (2, 1, 0, -1), (3, 2, 0, -1), (0, 0, 1, 1), (2, 2, 1, 1),
+                       (3, 1, 1, -1), (0, 1, 2, 1), (1, 2, 2, -1), (3, 0, 2, 1), (0, 2, 3, 1),
+                       (1, 1, 3, 1), (2, 0, 3, -1)]:
+    _PURE_PRODUCT[_a, _b, _c] = _k
+_PURE_PRODUCT = _PURE_PRODUCT.reshape(12, 4)
+
+
+def rotate_quaternions_small(quaternions: np.ndarray, rotation_vector: np.ndarray) -> np.ndarray:
+    """q (x) exp(delta) to second order, renormalised: (n, 4), (n, 3) -> (n, 4).
+
+    Fast form for the inner loops' attitude noise (error O(|delta|^3), 1e-4 rad at 0.05)."""
+    n = quaternions.shape[0]
+    outer = (quaternions[:, :, None] * (0.5 * rotation_vector)[:, None, :]).reshape(n, 12)
+    q = quaternions * (1.0 - 0.125 * np.einsum("ij,ij->i", rotation_vector,
+                                               rotation_vector))[:, None]
+    q += outer @ _PURE_PRODUCT
+    return q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+
+
+def perturb_quaternions(quaternions: np.ndarray, sigma_rad: float,
+                        rng: np.random.Generator) -> np.ndarray:
+    """q (x) exp(delta), delta ~ N(0, sigma^2 I3) a body-frame rotation vector."""
+    quaternions = np.asarray(quaternions, float)
+    delta = rng.normal(0.0, sigma_rad, quaternions.shape[:-1] + (3,))
+    return quat_multiply(quaternions, rotation_vector_to_quaternion(delta))
+
+
+def yaw_estimates(quaternions: np.ndarray, yaw_bias_rad: np.ndarray | float = 0.0, *,
+                  noise_sigma_rad: float = 0.0,
+                  rng: np.random.Generator | None = None) -> np.ndarray:
+    """Each agent's estimate of its own yaw (8): true yaw + per-agent bias (+ white noise)."""
+    yaws = np.asarray(yaw_from_quaternion(quaternions), float) + np.asarray(yaw_bias_rad, float)
+    if noise_sigma_rad > 0.0:
+        yaws = yaws + _require_rng(rng, "yaw noise").normal(0.0, noise_sigma_rad, yaws.shape)
+    return np.asarray(wrap_angle(yaws), float)
+

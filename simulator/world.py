@@ -1,0 +1,231 @@
+"""SimulatedSwarm: n quadrotors, their inner loops and sensors, stepped in lock-step.
+
+Each vehicle holds one command mode until it is replaced:
+- thrust_rates:  ThrustRates -> PX4-like rate loop (simulator/rate_control.py);
+- velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (simulator/cascade.py);
+- failsafe hold: the cascade with v_world = (0, 0, -failsafe_descent_m_s), zero yaw rate:
+                 levels, stops, descends; at ground contact the rotors go to minimum speed.
+reset_hover() puts every vehicle in velocity mode with a zero command (hold).
+
+advance(duration_s) steps the physics at physics_dt_s (RK4, simulator/physics.py); every
+physics_dt_s * k = 1 / inner_loop_hz the inner loops run on noisy sensor readings and set
+the rotor speed commands held until the next tick. Ground: z cannot go below 0; on contact z
+is clamped and the velocity and body rates are zeroed. crashed() is sticky: a touchdown
+faster than crash_speed_m_s, or a non-finite state (that vehicle is then parked where it was
+at the previous tick with zero velocity; a crashed vehicle's rotors stay at minimum).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from formation.quaternion import (
+    quat_from_euler,
+    quat_to_rotation,
+    yaw_from_quaternion,
+)
+from formation.types import ThrustRates, VehicleState, VelocityYawRate
+from formation.vehicle import GRAVITY_M_S2, VehicleParams
+from simulator.cascade import VelocityCascade
+from simulator.mixer import hover_rotor_speed_rad_s
+from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
+from simulator.rate_control import RateController
+from simulator.sensors import perturb_quaternions, rotate_quaternions_small
+
+MODE_THRUST_RATES, MODE_VELOCITY, MODE_FAILSAFE = 0, 1, 2
+
+
+class SimulatedSwarm:
+    def __init__(self, params: VehicleParams, n: int, *, physics_dt_s: float = 1e-3,
+                 inner_loop_hz: float = 200.0, seed: int = 0, noise: bool = True,
+                 crash_speed_m_s: float = 1.5, failsafe_descent_m_s: float = 0.4) -> None:
+        ratio = 1.0 / (inner_loop_hz * physics_dt_s)
+        if n < 1 or physics_dt_s <= 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("need n >= 1 and 1 / inner_loop_hz a multiple of physics_dt_s")
+        self.params, self.n, self.noise = params, n, noise
+        self.physics_dt_s, self.inner_loop_hz = physics_dt_s, inner_loop_hz
+        self.crash_speed_m_s, self.failsafe_descent_m_s = crash_speed_m_s, failsafe_descent_m_s
+        self._steps_per_tick = int(round(ratio))
+        loop_rng, sensor_rng = (np.random.default_rng(s)
+                                for s in np.random.SeedSequence(seed).spawn(2))
+        self._loop_rng, self._sensor_rng = loop_rng, sensor_rng
+        self._sigma = np.repeat([params.noise_gyro_rad_s, params.noise_velocity_m_s,
+                                 params.noise_attitude_rad], 3) if noise else np.zeros(9)
+        self._physics = QuadrotorPhysics(params, n)
+        self._rate = RateController(params, n, inner_loop_hz)
+        self._cascade = VelocityCascade(params)
+        self._state = self._physics.state
+        self._saved = np.zeros((n, STATE_SIZE))
+        self._mode = np.full(n, MODE_VELOCITY)
+        self._thrust_sp = np.full(n, params.weight_n)
+        self._rates_sp = np.zeros((n, 3))
+        self._velocity_sp_yaw = np.zeros((n, 3))
+        self._yaw_rate_sp = np.zeros(n)
+        self._crashed = np.zeros(n, bool)
+        self._on_ground = np.zeros(n, bool)
+        self._step_count = 0
+        self._requested_s = 0.0
+        self.reset_hover(np.zeros((n, 3)) + [0.0, 0.0, 1.0], np.zeros(n))
+
+    # -- set-up and commands -------------------------------------------------------------
+    def reset_hover(self, positions_world: np.ndarray, yaws_rad: np.ndarray) -> None:
+        """All vehicles at rest, level, rotors at hover speed, velocity hold; time 0."""
+        positions_world = np.asarray(positions_world, float).reshape(self.n, 3)
+        s = self._state
+        s[:] = 0.0
+        s[:, 0:3] = positions_world
+        s[:, 6:10] = quat_from_euler(np.zeros(self.n), np.zeros(self.n),
+                                     np.asarray(yaws_rad, float).reshape(self.n))
+        s[:, OMEGA] = hover_rotor_speed_rad_s(self.params)
+        self._physics.set_rotor_commands(s[:, OMEGA])
+        self._saved[:] = s
+        self._mode[:] = MODE_VELOCITY
+        self._velocity_sp_yaw[:] = 0.0
+        self._yaw_rate_sp[:] = 0.0
+        self._thrust_sp[:] = self.params.weight_n
+        self._rates_sp[:] = 0.0
+        self._crashed[:] = False
+        self._on_ground[:] = s[:, 2] <= 0.0
+        self._rate.reset(np.zeros((self.n, 3)))
+        self._step_count, self._requested_s = 0, 0.0
+
+    def command_thrust_rates(self, index: int, command: ThrustRates) -> None:
+        self._mode[index] = MODE_THRUST_RATES
+        self._thrust_sp[index] = command.thrust_n
+        self._rates_sp[index] = command.rates_body_rad_s
+
+    def command_velocity_yaw_rate(self, index: int, command: VelocityYawRate) -> None:
+        self._mode[index] = MODE_VELOCITY
+        self._velocity_sp_yaw[index] = command.velocity_yaw_m_s
+        self._yaw_rate_sp[index] = command.yaw_rate_rad_s
+
+    def command_failsafe_hold(self, index: int) -> None:
+        """Level, zero rates, descend at failsafe_descent_m_s, land at z = 0."""
+        self._mode[index] = MODE_FAILSAFE
+
+    # -- stepping ------------------------------------------------------------------------
+    def advance(self, duration_s: float) -> None:
+        """Run physics and inner loops for duration_s (rounded to whole physics steps;
+        the rounding error does not accumulate over calls)."""
+        self._requested_s += duration_s
+        target = int(round(self._requested_s / self.physics_dt_s))
+        state, step, dt = self._state, self._physics.step, self.physics_dt_s
+        for _ in range(target - self._step_count):
+            if self._step_count % self._steps_per_tick == 0:
+                self._tick()
+            step(dt)
+            if state[:, 2].min() < 0.0:
+                self._ground_contact()
+            self._step_count += 1
+
+    def _tick(self) -> None:
+        s = self._state
+        finite = np.isfinite(s).all(axis=1)
+        if not finite.all():
+            self._crashed |= ~finite
+            s[~finite] = self._saved[~finite]
+            s[~finite, 3:6] = 0.0
+            s[~finite, 10:13] = 0.0
+        self._saved[:] = s
+        noise = self._loop_rng.standard_normal((self.n, 9)) * self._sigma
+        gyro = s[:, 10:13] + noise[:, 0:3]
+        velocity = s[:, 3:6] + noise[:, 3:6]
+        quat = s[:, 6:10]
+        if self.noise:
+            quat = rotate_quaternions_small(quat, noise[:, 6:9])
+        thrust, rates = self._thrust_sp.copy(), self._rates_sp.copy()
+        cascaded = self._mode != MODE_THRUST_RATES
+        if cascaded.any():
+            failsafe = self._mode == MODE_FAILSAFE
+            # yaw (8) = atan2(R10, R00); rotate the yaw-frame setpoint into the world
+            r00 = 1.0 - 2.0 * (quat[:, 2] ** 2 + quat[:, 3] ** 2)
+            r10 = 2.0 * (quat[:, 0] * quat[:, 3] + quat[:, 1] * quat[:, 2])
+            norm = np.hypot(r00, r10)
+            c, s_ = r00 / norm, r10 / norm
+            v_yaw = self._velocity_sp_yaw
+            v_sp = np.empty((self.n, 3))
+            v_sp[:, 0] = c * v_yaw[:, 0] - s_ * v_yaw[:, 1]
+            v_sp[:, 1] = s_ * v_yaw[:, 0] + c * v_yaw[:, 1]
+            v_sp[:, 2] = v_yaw[:, 2]
+            v_sp[failsafe] = (0.0, 0.0, -self.failsafe_descent_m_s)
+            yaw_rate = np.where(failsafe, 0.0, self._yaw_rate_sp)
+            c_thrust, c_rates = self._cascade(v_sp, yaw_rate, velocity, quat, gyro)
+            thrust[cascaded], rates[cascaded] = c_thrust[cascaded], c_rates[cascaded]
+        omega_cmd = self._rate(thrust, rates, gyro)
+        idle = self._crashed | ((self._mode == MODE_FAILSAFE) & self._on_ground)
+        if idle.any():
+            omega_cmd[idle] = self.params.rotor_speed_min_rad_s
+        self._physics.set_rotor_commands(omega_cmd)
+        self._on_ground[:] = False
+
+    def _ground_contact(self) -> None:
+        s = self._state
+        below = s[:, 2] < 0.0
+        speed = np.linalg.norm(s[below, 3:6], axis=1)
+        self._crashed[np.flatnonzero(below)[speed > self.crash_speed_m_s]] = True
+        s[below, 2] = 0.0
+        s[below, 3:6] = 0.0
+        s[below, 10:13] = 0.0
+        self._on_ground |= below
+
+    # -- true state and sensors ----------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self._step_count * self.physics_dt_s
+
+    @property
+    def positions_world(self) -> np.ndarray:
+        return self._state[:, 0:3].copy()
+
+    @property
+    def velocities_world(self) -> np.ndarray:
+        return self._state[:, 3:6].copy()
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        return self._state[:, 6:10].copy()
+
+    @property
+    def rates_body(self) -> np.ndarray:
+        return self._state[:, 10:13].copy()
+
+    @property
+    def rotor_speeds_rad_s(self) -> np.ndarray:
+        return self._state[:, OMEGA].copy()
+
+    @property
+    def yaws_rad(self) -> np.ndarray:
+        return np.asarray(yaw_from_quaternion(self._state[:, 6:10]), float)
+
+    @property
+    def modes(self) -> np.ndarray:
+        """(n,) MODE_THRUST_RATES / MODE_VELOCITY / MODE_FAILSAFE."""
+        return self._mode.copy()
+
+    def landed(self) -> np.ndarray:
+        """(n,) bool: resting on the ground (z = 0) at the last step."""
+        return self._state[:, 2] <= 0.0
+
+    def crashed(self) -> np.ndarray:
+        return self._crashed.copy()
+
+    def sensed_state(self, index: int) -> VehicleState:
+        """Noisy onboard estimate of vehicle `index` (its own Generator: reading it does not
+        change the simulated trajectory). accel_body_m_s2 is the specific force, body FLU."""
+        p, s, rng = self.params, self._state[index : index + 1], self._sensor_rng
+        on = self.noise
+        rot = quat_to_rotation(s[0, 6:10])
+        if s[0, 2] <= 0.0:
+            accel = rot.T @ np.array([0.0, 0.0, GRAVITY_M_S2])
+        else:
+            accel = specific_force_body(p, s)[0]
+        q = perturb_quaternions(s[:, 6:10], p.noise_attitude_rad if on else 0.0, rng)[0]
+
+        def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
+            return x + rng.normal(0.0, sigma, 3) if on else x.copy()
+
+        return VehicleState(
+            stamp_s=self.time_s, quaternion=q,
+            rates_body_rad_s=noisy(s[0, 10:13], p.noise_gyro_rad_s),
+            velocity_world_m_s=noisy(s[0, 3:6], p.noise_velocity_m_s),
+            accel_body_m_s2=noisy(accel, p.noise_accel_m_s2))
