@@ -1,12 +1,9 @@
-"""A PX4-compatible MAVLink 2 endpoint (UDP) for each simulated vehicle.
+"""A PX4-compatible MAVLink 2 endpoint (UDP) per simulated vehicle; one object serves n.
 
-Vehicle i is MAVLink system i + 1 (component 1, the autopilot). Like PX4 SITL's offboard
-link it sends from its own UDP port (local_base_port + i, default 14580 + i) to the
-companion computer at remote_base_port + i (default 14540 + i) on 127.0.0.1. One
-MavlinkEndpoint serves all n vehicles; pump() is called from one thread (simulator/
-realtime.py's RealTimeRunner), which also advances the physics, so there is no locking
-between the physics and the links. The mode logic is simulator/px4_modes.py; message
-contents are simulator/mavlink_telemetry.py.
+Vehicle i is system i + 1 (component 1). Like PX4 SITL it sends from local_base_port + i
+(default 14580 + i) to remote_base_port + i (default 14540 + i) on 127.0.0.1. pump() runs on
+one thread (simulator/realtime.py), which also advances the physics. Mode logic:
+simulator/px4_modes.py; commands: px4_commands.py; messages: mavlink_telemetry.py.
 """
 
 from __future__ import annotations
@@ -24,12 +21,12 @@ from typing import Protocol
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from formation.frames import frd_to_flu, yaw_enu_to_ned
+from formation.frames import frd_to_flu
 from formation.quaternion import yaw_from_quaternion
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator import mavlink_telemetry as tm
-from simulator.px4_commands import handle_command
+from simulator.px4_commands import handle_command, rate_setpoint
 from simulator.px4_modes import (
     DEFAULT_PARAMS,
     FailsafeHold,
@@ -148,9 +145,11 @@ class MavlinkEndpoint:
         return self._links[index].logic.failsafe
 
     def last_setpoint(self, index: int) -> RateSetpoint | None:
+        """Rates (FRD), thrust (0..1) and time.monotonic() receipt time of the last one."""
         return self._links[index].logic.last_setpoint
 
     def logic(self, index: int) -> Px4ModeLogic:
+        """The vehicle's commander (its .params are the PX4 parameters)."""
         return self._links[index].logic
 
     def local_port(self, index: int) -> int:
@@ -160,7 +159,6 @@ class MavlinkEndpoint:
         """listener(index, setpoint) runs on the pump thread right after each receipt."""
         self._listeners.append(listener)
 
-    # -- the pump --------------------------------------------------------------------------
     def wait(self, timeout_s: float) -> None:
         """Block until a datagram arrives or timeout_s passes."""
         socks = [link.sock for link in self._links if link.sock is not None]
@@ -209,7 +207,6 @@ class MavlinkEndpoint:
             self.sim.command_thrust_rates(i, ThrustRates(0.0, np.zeros(3)))
         link.applied = type(command)
 
-    # -- sending ---------------------------------------------------------------------------
     def _send(self, link: _Link, msg: mavlink.MAVLink_message) -> None:
         if link.sock is None:
             return
@@ -218,27 +215,15 @@ class MavlinkEndpoint:
         except OSError:
             pass  # nobody listening yet: like UDP to a closed port, nothing to do
 
-    def _boot_ms(self, now_s: float | None = None) -> int:
-        now_s = time.monotonic() if now_s is None else now_s
-        return int((now_s - self._boot_s) * 1000) & 0xFFFFFFFF
-
     def _heartbeat(self, link: _Link) -> None:
-        logic = link.logic
-        logic.changed = False
-        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if logic.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        state = (mavlink.MAV_STATE_CRITICAL if logic.failsafe else
-                 mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY)
-        self._send(link, link.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-            logic.mode.custom_mode, state))
+        link.logic.changed = False
+        self._send(link, tm.heartbeat(link.mav, link.logic))
 
     def _telemetry(self, link: _Link, now_s: float, position: np.ndarray,
                    velocity: np.ndarray) -> None:
         if link.sock is None:
             return
-        boot_ms = self._boot_ms(now_s)
+        boot_ms = int((now_s - self._boot_s) * 1000) & 0xFFFFFFFF
         if now_s >= link.next_slow_s:
             link.next_slow_s = max(link.next_slow_s + 1.0 / self.config.status_hz, now_s)
             self._heartbeat(link)
@@ -249,9 +234,8 @@ class MavlinkEndpoint:
             sensed = self.sim.sensed_state(link.index)
             for msg in tm.fast_messages(link.mav, boot_ms, position, sensed):
                 self._send(link, msg)
-            heading = yaw_enu_to_ned(float(yaw_from_quaternion(sensed.quaternion)))
             self._send(link, tm.global_position(link.mav, boot_ms, self.config.home,
-                                                position, velocity, heading))
+                                                position, velocity, sensed.quaternion))
 
     # -- receiving -------------------------------------------------------------------------
     def _receive(self, link: _Link, now_s: float) -> None:
@@ -298,13 +282,9 @@ class MavlinkEndpoint:
             self._heartbeat(link)
 
     def _attitude_target(self, link: _Link, msg: mavlink.MAVLink_message, now_s: float) -> None:
-        mask = msg.type_mask
-        if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE or mask & 0x47:
-            return  # only body rates + thrust are supported (the way the agent flies)
-        rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
-        if not (np.all(np.isfinite(rates_frd)) and math.isfinite(msg.thrust)):
+        setpoint = rate_setpoint(msg, now_s)
+        if setpoint is None:
             return
-        setpoint = RateSetpoint(rates_frd, min(max(float(msg.thrust), 0.0), 1.0), now_s)
         link.logic.on_setpoint(setpoint)
         for listener in self._listeners:
             listener(link.index, setpoint)

@@ -15,9 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from formation.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
-from formation.quaternion import quat_to_rotation
+from formation.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, yaw_enu_to_ned
+from formation.quaternion import quat_to_rotation, yaw_from_quaternion
 from formation.types import VehicleState
+from simulator.px4_modes import Px4ModeLogic
 
 PX4_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
 """AUTOPILOT_VERSION.flight_sw_version: PX4 v1.15.0, official."""
@@ -60,6 +61,17 @@ class Home:
     lat_deg: float = 47.397742
     lon_deg: float = 8.545594
     alt_m: float = 488.0
+
+
+def heartbeat(mav: mavlink.MAVLink, logic: Px4ModeLogic) -> mavlink.MAVLink_message:
+    """PX4's HEARTBEAT: custom mode main << 16 | sub << 24, SAFETY_ARMED when armed."""
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if logic.armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    state = (mavlink.MAV_STATE_CRITICAL if logic.failsafe else
+             mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY)
+    return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
+                                logic.mode.custom_mode, state)
 
 
 def fast_messages(mav: mavlink.MAVLink, boot_ms: int, position_world: np.ndarray,
@@ -110,8 +122,9 @@ def home_position(mav: mavlink.MAVLink, home: Home) -> mavlink.MAVLink_message:
 
 def global_position(mav: mavlink.MAVLink, boot_ms: int, home: Home,
                     position_world: np.ndarray, velocity_world: np.ndarray,
-                    heading_ned_rad: float) -> mavlink.MAVLink_message:
+                    q_enu_flu: np.ndarray) -> mavlink.MAVLink_message:
     """GLOBAL_POSITION_INT from a flat-earth offset of home (east, north, up)."""
+    heading_ned_rad = yaw_enu_to_ned(float(yaw_from_quaternion(q_enu_flu)))
     east, north, up = (float(c) for c in position_world)
     lat = home.lat_deg + math.degrees(north / _EARTH_RADIUS_M)
     lon = home.lon_deg + math.degrees(east / (_EARTH_RADIUS_M * math.cos(math.radians(lat))))

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator import mavlink_telemetry as tm
-from simulator.px4_modes import Px4Mode, Px4ModeLogic, Result
+from simulator.px4_modes import Px4Mode, Px4ModeLogic, RateSetpoint, Result
 
 _FORCE_MAGIC = 21196
 
@@ -45,6 +46,17 @@ def handle_command(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message, logic: Px
     if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
         return Result.ACCEPTED, None
     return Result.UNSUPPORTED, None
+
+
+def rate_setpoint(msg: mavlink.MAVLink_message, now_s: float) -> RateSetpoint | None:
+    """SET_ATTITUDE_TARGET with ATTITUDE_IGNORE (128) and rates + thrust used, else None."""
+    mask = msg.type_mask
+    if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE or mask & 0x47:
+        return None  # only body rates + thrust are supported (the way the agent flies)
+    rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
+    if not (np.all(np.isfinite(rates_frd)) and math.isfinite(msg.thrust)):
+        return None
+    return RateSetpoint(rates_frd, min(max(float(msg.thrust), 0.0), 1.0), now_s)
 
 
 def requested_message(mav: mavlink.MAVLink, msg_id: int, logic: Px4ModeLogic, *, sysid: int,
