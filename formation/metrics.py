@@ -43,3 +43,10 @@ def time_to_threshold(
         return float(times[0]) if len(times) else None
     last = above[-1]
     return float(times[last + 1]) if last + 1 < len(times) else None
+
+
+def describe_error(error: float | None) -> str:
+    """'0.123 (7.1 deg)', or '-' when unknown."""
+    if error is None:
+        return "-"
+    return f"{error:.3f} ({float(error_to_angle_deg(error)):.1f} deg)"

@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 
 from formation.errors import ConfigError
-from formation.metrics import error_to_angle_deg
+from formation.metrics import describe_error
 from formation.spec import load_formation, resolve_formation
 from groundstation.process import GroundStation
 from transport.lifecycle import setup_logging, stop_on_signals
@@ -50,8 +50,7 @@ def gs(
         if mono - state["printed"] >= 1.0:
             state["printed"] = mono
             error = view.error
-            text = "-" if error is None else (
-                f"{error:.3f} ({float(error_to_angle_deg(error)):.1f} deg)")
+            text = describe_error(error)
             console.print(f"[gs] t={mono - started_at:5.1f}s alive={sorted(view.alive)} "
                           f"sim={'up' if view.sim_alive else 'down'} error={text} "
                           f"rejected={bus.rejects.total}", highlight=False)

@@ -9,6 +9,7 @@ from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
 from groundstation.cli import gs
 from launcher.demo import demo
+from launcher.swarm_cli import swarm
 from simulator.cli import sim
 from transport.zenoh_config import router
 
@@ -34,3 +35,4 @@ app.command("agent")(agent)
 app.command("sim")(sim)
 app.command("gs")(gs)
 app.command("router")(router)
+app.command("swarm")(swarm)

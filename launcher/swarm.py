@@ -1,0 +1,146 @@
+"""`formation swarm`: a whole simulated swarm on one machine, each piece its own process.
+
+The launcher holds the rendezvous (a Zenoh router on --zenoh-listen, printed at start) and an
+observer session that records the report; it starts `formation sim`, one `formation agent`
+per vehicle and `formation gs` as child processes, and stops them all cleanly at the end of
+the duration, on Ctrl-C or on SIGTERM (SIGTERM, then SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from formation.spec import FormationSpec
+from launcher.report import SwarmObserver, build_report
+
+GRACE_S = 4.0
+
+
+@dataclass
+class SwarmPlan:
+    spec_path: Path
+    spec: FormationSpec
+    duration_s: float
+    controller: str = "mpc"
+    vehicle: str = "zenoh"
+    swarm: str = "default"
+    listen: str = "tcp/127.0.0.1:7447"
+    seed: int = 0
+    perturb_m: float = 0.5
+    perturb_yaw_deg: float = 20.0
+    random_start: bool = False
+    sim_args: list[str] = field(default_factory=list)
+    agent_args: list[str] = field(default_factory=list)
+    gs_args: list[str] = field(default_factory=list)
+    log_dir: Path | None = None
+
+
+def formation_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "launcher", *args]
+
+
+class Swarm:
+    """Child processes of one swarm; `stop()` is idempotent and leaves no orphan."""
+
+    def __init__(self, plan: SwarmPlan) -> None:
+        self.plan = plan
+        self.children: dict[str, subprocess.Popen] = {}
+        self.log_dir = plan.log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.stats_path = self.log_dir / "sim-stats.json"
+
+    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name.replace('/', '-')}.log", "w")  # noqa: SIM115
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        child = subprocess.Popen(formation_command(*args), stdout=log, stderr=subprocess.STDOUT,
+                                 env=env, start_new_session=True)
+        self.children[name] = child
+        return child
+
+    def common(self) -> list[str]:
+        return ["--swarm", self.plan.swarm, "--zenoh-connect", self.plan.listen]
+
+    def start(self) -> None:
+        p = self.plan
+        self._spawn("sim", ["sim", "--formation", str(p.spec_path), *self.common(),
+                            "--seed", str(p.seed), "--perturb", str(p.perturb_m),
+                            "--perturb-yaw-deg", str(p.perturb_yaw_deg),
+                            "--stats-out", str(self.stats_path),
+                            *(["--random-start"] if p.random_start else []), *p.sim_args])
+        for agent_id in p.spec.ids:
+            self.start_agent(agent_id)
+        self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
+                           "--start-when-alive", str(p.spec.n), *p.gs_args])
+
+    def start_agent(self, agent_id: int) -> subprocess.Popen:
+        p = self.plan
+        return self._spawn(f"agent-{agent_id}", [
+            "agent", "--id", str(agent_id), "--controller", p.controller,
+            "--vehicle", p.vehicle, *self.common(), *p.agent_args])
+
+    def alive(self) -> dict[str, bool]:
+        return {name: child.poll() is None for name, child in self.children.items()}
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM every child (the gs and agents first, the simulator last), then SIGKILL."""
+        order = sorted(self.children, key=lambda n: (n == "sim", n))
+        for name in order:
+            child = self.children[name]
+            if child.poll() is None:
+                try:
+                    os.killpg(child.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + GRACE_S
+        for child in self.children.values():
+            try:
+                child.wait(max(deadline - time.monotonic(), 0.05))
+            except subprocess.TimeoutExpired:
+                pass
+        for child in self.children.values():
+            if child.poll() is None:
+                try:
+                    os.killpg(child.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                child.wait(2.0)
+        return {name: child.returncode for name, child in self.children.items()}
+
+
+def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
+    """Run the swarm for plan.duration_s (or until stop); return the report."""
+    from transport.session import open_bus, swarm_router_config
+    from transport.zenoh_config import open_session
+
+    router = open_session(swarm_router_config([plan.listen]))
+    swarm = Swarm(plan)
+    observer = None
+    try:
+        observer = SwarmObserver(open_bus(plan.swarm, "observer", connect=[plan.listen]),
+                                 plan.spec)
+        swarm.start()
+        observer.wait_for_start(stop, timeout_s=120.0, expected=plan.spec.n)
+        t0 = time.monotonic()
+        while not stop.is_set() and time.monotonic() - t0 < plan.duration_s:
+            if on_progress:
+                on_progress(time.monotonic() - t0, observer)
+            stop.wait(0.2)
+    finally:
+        codes = swarm.stop()
+        if observer is not None:
+            observer.bus.close()
+        router.close()
+    sim_stats = json.loads(swarm.stats_path.read_text()) if swarm.stats_path.exists() else {}
+    report = build_report(observer, plan, sim_stats)
+    report["exit_codes"] = codes
+    report["logs"] = str(swarm.log_dir)
+    return report

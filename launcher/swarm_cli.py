@@ -1,0 +1,98 @@
+"""`formation swarm`: the simulator, one agent per vehicle and the ground station."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from formation.errors import ConfigError
+from formation.generate import generated_formation, write_formation
+from formation.metrics import describe_error
+from formation.spec import load_formation, resolve_formation
+from launcher.swarm import SwarmPlan, run_swarm
+from transport.lifecycle import stop_on_signals
+
+FIG4 = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
+
+
+def resolve_swarm_formation(formation: str | None, agents: int | None, log_dir: Path) -> Path:
+    if formation:
+        return resolve_formation(formation)
+    n = agents or 4
+    if n in FIG4:
+        return resolve_formation(FIG4[n])
+    return write_formation(generated_formation(n), log_dir / f"generated-{n}.toml")
+
+
+def report_table(report: dict) -> Table:
+    table = Table(title=f"swarm report: {report['formation']}, {report['controller']}, "
+                        f"{report['vehicle']} vehicles, {report['duration_s']:.0f} s")
+    for column in ("agent", "mode", "solve p50 ms", "solve p95 ms", "deadline misses",
+                   "rejected"):
+        table.add_column(column, justify="right")
+    for agent_id, a in report["per_agent"].items():
+        table.add_row(agent_id, a["mode"], f"{a['solve_ms_p50']:.2f}", f"{a['solve_ms_p95']:.2f}",
+                      str(a["deadline_misses"]), str(a["rejected_messages"]))
+    return table
+
+
+def swarm(
+    formation: str | None = typer.Option(None, help="Formation TOML or a shipped name."),
+    agents: int | None = typer.Option(None, help="Or: a number of agents (Fig. 4 / generated)."),
+    duration: float = typer.Option(20.0, help="Flight time after every agent flies (s)."),
+    controller: str = typer.Option("mpc", help="mpc or rigidity."),
+    vehicle: str = typer.Option("zenoh", help="zenoh (direct) or mavsdk."),
+    swarm_name: str = typer.Option("default", "--swarm"),
+    zenoh_listen: str = typer.Option("tcp/127.0.0.1:7447",
+                                     help="The swarm's rendezvous endpoint (others may join)."),
+    seed: int = typer.Option(0),
+    perturb: float = typer.Option(0.5),
+    perturb_yaw_deg: float = typer.Option(20.0),
+    random_start_: bool = typer.Option(False, "--random-start"),
+    sim_arg: list[str] = typer.Option([], help="Extra argument for `formation sim`."),
+    agent_arg: list[str] = typer.Option([], help="Extra argument for every `formation agent`."),
+    report: Path | None = typer.Option(None, help="Write the report JSON here."),
+    log_dir: Path | None = typer.Option(None, help="Child process logs (default: a temp dir)."),
+) -> None:
+    """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
+    console = Console()
+    stop = stop_on_signals()
+    log_dir = log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+    try:
+        path = resolve_swarm_formation(formation, agents, log_dir)
+        spec = load_formation(path)
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration, controller=controller,
+                     vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
+                     perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
+                     random_start=random_start_, sim_args=list(sim_arg),
+                     agent_args=list(agent_arg), log_dir=log_dir)
+    console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
+                  f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
+    last = {"t": -1.0}
+
+    def progress(t: float, observer) -> None:
+        if t - last["t"] >= 2.0:
+            last["t"] = t
+            error = observer.latest_error()
+            text = describe_error(error)
+            console.print(f"t={t:5.1f}s alive={sorted(observer.alive)} error={text}",
+                          highlight=False)
+
+    result = run_swarm(plan, stop, progress)
+    console.print(report_table(result))
+    t5 = result["time_to_5deg"]
+    console.print(
+        f"final error {result['final_error']:.4f} ({result['final_error_deg'] or float('nan'):.2f}"
+        f" deg); time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
+        f"p50 {result['latency_ms_p50'] or 0:.2f} ms p99 {result['latency_ms_p99'] or 0:.2f} ms")
+    if report:
+        report.write_text(json.dumps(result, indent=1))
+        console.print(f"wrote {report}")
