@@ -44,7 +44,8 @@ def report_table(report: dict) -> Table:
 def swarm(
     formation: str | None = typer.Option(None, help="Formation TOML or a shipped name."),
     agents: int | None = typer.Option(None, help="Or: a number of agents (Fig. 4 / generated)."),
-    duration: float = typer.Option(20.0, help="Flight time after every agent flies (s)."),
+    duration: float | None = typer.Option(
+        None, help="Flight time after every agent flies (s); default 20, or the sequence's."),
     controller: str = typer.Option("mpc", help="mpc or rigidity."),
     vehicle: str = typer.Option("zenoh", help="zenoh (direct) or mavsdk."),
     swarm_name: str = typer.Option("default", "--swarm"),
@@ -56,6 +57,8 @@ def swarm(
     random_start_: bool = typer.Option(False, "--random-start"),
     sim_arg: list[str] = typer.Option([], help="Extra argument for `formation sim`."),
     agent_arg: list[str] = typer.Option([], help="Extra argument for every `formation agent`."),
+    sequence: Path | None = typer.Option(None, help="Fly a formation sequence TOML instead."),
+    record: Path | None = typer.Option(None, help="Record the swarm's key space to MCAP."),
     report: Path | None = typer.Option(None, help="Write the report JSON here."),
     log_dir: Path | None = typer.Option(None, help="Child process logs (default: a temp dir)."),
 ) -> None:
@@ -63,17 +66,28 @@ def swarm(
     console = Console()
     stop = stop_on_signals()
     log_dir = log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+    gs_args: list[str] = []
     try:
-        path = resolve_swarm_formation(formation, agents, log_dir)
+        if sequence is not None:
+            from groundstation.sequence import load_sequence
+
+            flight = load_sequence(sequence)
+            path = flight.entries[0].path
+            duration = duration if duration is not None else flight.duration_s
+            gs_args += ["--sequence", str(sequence)]
+        else:
+            path = resolve_swarm_formation(formation, agents, log_dir)
         spec = load_formation(path)
     except ConfigError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration, controller=controller,
+    if record is not None:
+        gs_args += ["--record", str(record)]
+    plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or 20.0, controller=controller,
                      vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
                      random_start=random_start_, sim_args=list(sim_arg),
-                     agent_args=list(agent_arg), log_dir=log_dir)
+                     agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     last = {"t": -1.0}
