@@ -85,6 +85,8 @@ class AgentCore:
         self._neighbour_yaws: dict[int, _Stamped] = {}
         self._measurements_of_others: dict[tuple[int, int], _Stamped] = {}
         self.relative_yaw_sources: dict[int, str] = {}
+        self.departed: set[int] = set()
+        """Agents whose process left (liveliness): their slots get weight 0 until they rejoin."""
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -121,10 +123,14 @@ class AgentCore:
             self._measurements_of_others[(observer, int(target))] = _Stamped(beta, stamp)
 
     def forget_agent(self, agent_id: int) -> None:
-        """A neighbour left (liveliness): drop everything it provided."""
+        """A neighbour left (liveliness): drop its data and zero the slots that observe it."""
+        self.departed.add(agent_id)
         self._neighbour_yaws.pop(agent_id, None)
         for key in [k for k in self._measurements_of_others if k[0] == agent_id]:
             del self._measurements_of_others[key]
+
+    def rejoin_agent(self, agent_id: int) -> None:
+        self.departed.discard(agent_id)
 
     # ---- derived quantities -------------------------------------------------------------
     @property
@@ -140,7 +146,7 @@ class AgentCore:
     def fresh_own_bearings(self, now_s: float) -> dict[int, np.ndarray]:
         wanted = self.reference.out_neighbours(self.agent_id) if self.reference else []
         return {j: self._own_bearings[j].value for j in wanted
-                if self._fresh(self._own_bearings.get(j), now_s,
+                if j not in self.departed and self._fresh(self._own_bearings.get(j), now_s,
                                self.config.max_measurement_age_s)
                 and np.all(np.isfinite(self._own_bearings[j].value))}
 
@@ -169,6 +175,8 @@ class AgentCore:
         """The fresh measurements others make of this agent, with relative yaw (rigidity)."""
         observed = []
         for observer in self.reference.in_neighbours(self.agent_id) if self.reference else []:
+            if observer in self.departed:
+                continue
             item = self._measurements_of_others.get((observer, self.agent_id))
             if not self._fresh(item, now_s, self.config.max_measurement_age_s):
                 continue

@@ -149,6 +149,8 @@ class AgentProcess:
     def _on_join(self, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
         self._alive_agents.add(agent_id)
+        with self._lock:
+            self.core.rejoin_agent(agent_id)
 
     def _on_leave(self, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)

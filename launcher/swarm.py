@@ -80,6 +80,12 @@ class Swarm:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
                            "--start-when-alive", str(p.spec.n), *p.gs_args])
+        self.write_pids()
+
+    def write_pids(self) -> None:
+        """log_dir/pids.json: child name -> pid (for tests and operators)."""
+        (self.log_dir / "pids.json").write_text(
+            json.dumps({name: child.pid for name, child in self.children.items()}))
 
     def start_agent(self, agent_id: int) -> subprocess.Popen:
         p = self.plan
