@@ -2,7 +2,7 @@
 
 Each vehicle holds one command mode until it is replaced:
 - thrust_rates:  ThrustRates -> PX4-like rate loop (simulator/rate_control.py);
-- velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (simulator/cascade.py);
+- velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (formation/cascade.py);
 - failsafe hold: the cascade with v_world = (0, 0, -failsafe_descent_m_s), zero yaw rate:
                  levels, stops, descends; at ground contact the rotors go to minimum speed.
 reset_hover() puts every vehicle in velocity mode with a zero command (hold).
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation.cascade import VelocityCascade
 from formation.quaternion import (
     quat_from_euler,
     quat_to_rotation,
@@ -26,7 +27,6 @@ from formation.quaternion import (
 )
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
-from simulator.cascade import VelocityCascade
 from simulator.mixer import hover_rotor_speed_rad_s
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
 from simulator.rate_control import RateController

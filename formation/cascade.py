@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
 
 
@@ -94,3 +95,20 @@ class VelocityCascade:
         np.clip(rates, -self._rate_limits, self._rate_limits, out=rates)
         thrust = np.clip(np.einsum("ij,ij->i", force, z_body), p.thrust_min_n, p.thrust_max_n)
         return thrust, rates
+
+
+def velocity_to_thrust_rates(command: VelocityYawRate, state: VehicleState | None,
+                             params: VehicleParams) -> ThrustRates:
+    """One vehicle's velocity and attitude loops, for agents that send thrust and body rates
+    to PX4 (the rigidity baseline through MAVSDK): the same cascade the simulator runs."""
+    if state is None:
+        return ThrustRates(params.weight_n, np.zeros(3))
+    from formation.quaternion import rot_z, yaw_from_quaternion
+
+    velocity_world = rot_z(float(yaw_from_quaternion(state.quaternion))) @ np.asarray(
+        command.velocity_yaw_m_s, float)
+    thrust, rates = VelocityCascade(params)(
+        velocity_world[None], np.array([command.yaw_rate_rad_s]),
+        np.asarray(state.velocity_world_m_s, float)[None],
+        np.asarray(state.quaternion, float)[None], np.asarray(state.rates_body_rad_s)[None])
+    return ThrustRates(float(thrust[0]), rates[0])
