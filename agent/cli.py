@@ -20,10 +20,10 @@ def make_vehicle(kind: str, bus, agent_id: int, mavsdk_url: str | None, params: 
 
         return ZenohVehicle(bus, agent_id)
     if kind == "mavsdk":
-        from agent.vehicle_mavsdk import MavsdkVehicle
+        from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle, default_url
 
-        url = mavsdk_url or f"udpin://0.0.0.0:{14540 + agent_id}"
-        return MavsdkVehicle(url, params, takeoff_height_m=takeoff_height_m)
+        url = mavsdk_url or default_url(agent_id)
+        return MavsdkVehicle(params, MavsdkConfig(url=url, takeoff_height_m=takeoff_height_m))
     raise typer.BadParameter(f"unknown vehicle backend {kind!r} (zenoh or mavsdk)")
 
 

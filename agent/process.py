@@ -61,6 +61,9 @@ class AgentProcess:
         self._gs_seen_s: float | None = None
         self._alive_agents: set[int] = set()
         self._publish = self._declare_publishers()
+        self._mirror = None
+        if not getattr(vehicle, "publishes_commands", False):
+            self._mirror = bus.publisher(keys.sim_command(bus.swarm, self.id), m.VehicleCommand)
         self._subscribe()
 
     # ---- wiring -------------------------------------------------------------------------
@@ -211,7 +214,19 @@ class AgentProcess:
         return step
 
     def _send(self, command: ThrustRates) -> None:
-        self.vehicle.send(clamp_thrust_rates(command, self.core.params))
+        """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
+
+        Backends that do not carry commands over Zenoh (mavsdk) get a mirror published on
+        sim/<id>/command: a record for the monitor, the recorder and the latency report.
+        """
+        safe = clamp_thrust_rates(command, self.core.params)
+        self.vehicle.send(safe)
+        if self._mirror is not None:
+            now = time.time()
+            self._mirror.put(agent_id=self.id, thrust_n=float(safe.thrust_n),
+                             rates_body=np.asarray(safe.rates_body_rad_s, float),
+                             built_stamp_s=now,
+                             source_bearing_stamp_s=self.core.newest_bearing_stamp() or now)
 
     # ---- outputs ------------------------------------------------------------------------
     def _publish_outputs(self, now: float, state, step: ControlStep,

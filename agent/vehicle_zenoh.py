@@ -19,6 +19,8 @@ LINK_TIMEOUT_S = 0.5
 class ZenohVehicle:
     """A simulated vehicle reached over Zenoh (no MAVLink)."""
 
+    publishes_commands = True
+
     def __init__(self, bus: Bus, agent_id: int) -> None:
         self.agent_id = agent_id
         self._bus = bus

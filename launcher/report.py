@@ -32,6 +32,8 @@ class SwarmObserver:
         self.modes: dict[int, str] = {}
         self.errors: list[tuple[float, float]] = []
         self.start_s: float | None = None
+        self.end_s: float | None = None
+        """When the flight ended (the launcher began stopping the swarm)."""
         self._lock = threading.Lock()
         swarm = bus.swarm
         bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._join, self._leave)
@@ -80,8 +82,9 @@ class SwarmObserver:
     def error_series(self, rate_hz: float = 10.0) -> list[list[float]]:
         """(t since start, error) resampled at rate_hz from the mocap stream."""
         with self._lock:
+            end = self.end_s or float("inf")
             samples = [(t - self.start_s, e) for t, e in self.errors
-                       if self.start_s is not None and t >= self.start_s]
+                       if self.start_s is not None and self.start_s <= t <= end]
         series, next_t = [], 0.0
         for t, e in samples:
             if t >= next_t:
@@ -118,6 +121,8 @@ def build_report(observer: SwarmObserver | None, plan, sim_stats: dict) -> dict:
         "per_agent": per_agent,
         "latency_ms_p50": sim_stats.get("latency_ms_p50"),
         "latency_ms_p99": sim_stats.get("latency_ms_p99"),
+        "mavsdk_latency_ms_p50": sim_stats.get("mavsdk_latency_ms_p50"),
+        "mavsdk_latency_ms_p99": sim_stats.get("mavsdk_latency_ms_p99"),
         "commands_received": sim_stats.get("commands_received"),
         "failsafes": sim_stats.get("failsafes"),
         "crashed": sim_stats.get("crashed"),

@@ -42,6 +42,17 @@ class SwarmPlan:
     agent_args: list[str] = field(default_factory=list)
     gs_args: list[str] = field(default_factory=list)
     log_dir: Path | None = None
+    mavlink_base_port: int = 14540
+
+
+def takeoff_heights(plan: SwarmPlan) -> list[float]:
+    """Each vehicle takes off to the height of its (perturbed) start, as `formation sim` draws
+    it; the simulator's MAVLink vehicles start landed below it."""
+    from simulator.starts import initial_poses
+
+    positions, _ = initial_poses(plan.spec, plan.seed, plan.perturb_m, plan.perturb_yaw_deg,
+                                 plan.random_start)
+    return [float(max(z, 0.8)) for z in positions[:, 2]]
 
 
 def formation_command(*args: str) -> list[str]:
@@ -75,7 +86,8 @@ class Swarm:
                             "--seed", str(p.seed), "--perturb", str(p.perturb_m),
                             "--perturb-yaw-deg", str(p.perturb_yaw_deg),
                             "--stats-out", str(self.stats_path),
-                            *(["--random-start"] if p.random_start else []), *p.sim_args])
+                            *(["--random-start"] if p.random_start else []),
+                            *self.vehicle_link_args(), *p.sim_args])
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
@@ -87,39 +99,58 @@ class Swarm:
         (self.log_dir / "pids.json").write_text(
             json.dumps({name: child.pid for name, child in self.children.items()}))
 
+    def vehicle_link_args(self) -> list[str]:
+        if self.plan.vehicle != "mavsdk":
+            return []
+        base = self.plan.mavlink_base_port
+        return ["--mavlink", "--mavlink-base-port", str(base),
+                "--mavlink-local-base-port", str(base + 40)]
+
+    def agent_vehicle_args(self, agent_id: int) -> list[str]:
+        if self.plan.vehicle != "mavsdk":
+            return ["--vehicle", "zenoh"]
+        index = self.plan.spec.ids.index(agent_id)
+        height = takeoff_heights(self.plan)[index]
+        return ["--vehicle", "mavsdk", "--mavsdk-url",
+                f"udpin://127.0.0.1:{self.plan.mavlink_base_port + index}",
+                "--takeoff-height", f"{height:.3f}"]
+
     def start_agent(self, agent_id: int) -> subprocess.Popen:
         p = self.plan
         return self._spawn(f"agent-{agent_id}", [
             "agent", "--id", str(agent_id), "--controller", p.controller,
-            "--vehicle", p.vehicle, *self.common(), *p.agent_args])
+            *self.agent_vehicle_args(agent_id), *self.common(), *p.agent_args])
 
     def alive(self) -> dict[str, bool]:
         return {name: child.poll() is None for name, child in self.children.items()}
 
     def stop(self) -> dict[str, int | None]:
-        """SIGTERM every child (the gs and agents first, the simulator last), then SIGKILL."""
-        order = sorted(self.children, key=lambda n: (n == "sim", n))
-        for name in order:
-            child = self.children[name]
-            if child.poll() is None:
-                try:
-                    os.killpg(child.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
+        """SIGTERM the ground station and the agents (they land or hold their vehicles), then
+        the simulator; SIGKILL whatever is left after the grace period. Idempotent."""
+        vehicles_last = [[n for n in self.children if n != "sim"],
+                         [n for n in self.children if n == "sim"]]
         deadline = time.monotonic() + GRACE_S
-        for child in self.children.values():
-            try:
-                child.wait(max(deadline - time.monotonic(), 0.05))
-            except subprocess.TimeoutExpired:
-                pass
-        for child in self.children.values():
-            if child.poll() is None:
+        for group in vehicles_last:
+            for name in group:
+                self._signal(name, signal.SIGTERM)
+            for name in group:
                 try:
-                    os.killpg(child.pid, signal.SIGKILL)
-                except ProcessLookupError:
+                    self.children[name].wait(max(deadline - time.monotonic(), 0.05))
+                except subprocess.TimeoutExpired:
                     pass
-                child.wait(2.0)
+        for name in self.children:
+            if self.children[name].poll() is None:
+                self._signal(name, signal.SIGKILL)
+                self.children[name].wait(2.0)
         return {name: child.returncode for name, child in self.children.items()}
+
+    def _signal(self, name: str, signum: int) -> None:
+        child = self.children[name]
+        if child.poll() is None:
+            try:
+                os.killpg(child.pid, signum)
+            except ProcessLookupError:
+                pass
 
 
 def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
@@ -141,6 +172,8 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
                 on_progress(time.monotonic() - t0, observer)
             stop.wait(0.2)
     finally:
+        if observer is not None:
+            observer.end_s = time.time()
         codes = swarm.stop()
         if observer is not None:
             observer.bus.close()

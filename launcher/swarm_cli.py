@@ -51,6 +51,7 @@ def swarm(
     swarm_name: str = typer.Option("default", "--swarm"),
     zenoh_listen: str = typer.Option("tcp/127.0.0.1:7447",
                                      help="The swarm's rendezvous endpoint (others may join)."),
+    mavlink_base_port: int = typer.Option(14540, help="MAVLink: vehicle i on port + i."),
     seed: int = typer.Option(0),
     perturb: float = typer.Option(0.5),
     perturb_yaw_deg: float = typer.Option(20.0),
@@ -87,7 +88,8 @@ def swarm(
                      vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
                      random_start=random_start_, sim_args=list(sim_arg),
-                     agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir)
+                     agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
+                     mavlink_base_port=mavlink_base_port)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     last = {"t": -1.0}

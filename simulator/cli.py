@@ -47,6 +47,10 @@ def sim(
     command_timeout: float = typer.Option(0.5, help="Failsafe hold after this long (s)."),
     duration: float | None = typer.Option(None, help="Stop after this much simulated time."),
     stats_out: Path | None = typer.Option(None, help="Write command/latency stats JSON here."),
+    mavlink: bool = typer.Option(False, help="PX4-compatible MAVLink endpoints (MAVSDK agents);"
+                                 " vehicles start landed and wait for arm and takeoff."),
+    mavlink_base_port: int = typer.Option(14540, help="Vehicle i sends to this port + i."),
+    mavlink_local_base_port: int = typer.Option(14580, help="Vehicle i sends from port + i."),
     vehicle_params: Path | None = typer.Option(None, "--vehicle-params"),
     log_level: str = typer.Option("INFO"),
 ) -> None:
@@ -62,7 +66,16 @@ def sim(
     from simulator.starts import initial_poses
 
     positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
-    options = SimOptions(speed=speed, bearing_hz=bearing_rate, bearing_frame=bearing_frame,
+    endpoint = None
+    if mavlink:
+        from simulator.mavlink_endpoint import EndpointConfig
+
+        endpoint = EndpointConfig(remote_base_port=mavlink_base_port,
+                                  local_base_port=mavlink_local_base_port)
+        positions = positions.copy()
+        positions[:, 2] = 0.0
+    options = SimOptions(mavlink=endpoint, speed=speed, bearing_hz=bearing_rate,
+                         bearing_frame=bearing_frame,
                          bearing_noise=bearing_noise, dropout=dropout, fov_deg=fov_deg,
                          yaw_bias_deg=parse_biases(yaw_bias_deg, spec.n),
                          command_timeout_s=command_timeout, noise=noise, seed=seed)
@@ -72,6 +85,7 @@ def sim(
     try:
         process.run(stop, duration)
     finally:
+        process.close()
         if stats_out:
             process.write_stats(stats_out)
         bus.close()

@@ -24,6 +24,8 @@ from formation.types import ThrustRates
 from formation.vehicle import VehicleParams
 from protocol import keys
 from protocol import messages as m
+from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
+from simulator.px4_modes import RateSetpoint
 from simulator.sensors import emulate_bearings
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
@@ -49,11 +51,17 @@ class SimOptions:
     noise: bool = True
     seed: int = 0
     physics_dt_s: float = 1e-3
+    mavlink: EndpointConfig | None = None
+    """Set: vehicles are reached through PX4-compatible MAVLink endpoints (MAVSDK agents);
+    Zenoh commands are then only recorded, for the MAVSDK latency."""
 
 
 @dataclass
 class CommandStats:
     latencies_ms: list[float] = field(default_factory=list)
+    """Bearing stamp at the simulator -> command built on it arriving at the vehicle."""
+    mavsdk_latencies_ms: list[float] = field(default_factory=list)
+    """Command built by the agent -> its SET_ATTITUDE_TARGET received here (mavlink mode)."""
     received: int = 0
     failsafes: int = 0
 
@@ -76,6 +84,11 @@ class SimProcess:
         self._last_command_s = np.full(spec.n, -np.inf)
         self._failsafe = np.zeros(spec.n, bool)
         self._pending: dict[int, ThrustRates] = {}
+        self._mirrors: dict[int, list[tuple[np.ndarray, float, float]]] = {}
+        self.endpoint: MavlinkEndpoint | None = None
+        if options.mavlink is not None:
+            self.endpoint = MavlinkEndpoint(self.swarm, params, spec.n, options.mavlink)
+            self.endpoint.add_setpoint_listener(self._on_mavlink_setpoint)
         self._biases = np.radians(np.asarray(options.yaw_bias_deg or [0.0] * spec.n, float))
         self._publishers = self._declare()
         bus.subscribe(keys.expr(bus.swarm, keys.Kind.SIM_COMMAND), m.VehicleCommand,
@@ -100,11 +113,33 @@ class SimProcess:
         now = time.time()
         with self._lock:
             index = self.ids.index(agent_id)
+            if self.endpoint is not None:
+                mirrors = self._mirrors.setdefault(index, [])
+                mirrors.append((np.asarray(msg.rates_body, float), msg.built_stamp_s,
+                                msg.source_bearing_stamp_s))
+                del mirrors[:-20]
+                return
             self._pending[index] = ThrustRates(msg.thrust_n, np.asarray(msg.rates_body))
             self._last_command_s[index] = now
             self.stats.received += 1
             if msg.source_bearing_stamp_s > 0:
                 self.stats.latencies_ms.append(1e3 * (now - msg.source_bearing_stamp_s))
+
+    def _on_mavlink_setpoint(self, index: int, setpoint: RateSetpoint) -> None:
+        """Match a MAVLink setpoint to the agent's mirrored command (same rates) for latency."""
+        from formation.frames import frd_to_flu
+
+        now = time.time()
+        rates_flu = frd_to_flu(setpoint.rates_frd_rad_s)
+        with self._lock:
+            self.stats.received += 1
+            for rates, built, source in reversed(self._mirrors.get(index, [])):
+                if np.allclose(rates, rates_flu, rtol=1e-5, atol=1e-5):
+                    self.stats.mavsdk_latencies_ms.append(1e3 * (now - built))
+                    if source > 0:
+                        self.stats.latencies_ms.append(1e3 * (now - source))
+                    self._mirrors[index] = []
+                    break
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if set(msg.ids) != set(self.ids):
@@ -172,7 +207,10 @@ class SimProcess:
         wall_start = time.monotonic()
         while not stop.is_set():
             now = time.time()
-            self.apply_commands(now)
+            if self.endpoint is not None:
+                self.endpoint.pump(time.monotonic())
+            else:
+                self.apply_commands(now)
             sim_target = (time.monotonic() - wall_start) * o.speed
             if sim_target > self.swarm.time_s:
                 self.swarm.advance(sim_target - self.swarm.time_s)
@@ -191,11 +229,19 @@ class SimProcess:
             stop.wait(max(o.tick_s / o.speed - (time.monotonic() - wall_start
                                                  - t / o.speed), 0.0005))
 
+    def close(self) -> None:
+        if self.endpoint is not None:
+            self.endpoint.close()
+
     def write_stats(self, path: Path) -> None:
-        lat = np.array(self.stats.latencies_ms) if self.stats.latencies_ms else np.zeros(1)
+        def pct(values: list[float], q: float) -> float | None:
+            return float(np.percentile(values, q)) if values else None
+
+        s = self.stats
         path.write_text(json.dumps({
-            "commands_received": self.stats.received, "failsafes": self.stats.failsafes,
-            "latency_ms_p50": float(np.percentile(lat, 50)),
-            "latency_ms_p99": float(np.percentile(lat, 99)),
+            "commands_received": s.received, "failsafes": s.failsafes,
+            "latency_ms_p50": pct(s.latencies_ms, 50), "latency_ms_p99": pct(s.latencies_ms, 99),
+            "mavsdk_latency_ms_p50": pct(s.mavsdk_latencies_ms, 50),
+            "mavsdk_latency_ms_p99": pct(s.mavsdk_latencies_ms, 99),
             "crashed": [int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]],
         }))
