@@ -206,6 +206,8 @@ class AgentCore:
             ages[f"bearing/{j}"] = now_s - item.stamp_s
         for j, item in self._neighbour_yaws.items():
             ages[f"yaw/{j}"] = now_s - item.stamp_s
+        for j in self.departed:
+            ages[f"departed/{j}"] = -1.0
         return {k: (v if math.isfinite(v) else -1.0) for k, v in ages.items()}
 
     # ---- the control step ---------------------------------------------------------------

@@ -1,0 +1,122 @@
+"""Test helpers: run `formation swarm` as a real subprocess and watch it over real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from formation.bearings import edge_bearings
+from formation.metrics import error_to_angle_deg, normalized_bearing_error
+from formation.spec import FormationSpec
+from protocol import keys
+from protocol import messages as m
+from transport.session import open_bus
+
+
+class SwarmProcess:
+    """`formation swarm` in its own process group; `stop()` kills whatever is left."""
+
+    def __init__(self, tmp: Path, port: int, *args: str) -> None:
+        self.port = port
+        self.log_dir = tmp / "logs"
+        self.report = tmp / "report.json"
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.out = open(tmp / "swarm.out", "w")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "launcher", "swarm", "--zenoh-listen", self.endpoint,
+             "--log-dir", str(self.log_dir), "--report", str(self.report), *args],
+            stdout=self.out, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def pids(self, timeout_s: float = 60.0) -> dict[str, int]:
+        path = self.log_dir / "pids.json"
+        deadline = time.monotonic() + timeout_s
+        while not path.exists():
+            assert time.monotonic() < deadline, "the swarm did not start its children"
+            time.sleep(0.1)
+        time.sleep(0.1)
+        return json.loads(path.read_text())
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text()
+
+    def stop(self) -> None:
+        for pid in [self.proc.pid, *self.pids(0.1).values()] if (
+                self.log_dir / "pids.json").exists() else [self.proc.pid]:
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self.proc.wait(10)
+        self.out.close()
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+class Watcher:
+    """A test's own session on the swarm: mocap error, agent statuses, liveliness."""
+
+    def __init__(self, endpoint: str, spec: FormationSpec, swarm: str = "default") -> None:
+        self.bus = open_bus(swarm, "test", connect=[endpoint])
+        self.spec = spec
+        self.desired = spec.desired_bearings()
+        self.errors: list[tuple[float, float]] = []
+        self.statuses: dict[int, m.AgentStatus] = {}
+        self.alive: set[int] = set()
+        self.lock = threading.Lock()
+        self.bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._mocap)
+        self.bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus,
+                           self._status)
+        self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE),
+                                  lambda k: self.alive.add(keys.parse_key(k)[1]),
+                                  lambda k: self.alive.discard(keys.parse_key(k)[1]))
+
+    def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
+        index = [list(msg.ids).index(i) for i in self.spec.ids]
+        bearings = edge_bearings(np.asarray(msg.positions)[index], np.asarray(msg.yaws)[index],
+                                 self.spec.edges)
+        with self.lock:
+            self.errors.append((time.monotonic(), normalized_bearing_error(bearings,
+                                                                           self.desired)))
+
+    def _status(self, msg: m.AgentStatus, _key: str) -> None:
+        with self.lock:
+            self.statuses[msg.agent_id] = msg
+
+    def error_deg(self) -> float:
+        """Mean error over the last half second, in degrees (inf if no data)."""
+        with self.lock:
+            recent = [e for t, e in self.errors if t > time.monotonic() - 0.5]
+        return float(error_to_angle_deg(np.mean(recent))) if recent else float("inf")
+
+    def all_flying(self) -> bool:
+        with self.lock:
+            return len(self.statuses) == self.spec.n and all(
+                s.mode == "flying" for s in self.statuses.values())
+
+    def wait_until(self, condition, timeout_s: float, what: str) -> float:
+        start = time.monotonic()
+        while not condition():
+            assert time.monotonic() - start < timeout_s, f"timed out waiting for {what}"
+            time.sleep(0.05)
+        return time.monotonic() - start
+
+    def close(self) -> None:
+        self.bus.close()

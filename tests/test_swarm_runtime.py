@@ -1,0 +1,130 @@
+"""The multi-process runtime: real processes, real Zenoh, the direct (zenoh) vehicle path."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from formation.spec import load_formation, resolve_formation
+from protocol import keys
+from tests.conftest import free_port
+from tests.swarm_observer import SwarmProcess, Watcher, pid_alive
+
+pytestmark = pytest.mark.slow
+SPEC = load_formation(resolve_formation("fig4-3"))
+REPORT_KEYS = {"agents", "duration_s", "final_error", "final_error_deg", "time_to_5deg",
+               "per_agent", "latency_ms_p50", "latency_ms_p99", "error_series"}
+
+
+def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
+    nan_yaw = {"v": 1, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
+               "stamp_s": time.time(), "yaw_rad": float("nan"), "yaw_rate_rad_s": 0.0}
+    future = dict(nan_yaw, v=99, yaw_rad=0.1)
+    bad_bearings = {"v": 1, "type": "SimBearings", "sender": "sim", "seq": 10**9,
+                    "stamp_s": time.time(), "agent_id": 0, "targets": [1],
+                    "bearings": {"shape": [1, 3], "data": np.array([3.0, 0, 0]).tobytes()},
+                    "frame": "yaw", "measured_stamp_s": time.time(), "missing": []}
+    return [rng.bytes(int(rng.integers(1, 300))), b"", msgpack.packb(nan_yaw),
+            msgpack.packb(future), msgpack.packb(bad_bearings), msgpack.packb([1, 2, 3])]
+
+
+def subscribed_keys() -> list[str]:
+    s = "default"
+    per_agent = [f(s, i) for i in SPEC.ids for f in (keys.agent_yaw, keys.agent_bearings,
+                                                     keys.sim_bearings, keys.sim_state,
+                                                     keys.sim_command)]
+    return per_agent + [keys.gs_formation(s), keys.gs_motion(s), keys.gs_command(s),
+                        keys.gs_heartbeat(s), keys.sim_mocap(s)]
+
+
+def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(tmp_path):
+    port = free_port()
+    swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "120",
+                         "--controller", "mpc", "--vehicle", "zenoh", "--seed", "3")
+    watcher = None
+    try:
+        pids = swarm.pids()
+        watcher = Watcher(swarm.endpoint, SPEC)
+        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
+        converge_s = watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 15,
+                                        "mean error <= 5 deg")
+        print(f"converged to 5 deg in {converge_s:.1f} s")
+
+        rejected_before = {i: s.rejected_messages for i, s in watcher.statuses.items()}
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            for key in subscribed_keys():
+                for payload in hostile_payloads(rng):
+                    watcher.bus.session.put(key, payload)
+        time.sleep(1.5)
+        assert all(pid_alive(pid) for pid in pids.values()), "a process died of garbage"
+        for i, status in watcher.statuses.items():
+            assert status.rejected_messages > rejected_before[i], f"agent {i} counted nothing"
+        watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 10, "still converged")
+
+        killed_at = time.time()
+        os.killpg(pids["agent-2"], signal.SIGKILL)
+        watcher.wait_until(lambda: 2 not in watcher.alive, 2.0, "agent 2's token to go")
+        time.sleep(2.5)
+        match = re.search(r"(\d+:\d+:\d+,\d+) gs WARNING groundstation: agent 2 left",
+                          swarm.log("gs"))
+        assert match, "the ground station did not log the leave"
+        h, mi, rest = match.group(1).split(":")
+        sec = float(rest.replace(",", "."))
+        local = time.localtime(killed_at)
+        seen_s = (int(h) * 3600 + int(mi) * 60 + sec) - (
+            local.tm_hour * 3600 + local.tm_min * 60 + local.tm_sec + killed_at % 1)
+        assert seen_s < 2.0, f"ground station saw the leave after {seen_s:.2f} s"
+        for agent_id in (0, 1):
+            status = watcher.statuses[agent_id]
+            assert status.mode == "flying"
+            if 2 in [j for i, j in SPEC.edge_ids() if i == agent_id]:
+                assert "departed/2" in status.data_ages_s, "agent 2's slot still weighted"
+        assert all(pid_alive(pids[name]) for name in ("sim", "gs", "agent-0", "agent-1"))
+
+        stop_at = time.monotonic()
+        os.kill(swarm.proc.pid, signal.SIGTERM)
+        swarm.proc.wait(8)
+        stop_s = time.monotonic() - stop_at
+        assert stop_s <= 5.0, f"stopping took {stop_s:.1f} s"
+        time.sleep(0.2)
+        left = [name for name, pid in pids.items() if pid_alive(pid)]
+        assert not left, f"orphans: {left}"
+        report = json.loads(swarm.report.read_text())
+        assert REPORT_KEYS <= set(report)
+        assert report["agents"] == 3 and report["duration_s"] == 120
+        assert 0.0 <= report["final_error"] <= 2.0  # agent 2's vehicle has landed by now
+        assert 0.0 < report["latency_ms_p50"] < 200.0
+        for agent in ("0", "1"):
+            assert 0.0 < report["per_agent"][agent]["solve_ms_p50"] < 20.0
+            assert report["per_agent"][agent]["rejected_messages"] > 0
+        times = np.array([t for t, _ in report["error_series"]])
+        assert len(times) > 20 and np.all(np.diff(times) > 0.05)  # 10 Hz
+    finally:
+        if watcher:
+            watcher.close()
+        swarm.stop()
+
+
+@pytest.mark.parametrize("controller", ["rigidity"])
+def test_rigidity_swarm_converges_within_15s(tmp_path, controller):
+    port = free_port()
+    swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "40",
+                         "--controller", controller, "--seed", "5")
+    watcher = None
+    try:
+        swarm.pids()
+        watcher = Watcher(swarm.endpoint, SPEC)
+        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
+        watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 15, "mean error <= 5 deg")
+    finally:
+        if watcher:
+            watcher.close()
+        swarm.stop()
