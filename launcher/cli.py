@@ -8,8 +8,13 @@ from campaign.fly_cli import fly
 from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
 from groundstation.cli import gs
+from launcher.bench_swarm import bench_swarm
+from launcher.agent_config import agent_config
 from launcher.demo import demo
+from launcher.plot_cli import plot, report
+from launcher.doctor import doctor
 from launcher.swarm_cli import swarm
+from mocap.cli import mocap
 from simulator.cli import sim
 from transport.zenoh_config import router
 
@@ -31,8 +36,15 @@ bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print ratios
 app.add_typer(bench_app, name="bench")
 bench_app.command("montecarlo")(bench_montecarlo)
 bench_app.command("mpc")(bench_mpc)
+bench_app.command("swarm")(bench_swarm)
 app.command("agent")(agent)
 app.command("sim")(sim)
 app.command("gs")(gs)
 app.command("router")(router)
 app.command("swarm")(swarm)
+app.command("plot")(plot)
+app.command("report")(report)
+
+app.command("mocap")(mocap)
+app.command("doctor")(doctor)
+app.command("agent-config")(agent_config)
