@@ -8,11 +8,11 @@ from campaign.fly_cli import fly
 from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
 from groundstation.cli import gs
-from launcher.bench_swarm import bench_swarm
 from launcher.agent_config import agent_config
+from launcher.bench_swarm import bench_swarm
 from launcher.demo import demo
-from launcher.plot_cli import plot, report
 from launcher.doctor import doctor
+from launcher.plot_cli import plot, report
 from launcher.swarm_cli import swarm
 from mocap.cli import mocap
 from simulator.cli import sim
