@@ -26,12 +26,18 @@ def check_shipped_formations(console: Console) -> bool:
 
 
 def demo() -> None:
-    """Check every shipped formation's rigidity, then fly the main job."""
+    """Check every shipped formation's rigidity, then fly a simulated swarm and report.
+
+    The swarm: the simulator, four agent processes (NMPC, commanding their vehicles through
+    MAVSDK offboard attitude-rate mode against PX4-compatible endpoints) and the ground
+    station, all separate processes over Zenoh; 20 s of flight from a perturbed start.
+    """
     console = Console()
     console.rule("Shipped formations: infinitesimal bearing rigidity")
     if not check_shipped_formations(console):
         raise typer.Exit(1)
-    console.rule("In-process flight: fig4-4, NMPC, 10 s")
-    result = subprocess.run([sys.executable, "-m", "launcher", "fly", "--formation", "fig4-4",
-                             "--controller", "mpc", "--duration", "10"])
+    console.rule("Simulated swarm: fig4-4, 4 agent processes, NMPC, MAVSDK, 20 s")
+    result = subprocess.run([sys.executable, "-m", "launcher", "swarm", "--agents", "4",
+                             "--duration", "20", "--vehicle", "mavsdk",
+                             "--report", "swarm-report.json"])
     raise typer.Exit(result.returncode)

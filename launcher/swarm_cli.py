@@ -47,7 +47,8 @@ def swarm(
     duration: float | None = typer.Option(
         None, help="Flight time after every agent flies (s); default 20, or the sequence's."),
     controller: str = typer.Option("mpc", help="mpc or rigidity."),
-    vehicle: str = typer.Option("zenoh", help="zenoh (direct) or mavsdk."),
+    vehicle: str = typer.Option("mavsdk", help="mavsdk (PX4 offboard through MAVLink, as on a"
+                                " real vehicle) or zenoh (the direct path)."),
     swarm_name: str = typer.Option("default", "--swarm"),
     zenoh_listen: str = typer.Option("tcp/127.0.0.1:7447",
                                      help="The swarm's rendezvous endpoint (others may join)."),
