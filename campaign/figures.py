@@ -8,7 +8,8 @@ import numpy as np
 
 from campaign.montecarlo import ERROR_TIMES_S, RunRecord
 
-COLOURS = {"mpc": "tab:blue", "rigidity": "tab:orange"}
+COLOURS = {"mpc": "tab:red", "rigidity": "tab:blue"}
+"""The paper's colours: MPC red, rigidity blue."""
 
 
 def _pyplot():
@@ -25,16 +26,20 @@ def plot_fig5a(records: list[RunRecord], controllers: tuple[str, ...], out: Path
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(ERROR_TIMES_S), figsize=(3 * len(ERROR_TIMES_S), 3),
                              sharey=True)
-    bins = np.linspace(0.0, 0.8, 25)
     for k, (ax, t) in enumerate(zip(axes, ERROR_TIMES_S)):
-        for controller in controllers:
-            errors = [r.error_at[k] for r in records
-                      if r.controller == controller and r.converged and len(r.error_at) > k]
+        groups = {c: [r.error_at[k] for r in records if r.controller == c and r.converged
+                      and len(r.error_at) > k and r.error_at[k] is not None]
+                  for c in controllers}
+        pooled = [e for errors in groups.values() for e in errors]
+        top = max(float(np.percentile(pooled, 98)), 0.05) if pooled else 1.0
+        bins = np.linspace(0.0, top, 25)
+        for controller, errors in groups.items():
             if errors:
-                ax.hist(np.clip(errors, 0, 0.8), bins=bins, alpha=0.55,
+                ax.hist(np.clip(errors, 0, top), bins=bins, alpha=0.55,
                         color=COLOURS.get(controller), label=controller, density=True)
         ax.set_title(f"t = {t:.0f} s")
         ax.set_xlabel("normalised bearing error")
+        ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("density (converged runs)")
     axes[0].legend()
     fig.tight_layout()

@@ -53,6 +53,8 @@ class FlightResult:
     """None, 'crash', 'non_finite' or 'controller_error: ...'."""
     fallbacks: int = 0
     final_positions: np.ndarray | None = None
+    lowest_z_m: float = float("nan")
+    """Lowest true altitude of any vehicle at any control step."""
 
     @property
     def final_error(self) -> float:
@@ -111,13 +113,13 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
     for index, publisher in enumerate(cores):
         published = publisher.fresh_own_bearings(now)
         targets = sorted(published)
+        yaw, stamps = publisher.own_yaw(), [now] * len(targets)
+        bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         for other, core in enumerate(cores):
             if other == index:
                 continue
-            core.on_neighbour_yaw(publisher.agent_id, publisher.own_yaw(), now)
-            core.on_neighbour_bearings(publisher.agent_id, targets,
-                                       np.array([published[j] for j in targets]).reshape(-1, 3),
-                                       [now] * len(targets))
+            core.on_neighbour_yaw(publisher.agent_id, yaw, now)
+            core.on_neighbour_bearings(publisher.agent_id, targets, bearings, stamps)
 
 
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
@@ -142,7 +144,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
                            inner_loop_hz=setup.inner_loop_hz, seed=setup.seed,
                            noise=setup.noise)
-    swarm.reset_hover(np.asarray(start_positions, float), np.asarray(start_yaws, float))
+    start_positions = np.asarray(start_positions, float).reshape(desired.n, 3)
+    swarm.reset_hover(start_positions, np.asarray(start_yaws, float))
     cores = make_cores(desired, setup, params, nmpc_factory)
     desired_bearings = desired.desired_bearings()
     control_dt = 1.0 / setup.control_rate_hz
@@ -150,6 +153,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     sample_every = max(int(round(setup.control_rate_hz / setup.sample_rate_hz)), 1)
     times, errors, solve_ms = [0.0], [true_error(swarm, desired, desired_bearings)], []
     failure, fallbacks = None, 0
+    lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     for k in range(1, steps + 1):
         deliver_measurements(cores, swarm, desired, setup, params, rng)
         try:
@@ -168,8 +172,9 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
         if np.any(swarm.crashed()):
             failure = "crash"
             break
+        lowest_z = min(lowest_z, float(swarm.positions_world[:, 2].min()))
         if k % sample_every == 0:
             times.append(k * control_dt)
             errors.append(true_error(swarm, desired, desired_bearings))
     return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
-                        fallbacks, swarm.positions_world.copy())
+                        fallbacks, swarm.positions_world.copy(), lowest_z)

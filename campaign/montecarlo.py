@@ -5,14 +5,24 @@ seed and an agent count; every controller flies the same draw. A run has converg
 average bearing error (the equivalent angle of the normalised error, Table I) is at most
 45 deg at the end; otherwise it failed, with the reason: 'crash', 'non_finite',
 'controller_error: ...' or 'local_minimum' (flew the whole time, did not converge).
+
+Two campaign settings differ from `formation fly` (docs/results.md explains them):
+- every draw is lifted by `lift_m` (20 m): bearings are translation invariant, so this only
+  takes the ground out of the problem, as in the authors' model (its starts reach z = 0);
+  `lowest_z_m` records, in the unlifted frame, how low each run went;
+- the NMPC shifts its warm start by the campaign's control period and has no wall-clock time
+  budget (lock-step: a loaded machine must not change a result).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import math
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from agent.nmpc import NmpcConfig
 from campaign.flight import FlightSetup, run_flight
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
@@ -34,8 +44,11 @@ class CampaignConfig:
     rate_hz: float = 30.0
     seed: int = 0
     inner_loop_hz: float = 200.0
-    physics_dt_s: float = 1e-3
+    physics_dt_s: float = 5e-3
+    """The authors' model's 200 Hz physics step (the simulator is stable there)."""
     noise: bool = True
+    lift_m: float = 20.0
+    """Added to every drawn altitude (start and desired): keeps the ground out of reach."""
 
     def tasks(self) -> list[RunTask]:
         return [RunTask(self.seed + k, n, controller)
@@ -56,62 +69,93 @@ class RunRecord:
     controller: str
     converged: bool
     reason: str | None
-    error_at: list[float]
+    error_at: list[float | None]
+    """Normalised error at 1..5 s; None past a failure."""
     time_to_5deg: float | None
+    lowest_z_m: float | None = None
+    """Lowest altitude of any vehicle, in the unlifted frame (< 0: below the draw's ground)."""
+    fallbacks: int = 0
+    """NMPC steps answered by a fallback (shifted plan or hover)."""
     series_t: list[float] = field(default_factory=list)
     series_e: list[float] = field(default_factory=list)
 
 
-def campaign_draw(task: RunTask) -> tuple[FormationSpec, np.ndarray, np.ndarray]:
+def campaign_draw(task: RunTask, lift_m: float = 0.0
+                  ) -> tuple[FormationSpec, np.ndarray, np.ndarray]:
     """The random start and desired formation of a (seed, agents) pair, controller-independent."""
     graph = load_formation(resolve_formation(FIG4_FORMATIONS[task.agents]))
     rng = np.random.default_rng([task.seed, task.agents])
     start_positions, start_yaws = random_start(graph.n, rng)
-    return random_desired(graph, rng), start_positions, start_yaws
+    desired = random_desired(graph, rng)
+    lift = np.array([0.0, 0.0, lift_m])
+    desired = desired.with_poses(desired.positions + lift, desired.yaws_rad)
+    return desired, start_positions + lift, start_yaws
 
 
-_POOL = None
+def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
+    """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget."""
+    return replace(NmpcConfig(), control_period_s=1.0 / config.rate_hz, time_budget_ms=math.inf)
 
 
-def _nmpc_pool(params: VehicleParams):
-    """One NMPC pool per worker process, built on first use and reused by every run."""
-    global _POOL
-    if _POOL is None:
+_POOLS: dict = {}
+
+
+def _nmpc_pool(params: VehicleParams, nmpc_config: NmpcConfig):
+    """One NMPC pool per worker process and config, built on first use, reused by every run."""
+    key = (params, nmpc_config)
+    if key not in _POOLS:
         from campaign.solvers import NmpcPool
 
-        _POOL = NmpcPool(params)
-    return _POOL
+        _POOLS[key] = NmpcPool(params, nmpc_config)
+    return _POOLS[key]
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
 
 
 def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
     """Fly one task; never raises: failures are recorded with their reason."""
     params = VehicleParams()
     try:
-        desired, start_positions, start_yaws = campaign_draw(task)
+        desired, start_positions, start_yaws = campaign_draw(task, config.lift_m)
         setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0)
-        factory = _nmpc_pool(params) if task.controller == "mpc" else None
+        factory = (_nmpc_pool(params, campaign_nmpc_config(config))
+                   if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory)
     except Exception as exc:  # noqa: BLE001 - the campaign goes on
         return RunRecord(task.seed, task.agents, task.controller, False,
-                         f"controller_error: {type(exc).__name__}: {exc}", [], None)
-    error_at = [result.error_at(t) if result.failure is None or t <= result.times_s[-1]
-                else float("nan") for t in ERROR_TIMES_S]
+                         f"controller_error: {type(exc).__name__}: {exc}",
+                         [None] * len(ERROR_TIMES_S), None)
+    error_at = [_finite_or_none(result.error_at(t))
+                if t <= result.times_s[-1] + 1e-9 else None for t in ERROR_TIMES_S]
     converged = result.failure is None and result.final_error <= CONVERGED_ERROR
     reason = result.failure or (None if converged else "local_minimum")
-    return RunRecord(task.seed, task.agents, task.controller, converged, reason,
-                     [float(e) for e in error_at], result.time_to_5deg,
-                     [float(t) for t in result.times_s], [float(e) for e in result.errors])
+    return RunRecord(task.seed, task.agents, task.controller, converged, reason, error_at,
+                     result.time_to_5deg if result.failure is None else None,
+                     _finite_or_none(result.lowest_z_m - config.lift_m),
+                     result.fallbacks, [float(t) for t in result.times_s],
+                     [float(e) for e in result.errors])
 
 
-def run_chunk(tasks: list[RunTask], config: CampaignConfig) -> list[RunRecord]:
-    return [run_one(task, config) for task in tasks]
+def _median(values: Iterable[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(np.median(known)) if known else None
+
+
+def _reason_counts(group: list[RunRecord]) -> dict[str, int]:
+    """Failures by kind ('controller_error: ...' counted as 'controller_error')."""
+    kinds = [r.reason.split(":")[0] for r in group if r.reason]
+    return {kind: kinds.count(kind) for kind in sorted(set(kinds))}
 
 
 def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
-    """summary[controller][agents as str | 'all'] = runs, failed, fail_rate, medians."""
+    """summary[controller][agents as str | 'all'] = runs, failed, fail_rate, reasons,
+    below_ground, the median error at each second (converged runs) and the median time to
+    5 deg (converged runs that reached it)."""
     summary: dict = {}
     for controller in config.controllers:
         summary[controller] = {}
@@ -121,13 +165,15 @@ def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
         for key, group in groups.items():
             failed = sum(not r.converged for r in group)
             converged = [r for r in group if r.converged]
-            medians = {f"median_error_{int(t)}s": (
-                float(np.median([r.error_at[k] for r in converged])) if converged else None)
-                for k, t in enumerate(ERROR_TIMES_S)}
-            times = [r.time_to_5deg for r in group if r.time_to_5deg is not None]
+            medians = {f"median_error_{int(t)}s": _median(r.error_at[k] for r in converged)
+                       for k, t in enumerate(ERROR_TIMES_S)}
+            times = [r.time_to_5deg for r in converged if r.time_to_5deg is not None]
             summary[controller][key] = {
                 "runs": len(group), "failed": failed,
                 "fail_rate": failed / len(group) if group else 0.0,
+                "reasons": _reason_counts(group),
+                "below_ground": sum(r.lowest_z_m is not None and r.lowest_z_m < 0.0
+                                    for r in group),
                 **medians,
                 "median_time_to_5deg": float(np.median(times)) if times else None,
             }
@@ -141,6 +187,8 @@ def results_document(records: list[RunRecord], config: CampaignConfig, wall_s: f
         entry.pop("series_t")
         entry.pop("series_e")
         runs.append(entry)
+    nmpc = campaign_nmpc_config(config)
     return {"config": {**asdict(config), "converged_error": CONVERGED_ERROR,
-                       "wall_time_s": wall_s},
+                       "nmpc_control_period_s": nmpc.control_period_s,
+                       "nmpc_time_budget_ms": None, "wall_time_s": wall_s},
             "runs": runs, "summary": summarise(records, config)}

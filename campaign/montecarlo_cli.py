@@ -30,6 +30,12 @@ def _parse_list(text: str, kind=int) -> tuple:
     return tuple(kind(x.strip()) for x in text.split(",") if x.strip())
 
 
+def _console() -> Console:
+    """A console wide enough for the summary table, even when not on a terminal."""
+    console = Console()
+    return console if console.width >= 110 else Console(width=110)
+
+
 def run_local(tasks: list[RunTask], config: CampaignConfig, workers: int
               ) -> Iterator[RunRecord]:
     if workers <= 1:
@@ -57,7 +63,7 @@ def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local
                  scheduler: str | None = None, console: Console | None = None
                  ) -> tuple[list[RunRecord], float]:
     """All runs with a rich progress bar: runs done, runs per second, failure rate so far."""
-    console = console or Console()
+    console = console or _console()
     tasks = config.tasks()
     records: list[RunRecord] = []
     start = time.perf_counter()
@@ -83,7 +89,7 @@ def summary_table(summary: dict) -> Table:
     table = Table(title="Monte Carlo: failures and median normalised error (converged runs)")
     for column in ("controller", "agents", "runs", "failed", "fail %",
                    *[f"e({int(t)}s)" for t in ERROR_TIMES_S], "t->5deg"):
-        table.add_column(column, justify="right")
+        table.add_column(column, justify="right", no_wrap=True)
     for controller, groups in summary.items():
         for key, s in groups.items():
             medians = [s[f"median_error_{int(t)}s"] for t in ERROR_TIMES_S]
@@ -106,14 +112,16 @@ def montecarlo(
     workers: int = typer.Option(os.cpu_count() or 1, help="Local worker processes."),
     executor: str = typer.Option("local", help="local or dask."),
     scheduler: str | None = typer.Option(None, help="Dask scheduler address (executor dask)."),
+    physics_dt: float = typer.Option(5e-3, help="Physics step (s); the authors' model: 5 ms."),
+    lift: float = typer.Option(20.0, help="Metres added to every drawn altitude."),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
-    console = Console()
+    console = _console()
     if executor == "dask" and not scheduler:
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     config = CampaignConfig(agents=_parse_list(agents), runs=runs,
                             controllers=_parse_list(controllers, str), duration_s=duration,
-                            rate_hz=rate, seed=seed)
+                            rate_hz=rate, seed=seed, physics_dt_s=physics_dt, lift_m=lift)
     records, wall_s = run_campaign(config, workers=workers, executor=executor,
                                    scheduler=scheduler, console=console)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,7 +139,7 @@ def bench_montecarlo(
     workers: int = typer.Option(os.cpu_count() or 1),
 ) -> None:
     """Throughput of a small fixed campaign: runs per second, simulated s per wall s."""
-    console = Console()
+    console = _console()
     config = CampaignConfig(runs=runs)
     records, wall_s = run_campaign(config, workers=workers, console=console)
     simulated = len(records) * config.duration_s
