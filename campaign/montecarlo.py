@@ -51,8 +51,9 @@ class CampaignConfig:
     """Added to every drawn altitude (start and desired): keeps the ground out of reach."""
 
     def tasks(self) -> list[RunTask]:
+        """Seed-major, so that a partial campaign covers every agent count and controller."""
         return [RunTask(self.seed + k, n, controller)
-                for n in self.agents for k in range(self.runs) for controller in self.controllers]
+                for k in range(self.runs) for n in self.agents for controller in self.controllers]
 
 
 @dataclass(frozen=True)

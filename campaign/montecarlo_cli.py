@@ -7,6 +7,7 @@ import os
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -59,27 +60,59 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str
             yield future.result()
 
 
+def _journal_header(config: CampaignConfig) -> str:
+    """The config without the number of runs: a campaign may be extended by more seeds."""
+    return json.dumps({"config": {k: v for k, v in asdict(config).items() if k != "runs"}})
+
+
+def read_journal(journal: Path, config: CampaignConfig) -> list[RunRecord]:
+    """Records of an interrupted campaign with the same config (runs.jsonl), to resume it."""
+    if not journal.exists():
+        return []
+    lines = journal.read_text().splitlines()
+    if not lines or lines[0] != _journal_header(config):
+        raise typer.BadParameter(f"{journal} belongs to another campaign config")
+    return [RunRecord(**json.loads(line)) for line in lines[1:] if line.strip()]
+
+
 def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local",
-                 scheduler: str | None = None, console: Console | None = None
-                 ) -> tuple[list[RunRecord], float]:
-    """All runs with a rich progress bar: runs done, runs per second, failure rate so far."""
+                 scheduler: str | None = None, console: Console | None = None,
+                 journal: Path | None = None) -> tuple[list[RunRecord], float]:
+    """All runs with a rich progress bar: runs done, runs per second, failure rate so far.
+
+    With a journal, every record is appended to it as it arrives and the runs it already
+    holds (same config) are not flown again."""
     console = console or _console()
     tasks = config.tasks()
-    records: list[RunRecord] = []
+    wanted = {(t.seed, t.agents, t.controller) for t in tasks}
+    records = [r for r in (read_journal(journal, config) if journal else [])
+               if (r.seed, r.agents, r.controller) in wanted]
+    done = {(r.seed, r.agents, r.controller) for r in records}
+    todo = [t for t in tasks if (t.seed, t.agents, t.controller) not in done]
+    if journal and not journal.exists():
+        journal.parent.mkdir(parents=True, exist_ok=True)
+        journal.write_text(_journal_header(config) + "\n")
     start = time.perf_counter()
-    stream = (run_dask(tasks, config, scheduler) if executor == "dask"
-              else run_local(tasks, config, workers))
+    stream = (run_dask(todo, config, scheduler) if executor == "dask"
+              else run_local(todo, config, workers))
     columns = (TextColumn("[bold]monte carlo"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[rate]:.2f} runs/s"),
                TextColumn("failed {task.fields[fail]:.1%}"), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False) as progress:
-        bar = progress.add_task("runs", total=len(tasks), rate=0.0, fail=0.0)
-        for record in stream:
+        bar = progress.add_task("runs", total=len(tasks), completed=len(records), rate=0.0,
+                                fail=0.0)
+        for count, record in enumerate(stream, 1):
             records.append(record)
+            if journal:
+                with journal.open("a") as handle:
+                    handle.write(json.dumps(asdict(record)) + "\n")
             elapsed = time.perf_counter() - start
             failed = sum(not r.converged for r in records)
-            progress.update(bar, advance=1, rate=len(records) / max(elapsed, 1e-9),
+            progress.update(bar, advance=1, rate=count / max(elapsed, 1e-9),
                             fail=failed / len(records))
+            if not console.is_terminal and count % 50 == 0:
+                console.print(f"{len(records)}/{len(tasks)} runs, {count / elapsed:.2f} runs/s,"
+                              f" failed {failed / len(records):.1%}")
     order = {(t.seed, t.agents, t.controller): k for k, t in enumerate(tasks)}
     records.sort(key=lambda r: order[(r.seed, r.agents, r.controller)])
     return records, time.perf_counter() - start
@@ -108,7 +141,8 @@ def montecarlo(
     duration: float = typer.Option(5.0, help="Seconds per run."),
     rate: float = typer.Option(30.0, help="Formation controller rate (Hz)."),
     seed: int = typer.Option(0, help="First seed."),
-    out: Path = typer.Option(Path("runs/montecarlo"), help="Output directory."),
+    out: Path = typer.Option(Path("runs/montecarlo"), help=(
+        "Output directory; runs already in its runs.jsonl (same config) are not flown again.")),
     workers: int = typer.Option(os.cpu_count() or 1, help="Local worker processes."),
     executor: str = typer.Option("local", help="local or dask."),
     scheduler: str | None = typer.Option(None, help="Dask scheduler address (executor dask)."),
@@ -122,9 +156,10 @@ def montecarlo(
     config = CampaignConfig(agents=_parse_list(agents), runs=runs,
                             controllers=_parse_list(controllers, str), duration_s=duration,
                             rate_hz=rate, seed=seed, physics_dt_s=physics_dt, lift_m=lift)
-    records, wall_s = run_campaign(config, workers=workers, executor=executor,
-                                   scheduler=scheduler, console=console)
     out.mkdir(parents=True, exist_ok=True)
+    records, wall_s = run_campaign(config, workers=workers, executor=executor,
+                                   scheduler=scheduler, console=console,
+                                   journal=out / "runs.jsonl")
     document = results_document(records, config, wall_s)
     (out / "results.json").write_text(json.dumps(document, indent=1))
     plot_fig5a(records, config.controllers, out / "fig5a.png")
