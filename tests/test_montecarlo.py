@@ -107,3 +107,14 @@ def test_dask_matches_local() -> None:
                                  scheduler=cluster.scheduler_address)
     assert _runs(remote, config) == _runs(local, config)
     assert [r.series_e for r in remote] == [r.series_e for r in local]
+
+
+def test_journal_resumes_and_extends(tmp_path: Path) -> None:
+    journal = tmp_path / "runs.jsonl"
+    config = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=1.0)
+    first, _ = run_campaign(config, workers=1, journal=journal)
+    longer = CampaignConfig(agents=(3,), runs=2, controllers=("rigidity",), duration_s=1.0)
+    extended, _ = run_campaign(longer, workers=1, journal=journal)
+    assert len(journal.read_text().splitlines()) == 1 + 2  # header, two runs: none flown twice
+    assert _runs(extended[:1], longer) == _runs(first, config)
+    assert _runs(extended, longer) == _runs(run_campaign(longer, workers=1)[0], longer)
