@@ -75,6 +75,14 @@ def read_journal(journal: Path, config: CampaignConfig) -> list[RunRecord]:
     return [RunRecord(**json.loads(line)) for line in lines[1:] if line.strip()]
 
 
+def journal_records(journal: Path, config: CampaignConfig) -> list[RunRecord]:
+    """The journal's runs that belong to `config`'s tasks, in task order."""
+    order = {(t.seed, t.agents, t.controller): k for k, t in enumerate(config.tasks())}
+    records = [r for r in read_journal(journal, config)
+               if (r.seed, r.agents, r.controller) in order]
+    return sorted(records, key=lambda r: order[(r.seed, r.agents, r.controller)])
+
+
 def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local",
                  scheduler: str | None = None, console: Console | None = None,
                  journal: Path | None = None) -> tuple[list[RunRecord], float]:
@@ -84,9 +92,7 @@ def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local
     holds (same config) are not flown again."""
     console = console or _console()
     tasks = config.tasks()
-    wanted = {(t.seed, t.agents, t.controller) for t in tasks}
-    records = [r for r in (read_journal(journal, config) if journal else [])
-               if (r.seed, r.agents, r.controller) in wanted]
+    records = journal_records(journal, config) if journal else []
     done = {(r.seed, r.agents, r.controller) for r in records}
     todo = [t for t in tasks if (t.seed, t.agents, t.controller) not in done]
     if journal and not journal.exists():
@@ -148,6 +154,8 @@ def montecarlo(
     scheduler: str | None = typer.Option(None, help="Dask scheduler address (executor dask)."),
     physics_dt: float = typer.Option(5e-3, help="Physics step (s); the authors' model: 5 ms."),
     lift: float = typer.Option(20.0, help="Metres added to every drawn altitude."),
+    report_only: bool = typer.Option(False, "--report-only", help=(
+        "Fly nothing: report the runs already in runs.jsonl (a partial campaign).")),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -157,10 +165,14 @@ def montecarlo(
                             controllers=_parse_list(controllers, str), duration_s=duration,
                             rate_hz=rate, seed=seed, physics_dt_s=physics_dt, lift_m=lift)
     out.mkdir(parents=True, exist_ok=True)
-    records, wall_s = run_campaign(config, workers=workers, executor=executor,
-                                   scheduler=scheduler, console=console,
-                                   journal=out / "runs.jsonl")
+    if report_only:
+        records, wall_s = journal_records(out / "runs.jsonl", config), 0.0
+    else:
+        records, wall_s = run_campaign(config, workers=workers, executor=executor,
+                                       scheduler=scheduler, console=console,
+                                       journal=out / "runs.jsonl")
     document = results_document(records, config, wall_s)
+    document["config"]["complete"] = len(records) == len(config.tasks())
     (out / "results.json").write_text(json.dumps(document, indent=1))
     plot_fig5a(records, config.controllers, out / "fig5a.png")
     plot_fig5b(records, config.controllers, out / "fig5b.png")
@@ -176,9 +188,15 @@ def bench_montecarlo(
     """Throughput of a small fixed campaign: runs per second, simulated s per wall s."""
     console = _console()
     config = CampaignConfig(runs=runs)
+    before = os.times()
     records, wall_s = run_campaign(config, workers=workers, console=console)
+    after = os.times()
+    cpu_s = sum(after[k] - before[k] for k in range(4))  # this process and its workers
     simulated = len(records) * config.duration_s
     full = 1110 / max(len(records) / wall_s, 1e-9)
     console.print(f"{len(records)} runs ({simulated:.0f} simulated s) in {wall_s:.1f} s wall: "
                   f"{len(records) / wall_s:.2f} runs/s, {simulated / wall_s:.2f} simulated s "
                   f"per wall s; the 1110-run campaign would take about {full / 60:.1f} min")
+    console.print(f"CPU {cpu_s:.1f} s ({cpu_s / len(records):.2f} s per run, workers' start-up "
+                  f"included): 1110 runs on {workers} idle cores would take about "
+                  f"{1110 * cpu_s / len(records) / workers / 60:.1f} min")
