@@ -36,7 +36,8 @@ def plot_fig5a(records: list[RunRecord], controllers: tuple[str, ...], out: Path
         for controller, errors in groups.items():
             if errors:
                 ax.hist(np.clip(errors, 0, top), bins=bins, alpha=0.55,
-                        color=COLOURS.get(controller), label=controller, density=True)
+                        color=COLOURS.get(controller), label=f"{controller} (n={len(errors)})",
+                        density=True)
         ax.set_title(f"t = {t:.0f} s")
         ax.set_xlabel("normalised bearing error")
         ax.grid(True, alpha=0.3)
@@ -63,7 +64,8 @@ def plot_fig5b(records: list[RunRecord], controllers: tuple[str, ...], out: Path
         colour = COLOURS.get(controller)
         ax.fill_between(times, q05, q95, color=colour, alpha=0.15)
         ax.fill_between(times, q25, q75, color=colour, alpha=0.35)
-        ax.plot(times, q50, color=colour, label=f"{controller} (median, IQR, 5-95 %)")
+        ax.plot(times, q50, color=colour,
+                label=f"{controller}, {len(series)} converged runs (median, IQR, 5-95 %)")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("normalised bearing error")
     ax.grid(True, alpha=0.3)
