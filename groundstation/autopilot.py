@@ -13,6 +13,8 @@ the safety margin. Expansion (s_F' > 0) is scaled by the smallest clearance the 
 Under a steady push the formation so approaches the margin exponentially and stops before it.
 Hold: any agent outside the box shrunk by safety_margin_m on every side (strictly outside)
 returns (zero M_d, hold=True). Only run it while flying: agents on the ground are outside.
+The ground station arms the hold only once the whole formation has been inside the margin
+(until then `check_margin=False` brings it in: only motion toward the centre is kept).
 
 Arena TOML: see deploy/groundstation/arena-default.toml.
 """
@@ -67,11 +69,15 @@ class ArenaAutopilot:
         c = self.config
         return bool(np.any(p < c.inner_min) or np.any(p > c.inner_max))
 
-    def update(self, positions_world: np.ndarray,
-               pilot: TrivialMotion) -> tuple[TrivialMotion, bool]:
+    def update(self, positions_world: np.ndarray, pilot: TrivialMotion, *,
+               check_margin: bool = True) -> tuple[TrivialMotion, bool]:
+        """check_margin=False: no hold when outside (bringing a formation into the arena;
+        motion toward a wall beyond the margin is still zeroed)."""
         c = self.config
         p = np.asarray(positions_world, float).reshape(-1, 3)
-        if not np.all(np.isfinite(p)) or self.outside_margin(p):
+        if not np.all(np.isfinite(p)):
+            return TrivialMotion(), True
+        if check_margin and self.outside_margin(p):
             return TrivialMotion(), True
         centroid = p.mean(axis=0)
         radius = float(np.max(np.linalg.norm(p - centroid, axis=1)))

@@ -23,8 +23,9 @@ class AgentStatus:
     agent_id: int
     alive: bool
     mode: str = "?"
-    link_ages_s: Mapping[int, float] = field(default_factory=dict)
-    """Age (s) of the newest data from each neighbour id."""
+    link_ages_s: Mapping[int | str, float] = field(default_factory=dict)
+    """Age (s) of the newest data of each stream: a neighbour id, or a stream name
+    ("state", "bearings", "yaw/2", ...) as AgentStatus.data_ages_s gives them."""
     bearing_error: float | None = None
     """This agent's normalised bearing error over its own edges, in [0, 2]."""
     solve_ms: float | None = None
@@ -48,15 +49,25 @@ class MonitorSnapshot:
     input_source: str = "joystick"
     hold: bool = False
     time_s: float | None = None
+    note: str = ""
+    """One line of pilot-side state (emergency stop, arena hold, ignored commands)."""
+    sim_alive: bool | None = None
+    rejected: int = 0
+    """Messages the ground station rejected."""
 
 
 def _num(value: float | None, fmt: str) -> str:
     return "-" if value is None or not math.isfinite(value) else format(value, fmt)
 
 
-def _links(ages: Mapping[int, float]) -> Text:
+def _stream_order(item: tuple[int | str, float]) -> tuple[int, int, str]:
+    name = item[0]
+    return (0, name, "") if isinstance(name, int) else (1, 0, str(name))
+
+
+def _links(ages: Mapping[int | str, float]) -> Text:
     text = Text()
-    for k, (neighbour, age) in enumerate(sorted(ages.items())):
+    for k, (neighbour, age) in enumerate(sorted(ages.items(), key=_stream_order)):
         if k:
             text.append(" ")
         style = "red" if not math.isfinite(age) or age > STALE_LINK_S else ""
@@ -96,6 +107,12 @@ def swarm_table(s: MonitorSnapshot) -> Table:
         source = f"{s.input_source} " + ("connected" if s.joystick_connected
                                          else "DISCONNECTED")
     table.add_row("input", Text(source, style="red" if s.joystick_connected is False else ""))
+    if s.note:
+        table.add_row("state", Text(s.note, style="bold red"))
+    if s.sim_alive is not None:
+        table.add_row("sim", "up" if s.sim_alive else Text("DOWN", style="red"))
+    if s.rejected:
+        table.add_row("gs rejected", str(s.rejected))
     if s.time_s is not None:
         table.add_row("time", f"{s.time_s:.1f} s")
     return table
@@ -104,7 +121,7 @@ def swarm_table(s: MonitorSnapshot) -> Table:
 def agents_table(agents: Sequence[AgentStatus]) -> Table:
     table = Table(box=box.ASCII, title="agents", title_justify="left")
     for name, justify in (("id", "right"), ("alive", "left"), ("mode", "left"),
-                          ("link ages [s]", "left"), ("err", "right"), ("solve ms", "right"),
+                          ("data ages [s]", "left"), ("err", "right"), ("solve ms", "right"),
                           ("misses", "right"), ("rejected", "right"), ("battery", "right")):
         table.add_column(name, justify=justify)
     for a in sorted(agents, key=lambda a: a.agent_id):

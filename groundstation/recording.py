@@ -17,23 +17,27 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 PROFILE = ""
 LIBRARY = "bearing-formations groundstation"
+MAGIC = b"\x89MCAP0\r\n"
+CHUNK_SIZE = 256 * 1024
+"""Uncompressed bytes per chunk: a recorder killed mid-flight loses at most about this."""
 
 
 class McapRecorder:
     """Thread-safe MCAP writer; use as a context manager or call close()."""
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
-                 compression: CompressionType = CompressionType.ZSTD) -> None:
+                 compression: CompressionType = CompressionType.ZSTD,
+                 chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
         self._lock = threading.Lock()
         self._file: BinaryIO | None = open(self.path, "wb")  # noqa: SIM115
-        self._writer = Writer(self._file, compression=compression)
+        self._writer = Writer(self._file, compression=compression, chunk_size=chunk_size)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         if metadata:
             self._writer.add_metadata("recording", dict(metadata))
@@ -76,6 +80,13 @@ class McapRecorder:
             self._sequence += 1
             self.messages_written += 1
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A metadata record (string map), e.g. counters written at the end of a recording."""
+        with self._lock:
+            if self._file is None:
+                raise ValueError(f"recording {self.path} is closed")
+            self._writer.add_metadata(name, dict(data))
+
     def close(self) -> None:
         with self._lock:
             if self._file is None:
@@ -91,13 +102,53 @@ class McapRecorder:
         self.close()
 
 
+def _has_summary(stream: BinaryIO) -> bool:
+    try:
+        return make_reader(stream).get_summary() is not None
+    except Exception:  # noqa: BLE001 - a file cut short has no footer
+        return False
+    finally:
+        stream.seek(0)
+
+
+def _read_cut_short(stream: BinaryIO, keys: list[str] | None
+                    ) -> list[tuple[str, int, bytes]]:
+    """Every complete record of a recording whose writer died before finishing it."""
+    out = []
+    try:
+        for _schema, channel, message in NonSeekingReader(stream).iter_messages(
+                topics=keys, log_time_order=False):
+            out.append((channel.topic, message.log_time, bytes(message.data)))
+    except Exception:  # noqa: BLE001 - stop at the first incomplete record
+        pass
+    return sorted(out, key=lambda item: item[1])
+
+
 def read_recording(path: str | Path, keys: list[str] | None = None
                    ) -> Iterator[tuple[str, int, bytes]]:
-    """(key, log time ns, payload bytes) in log-time order, optionally only some keys."""
+    """(key, log time ns, payload bytes) in log-time order, optionally only some keys.
+
+    A recording cut short (the recorder was killed) reads up to its last complete chunk.
+    """
     with open(path, "rb") as stream:
+        if not _has_summary(stream):
+            if stream.read(len(MAGIC)) != MAGIC:
+                raise ValueError(f"{path}: not an MCAP file")
+            stream.seek(0)
+            yield from _read_cut_short(stream, keys)
+            return
         reader = make_reader(stream)
         for _schema, channel, message in reader.iter_messages(topics=keys, log_time_order=True):
             yield channel.topic, message.log_time, bytes(message.data)
+
+
+def recording_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """Metadata records by name (a later record of the same name wins)."""
+    with open(path, "rb") as stream:
+        if not _has_summary(stream):
+            return {}
+        return {record.name: dict(record.metadata)
+                for record in make_reader(stream).iter_metadata()}
 
 
 def recording_schemas(path: str | Path) -> dict[str, tuple[str, str, str]]:
