@@ -43,6 +43,9 @@ class SwarmPlan:
     gs_args: list[str] = field(default_factory=list)
     log_dir: Path | None = None
     mavlink_base_port: int = 14540
+    secure_dir: Path | None = None
+    """TLS + mutual auth + ACL: a secure router on `listen`'s port, one certificate per
+    process (generated into the directory if it has none)."""
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -72,6 +75,7 @@ class Swarm:
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         log = open(self.log_dir / f"{name.replace('/', '-')}.log", "w")  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        args = [*args, *self._secure_args(name)]
         child = subprocess.Popen(formation_command(*args), stdout=log, stderr=subprocess.STDOUT,
                                  env=env, start_new_session=True)
         self.children[name] = child
@@ -79,6 +83,22 @@ class Swarm:
 
     def common(self) -> list[str]:
         return ["--swarm", self.plan.swarm, "--zenoh-connect", self.plan.listen]
+
+    def _secure_args(self, name: str) -> list[str]:
+        """--secure: this process's TLS client config (its own certificate) and directory."""
+        if self.plan.secure_dir is None:
+            return []
+        from launcher.deploy_config import secure_settings
+
+        if name.startswith("agent-"):
+            role, agent_id = "agent", int(name.split("-", 1)[1])
+        else:
+            role, agent_id = {"sim": "simulator", "gs": "groundstation"}[name], None
+        path = self.log_dir / f"zenoh-{name}.json5"
+        path.write_text(json.dumps(secure_settings(role, agent_id, self.plan.secure_dir,
+                                                   port=listen_port(self.plan.listen)),
+                                   indent=1))
+        return ["--zenoh-config", str(path), "--security-dir", str(self.plan.secure_dir)]
 
     def start(self) -> None:
         p = self.plan
@@ -153,17 +173,62 @@ class Swarm:
                 pass
 
 
-def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
-    """Run the swarm for plan.duration_s (or until stop); return the report."""
+def listen_port(endpoint: str) -> int:
+    """The port of an endpoint such as tcp/127.0.0.1:7447."""
+    return int(endpoint.rsplit(":", 1)[1])
+
+
+def prepare_secure_dir(secure_dir: Path, agent_ids: list[int]) -> None:
+    """Test certificates into an empty directory; a clear error if some are missing."""
+    from launcher.deploy_config import count_agent_certificates, make_test_certificates
+
+    needed = max(agent_ids) + 1
+    if not (secure_dir / "ca.pem").exists():
+        secure_dir.mkdir(parents=True, exist_ok=True)
+        make_test_certificates(secure_dir, needed)
+    if count_agent_certificates(secure_dir) < needed:
+        raise RuntimeError(f"{secure_dir} has certificates for agents 0.."
+                           f"{count_agent_certificates(secure_dir) - 1}, the swarm needs "
+                           f"0..{needed - 1} (deploy/security/make-certs.sh DIR {needed})")
+
+
+def open_rendezvous(plan: SwarmPlan):
+    """The launcher's router and observer sessions (secure: a TLS router with the ACL, the
+    observer a TLS client with the ground station's certificate, reading only)."""
+    from transport.bus import Bus
     from transport.session import open_bus, swarm_router_config
     from transport.zenoh_config import open_session
 
-    router = open_session(swarm_router_config([plan.listen]))
+    if plan.secure_dir is None:
+        router = open_session(swarm_router_config([plan.listen]))
+        return router, lambda: open_bus(plan.swarm, "observer", connect=[plan.listen])
+    from launcher.deploy_config import secure_config
+
+    prepare_secure_dir(plan.secure_dir, list(plan.spec.ids))
+    port = listen_port(plan.listen)
+    router = open_session(secure_config("router", None, plan.secure_dir, port=port,
+                                        n_agents=max(plan.spec.ids) + 1))
+    return router, lambda: Bus(open_session(secure_config(
+        "groundstation", None, plan.secure_dir, port=port)), plan.swarm, "observer")
+
+
+def prebuild_solver(plan: SwarmPlan) -> None:
+    """Compile (or load) the NMPC once here, so the agents start from the on-disk cache
+    instead of all compiling the same code at once."""
+    if plan.controller == "mpc":
+        from agent.nmpc import BearingNmpc, NmpcConfig
+
+        BearingNmpc(NmpcConfig())
+
+
+def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
+    """Run the swarm for plan.duration_s (or until stop); return the report."""
+    prebuild_solver(plan)
+    router, observer_bus = open_rendezvous(plan)
     swarm = Swarm(plan)
     observer = None
     try:
-        observer = SwarmObserver(open_bus(plan.swarm, "observer", connect=[plan.listen]),
-                                 plan.spec)
+        observer = SwarmObserver(observer_bus(), plan.spec)
         swarm.start()
         observer.wait_for_start(stop, timeout_s=120.0, expected=plan.spec.n)
         t0 = time.monotonic()
