@@ -54,6 +54,8 @@ class AgentProcess:
         self.id = core.agent_id
         self.mode = FLYING if config.autostart else HOVER
         self.deadline_misses = 0
+        self.fallbacks = 0
+        """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
         self.last_step: ControlStep | None = None
         self._lock = threading.Lock()
@@ -92,8 +94,9 @@ class AgentProcess:
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
                                   self._on_leave)
 
-    def _on_own_bearings(self, msg: m.SimBearings, _key: str) -> None:
+    def _on_own_bearings(self, msg: m.SimBearings, key: str) -> None:
         if msg.agent_id != self.id:
+            self.bus.rejects.reject(key, f"bearings of agent {msg.agent_id} on our key")
             return
         with self._lock:
             self.core.on_own_bearings(list(msg.targets), np.asarray(msg.bearings),
@@ -101,12 +104,18 @@ class AgentProcess:
 
     def _on_neighbour_yaw(self, msg: m.AgentYaw, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
-        if agent_id != self.id and msg.sender == f"agent/{agent_id}":
+        if msg.sender != f"agent/{agent_id}":
+            self.bus.rejects.reject(key, f"sender {msg.sender!r} on agent {agent_id}'s key")
+        elif agent_id != self.id:
             with self._lock:
                 self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
 
-    def _on_neighbour_bearings(self, msg: m.AgentBearings, _key: str) -> None:
-        if msg.agent_id != self.id and msg.sender == f"agent/{msg.agent_id}":
+    def _on_neighbour_bearings(self, msg: m.AgentBearings, key: str) -> None:
+        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id:
+            self.bus.rejects.reject(key, f"agent {msg.agent_id} from {msg.sender!r} on "
+                                    f"agent {agent_id}'s key")
+        elif msg.agent_id != self.id:
             with self._lock:
                 self.core.on_neighbour_bearings(msg.agent_id, list(msg.targets),
                                                 np.asarray(msg.bearings),
@@ -195,6 +204,7 @@ class AgentProcess:
             mode = self._effective_mode(now)
             if mode == FLYING and self.core.reference is not None:
                 step = self.core.step(now)
+                self.fallbacks += step.solver_status != "ok"
             else:
                 step = ControlStep(level_hover_command(state, self.core.params), None,
                                    "hold_" + mode, solver_status=mode)

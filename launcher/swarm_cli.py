@@ -63,6 +63,9 @@ def swarm(
     record: Path | None = typer.Option(None, help="Record the swarm's key space to MCAP."),
     report: Path | None = typer.Option(None, help="Write the report JSON here."),
     log_dir: Path | None = typer.Option(None, help="Child process logs (default: a temp dir)."),
+    secure: Path | None = typer.Option(
+        None, help="TLS + mutual auth + ACL with the certificates in DIR (made there if it "
+        "is empty); --zenoh-listen's port becomes the secure router's tls/127.0.0.1 port."),
 ) -> None:
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
@@ -90,7 +93,7 @@ def swarm(
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
                      random_start=random_start_, sim_args=list(sim_arg),
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
-                     mavlink_base_port=mavlink_base_port)
+                     mavlink_base_port=mavlink_base_port, secure_dir=secure)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     last = {"t": -1.0}

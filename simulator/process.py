@@ -109,6 +109,7 @@ class SimProcess:
     def _on_command(self, msg: m.VehicleCommand, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
         if agent_id not in self.ids or msg.agent_id != agent_id:
+            self.bus.rejects.reject(key, f"command for agent {msg.agent_id} on {key}")
             return
         now = time.time()
         with self._lock:
@@ -240,6 +241,7 @@ class SimProcess:
         s = self.stats
         path.write_text(json.dumps({
             "commands_received": s.received, "failsafes": s.failsafes,
+            "rejected_messages": self.bus.rejects.total,
             "latency_ms_p50": pct(s.latencies_ms, 50), "latency_ms_p99": pct(s.latencies_ms, 99),
             "mavsdk_latency_ms_p50": pct(s.mavsdk_latencies_ms, 50),
             "mavsdk_latency_ms_p99": pct(s.mavsdk_latencies_ms, 99),

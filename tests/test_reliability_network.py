@@ -1,0 +1,214 @@
+"""Network faults between separate hosts: every agent, the simulator and the ground station in
+its own network namespace, linked to a Zenoh router over veth, through tests/faultproxy.py.
+
+Topology (root namespace: the router on 127.0.0.1, one proxy per process, the observer):
+
+    ns agent-i --veth 10.A.k.2 -> 10.A.k.1 (proxy k) --> router udp/127.0.0.1:R
+    ns sim, ns gs: the same, with clean proxies
+
+Every process is a Zenoh client on the udp/ (best-effort) link, so a dropped datagram is a
+lost Zenoh batch. Faults go on the agents' and the ground station's links (the radio); the
+simulator's link stays clean: it stands for each vehicle's onboard sensors and autopilot.
+Faults start after every session is up, before the 'start' command. Table: docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocol import keys
+from protocol import messages as m
+from tests.conftest import free_port
+from tests.faultproxy import Faults, UdpFaultProxy
+from tests.swarm_harness import TestSwarm, wait_for
+from transport.zenoh_config import client_settings
+
+IDS = [0, 1, 2]
+NAMES = ["sim", "gs", *[f"agent-{i}" for i in IDS]]
+FIVE_DEG = 5.0
+RESULTS = Path(os.environ.get("RELIABILITY_RESULTS", "/tmp/reliability-network.jsonl"))
+
+
+def run(*cmd: str) -> None:
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
+class Namespaces:
+    """One network namespace per process, a veth pair each to the root namespace."""
+
+    def __init__(self, tag: str, names: list[str]) -> None:
+        self.tag, self.names = tag, names
+        self.subnet = 100 + os.getpid() % 100
+        self.made: list[str] = []
+
+    def ns(self, k: int) -> str:
+        return f"rl{self.tag}{k}"
+
+    def host_ip(self, k: int) -> str:
+        return f"10.{self.subnet}.{k + 1}.1"
+
+    def __enter__(self) -> Namespaces:
+        for k in range(len(self.names)):
+            ns, veth = self.ns(k), f"vr{self.tag}{k}"
+            run("ip", "netns", "add", ns)
+            self.made.append(ns)
+            run("ip", "link", "add", veth, "type", "veth", "peer", "name", f"{veth}p")
+            run("ip", "link", "set", f"{veth}p", "netns", ns)
+            run("ip", "addr", "add", f"{self.host_ip(k)}/30", "dev", veth)
+            run("ip", "link", "set", veth, "up")
+            for cmd in (["ip", "addr", "add", f"10.{self.subnet}.{k + 1}.2/30", "dev",
+                         f"{veth}p"], ["ip", "link", "set", f"{veth}p", "up"],
+                        ["ip", "link", "set", "lo", "up"]):
+                run("ip", "netns", "exec", ns, *cmd)
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        for k, ns in enumerate(self.made):
+            subprocess.run(["ip", "link", "del", f"vr{self.tag}{k}"], capture_output=True)
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def namespaces_available() -> str | None:
+    if shutil.which("ip") is None or os.geteuid() != 0:
+        return "needs root and iproute2 to create network namespaces"
+    probe = f"rlprobe{os.getpid()}"
+    result = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if result.returncode != 0:
+        return f"cannot create network namespaces: {result.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+SKIP = namespaces_available()
+pytestmark = pytest.mark.skipif(SKIP is not None, reason=SKIP or "")
+
+
+def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
+                  cut_agent: int | None = None, cut_s: float = 2.0) -> dict:
+    """Start a namespaced swarm, degrade the links, send 'start', fly; measure."""
+    router_port, tag = free_port(), f"{os.getpid() % 1000}{free_port() % 100}"
+    clean = {n: Faults() for n in NAMES}
+    link = {n: (clean[n] if n == "sim" else faults) for n in NAMES}
+    with Namespaces(tag, NAMES) as nets:
+        proxies, configs = {}, {}
+        for k, name in enumerate(NAMES):
+            port = free_port()
+            proxy = UdpFaultProxy((nets.host_ip(k), port), ("127.0.0.1", router_port),
+                                  clean[name], seed=k)
+            proxy.start()
+            proxies[name] = proxy
+            settings = client_settings([f"udp/{nets.host_ip(k)}:{port}"])
+            settings["transport"]["unicast"] = {"open_timeout": 1000}
+            configs[name] = tmp / f"zenoh-{name}.json5"
+            configs[name].write_text(json.dumps(settings))
+        swarm = TestSwarm(tmp, 3, router_port=router_port, mode="client", swarm="net",
+                          router_listen=[f"tcp/127.0.0.1:{router_port}",
+                                         f"udp/127.0.0.1:{router_port}"],
+                          netns={n: nets.ns(k) for k, n in enumerate(NAMES)},
+                          configs=configs, extra={"gs": ["--start-when-alive", "0"]})
+        try:
+            with swarm:
+                swarm.start()
+                obs = swarm.observer()
+                assert wait_for(lambda: len(obs.alive) == 3 and len(obs.modes) == 3, 120.0), \
+                    swarm.procs.log("agent-0")[-3000:]
+                for name in NAMES:
+                    proxies[name].faults = link[name]
+                operator = obs.bus.publisher(keys.gs_command("net"), m.Command)
+                t0 = time.time()
+                while not all(obs.modes.get(i) == "flying" for i in IDS) \
+                        and time.time() - t0 < 30.0:
+                    operator.put(command="start", target="all")
+                    time.sleep(0.3)
+                t_start = time.time()
+                time.sleep(seconds)
+                t_end = time.time()
+                result = measure(obs, t_start, t_end)
+                if cut_agent is not None:
+                    result["cut"] = cut(obs, proxies[f"agent-{cut_agent}"], cut_agent, cut_s)
+                result["proxies"] = {n: {k: v for k, v in vars(p.stats).items()
+                                         if k != "lock"} for n, p in proxies.items()}
+                swarm.stop()
+                result["sim"] = swarm.sim_stats()
+        finally:
+            for proxy in proxies.values():
+                proxy.close()
+    return result
+
+
+def measure(obs, t_start: float, t_end: float) -> dict:
+    from formation.metrics import error_to_angle_deg
+
+    errors = obs.errors_since(t_start, t_end)
+    with obs._lock:
+        times = np.array([t for t, _ in obs.errors if t_start <= t <= t_end]) - t_start
+    below = np.nonzero(errors <= 2 * np.sin(np.radians(FIVE_DEG) / 2))[0]
+    final = float(error_to_angle_deg(float(np.mean(errors[-60:])))) if len(errors) else None
+    return {"final_error_deg": final,
+            "time_to_5deg_s": float(times[below[0]]) if len(below) else None,
+            "converged": final is not None and final <= FIVE_DEG,
+            "latency_ms_p50": obs.latency_ms(t_start, t_end, 50),
+            "latency_ms_p95": obs.latency_ms(t_start, t_end, 95)}
+
+
+def cut(obs, proxy: UdpFaultProxy, agent: int, seconds: float) -> dict:
+    """Cut one agent's link for `seconds`: its vehicle holds (no commands: the simulator's
+    failsafe), does not fly away, and the agent rejoins after."""
+    t_cut = time.time()
+    proxy.cut_for(seconds)
+    time.sleep(seconds)
+    t_back = time.time()
+    back = wait_for(lambda: obs.history[agent] and obs.history[agent][-1][0] > t_back
+                    and obs.history[agent][-1][1].mode == "flying", 30.0, 0.02)
+    rejoin_s = time.time() - t_back
+    time.sleep(3.0)
+    during = obs.positions_between(t_cut, t_back)
+    moved = float(np.linalg.norm(during[-1][agent] - during[0][agent])) if len(during) else None
+    gaps = obs.command_gaps(agent, t_cut, t_back)
+    return {"rejoined": bool(back), "rejoin_s": rejoin_s, "moved_m": moved,
+            "command_gap_s": gaps, "final_error_deg": obs.error_deg(1.0)}
+
+
+def record(name: str, faults: Faults, result: dict) -> None:
+    row = {"setting": name, "loss": faults.loss, "delay_ms": faults.delay_s * 1e3,
+           **{k: v for k, v in result.items() if k != "proxies"}}
+    with RESULTS.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row))
+
+
+def test_separate_hosts_converge_and_a_2s_cut_of_one_agent_holds_then_rejoins(tmp_path):
+    """The representative subset (clean udp/ links through the proxies): the namespaced swarm
+    converges; then agent 1's link is cut for 2 s: its vehicle holds (the simulator's
+    command-timeout failsafe) without flying away, and the agent rejoins after."""
+    faults = Faults()
+    result = fly_separated(tmp_path, faults, seconds=8.0, cut_agent=1)
+    record("udp_clean_cut2", faults, result)
+    assert result["converged"], result
+    cut_result = result["cut"]
+    assert cut_result["rejoined"] and cut_result["moved_m"] < 1.0, cut_result
+    assert result["proxies"]["agent-1"]["dropped_cut"] > 0
+
+
+SWEEP = [("loss10", Faults(loss=0.10)), ("loss30", Faults(loss=0.30)),
+         ("delay50", Faults(delay_s=0.05, jitter_s=0.01)),
+         ("delay100", Faults(delay_s=0.10, jitter_s=0.02)),
+         ("loss10_delay50", Faults(loss=0.10, delay_s=0.05, jitter_s=0.01))]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,faults", SWEEP, ids=[n for n, _ in SWEEP])
+def test_network_sweep(tmp_path, name: str, faults: Faults) -> None:
+    """A measurement (rows appended to $RELIABILITY_RESULTS): the aim was convergence at 10 %
+    loss and 50 ms delay; docs/reliability.md records what was measured instead."""
+    result = fly_separated(tmp_path, faults, seconds=12.0, cut_agent=1)
+    record(name, faults, result)
+    assert result["sim"].get("commands_received", 0) > 0
