@@ -159,13 +159,13 @@ def test_replayed_recording_flags_missing_and_stale(listener, tmp_path):
                              str(FIXTURE), "--replay-loop", "--stale-after", "0.3",
                              "--stats-out", str(stats)), log)
 
-    def kinds() -> set[tuple[int, ...]]:
+    def seen() -> bool:
         with got.lock:
-            return {f.missing for f in got.mocap}
+            kinds = [f.missing for f in got.mocap]
+        return {(), (0, 1, 2)} <= set(kinds) and kinds.count((2,)) >= 10
 
     try:
-        wait_until(lambda: {(), (2,), (0, 1, 2)} <= kinds(), 30, "all, cf2-missing and stale "
-                   "frames", log)
+        wait_until(seen, 30, "all-seen, stale and cf2-missing frames", log)
     finally:
         stop(proc)
     poses = read_fixture()
