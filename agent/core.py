@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent.fallback import clamp_thrust_rates, level_hover_command
+from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hover_command
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
@@ -219,7 +219,7 @@ class AgentCore:
         bearings = self.fresh_own_bearings(now_s)
         observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []
         if not bearings and not observed:
-            return ControlStep(level_hover_command(self.state, self.params), None,
+            return ControlStep(braking_hover_command(self.state, self.params), None,
                                "hold_no_data", solver_status="no_data", data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(bearings, observed, ages)

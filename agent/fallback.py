@@ -21,6 +21,20 @@ def level_hover_command(state: VehicleState | None, params: VehicleParams) -> Th
     return clamp_thrust_rates(ThrustRates(params.weight_n / tilt_cos, rates), params)
 
 
+def braking_hover_command(state: VehicleState | None, params: VehicleParams) -> ThrustRates:
+    """Hold: the velocity and attitude loops driving the vehicle to rest, level, no yaw rate.
+
+    A moving vehicle brakes instead of drifting on; without a state, a level hover."""
+    if state is None or not (np.all(np.isfinite(state.quaternion))
+                             and np.all(np.isfinite(state.velocity_world_m_s))):
+        return level_hover_command(state, params)
+    from formation.cascade import velocity_to_thrust_rates
+    from formation.types import VelocityYawRate
+
+    rest = VelocityYawRate(velocity_yaw_m_s=np.zeros(3), yaw_rate_rad_s=0.0)
+    return clamp_thrust_rates(velocity_to_thrust_rates(rest, state, params), params)
+
+
 def clamp_thrust_rates(command: ThrustRates, params: VehicleParams) -> ThrustRates:
     """Clamp to the vehicle's bounds (20); a non-finite command becomes hover."""
     if not command.is_finite():

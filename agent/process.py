@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.core import AgentCore, ControlStep
-from agent.fallback import clamp_thrust_rates, level_hover_command
+from agent.fallback import braking_hover_command, clamp_thrust_rates
 from agent.messages_io import motion_from_message, reference_from_message
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
@@ -147,7 +147,7 @@ class AgentProcess:
         if command == "emergency_stop":
             self.mode = EMERGENCY
             self.vehicle.hold()
-            self._send(level_hover_command(self.vehicle.state(), self.core.params))
+            self._send(braking_hover_command(self.vehicle.state(), self.core.params))
         elif command == "land":
             self.mode = LANDING
             self.vehicle.land()
@@ -206,7 +206,7 @@ class AgentProcess:
                 step = self.core.step(now)
                 self.fallbacks += step.solver_status != "ok"
             else:
-                step = ControlStep(level_hover_command(state, self.core.params), None,
+                step = ControlStep(braking_hover_command(state, self.core.params), None,
                                    "hold_" + mode, solver_status=mode)
             published_bearings = self.core.fresh_own_bearings(now)
             source_stamp = self.core.newest_bearing_stamp()

@@ -60,7 +60,10 @@ def swarm(
     sim_arg: list[str] = typer.Option([], help="Extra argument for `formation sim`."),
     agent_arg: list[str] = typer.Option([], help="Extra argument for every `formation agent`."),
     sequence: Path | None = typer.Option(None, help="Fly a formation sequence TOML instead."),
-    record: Path | None = typer.Option(None, help="Record the swarm's key space to MCAP."),
+    record: bool = typer.Option(False, help="Record the swarm's key space to MCAP."),
+    record_to: Path = typer.Option(Path("recordings"), help="An .mcap file, or a folder that"
+                                   " gets a timestamped recording."),
+    arena: Path | None = typer.Option(None, help="Arena autopilot TOML for the ground station."),
     report: Path | None = typer.Option(None, help="Write the report JSON here."),
     log_dir: Path | None = typer.Option(None, help="Child process logs (default: a temp dir)."),
     secure: Path | None = typer.Option(
@@ -86,8 +89,10 @@ def swarm(
     except ConfigError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    if record is not None:
-        gs_args += ["--record", str(record)]
+    if record:
+        gs_args += ["--record", str(record_to)]
+    if arena is not None:
+        gs_args += ["--arena", str(arena)]
     plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or 20.0, controller=controller,
                      vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,

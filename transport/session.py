@@ -37,9 +37,7 @@ def runtime_config(zenoh_config: Path | None, connect: list[str] | None,
 
 def swarm_router_config(listen: list[str]) -> zenoh.Config:
     """The swarm launcher's rendezvous: a router on loopback that peers gossip through."""
-    settings = router_settings(listen)
-    settings["scouting"]["gossip"] = {"enabled": True}
-    return config_from_settings(settings)
+    return config_from_settings(router_settings(listen))
 
 
 def open_bus(swarm: str, sender: str, zenoh_config: Path | None = None,

@@ -69,10 +69,13 @@ def client_settings(connect: Sequence[str]) -> dict[str, Any]:
 
 
 def router_settings(listen: Sequence[str]) -> dict[str, Any]:
+    """A router with gossip scouting on: peers that dial it find each other and mesh (with
+    gossip off, peer sessions behind a router never see each other's data)."""
     if not listen:
         raise ConfigError(None, "listen.endpoints", "a router needs at least one endpoint")
     settings = base_settings("router")
     settings["listen"] = {"endpoints": list(listen)}
+    settings["scouting"]["gossip"] = {"enabled": True}
     return settings
 
 
