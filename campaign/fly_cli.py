@@ -11,10 +11,8 @@ from rich.console import Console
 from rich.table import Table
 
 from campaign.flight import FlightResult, FlightSetup, run_flight
-from formation.errors import ConfigError
+from formation.cli import load_inputs_or_exit
 from formation.metrics import error_to_angle_deg
-from formation.spec import load_formation, resolve_formation
-from formation.vehicle import VehicleParams, load_vehicle_params
 from simulator.starts import initial_poses
 
 
@@ -87,12 +85,7 @@ def fly(
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
-    try:
-        spec = load_formation(resolve_formation(formation))
-        params = load_vehicle_params(vehicle) if vehicle else VehicleParams()
-    except ConfigError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)

@@ -10,7 +10,8 @@ from rich.console import Console
 
 from formation.errors import ConfigError
 from formation.rigidity import rigidity_report
-from formation.spec import load_formation, resolve_formation
+from formation.spec import FormationSpec, load_formation, resolve_formation
+from formation.vehicle import VehicleParams, load_vehicle_params
 
 EXIT_RIGID, EXIT_NOT_RIGID, EXIT_BAD_FILE = 0, 1, 2
 
@@ -40,3 +41,16 @@ def rigidity(
             f"required={report.required_rank} lambda6={report.lambda6:.4g} -> {verdict}"
         )
     raise typer.Exit(EXIT_RIGID if report.rigid else EXIT_NOT_RIGID)
+
+
+def load_inputs_or_exit(formation: str | Path, vehicle_params: Path | None = None
+                        ) -> tuple[FormationSpec, VehicleParams]:
+    """A formation (file or shipped name) and vehicle parameters for a command; a bad file is
+    one line on stderr naming the file, the field and the value, and exit code 2."""
+    try:
+        spec = load_formation(resolve_formation(formation))
+        params = load_vehicle_params(vehicle_params) if vehicle_params else VehicleParams()
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(EXIT_BAD_FILE) from None
+    return spec, params

@@ -6,9 +6,7 @@ from pathlib import Path
 
 import typer
 
-from formation.errors import ConfigError
-from formation.spec import load_formation, resolve_formation
-from formation.vehicle import VehicleParams, load_vehicle_params
+from formation.cli import load_inputs_or_exit
 from simulator.process import SimOptions, SimProcess
 from transport.lifecycle import setup_logging, stop_on_signals
 from transport.session import DEFAULT_SWARM, open_bus
@@ -57,12 +55,7 @@ def sim(
     """Simulate the formation's vehicles in real time and emulate their bearings."""
     log = setup_logging("sim", log_level)
     stop = stop_on_signals()
-    try:
-        spec = load_formation(resolve_formation(formation))
-        params = load_vehicle_params(vehicle_params) if vehicle_params else VehicleParams()
-    except ConfigError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+    spec, params = load_inputs_or_exit(formation, vehicle_params)
     from simulator.starts import initial_poses
 
     positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,6 +16,8 @@ import zenoh
 
 from formation.errors import ConfigError
 from launcher.deploy_config import AgentConfig, load_agent_config
+from tests.conftest import free_port
+from tests.processes import spawn, wait_line
 from transport.zenoh_config import (
     LEASE_MS,
     client_config,
@@ -63,27 +64,6 @@ run_router([sys.argv[1]])
 """
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def spawn(code: str, arg: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-c", code, arg], cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-
-
-def wait_line(proc: subprocess.Popen[str], prefix: str, timeout_s: float = 10.0) -> None:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if line.startswith(prefix):
-            return
-        if not line and proc.poll() is not None:
-            break
-    raise AssertionError(f"no '{prefix}' line; stderr: {proc.stderr.read() if proc.stderr else ''}")
 
 
 # --- cross-process behaviour ------------------------------------------------------------

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
-import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +22,8 @@ from launcher.deploy_config import (
     make_test_certificates,
     secure_settings,
 )
+from tests.conftest import free_port
+from tests.processes import spawn, wait_line
 from transport.zenoh_config import load_zenoh_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,27 +64,6 @@ serve_router(zenoh.Config.from_json5(sys.argv[1]))
 """
 
 
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def spawn(code: str, arg: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-c", code, arg], cwd=REPO, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-
-
-def wait_line(proc: subprocess.Popen[str], prefix: str, timeout_s: float = 10.0) -> str:
-    assert proc.stdout is not None
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if line.startswith(prefix):
-            return line
-        if not line and proc.poll() is not None:
-            break
-    raise AssertionError(f"no '{prefix}' line; stderr: {proc.stderr.read() if proc.stderr else ''}")
 
 
 def last_json(proc: subprocess.Popen[str], timeout_s: float = 15.0) -> dict:
