@@ -24,6 +24,7 @@ import numpy as np
 
 from agent.nmpc import NmpcConfig
 from campaign.flight import FlightSetup, run_flight
+from campaign.solvers import NmpcPool
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.vehicle import VehicleParams
@@ -98,15 +99,13 @@ def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
     return replace(NmpcConfig(), control_period_s=1.0 / config.rate_hz, time_budget_ms=math.inf)
 
 
-_POOLS: dict = {}
+_POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}
 
 
-def _nmpc_pool(params: VehicleParams, nmpc_config: NmpcConfig):
+def _nmpc_pool(params: VehicleParams, nmpc_config: NmpcConfig) -> NmpcPool:
     """One NMPC pool per worker process and config, built on first use, reused by every run."""
     key = (params, nmpc_config)
     if key not in _POOLS:
-        from campaign.solvers import NmpcPool
-
         _POOLS[key] = NmpcPool(params, nmpc_config)
     return _POOLS[key]
 

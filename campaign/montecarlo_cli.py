@@ -27,7 +27,7 @@ from campaign.montecarlo import (
 )
 
 
-def _parse_list(text: str, kind=int) -> tuple:
+def _parse_list(text: str, kind: type = int) -> tuple:
     return tuple(kind(x.strip()) for x in text.split(",") if x.strip())
 
 
