@@ -55,7 +55,7 @@ def agent(
     if controller == "mpc":
         from agent.nmpc import BearingNmpc, NmpcConfig
 
-        nmpc = BearingNmpc(NmpcConfig(), params)
+        nmpc = BearingNmpc(NmpcConfig(control_period_s=1.0 / rate), params)
     core = AgentCore(agent_id, params, core_config, nmpc)
     bus = open_bus(swarm, f"agent/{agent_id}", zenoh_config, zenoh_connect or None,
                    security_dir=security_dir)

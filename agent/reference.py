@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from formation.quaternion import rot_z
 from formation.spec import FormationSpec
+from formation.trivial import formation_scale
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,9 @@ class FormationReference:
     def desired_distance(self, i: int, j: int) -> float:
         return float(np.linalg.norm(self.desired_positions[j] - self.desired_positions[i]))
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_offsets", {})
+
     def offset_from_centroid_yaw(self, agent_id: int) -> np.ndarray:
         """The documented estimate of r_i = p_i - c_F for (12), in i's yaw frame.
 
@@ -37,16 +42,17 @@ class FormationReference:
         frame is Rz(psi_d_i)^T (p_d_i - c_d), whatever the formation's overall yaw; the
         estimate is exact once the bearings converge (at the desired scale).
         """
-        from formation.quaternion import rot_z
-
-        centroid = np.mean(list(self.desired_positions.values()), axis=0)
-        offset_world = self.desired_positions[agent_id] - centroid
-        return rot_z(self.desired_yaws_rad[agent_id]).T @ offset_world
+        if agent_id not in self._offsets:
+            centroid = np.mean(list(self.desired_positions.values()), axis=0)
+            offset_world = self.desired_positions[agent_id] - centroid
+            self._offsets[agent_id] = rot_z(self.desired_yaws_rad[agent_id]).T @ offset_world
+        return self._offsets[agent_id]
 
     def desired_scale(self) -> float:
-        from formation.trivial import formation_scale
-
-        return formation_scale(np.array(list(self.desired_positions.values())))
+        if "scale" not in self._offsets:
+            self._offsets["scale"] = formation_scale(
+                np.array(list(self.desired_positions.values())))
+        return self._offsets["scale"]
 
 
 def reference_from_spec(spec: FormationSpec, version: int = 1) -> FormationReference:

@@ -93,10 +93,10 @@ def fly(
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None
     if controller == "mpc":
-        from campaign.solvers import NmpcPool
+        from campaign.solvers import NmpcPool, lockstep_nmpc_config
 
         with console.status("building the NMPC solver (cached after the first build)"):
-            factory = NmpcPool(params)
+            factory = NmpcPool(params, lockstep_nmpc_config(rate))
             factory(0)
     with console.status(f"flying {spec.name} for {duration:.0f} s"):
         result = run_flight(spec, *start, setup, params, factory)

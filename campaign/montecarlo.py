@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from agent.nmpc import NmpcConfig
 from campaign.flight import FlightSetup, run_flight
-from campaign.solvers import NmpcPool
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.vehicle import VehicleParams
@@ -96,7 +96,7 @@ def campaign_draw(task: RunTask, lift_m: float = 0.0
 
 def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
     """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget."""
-    return replace(NmpcConfig(), control_period_s=1.0 / config.rate_hz, time_budget_ms=math.inf)
+    return lockstep_nmpc_config(config.rate_hz)
 
 
 _POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}

@@ -2,8 +2,17 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 from agent.nmpc import BearingNmpc, NmpcConfig
 from formation.vehicle import VehicleParams
+
+
+def lockstep_nmpc_config(rate_hz: float) -> NmpcConfig:
+    """The shipped NMPC for simulated time: the warm start shifted by the controller period,
+    and no wall-clock budget (results must not depend on the machine's load)."""
+    return replace(NmpcConfig(), control_period_s=1.0 / rate_hz, time_budget_ms=math.inf)
 
 
 class NmpcPool:
