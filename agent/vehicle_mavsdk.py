@@ -134,10 +134,11 @@ class MavsdkVehicle:
 
     def _take_off(self, timeout_s: float) -> None:
         height_m = self.config.takeoff_height_m
-        start_up_m = self._telemetry.up_m
         _action("takeoff", lambda: self._action.set_takeoff_altitude(height_m))
         _action("takeoff", self._action.takeoff)
-        _wait_until(lambda: self._telemetry.up_m - start_up_m >= height_m - 0.3
+        # PX4 climbs to the take-off altitude above home (the local origin), also when the
+        # vehicle is already in the air (e.g. descending in a failsafe).
+        _wait_until(lambda: self._telemetry.up_m >= height_m - 0.3
                     and self._telemetry.landed_state == LandedState.IN_AIR,
                     timeout_s, f"takeoff: {height_m:.1f} m not reached")
 

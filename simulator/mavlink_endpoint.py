@@ -202,6 +202,7 @@ class MavlinkEndpoint:
             self.sim.command_velocity_yaw_rate(i, VelocityYawRate(v_yaw, command.yaw_rate_rad_s))
         elif isinstance(command, FailsafeHold):
             if link.applied is not FailsafeHold:
+                _log.warning("vehicle %d: offboard setpoints lost, failsafe (HOLD, descend)", i)
                 self.sim.command_failsafe_hold(i)
         elif isinstance(command, Idle):
             self.sim.command_thrust_rates(i, ThrustRates(0.0, np.zeros(3)))

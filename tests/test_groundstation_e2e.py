@@ -114,6 +114,7 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
     probe = subprocess.Popen([sys.executable, "-c", PROBE, swarm, endpoint], cwd=REPO, env=ENV,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     bus = None
+    sticks: list[VirtualJoystick] = []
     try:
         lines = lines_of(probe.stdout)
         assert json.loads(lines.get(timeout=60))["kind"] == "ready"
@@ -126,7 +127,7 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
         director = FlightDirector(station, specs, joystick_input(None))
         marks: dict[str, float] = {}
         screens: list[str] = []
-        sticks: list[VirtualJoystick] = [stick]
+        sticks.append(stick)
 
         def mark(name: str, action=None):
             def step(_elapsed: float) -> bool:
@@ -158,8 +159,9 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
              is not None),
             (7.5, lambda _e: True),
         ], timeout_s=30.0)
-        sticks[-1].detach()
     finally:
+        for each in sticks:
+            each.detach()  # never leave a virtual joystick for the next test
         probe.stdin.close()
         probe.wait(20)
         if bus is not None:
@@ -219,8 +221,8 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
                  for i in spec.ids]
     bus = recorder = None
     commands: list[tuple[float, int, float]] = []
+    stick = VirtualJoystick(axes=6, buttons=12)
     try:
-        stick = VirtualJoystick(axes=6, buttons=12)
         stick.attach()
         bus = open_bus(swarm, "gs", connect=[endpoint])
 
@@ -282,8 +284,8 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
             (0.0, lambda _e: flying(_e) and time.monotonic() - marks["push"] > 12.0),
             (0.0, estop), (0.0, emergency)], timeout_s=120.0)
         hold_note = director.state.note
-        stick.detach()
     finally:
+        stick.detach()  # never leave a virtual joystick for the next test
         if recorder is not None:
             recorder.close()
         if bus is not None:

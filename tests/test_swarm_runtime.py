@@ -106,7 +106,7 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
             assert 0.0 < report["per_agent"][agent]["solve_ms_p50"] < 20.0
             assert report["per_agent"][agent]["rejected_messages"] > 0
         times = np.array([t for t, _ in report["error_series"]])
-        assert len(times) > 20 and np.all(np.diff(times) > 0.05)  # 10 Hz
+        assert len(times) > 20 and abs(np.median(np.diff(times)) - 0.1) < 0.02  # 10 Hz
     finally:
         if watcher:
             watcher.close()
