@@ -214,7 +214,8 @@ class AgentCore:
     def step(self, now_s: float) -> ControlStep:
         ages = self.data_ages(now_s)
         if not self._fresh(self._state, now_s, self.config.max_state_age_s):
-            return ControlStep(level_hover_command(self.state, self.params), None,
+            # A stale attitude must not steer: hover thrust and zero rates only.
+            return ControlStep(level_hover_command(None, self.params), None,
                                "hold_no_state", solver_status="no_state", data_ages_s=ages)
         bearings = self.fresh_own_bearings(now_s)
         observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []

@@ -205,6 +205,9 @@ SWEEP = [("loss10", Faults(loss=0.10)), ("loss30", Faults(loss=0.30)),
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("FORMATION_NETWORK_SWEEP"),
+                    reason="a 5-minute measurement for docs/reliability.md; "
+                           "run with FORMATION_NETWORK_SWEEP=1")
 @pytest.mark.parametrize("name,faults", SWEEP, ids=[n for n, _ in SWEEP])
 def test_network_sweep(tmp_path, name: str, faults: Faults) -> None:
     """A measurement (rows appended to $RELIABILITY_RESULTS): the aim was convergence at 10 %
