@@ -62,6 +62,7 @@ class AgentProcess:
         self._motion_s = 0.0
         self._gs_seen_s: float | None = None
         self._alive_agents: set[int] = set()
+        self._neighbours: frozenset[int] = frozenset()
         self._publish = self._declare_publishers()
         self._mirror = None
         if not getattr(vehicle, "publishes_commands", False):
@@ -84,15 +85,23 @@ class AgentProcess:
         swarm = self.bus.swarm
         sub = self.bus.subscribe
         sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
-        sub(keys.expr(swarm, keys.Kind.AGENT_YAW), m.AgentYaw, self._on_neighbour_yaw)
+        sub(keys.expr(swarm, keys.Kind.AGENT_YAW), m.AgentYaw, self._on_neighbour_yaw,
+            accept_key=self._from_neighbour)
         sub(keys.expr(swarm, keys.Kind.AGENT_BEARINGS), m.AgentBearings,
-            self._on_neighbour_bearings)
+            self._on_neighbour_bearings, accept_key=self._from_neighbour)
         sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
         sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion)
         sub(keys.gs_command(swarm), m.Command, self._on_command)
         sub(keys.gs_heartbeat(swarm), m.GsHeartbeat, self._on_heartbeat)
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
                                   self._on_leave)
+
+    def _from_neighbour(self, key: str) -> bool:
+        """Only the agents this one measures or is measured by matter (O(degree), not O(n))."""
+        try:
+            return keys.parse_key(key, self.bus.swarm)[1] in self._neighbours
+        except Exception:  # noqa: BLE001 - a malformed key is decoded and rejected as usual
+            return True
 
     def _on_own_bearings(self, msg: m.SimBearings, key: str) -> None:
         if msg.agent_id != self.id:
@@ -125,8 +134,11 @@ class AgentProcess:
         if self.id not in msg.ids:
             LOG.warning("formation %r (v%d) has no agent %d", msg.name, msg.version, self.id)
             return
+        reference = reference_from_message(msg)
         with self._lock:
-            self.core.set_reference(reference_from_message(msg))
+            self.core.set_reference(reference)
+        self._neighbours = frozenset(reference.out_neighbours(self.id)
+                                     + reference.in_neighbours(self.id))
 
     def _on_motion(self, msg: m.MotionRef, _key: str) -> None:
         with self._lock:

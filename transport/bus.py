@@ -65,6 +65,8 @@ class Bus:
         self.rejects = RejectCounter(logger or LOG)
         self.tracker = SequenceTracker()
         self.received = 0
+        self.ignored = 0
+        """Samples on keys a subscriber declined before decoding (not addressed to us)."""
         self.callback_errors = 0
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
@@ -78,15 +80,21 @@ class Bus:
         return publisher
 
     def subscribe(self, key_expr: str, message_type: type[Message] | None,
-                  callback: Callable[[Message, str], None]) -> None:
+                  callback: Callable[[Message, str], None],
+                  accept_key: Callable[[str], bool] | None = None) -> None:
         """Decode, validate and sequence-check each sample; call back with (msg, key).
 
         A rejected sample is counted (self.rejects) and logged at most once a second per key;
         it never reaches the callback. An exception in the callback is counted and logged.
+        accept_key(key), if given, is asked first: a sample on a key it declines (a
+        non-neighbour's, say) is counted in self.ignored and never decoded.
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
+            if accept_key is not None and not accept_key(key):
+                self.ignored += 1
+                return
             msg = receive(sample.payload.to_bytes(), message_type, key=key,
                           tracker=self.tracker, rejects=self.rejects)
             if msg is None:
