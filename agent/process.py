@@ -97,9 +97,13 @@ class AgentProcess:
                                   self._on_leave)
 
     def _from_neighbour(self, key: str) -> bool:
-        """Only the agents this one measures or is measured by matter (O(degree), not O(n))."""
+        """Only the agents this one measures or is measured by matter (O(degree), not O(n)).
+
+        Its own id is accepted too: anything on it is somebody else's and is rejected and
+        counted after decoding."""
         try:
-            return keys.parse_key(key, self.bus.swarm)[1] in self._neighbours
+            source = keys.parse_key(key, self.bus.swarm)[1]
+            return source == self.id or source in self._neighbours
         except Exception:  # noqa: BLE001 - a malformed key is decoded and rejected as usual
             return True
 
@@ -293,7 +297,8 @@ class AgentProcess:
             controller=self.core.config.controller,
             solve_ms=float(step.solve_ms), iterations=int(step.iterations),
             solver_status=step.solver_status[:64], deadline_misses=self.deadline_misses,
-            rejected_messages=self.bus.rejects.total, dropped_messages=self.bus.callback_errors,
+            rejected_messages=self.bus.rejects.total,
+            dropped_messages=self.bus.callback_errors + self.bus.ignored,
             data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},
             bearing_error=float(self.own_bearing_error(bearings)), battery_fraction=-1.0,
             link_ok=bool(self.vehicle.link_ok))

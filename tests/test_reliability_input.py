@@ -65,12 +65,13 @@ class FakeBus:
     def __init__(self) -> None:
         self.rejects = RejectCounter()
         self.callback_errors = 0
+        self.ignored = 0
         self.callbacks: dict[str, object] = {}
 
     def publisher(self, key: str, message_type: type[m.Message]) -> FakePublisher:
         return FakePublisher(message_type)
 
-    def subscribe(self, key_expr: str, _message_type, callback) -> None:
+    def subscribe(self, key_expr: str, _message_type, callback, accept_key=None) -> None:
         self.callbacks[key_expr] = callback
 
     def declare_token(self, _key: str) -> None: ...
