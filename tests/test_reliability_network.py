@@ -171,7 +171,9 @@ def cut(obs, proxy: UdpFaultProxy, agent: int, seconds: float) -> dict:
     rejoin_s = time.time() - t_back
     time.sleep(3.0)
     during = obs.positions_between(t_cut, t_back)
-    moved = float(np.linalg.norm(during[-1][agent] - during[0][agent])) if len(during) else None
+    # Horizontal: the failsafe is designed to descend (0.4 m/s); flying away is sideways.
+    moved = (float(np.linalg.norm(during[-1][agent][:2] - during[0][agent][:2]))
+             if len(during) else None)
     gaps = obs.command_gaps(agent, t_cut, t_back)
     return {"rejoined": bool(back), "rejoin_s": rejoin_s, "moved_m": moved,
             "command_gap_s": gaps, "final_error_deg": obs.error_deg(1.0)}
@@ -195,6 +197,7 @@ def test_separate_hosts_converge_and_a_2s_cut_of_one_agent_holds_then_rejoins(tm
     assert result["converged"], result
     cut_result = result["cut"]
     assert cut_result["rejoined"] and cut_result["moved_m"] < 1.0, cut_result
+    assert not result["sim"].get("crashed"), result["sim"]
     assert result["proxies"]["agent-1"]["dropped_cut"] > 0
 
 
