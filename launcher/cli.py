@@ -27,24 +27,22 @@ def main() -> None:
     """Fly quadrotor bearing formations with per-agent NMPC over Zenoh."""
 
 
-app.command("rigidity")(rigidity)
-app.command("fly")(fly)
-app.command("demo")(demo)
-app.command("montecarlo")(montecarlo)
+COMMANDS = {
+    # the main job and the math
+    "demo": demo, "rigidity": rigidity,
+    # in-process, lock-step
+    "fly": fly, "montecarlo": montecarlo,
+    # the processes of a swarm, and the swarm
+    "sim": sim, "agent": agent, "gs": gs, "router": router, "mocap": mocap, "swarm": swarm,
+    # recordings, deployment and preflight
+    "plot": plot, "report": report, "agent-config": agent_config, "doctor": doctor,
+}
+BENCHMARKS = {"mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
+
+for name, command in COMMANDS.items():
+    app.command(name)(command)
 
 bench_app = typer.Typer(no_args_is_help=True, help="Benchmarks that print ratios and rates.")
+for name, command in BENCHMARKS.items():
+    bench_app.command(name)(command)
 app.add_typer(bench_app, name="bench")
-bench_app.command("montecarlo")(bench_montecarlo)
-bench_app.command("mpc")(bench_mpc)
-bench_app.command("swarm")(bench_swarm)
-app.command("agent")(agent)
-app.command("sim")(sim)
-app.command("gs")(gs)
-app.command("router")(router)
-app.command("swarm")(swarm)
-app.command("plot")(plot)
-app.command("report")(report)
-
-app.command("mocap")(mocap)
-app.command("doctor")(doctor)
-app.command("agent-config")(agent_config)
