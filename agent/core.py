@@ -150,6 +150,10 @@ class AgentCore:
                                self.config.max_measurement_age_s)
                 and np.all(np.isfinite(self._own_bearings[j].value))}
 
+    def bearing_stamps(self, targets: list[int]) -> list[float]:
+        """When each of these own bearings was measured (for republishing them)."""
+        return [self._own_bearings[j].stamp_s for j in targets]
+
     def newest_bearing_stamp(self) -> float:
         return max((item.stamp_s for item in self._own_bearings.values()), default=0.0)
 

@@ -263,7 +263,7 @@ class AgentProcess:
                                      yaw_rate_rad_s=float(state.rates_body_rad_s[2]))
         targets = tuple(sorted(bearings))
         with self._lock:
-            stamps = [self.core._own_bearings[j].stamp_s for j in targets]
+            stamps = self.core.bearing_stamps(list(targets))
         self._publish["bearings"].put(
             agent_id=self.id, targets=targets,
             bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
