@@ -49,6 +49,10 @@ def sim(
                                  " vehicles start landed and wait for arm and takeoff."),
     mavlink_base_port: int = typer.Option(14540, help="Vehicle i sends to this port + i."),
     mavlink_local_base_port: int = typer.Option(14580, help="Vehicle i sends from port + i."),
+    mavlink_host: list[str] = typer.Option(["127.0.0.1"], help="Where the agents listen "
+                                           "(PX4's -t): one address, or one per vehicle."),
+    mavlink_bind: str | None = typer.Option(None, help="Bind the vehicles' sockets here "
+                                            "(default: --mavlink-host)."),
     vehicle_params: Path | None = typer.Option(None, "--vehicle-params"),
     log_level: str = typer.Option("INFO"),
 ) -> None:
@@ -63,7 +67,12 @@ def sim(
     if mavlink:
         from simulator.mavlink_endpoint import EndpointConfig
 
-        endpoint = EndpointConfig(remote_base_port=mavlink_base_port,
+        if len(mavlink_host) not in (1, spec.n):
+            raise typer.BadParameter(f"give 1 or {spec.n} addresses, got {len(mavlink_host)}",
+                                     param_hint="--mavlink-host")
+        endpoint = EndpointConfig(host=mavlink_host[0], bind_host=mavlink_bind,
+                                  hosts=tuple(mavlink_host) if len(mavlink_host) > 1 else None,
+                                  remote_base_port=mavlink_base_port,
                                   local_base_port=mavlink_local_base_port)
         positions = positions.copy()
         positions[:, 2] = 0.0

@@ -1,8 +1,8 @@
 """A PX4-compatible MAVLink 2 endpoint (UDP) per simulated vehicle; one object serves n.
 
 Vehicle i is system i + 1 (component 1). Like PX4 SITL it sends from local_base_port + i
-(default 14580 + i) to remote_base_port + i (default 14540 + i) on 127.0.0.1. pump() runs on
-one thread (simulator/realtime.py), which also advances the physics. Mode logic:
+(default 14580 + i) to remote_base_port + i (default 14540 + i) on host (127.0.0.1).
+pump() runs on one thread (simulator/realtime.py), which also advances the physics. Mode logic:
 simulator/px4_modes.py; commands: px4_commands.py; messages: mavlink_telemetry.py.
 """
 
@@ -56,6 +56,11 @@ class VehicleSimulation(Protocol):
 @dataclass(frozen=True)
 class EndpointConfig:
     host: str = "127.0.0.1"
+    """Where the agents listen (PX4 SITL's -t target address)."""
+    hosts: tuple[str, ...] | None = None
+    """Explicit agent address per vehicle (overrides host), e.g. one companion computer each."""
+    bind_host: str | None = None
+    """Where the vehicles' sockets bind (default: host; 0.0.0.0 when agents are elsewhere)."""
     remote_base_port: int = 14540
     """Vehicle i sends to host:remote_base_port + i (where the agent's udpin listens)."""
     local_base_port: int = 14580
@@ -71,6 +76,9 @@ class EndpointConfig:
         local = self.local_ports[index] if self.local_ports else self.local_base_port + index
         remote = self.remote_ports[index] if self.remote_ports else self.remote_base_port + index
         return local, remote
+
+    def remote_host(self, index: int) -> str:
+        return self.hosts[index] if self.hosts else self.host
 
 
 SetpointListener = Callable[[int, RateSetpoint], None]
@@ -117,9 +125,9 @@ class MavlinkEndpoint:
                 local, remote = self.config.ports(link.index)
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                sock.bind((self.config.host, local))
+                sock.bind((self.config.bind_host or self.config.remote_host(link.index), local))
                 sock.setblocking(False)
-                link.sock, link.remote = sock, (self.config.host, remote)
+                link.sock, link.remote = sock, (self.config.remote_host(link.index), remote)
                 link.next_fast_s = link.next_slow_s = 0.0
 
     def close(self) -> None:

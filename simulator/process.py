@@ -83,8 +83,11 @@ class SimProcess:
         self._lock = threading.Lock()
         self._last_command_s = np.full(spec.n, -np.inf)
         self._failsafe = np.zeros(spec.n, bool)
+        self._crash_logged = np.zeros(spec.n, bool)
         self._pending: dict[int, ThrustRates] = {}
         self._mirrors: dict[int, list[tuple[np.ndarray, float, float]]] = {}
+        self._setpoints: dict[int, list[tuple[np.ndarray, float]]] = {}
+        """Recent MAVLink setpoints (rates, receipt time) not yet matched to a mirror."""
         self.endpoint: MavlinkEndpoint | None = None
         if options.mavlink is not None:
             self.endpoint = MavlinkEndpoint(self.swarm, params, spec.n, options.mavlink)
@@ -115,10 +118,12 @@ class SimProcess:
         with self._lock:
             index = self.ids.index(agent_id)
             if self.endpoint is not None:
-                mirrors = self._mirrors.setdefault(index, [])
-                mirrors.append((np.asarray(msg.rates_body, float), msg.built_stamp_s,
-                                msg.source_bearing_stamp_s))
-                del mirrors[:-20]
+                mirror = (np.asarray(msg.rates_body, float), msg.built_stamp_s,
+                          msg.source_bearing_stamp_s)
+                if not self._match_setpoint(index, mirror):
+                    mirrors = self._mirrors.setdefault(index, [])
+                    mirrors.append(mirror)
+                    del mirrors[:-20]
                 return
             self._pending[index] = ThrustRates(msg.thrust_n, np.asarray(msg.rates_body))
             self._last_command_s[index] = now
@@ -127,7 +132,8 @@ class SimProcess:
                 self.stats.latencies_ms.append(1e3 * (now - msg.source_bearing_stamp_s))
 
     def _on_mavlink_setpoint(self, index: int, setpoint: RateSetpoint) -> None:
-        """Match a MAVLink setpoint to the agent's mirrored command (same rates) for latency."""
+        """Match a MAVLink setpoint to the agent's mirrored command (same rates) for latency;
+        the mirror crosses the radio, so it may come before or after the setpoint."""
         from formation.frames import frd_to_flu
 
         now = time.time()
@@ -136,11 +142,27 @@ class SimProcess:
             self.stats.received += 1
             for rates, built, source in reversed(self._mirrors.get(index, [])):
                 if np.allclose(rates, rates_flu, rtol=1e-5, atol=1e-5):
-                    self.stats.mavsdk_latencies_ms.append(1e3 * (now - built))
-                    if source > 0:
-                        self.stats.latencies_ms.append(1e3 * (now - source))
+                    self._record_mavsdk_latency(now, built, source)
                     self._mirrors[index] = []
-                    break
+                    return
+            setpoints = self._setpoints.setdefault(index, [])
+            setpoints.append((rates_flu, now))
+            del setpoints[:-20]
+
+    def _match_setpoint(self, index: int, mirror: tuple[np.ndarray, float, float]) -> bool:
+        rates, built, source = mirror
+        setpoints = self._setpoints.get(index, [])
+        for k in range(len(setpoints) - 1, -1, -1):
+            if np.allclose(setpoints[k][0], rates, rtol=1e-5, atol=1e-5):
+                self._record_mavsdk_latency(setpoints[k][1], built, source)
+                del setpoints[:k + 1]
+                return True
+        return False
+
+    def _record_mavsdk_latency(self, received_s: float, built_s: float, source_s: float) -> None:
+        self.stats.mavsdk_latencies_ms.append(1e3 * (received_s - built_s))
+        if source_s > 0:
+            self.stats.latencies_ms.append(1e3 * (received_s - source_s))
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if set(msg.ids) != set(self.ids):
@@ -165,6 +187,13 @@ class SimProcess:
                 self.stats.failsafes += 1
                 LOG.warning("vehicle %d: no command for %.1f s, failsafe hold",
                             self.ids[index], self.options.command_timeout_s)
+
+    def log_new_crashes(self) -> None:
+        new = self.swarm.crashed() & ~self._crash_logged
+        for index in np.flatnonzero(new):
+            LOG.warning("vehicle %d crashed at t=%.2f s at %s", self.ids[index],
+                        self.swarm.time_s, np.round(self.swarm.positions_world[index], 2))
+        self._crash_logged |= new
 
     def publish_states(self) -> None:
         for index, agent_id in enumerate(self.ids):
@@ -217,6 +246,7 @@ class SimProcess:
                 self.swarm.advance(sim_target - self.swarm.time_s)
             t = self.swarm.time_s
             if t >= due["state"]:
+                self.log_new_crashes()
                 self.publish_states()
                 due["state"] = t + periods["state"]
             if t >= due["bearings"]:

@@ -144,7 +144,8 @@ class _HarnessSwarm(Swarm):
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
         self.args[name] = args
         role = "agent" if name.startswith("agent-") else name
-        full = [*args, *self.extra.get(name, []), *self.extra.get(role, [])]
+        full = [*args, *self.extra.get(name, []),
+                *(self.extra.get(role, []) if role != name else [])]
         if name in self.configs:
             full += ["--zenoh-config", str(self.configs[name])]
         return self.procs.spawn(name, [PYTHON, "-m", "launcher", *full], self.netns.get(name))

@@ -5,6 +5,8 @@ Topology (root namespace: the router on 127.0.0.1, one proxy per process, the ob
 
     ns agent-i --veth 10.A.k.2 -> 10.A.k.1 (proxy k) --> router udp/127.0.0.1:R
     ns sim, ns gs: the same, with clean proxies
+    vehicle="mavsdk": vehicle i's MAVLink on a veth pair straight from ns sim to ns agent-i
+    (10.A.200+i.1 -> .2): the onboard serial link to PX4, which no radio fault touches
 
 Every process is a Zenoh client on the udp/ (best-effort) link, so a dropped datagram is a
 lost Zenoh batch. Faults go on the agents' and the ground station's links (the radio); the
@@ -70,6 +72,17 @@ class Namespaces:
                 run("ip", "netns", "exec", ns, *cmd)
         return self
 
+    def direct_link(self, a: int, b: int, index: int) -> str:
+        """A veth pair between namespaces a and b (10.S.200+index.1 and .2); b's address."""
+        veth, net = f"vd{self.tag}{index}", f"10.{self.subnet}.{200 + index}"
+        run("ip", "link", "add", veth, "type", "veth", "peer", "name", f"{veth}p")
+        for end, k, host in ((veth, a, 1), (f"{veth}p", b, 2)):
+            run("ip", "link", "set", end, "netns", self.ns(k))
+            run("ip", "netns", "exec", self.ns(k), "ip", "addr", "add", f"{net}.{host}/30",
+                "dev", end)
+            run("ip", "netns", "exec", self.ns(k), "ip", "link", "set", end, "up")
+        return f"{net}.2"
+
     def __exit__(self, *_exc: object) -> None:
         for k, ns in enumerate(self.made):
             subprocess.run(["ip", "link", "del", f"vr{self.tag}{k}"], capture_output=True)
@@ -91,14 +104,31 @@ SKIP = namespaces_available()
 pytestmark = pytest.mark.skipif(SKIP is not None, reason=SKIP or "")
 
 
+def mavlink_links(nets: Namespaces, base_port: int) -> dict[str, list[str]]:
+    """Each vehicle's MAVLink link: a veth pair straight from the simulator's namespace to its
+    agent's (the onboard serial link to PX4: no proxy, no radio fault); the processes' args."""
+    sim_k, hosts, extra = NAMES.index("sim"), [], {}
+    for index, agent_id in enumerate(IDS):
+        agent_ip = nets.direct_link(sim_k, NAMES.index(f"agent-{agent_id}"), index)
+        hosts.append(agent_ip)
+        extra[f"agent-{agent_id}"] = ["--mavsdk-url", f"udpin://0.0.0.0:{base_port + index}"]
+    extra["sim"] = ["--mavlink-bind", "0.0.0.0",
+                    *[arg for host in hosts for arg in ("--mavlink-host", host)]]
+    return extra
+
+
 def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
-                  cut_agent: int | None = None, cut_s: float = 2.0) -> dict:
+                  cut_agent: int | None = None, cut_s: float = 2.0,
+                  vehicle: str = "zenoh") -> dict:
     """Start a namespaced swarm, degrade the links, send 'start', fly; measure."""
     router_port, tag = free_port(), f"{os.getpid() % 1000}{free_port() % 100}"
     clean = {n: Faults() for n in NAMES}
     link = {n: (clean[n] if n == "sim" else faults) for n in NAMES}
+    base_port = 20000 + free_port() % 20000
     with Namespaces(tag, NAMES) as nets:
-        proxies, configs = {}, {}
+        proxies, configs, extra = {}, {}, {"gs": ["--start-when-alive", "0"]}
+        if vehicle == "mavsdk":
+            extra.update(mavlink_links(nets, base_port))
         for k, name in enumerate(NAMES):
             port = free_port()
             proxy = UdpFaultProxy((nets.host_ip(k), port), ("127.0.0.1", router_port),
@@ -113,7 +143,8 @@ def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
                           router_listen=[f"tcp/127.0.0.1:{router_port}",
                                          f"udp/127.0.0.1:{router_port}"],
                           netns={n: nets.ns(k) for k, n in enumerate(NAMES)},
-                          configs=configs, extra={"gs": ["--start-when-alive", "0"]})
+                          configs=configs, extra=extra, vehicle=vehicle,
+                          mavlink_base_port=base_port)
         try:
             with swarm:
                 swarm.start()
@@ -124,24 +155,29 @@ def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
                     proxies[name].faults = link[name]
                 operator = obs.bus.publisher(keys.gs_command("net"), m.Command)
                 t0 = time.time()
+                start_timeout_s = 90.0 if vehicle == "mavsdk" else 30.0  # + MAVSDK take-off
                 while not all(obs.modes.get(i) == "flying" for i in IDS) \
-                        and time.time() - t0 < 30.0:
+                        and time.time() - t0 < start_timeout_s:
                     operator.put(command="start", target="all")
                     time.sleep(0.3)
                 t_start = time.time()
+                result = {"start_s": t_start - t0}
                 time.sleep(seconds)
                 t_end = time.time()
-                result = measure(obs, t_start, t_end)
+                result.update(measure(obs, t_start, t_end))
                 if cut_agent is not None:
                     result["cut"] = cut(obs, proxies[f"agent-{cut_agent}"], cut_agent, cut_s)
-                result["proxies"] = {n: {k: v for k, v in vars(p.stats).items()
-                                         if k != "lock"} for n, p in proxies.items()}
+                result["proxies"] = {n: proxy_stats(p) for n, p in proxies.items()}
                 swarm.stop()
                 result["sim"] = swarm.sim_stats()
         finally:
             for proxy in proxies.values():
                 proxy.close()
     return result
+
+
+def proxy_stats(proxy: UdpFaultProxy) -> dict:
+    return {k: v for k, v in vars(proxy.stats).items() if k != "lock"}
 
 
 def measure(obs, t_start: float, t_end: float) -> dict:
@@ -179,8 +215,9 @@ def cut(obs, proxy: UdpFaultProxy, agent: int, seconds: float) -> dict:
             "command_gap_s": gaps, "final_error_deg": obs.error_deg(1.0)}
 
 
-def record(name: str, faults: Faults, result: dict) -> None:
-    row = {"setting": name, "loss": faults.loss, "delay_ms": faults.delay_s * 1e3,
+def record(name: str, faults: Faults, result: dict, vehicle: str = "zenoh") -> None:
+    row = {"setting": name, "vehicle": vehicle, "loss": faults.loss,
+           "delay_ms": faults.delay_s * 1e3,
            **{k: v for k, v in result.items() if k != "proxies"}}
     with RESULTS.open("a") as f:
         f.write(json.dumps(row) + "\n")
@@ -216,9 +253,10 @@ SWEEP = [("loss10", Faults(loss=0.10)), ("loss30", Faults(loss=0.30)),
                     reason="a 5-minute measurement for docs/reliability.md; "
                            "run with FORMATION_NETWORK_SWEEP=1")
 @pytest.mark.parametrize("name,faults", SWEEP, ids=[n for n, _ in SWEEP])
-def test_network_sweep(tmp_path, name: str, faults: Faults) -> None:
-    """A measurement (rows appended to $RELIABILITY_RESULTS): the aim was convergence at 10 %
-    loss and 50 ms delay; docs/reliability.md records what was measured instead."""
-    result = fly_separated(tmp_path, faults, seconds=12.0, cut_agent=1)
-    record(name, faults, result)
+@pytest.mark.parametrize("vehicle", ["mavsdk", "zenoh"])
+def test_network_sweep(tmp_path, vehicle: str, name: str, faults: Faults) -> None:
+    """A measurement (rows appended to $RELIABILITY_RESULTS) for docs/reliability.md; the aim
+    is convergence at 10 % loss and 50 ms delay."""
+    result = fly_separated(tmp_path, faults, seconds=12.0, cut_agent=1, vehicle=vehicle)
+    record(name, faults, result, vehicle)
     assert result["sim"].get("commands_received", 0) > 0
