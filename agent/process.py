@@ -18,6 +18,7 @@ import numpy as np
 from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command, clamp_thrust_rates
 from agent.messages_io import motion_from_message, reference_from_message
+from agent.reference import FormationReference
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
@@ -225,6 +226,7 @@ class AgentProcess:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
                                    "hold_" + mode, solver_status=mode)
             published_bearings = self.core.fresh_own_bearings(now)
+            reference = self.core.reference  # the one these bearings were chosen for
             source_stamp = self.core.newest_bearing_stamp()
         command = step.thrust_rates
         if step.velocity_yaw_rate is not None:
@@ -236,7 +238,7 @@ class AgentProcess:
             self._send(command)
         self.last_step = step
         self.steps += 1
-        self._publish_outputs(now, state, step, published_bearings)
+        self._publish_outputs(now, state, step, published_bearings, reference)
         return step
 
     def _send(self, command: ThrustRates) -> None:
@@ -256,7 +258,8 @@ class AgentProcess:
 
     # ---- outputs ------------------------------------------------------------------------
     def _publish_outputs(self, now: float, state, step: ControlStep,
-                         bearings: dict[int, np.ndarray]) -> None:
+                         bearings: dict[int, np.ndarray],
+                         reference: FormationReference | None) -> None:
         if state is not None:
             yaw = float(yaw_from_quaternion(state.quaternion))
             self._publish["yaw"].put(yaw_rad=yaw,
@@ -270,7 +273,7 @@ class AgentProcess:
             measured_stamp_s=np.array(stamps, float))
         every_status = max(int(self.config.rate_hz / self.config.status_hz), 1)
         if self.steps % every_status == 0:
-            self.publish_status(now, step, bearings)
+            self.publish_status(now, step, bearings, reference)
         every_traj = max(int(self.config.rate_hz / self.config.trajectory_hz), 1)
         if step.predicted_positions_yaw is not None and self.steps % every_traj == 0 \
                 and state is not None:
@@ -278,16 +281,20 @@ class AgentProcess:
                 agent_id=self.id, positions_yaw=np.asarray(step.predicted_positions_yaw),
                 yaw_rad=float(yaw_from_quaternion(state.quaternion)))
 
-    def own_bearing_error(self, bearings: dict[int, np.ndarray]) -> float:
-        reference = self.core.reference
+    def own_bearing_error(self, bearings: dict[int, np.ndarray],
+                          reference: FormationReference | None) -> float:
+        """Error of these bearings against `reference`, the formation they were chosen for (a
+        switch may land on another thread between the control step and this status)."""
         if reference is None or not bearings:
             return -1.0
-        targets = sorted(bearings)
+        targets = sorted(j for j in bearings if (self.id, j) in reference.desired_bearings)
+        if not targets:
+            return -1.0
         desired = np.array([reference.desired_bearings[(self.id, j)] for j in targets])
         return normalized_bearing_error(np.array([bearings[j] for j in targets]), desired)
 
-    def publish_status(self, now: float, step: ControlStep,
-                       bearings: dict[int, np.ndarray]) -> None:
+    def publish_status(self, now: float, step: ControlStep, bearings: dict[int, np.ndarray],
+                       reference: FormationReference | None) -> None:
         mode = self._effective_mode(now)
         status_mode = {FLYING: "flying" if step.mode == "flying" else "hold",
                        HOVER: "hover", HOLD: "hold", EMERGENCY: "emergency",
@@ -300,5 +307,5 @@ class AgentProcess:
             rejected_messages=self.bus.rejects.total,
             dropped_messages=self.bus.callback_errors + self.bus.ignored,
             data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},
-            bearing_error=float(self.own_bearing_error(bearings)), battery_fraction=-1.0,
+            bearing_error=float(self.own_bearing_error(bearings, reference)), battery_fraction=-1.0,
             link_ok=bool(self.vehicle.link_ok))

@@ -311,9 +311,6 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
 
 # ---------------------------------------------------------------------------- 3
 @pytest.mark.slow
-@pytest.mark.xfail(reason="known, not fixed: after the switch from fig4-3 the swarm sometimes "
-                          "stays far from the triangle (a local minimum or a switch bug, "
-                          "seen in 2 of ~6 runs)", strict=False)
 def test_scripted_sequence_of_three_formations_is_flown_recorded_and_plotted(tmp_path):
     sequence = DATA / "sequence-3.toml"
     recording = tmp_path / "flight.mcap"
