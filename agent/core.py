@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
 from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hover_command
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
@@ -39,6 +40,8 @@ class AgentCoreConfig:
     """'constant' (d_hat_m), 'desired' (the desired distance) or 'one'."""
     d_hat_m: float = 2.0
     use_mutual_bearings: bool = True
+    bring_bearings_to_now: bool = True
+    """NMPC: correct each bearing for the agent's own motion since it was measured."""
     rigidity: RigidityConfig = field(default_factory=RigidityConfig)
 
 
@@ -81,6 +84,7 @@ class AgentCore:
         self.reference: FormationReference | None = None
         self.motion = TrivialMotion()
         self._state: _Stamped | None = None
+        self._motion_history = OwnMotionHistory()
         self._own_bearings: dict[int, _Stamped] = {}
         self._neighbour_yaws: dict[int, _Stamped] = {}
         self._measurements_of_others: dict[tuple[int, int], _Stamped] = {}
@@ -100,6 +104,8 @@ class AgentCore:
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
+        self._motion_history.add(state.stamp_s, float(yaw_from_quaternion(state.quaternion)),
+                                 state.velocity_world_m_s)
 
     def on_own_bearings(self, targets: list[int], bearings: np.ndarray, stamp_s: float,
                         frame: str = "yaw") -> None:
@@ -228,7 +234,7 @@ class AgentCore:
                                "hold_no_data", solver_status="no_data", data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(bearings, observed, ages)
-        return self._mpc_step(bearings, ages)
+        return self._mpc_step(bearings, ages, now_s)
 
     def _rigidity_step(self, bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
                        ages: dict[str, float]) -> ControlStep:
@@ -248,7 +254,17 @@ class AgentCore:
             return 1.0
         return self.config.d_hat_m
 
-    def _mpc_step(self, bearings: dict[int, np.ndarray], ages: dict[str, float]) -> ControlStep:
+    def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
+                     now_s: float) -> np.ndarray:
+        if not self.config.bring_bearings_to_now:
+            return bearing
+        return bearing_brought_to_now(
+            bearing, self._own_bearings[target].stamp_s, now_s, d_hat_m,
+            np.asarray(self.motion.velocity_world, float), self._motion_history,
+            self.config.max_measurement_age_s)
+
+    def _mpc_step(self, bearings: dict[int, np.ndarray], ages: dict[str, float],
+                  now_s: float) -> ControlStep:
         from agent.nmpc import NmpcInputs
 
         slots = self.config.slots
@@ -258,10 +274,10 @@ class AgentCore:
         weights = np.zeros(slots)
         d_hat = np.full(slots, self.config.d_hat_m)
         for k, j in enumerate(targets):
-            measured[k] = bearings[j]
+            d_hat[k] = self._d_hat(j)
+            measured[k] = self._bearing_now(j, bearings[j], d_hat[k], now_s)
             desired[k] = self.reference.desired_bearings[(self.agent_id, j)]
             weights[k] = 1.0
-            d_hat[k] = self._d_hat(j)
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         state = self.state
         result = self.nmpc.solve(NmpcInputs(

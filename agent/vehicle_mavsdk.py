@@ -9,6 +9,12 @@ would never trip PX4's offboard-loss failsafe. A thread here checks that send() 
 within watchdog_s; if not it sends a level hover setpoint (zero rates, hover thrust) and
 stops offboard, which puts PX4 in HOLD. After that, send() no longer reaches the vehicle's
 controller until resume_offboard(). The same thread counts telemetry link losses.
+
+Offboard loss: when this process or its link dies, PX4 keeps flying the last body-rate
+setpoint, open loop, until COM_OF_LOSS_T has passed (PX4's default 1 s). A rate and a thrust
+that were right for one 20 ms control step, held for 1 s, tilt the vehicle by tens of degrees
+and drop it: from 1 m it hits the ground before (or just after) the failsafe starts. start()
+therefore sets COM_OF_LOSS_T to offboard_loss_timeout_s (0.3 s, like the watchdog).
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
 
 log = logging.getLogger(__name__)
+_REARM_S = 2.0
+"""Arm again when no HEARTBEAT reported armed this long after an accepted arm (PX4: 1 Hz)."""
 
 
 def default_url(index: int, host: str = "0.0.0.0", base_port: int = 14540) -> str:
@@ -50,6 +58,10 @@ class MavsdkConfig:
     accept_flying: bool = True
     """An armed vehicle already in the air is taken over as is (no arm, no takeoff)."""
     watchdog_s: float = 0.3
+    offboard_loss_timeout_s: float | None = 0.3
+    """Written to PX4's COM_OF_LOSS_T at start (None: leave PX4's value). It bounds how long
+    PX4 flies the last rate setpoint after this process or its link died; MAVSDK re-sends the
+    setpoint every 50 ms while the process lives, so it is only reached by a real loss."""
     link_timeout_s: float = 0.5
     """Telemetry older than this means the link is down."""
     connect_timeout_s: float = 20.0
@@ -84,11 +96,11 @@ class MavsdkVehicle:
         self._connect(self._budget(deadline, self.config.connect_timeout_s))
         self._wait_for_telemetry(self._budget(deadline, self.config.step_timeout_s))
         self._read_hover_thrust(self._budget(deadline, self.config.step_timeout_s))
+        self._set_offboard_loss_timeout()
         if self._already_flying():
             log.info("vehicle already flying: taking it over without arming or takeoff")
         else:
-            self._arm(self._budget(deadline, self.config.step_timeout_s))
-            self._take_off(self._budget(deadline, self.config.takeoff_timeout_s))
+            self._arm_and_take_off(deadline)
         self._stream_hover(self.config.hover_stream_s)
         self._start_offboard(self._budget(deadline, self.config.step_timeout_s))
 
@@ -124,13 +136,47 @@ class MavsdkVehicle:
         log.info("MPC_THR_HOVER %.3f: max thrust %.2f N", thr_hover,
                  self.thrust_model.max_thrust_n)
 
+    def _set_offboard_loss_timeout(self) -> None:
+        value = self.config.offboard_loss_timeout_s
+        if value is None:
+            return
+        try:
+            self._param.set_param_float("COM_OF_LOSS_T", value)
+        except ParamError as exc:
+            raise VehicleError(f"parameters: cannot set COM_OF_LOSS_T: {exc}") from None
+        log.info("COM_OF_LOSS_T %.2f s", value)
+
     def _already_flying(self) -> bool:
         t = self._telemetry
         return self.config.accept_flying and t.armed and t.landed_state == LandedState.IN_AIR
 
     def _arm(self, timeout_s: float) -> None:
-        _action("arm", self._action.arm)
-        _wait_until(lambda: self._telemetry.armed, timeout_s, "arm: not reported armed")
+        """Arm; again every 2 s until a HEARTBEAT reports armed (see _arm_and_take_off)."""
+        end = time.monotonic() + timeout_s
+        while True:
+            _action("arm", self._action.arm)
+            wait_s = min(_REARM_S, end - time.monotonic())
+            if _holds_within(lambda: self._telemetry.armed, wait_s):
+                return
+            if time.monotonic() >= end:
+                raise VehicleError(f"arm: not reported armed within {timeout_s:.1f} s")
+            log.warning("arm accepted but not reported armed: arming again")
+
+    def _arm_and_take_off(self, deadline: float) -> None:
+        """Arm and take off; once more if PX4 disarmed in between. A vehicle found armed on
+        the ground in a failsafe (the previous agent died) is auto-disarmed COM_DISARM_LAND
+        after touchdown: an arm just before that is accepted as a no-op (already armed), and
+        the vehicle is disarmed right after it, or before the take-off."""
+        for attempt in (1, 2):
+            self._arm(self._budget(deadline, self.config.step_timeout_s))
+            try:
+                self._take_off(self._budget(deadline, self.config.takeoff_timeout_s))
+                return
+            except VehicleError:
+                if attempt == 2 or not _holds_within(lambda: not self._telemetry.armed, 1.0):
+                    raise
+                log.warning("disarmed by PX4 during take-off (auto-disarm after a landing): "
+                            "arming again")
 
     def _take_off(self, timeout_s: float) -> None:
         height_m = self.config.takeoff_height_m
@@ -138,9 +184,12 @@ class MavsdkVehicle:
         _action("takeoff", self._action.takeoff)
         # PX4 climbs to the take-off altitude above home (the local origin), also when the
         # vehicle is already in the air (e.g. descending in a failsafe).
-        _wait_until(lambda: self._telemetry.up_m >= height_m - 0.3
-                    and self._telemetry.landed_state == LandedState.IN_AIR,
+        _wait_until(lambda: not self._telemetry.armed
+                    or (self._telemetry.up_m >= height_m - 0.3
+                        and self._telemetry.landed_state == LandedState.IN_AIR),
                     timeout_s, f"takeoff: {height_m:.1f} m not reached")
+        if not self._telemetry.armed:
+            raise VehicleError("takeoff: disarmed before reaching the height")
 
     def _stream_hover(self, duration_s: float) -> None:
         end = time.monotonic() + duration_s
@@ -293,3 +342,12 @@ def _wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> N
         if time.monotonic() > end:
             raise VehicleError(f"{what} within {timeout_s:.1f} s")
         time.sleep(0.02)
+
+
+def _holds_within(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    """Whether predicate() becomes true within timeout_s (e.g. a HEARTBEAT after an ACK)."""
+    try:
+        _wait_until(predicate, timeout_s, "")
+    except VehicleError:
+        return False
+    return True

@@ -7,8 +7,10 @@ bearings. Every error reported here comes from the true simulated state.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
@@ -41,6 +43,9 @@ class FlightSetup:
     """Per-agent yaw-estimate bias; empty for none."""
     motion: TrivialMotion = field(default_factory=TrivialMotion)
     core: AgentCoreConfig = field(default_factory=AgentCoreConfig)
+    radio_delay_s: float = 0.0
+    """One-way delay of every message on the radio: own bearings (mocap) arrive this late,
+    neighbours' yaws and bearings twice as late; the vehicle's state is onboard (undelayed)."""
 
 
 @dataclass
@@ -91,11 +96,27 @@ def make_cores(desired: FormationSpec, setup: FlightSetup, params: VehicleParams
     return cores
 
 
+class Radio:
+    """A delay line: what is sent at t is delivered at t + delay_s (in order, nothing lost)."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self._queue: deque[tuple[float, Callable[[], None]]] = deque()
+
+    def send(self, now_s: float, deliver: Callable[[], None]) -> None:
+        self._queue.append((now_s + self.delay_s, deliver))
+
+    def deliver_due(self, now_s: float) -> None:
+        while self._queue and self._queue[0][0] <= now_s + 1e-9:
+            self._queue.popleft()[1]()
+
+
 def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                          setup: FlightSetup, params: VehicleParams,
-                         rng: np.random.Generator) -> None:
+                         rng: np.random.Generator, radio: Radio | None = None) -> None:
     """Feed every core what its process would receive at this instant."""
     now = swarm.time_s
+    radio = radio or Radio(0.0)
     biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
     for index, core in enumerate(cores):
         core.on_state(apply_yaw_bias(swarm.sensed_state(index), float(biases[index])))
@@ -107,19 +128,24 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         by_observer.setdefault(m.observer, []).append(m)
     for index, core in enumerate(cores):
         own = by_observer.get(index, [])
-        core.on_own_bearings([desired.ids[m.target] for m in own],
-                             np.array([m.bearing for m in own]).reshape(-1, 3), now,
-                             setup.bearing_frame)
+        radio.send(now, partial(core.on_own_bearings, [desired.ids[m.target] for m in own],
+                                np.array([m.bearing for m in own]).reshape(-1, 3), now,
+                                setup.bearing_frame))
+    radio.deliver_due(now)
     for index, publisher in enumerate(cores):
         published = publisher.fresh_own_bearings(now)
         targets = sorted(published)
-        yaw, stamps = publisher.own_yaw(), [now] * len(targets)
+        yaw = publisher.own_yaw()
+        stamps = publisher.bearing_stamps(targets)
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         for other, core in enumerate(cores):
             if other == index:
                 continue
-            core.on_neighbour_yaw(publisher.agent_id, yaw, now)
-            core.on_neighbour_bearings(publisher.agent_id, targets, bearings, stamps)
+            radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
+            radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,
+                                    bearings, stamps))
+    if radio.delay_s == 0.0:
+        radio.deliver_due(now)
 
 
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
@@ -154,8 +180,9 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     times, errors, solve_ms = [0.0], [true_error(swarm, desired, desired_bearings)], []
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
+    radio = Radio(setup.radio_delay_s)
     for k in range(1, steps + 1):
-        deliver_measurements(cores, swarm, desired, setup, params, rng)
+        deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
         try:
             for index, core in enumerate(cores):
                 step = core.step(swarm.time_s)

@@ -18,7 +18,7 @@ from tests.test_reliability_input import SPEC, make_process, within_bounds
 from transport.zenoh_config import client_settings
 
 IDS = list(SPEC.ids)
-OFFBOARD_TIMEOUT_S = 0.3  # the mavsdk backend's watchdog; sim: 0.5 s, PX4 COM_OF_LOSS_T 1 s
+OFFBOARD_TIMEOUT_S = 0.3  # the mavsdk backend's watchdog; sim: 0.5 s; COM_OF_LOSS_T 0.3 s
 
 
 # --- solver failures and overruns (in-process, real NMPC) ----------------------------------------
@@ -159,12 +159,10 @@ def test_killed_agent_is_dropped_by_the_others_and_rejoins(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="known, not fixed: the restarted agent's MAVSDK take-off sometimes "
-                          "never reaches its height (vehicle landed in the failsafe); the "
-                          "failsafe itself is proven by test_mavlink.py", strict=False)
 def test_killed_mavsdk_agent_vehicle_fails_safe_and_agent_rejoins(tmp_path: Path) -> None:
-    """--vehicle mavsdk: the PX4-like endpoint enters its failsafe after COM_OF_LOSS_T (1 s);
-    the restarted agent takes the vehicle over (or re-arms it) and flies again."""
+    """--vehicle mavsdk: the PX4-like endpoint flies the last rate setpoint for COM_OF_LOSS_T
+    (0.3 s, set by the agent; PX4's default 1 s dropped the vehicle in some runs), then enters
+    its failsafe; the restarted agent takes the vehicle over (or re-arms it) and flies again."""
     swarm, obs = started(tmp_path, vehicle="mavsdk", mavlink_base_port=free_port() // 2 + 20000)
     with swarm:
         time.sleep(2.0)
@@ -178,9 +176,12 @@ def test_killed_mavsdk_agent_vehicle_fails_safe_and_agent_rejoins(tmp_path: Path
         rejoin_s = time.time() - t_restart
         swarm.stop()
         sim_log = swarm.procs.log("sim")
-    print(f"mavsdk agent kill: others {others}, flying again {rejoin_s:.1f} s after restart")
+        crashed = swarm.sim_stats().get("crashed", [])
+    print(f"mavsdk agent kill: others {others}, flying again {rejoin_s:.1f} s after restart, "
+          f"crashed {crashed}")
     assert others == ["flying", "flying"] and ok
     assert "failsafe" in sim_log.lower()
+    assert 1 not in crashed  # the stale rate setpoint must not drop it
 
 
 def test_groundstation_killed_agents_keep_formation_then_hold(tmp_path: Path) -> None:

@@ -211,7 +211,9 @@ def cut(obs, proxy: UdpFaultProxy, agent: int, seconds: float) -> dict:
     moved = (float(np.linalg.norm(during[-1][agent][:2] - during[0][agent][:2]))
              if len(during) else None)
     gaps = obs.command_gaps(agent, t_cut, t_back)
-    return {"rejoined": bool(back), "rejoin_s": rejoin_s, "moved_m": moved,
+    after = [(round(t - t_back, 2), st.mode, st.solver_status, st.data_ages_s)
+             for t, st in obs.history[agent] if t > t_back][:3]
+    return {"rejoined": bool(back), "rejoin_s": rejoin_s, "moved_m": moved, "after": after,
             "command_gap_s": gaps, "final_error_deg": obs.error_deg(1.0)}
 
 

@@ -1,0 +1,85 @@
+"""Bring a bearing measured `age` seconds ago up to now, from the agent's own motion since.
+
+Bearings reach the agent over the radio (mocap, or a neighbour's camera relayed) tens of
+milliseconds late, while its own state comes from its autopilot at once. The NMPC starts its
+prediction from the bearings as if they were measured now, so every millisecond of latency is
+dead time in the formation loop (docs/reliability.md: at ~150 ms the loop oscillates). The
+correction uses the NMPC's own neighbour model (15): the neighbour sits at beta * d_hat in the
+observer's yaw frame at the measurement and moves with the formation velocity v_F since then,
+while the observer moved by the integral of its own velocity and turned by its own yaw change.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from formation.quaternion import rot_z, wrap_angle
+
+
+class OwnMotionHistory:
+    """The agent's recent (stamp, yaw, world velocity) samples, oldest first."""
+
+    def __init__(self, span_s: float = 1.0) -> None:
+        self.span_s = span_s
+        self._samples: deque[tuple[float, float, np.ndarray]] = deque()
+
+    def add(self, stamp_s: float, yaw_rad: float, velocity_world: np.ndarray) -> None:
+        if self._samples and stamp_s <= self._samples[-1][0]:
+            return
+        self._samples.append((stamp_s, float(yaw_rad), np.asarray(velocity_world, float)))
+        while self._samples and self._samples[0][0] < stamp_s - self.span_s:
+            self._samples.popleft()
+
+    def __len__(self) -> int:
+        return len(self._samples)
+
+    def yaw_at(self, t_s: float) -> float:
+        """Yaw at t (linear between samples, wrapped; held outside the recorded span)."""
+        stamps = [s[0] for s in self._samples]
+        k = int(np.searchsorted(stamps, t_s))
+        if k == 0:
+            return self._samples[0][1]
+        if k == len(stamps):
+            return self._samples[-1][1]
+        (t0, y0, _), (t1, y1, _) = self._samples[k - 1], self._samples[k]
+        return float(y0 + wrap_angle(y1 - y0) * (t_s - t0) / (t1 - t0))
+
+    def displacement_world(self, t_from_s: float, t_to_s: float) -> np.ndarray:
+        """Integral of the world velocity from t_from to t_to (trapezoid; the newest velocity is
+        held past the last sample, the oldest before the first)."""
+        if t_to_s <= t_from_s:
+            return np.zeros(3)
+        times = [t_from_s] + [s[0] for s in self._samples if t_from_s < s[0] < t_to_s] + [t_to_s]
+        velocities = [self._velocity_at(t) for t in times]
+        return sum((0.5 * (velocities[k] + velocities[k + 1]) * (times[k + 1] - times[k])
+                    for k in range(len(times) - 1)), np.zeros(3))
+
+    def _velocity_at(self, t_s: float) -> np.ndarray:
+        stamps = [s[0] for s in self._samples]
+        k = int(np.searchsorted(stamps, t_s))
+        if k == 0:
+            return self._samples[0][2]
+        if k == len(stamps):
+            return self._samples[-1][2]
+        (t0, _, v0), (t1, _, v1) = self._samples[k - 1], self._samples[k]
+        return v0 + (v1 - v0) * (t_s - t0) / (t1 - t0)
+
+
+def bearing_brought_to_now(bearing_yaw: np.ndarray, measured_s: float, now_s: float,
+                           d_hat_m: float, neighbour_velocity_world: np.ndarray,
+                           history: OwnMotionHistory, max_age_s: float) -> np.ndarray:
+    """The yaw-frame bearing now, from one measured at `measured_s` (ages clamped to
+    [0, max_age_s]: a clock offset between the mocap and this computer must not extrapolate)."""
+    age = float(np.clip(now_s - measured_s, 0.0, max_age_s))
+    if age == 0.0 or len(history) == 0:
+        return np.asarray(bearing_yaw, float)
+    then_s = now_s - age
+    relative_then = rot_z(history.yaw_at(then_s)) @ (np.asarray(bearing_yaw, float) * d_hat_m)
+    relative_now = (relative_then - history.displacement_world(then_s, now_s)
+                    + np.asarray(neighbour_velocity_world, float) * age)
+    norm = float(np.linalg.norm(relative_now))
+    if not np.isfinite(norm) or norm < 1e-6:
+        return np.asarray(bearing_yaw, float)
+    return rot_z(history.yaw_at(now_s)).T @ relative_now / norm
