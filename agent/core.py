@@ -91,6 +91,7 @@ class AgentCore:
         self.relative_yaw_sources: dict[int, str] = {}
         self.departed: set[int] = set()
         """Agents whose process left (liveliness): their slots get weight 0 until they rejoin."""
+        self._departed_at_s: dict[int, float] = {}
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -119,24 +120,35 @@ class AgentCore:
             self._own_bearings[int(target)] = _Stamped(beta, stamp_s)
 
     def on_neighbour_yaw(self, agent_id: int, yaw_rad: float, stamp_s: float) -> None:
+        self._rejoin_if_newer(agent_id, stamp_s)
         self._neighbour_yaws[agent_id] = _Stamped(float(yaw_rad), stamp_s)
 
     def on_neighbour_bearings(self, observer: int, targets: list[int], bearings: np.ndarray,
                               stamps_s: list[float]) -> None:
         """Bearings another agent measured (yaw frame of the observer)."""
+        self._rejoin_if_newer(observer, max(stamps_s, default=-math.inf))
         for target, beta, stamp in zip(targets, np.asarray(bearings, float).reshape(-1, 3),
                                        stamps_s):
             self._measurements_of_others[(observer, int(target))] = _Stamped(beta, stamp)
 
-    def forget_agent(self, agent_id: int) -> None:
-        """A neighbour left (liveliness): drop its data and zero the slots that observe it."""
+    def forget_agent(self, agent_id: int, now_s: float) -> None:
+        """A neighbour left (liveliness): drop its data and zero the slots that observe it,
+        until it rejoins (liveliness again, or data it made after now_s)."""
         self.departed.add(agent_id)
+        self._departed_at_s[agent_id] = now_s
         self._neighbour_yaws.pop(agent_id, None)
         for key in [k for k in self._measurements_of_others if k[0] == agent_id]:
             del self._measurements_of_others[key]
 
     def rejoin_agent(self, agent_id: int) -> None:
         self.departed.discard(agent_id)
+        self._departed_at_s.pop(agent_id, None)
+
+    def _rejoin_if_newer(self, agent_id: int, stamp_s: float) -> None:
+        """Data stamped after an agent's leave proves it is back, even when the liveliness
+        announcement of its return was lost (Zenoh's best-effort links lose declarations)."""
+        if agent_id in self.departed and stamp_s > self._departed_at_s.get(agent_id, math.inf):
+            self.rejoin_agent(agent_id)
 
     # ---- derived quantities -------------------------------------------------------------
     @property

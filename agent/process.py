@@ -183,9 +183,12 @@ class AgentProcess:
 
     def _on_leave(self, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
+        if agent_id == self.id:  # our own token: this session lost the router, we did not leave
+            LOG.warning("own liveliness token gone: the link to the swarm is down")
+            return
         self._alive_agents.discard(agent_id)
         with self._lock:
-            self.core.forget_agent(agent_id)
+            self.core.forget_agent(agent_id, time.time())
         LOG.info("agent %s left: its data is dropped", agent_id)
 
     # ---- the loop -----------------------------------------------------------------------
