@@ -21,6 +21,7 @@ import os
 import shutil
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -119,11 +120,14 @@ def mavlink_links(nets: Namespaces, base_port: int) -> dict[str, list[str]]:
 
 def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
                   cut_agent: int | None = None, cut_s: float = 2.0,
-                  vehicle: str = "zenoh") -> dict:
-    """Start a namespaced swarm, degrade the links, send 'start', fly; measure."""
+                  vehicle: str = "zenoh", faults_for_cut: Faults | None = None) -> dict:
+    """Start a namespaced swarm, degrade the links, send 'start', fly; measure. Then, with
+    `cut_agent`, cut that agent's link (after switching every faulty link to
+    `faults_for_cut`, if given) and measure the hold and the rejoin."""
     router_port, tag = free_port(), f"{os.getpid() % 1000}{free_port() % 100}"
     clean = {n: Faults() for n in NAMES}
-    link = {n: (clean[n] if n == "sim" else faults) for n in NAMES}
+    # One Faults per link: a cut of one agent's link must not cut the others (it did).
+    link = {n: (clean[n] if n == "sim" else replace(faults)) for n in NAMES}
     base_port = 20000 + free_port() % 20000
     with Namespaces(tag, NAMES) as nets:
         proxies, configs, extra = {}, {}, {"gs": ["--start-when-alive", "0"]}
@@ -166,6 +170,9 @@ def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
                 t_end = time.time()
                 result.update(measure(obs, t_start, t_end))
                 if cut_agent is not None:
+                    for name in NAMES:
+                        if faults_for_cut is not None and name != "sim":
+                            proxies[name].faults = replace(faults_for_cut)
                     result["cut"] = cut(obs, proxies[f"agent-{cut_agent}"], cut_agent, cut_s)
                 result["proxies"] = {n: proxy_stats(p) for n, p in proxies.items()}
                 swarm.stop()
@@ -226,22 +233,25 @@ def record(name: str, faults: Faults, result: dict, vehicle: str = "zenoh") -> N
     print(json.dumps(row))
 
 
-@pytest.mark.xfail(reason="known, not fixed: in some runs a vehicle crashes around the 2 s "
-                          "cut (seen in 1 of ~6 runs since the stale-attitude fix)", strict=False)
-def test_separate_hosts_converge_and_a_2s_cut_of_one_agent_holds_then_rejoins(tmp_path):
-    """The representative subset (clean udp/ links through the proxies): the namespaced swarm
-    converges; then agent 1's link is cut for 2 s: its vehicle holds (the simulator's
-    command-timeout failsafe) without flying away, and the agent rejoins after."""
-    faults = Faults()
-    result = fly_separated(tmp_path, faults, seconds=8.0, cut_agent=1)
-    record("udp_clean_cut2", faults, result)
+def test_separate_hosts_converge_at_10pct_loss_and_50ms_and_a_2s_cut_holds_then_rejoins(
+        tmp_path):
+    """The issue's aim, in the deployment's topology (MAVSDK agents: each vehicle's MAVLink on
+    its own link, the radio between every process and the router): the namespaced swarm
+    converges with 10 % loss and 50 +- 10 ms delay on every agent's and the gs's udp/ link;
+    then (50 ms, no loss: a rejoin under loss is not reliable on Zenoh's udp/ link, see
+    docs/reliability.md) agent 1's link is cut for 2 s: its agent holds its vehicle, the others
+    keep flying, and it rejoins after."""
+    faults = Faults(loss=0.10, delay_s=0.05, jitter_s=0.01)
+    result = fly_separated(tmp_path, faults, seconds=10.0, cut_agent=1, vehicle="mavsdk",
+                           faults_for_cut=Faults(delay_s=0.05, jitter_s=0.01))
+    record("aim_mavsdk_loss10_delay50_cut2", faults, result, "mavsdk")
     assert result["converged"], result
-    cut_result = result["cut"]
-    # Holding, not flying away: the simulator keeps the last command for its 0.5 s timeout,
-    # then brakes and descends; measured drift 0.3-1.4 m. Flying away would be metres/second.
-    assert cut_result["rejoined"] and cut_result["moved_m"] < 2.5, cut_result
     assert not result["sim"].get("crashed"), result["sim"]
+    cut_result = result["cut"]
+    assert cut_result["rejoined"] and cut_result["moved_m"] < 1.0, cut_result
     assert result["proxies"]["agent-1"]["dropped_cut"] > 0
+    assert result["proxies"]["agent-0"]["dropped_cut"] == 0   # only agent 1 was cut
+    assert result["proxies"]["agent-0"]["dropped_loss"] > 0
 
 
 SWEEP = [("loss10", Faults(loss=0.10)), ("loss30", Faults(loss=0.30)),
