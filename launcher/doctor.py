@@ -57,7 +57,7 @@ class ParamRule:
 
 PARAMS = (
     ParamRule("MPC_THR_HOVER", "float", lambda v: 0.1 <= v <= 0.8, "0.1-0.8", True),
-    ParamRule("COM_OF_LOSS_T", "float", lambda v: 0.0 < v <= 1.0, "<= 1.0 s (0.5)", True),
+    ParamRule("COM_OF_LOSS_T", "float", lambda v: 0.0 < v <= 1.0, "<= 1.0 s (0.3)", True),
     ParamRule("COM_OBL_RC_ACT", "int", lambda v: int(v) in (4, 5), "4 Land or 5 Hold", False),
     ParamRule("COM_DISARM_LAND", "float", lambda v: 0.0 < v <= 5.0, "0-5 s (2)", False),
     ParamRule("MIS_TAKEOFF_ALT", "float", lambda v: 0.3 <= v <= 5.0, "0.3-5 m (1.5)", False),
