@@ -220,7 +220,7 @@ class RawGcs:
     def command(self, cmd: int, *params: float, target: int | None = None) -> int:
         p = list(params) + [0.0] * (7 - len(params))
         self.send(self.mav.command_long_encode(target or self.target, 1, cmd, 0, *p))
-        reply = self.wait_for("COMMAND_ACK", lambda m: m.command == cmd, 1.0)
+        reply = self.wait_for("COMMAND_ACK", lambda m: m.command == cmd, ACK_TIMEOUT_S)
         return -1 if reply is None else reply.result
 
     def wait_for(self, kind: str, accept: Callable, timeout_s: float):
@@ -234,6 +234,11 @@ class RawGcs:
                 if msg.get_type() == kind and accept(msg):
                     return msg
         return None
+
+
+ACK_TIMEOUT_S = 3.0
+"""Generous: this client parses the 50 Hz telemetry in Python on a loaded 2-core machine (an
+ACK took over 1 s once in a full-suite run)."""
 
 
 def test_endpoint_speaks_px4_to_a_raw_client(rig: Rig):
