@@ -12,9 +12,9 @@ router: the process dials the proxy, the proxy dials the router.
 TCP (a byte stream: nothing can be lost without breaking Zenoh's framing):
   delay and jitter (order kept), a bandwidth cap, stalls (bytes held, then delivered) and
   cuts (every connection closed, new ones refused while cut).
-UDP (Zenoh's best-effort link): delay and jitter, random loss of whole datagrams (each one
-is one Zenoh batch), a bandwidth cap (datagrams over the cap are dropped, as a full radio
-queue would) and cuts (every datagram dropped while cut).
+UDP (Zenoh's best-effort link): delay and jitter (order kept), random loss of whole datagrams
+(each one is one Zenoh batch), a bandwidth cap (datagrams over the cap are dropped, as a full
+radio queue would) and cuts (every datagram dropped while cut).
 
 `Faults` may be changed while the proxy runs; every drop is counted in `stats`.
 """
@@ -231,6 +231,7 @@ class UdpFaultProxy(_Proxy):
         self._heap_lock = threading.Condition()
         self._counter = itertools.count()
         self._next_free = {"up": 0.0, "down": 0.0}
+        self._last_release = {"up": 0.0, "down": 0.0}
         self._thread(self._pump)
         self._thread(self._release_loop)
 
@@ -256,9 +257,13 @@ class UdpFaultProxy(_Proxy):
                   addr: Address | None) -> None:
         if not self._admit(direction, len(data)):
             return
-        release = time.monotonic() + self._delay()
+        # Jitter keeps the order, as on one radio link: Zenoh's best-effort channel drops a
+        # frame older than the last one received, so reordering would be loss (declarations
+        # included: a reordered declaration was lost for good and a rejoin never happened).
+        release = max(time.monotonic() + self._delay(), self._last_release[direction])
         if self.faults.bandwidth_bps:
             release = max(release, self._next_free[direction])
+        self._last_release[direction] = release
         with self._heap_lock:
             heapq.heappush(self._heap, (release, next(self._counter), sock, data, addr))
             self._heap_lock.notify()

@@ -142,7 +142,10 @@ def _describe_zenoh_error(message: str) -> tuple[str, str]:
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
-    """Open a session; a ZError becomes a RuntimeError that says what failed."""
+    """Open a session; a ZError becomes a RuntimeError that says what failed. Zenoh's own log
+    goes to stderr at the level RUST_LOG gives (e.g. RUST_LOG=zenoh_transport=debug), else
+    errors only."""
+    zenoh.init_log_from_env_or("error")
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
