@@ -37,14 +37,8 @@ class OwnMotionHistory:
 
     def yaw_at(self, t_s: float) -> float:
         """Yaw at t (linear between samples, wrapped; held outside the recorded span)."""
-        stamps = [s[0] for s in self._samples]
-        k = int(np.searchsorted(stamps, t_s))
-        if k == 0:
-            return self._samples[0][1]
-        if k == len(stamps):
-            return self._samples[-1][1]
-        (t0, y0, _), (t1, y1, _) = self._samples[k - 1], self._samples[k]
-        return float(y0 + wrap_angle(y1 - y0) * (t_s - t0) / (t1 - t0))
+        before, after, fraction = self._bracket(t_s)
+        return float(before[1] + wrap_angle(after[1] - before[1]) * fraction)
 
     def displacement_world(self, t_from_s: float, t_to_s: float) -> np.ndarray:
         """Integral of the world velocity from t_from to t_to (trapezoid; the newest velocity is
@@ -57,14 +51,18 @@ class OwnMotionHistory:
                     for k in range(len(times) - 1)), np.zeros(3))
 
     def _velocity_at(self, t_s: float) -> np.ndarray:
-        stamps = [s[0] for s in self._samples]
-        k = int(np.searchsorted(stamps, t_s))
-        if k == 0:
-            return self._samples[0][2]
-        if k == len(stamps):
-            return self._samples[-1][2]
-        (t0, _, v0), (t1, _, v1) = self._samples[k - 1], self._samples[k]
-        return v0 + (v1 - v0) * (t_s - t0) / (t1 - t0)
+        before, after, fraction = self._bracket(t_s)
+        return before[2] + (after[2] - before[2]) * fraction
+
+    def _bracket(self, t_s: float) -> tuple[tuple, tuple, float]:
+        """The samples either side of t and t's fraction between them (the first or the last
+        sample twice, fraction 0, outside the recorded span)."""
+        k = int(np.searchsorted([s[0] for s in self._samples], t_s))
+        if k == 0 or k == len(self._samples):
+            edge = self._samples[0] if k == 0 else self._samples[-1]
+            return edge, edge, 0.0
+        before, after = self._samples[k - 1], self._samples[k]
+        return before, after, (t_s - before[0]) / (after[0] - before[0])
 
 
 def bearing_brought_to_now(bearing_yaw: np.ndarray, measured_s: float, now_s: float,
