@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test lint venv clean bench
+.PHONY: demo test lint typecheck venv clean bench
 
 venv: $(STAMP)
 
@@ -22,7 +22,11 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
 test: $(STAMP)
+	$(BIN)/mypy
 	$(BIN)/ruff check .
 	$(BIN)/pytest $(PYTEST_ARGS)
 
