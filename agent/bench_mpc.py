@@ -22,7 +22,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from agent.nmpc import STATUS_OK, BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
+from agent.core import AgentCoreConfig
+from agent.modes import SolverStatus
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
 from agent.nmpc_model import rk4_step_function, split_variables
 from formation.bearings import bearing_yaw
 from formation.quaternion import quat_from_euler, rot_z, yaw_from_quaternion
@@ -112,16 +114,16 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
         scenario = draw_scenario(rng)
         nmpc.reset()
         for step in range(steps):
-            inputs = scenario_inputs(scenario, config.slots, config.d_hat_constant_m)
+            inputs = scenario_inputs(scenario, config.slots, AgentCoreConfig().d_hat_m)
             parameters, psi0 = nmpc.parameters_for(inputs)
             guess = nmpc.initial_guess(parameters, psi0)
             start = time.perf_counter()
             result = nmpc.solve(inputs)
             elapsed_ms = (time.perf_counter() - start) * 1e3
-            if step > 0 and result.status == STATUS_OK:  # step 0 is a cold start
+            if step > 0 and result.status == SolverStatus.OK:  # step 0 is a cold start
                 records.append(RecordedStep(parameters, guess, nmpc.plan.inputs.copy(),
                                             elapsed_ms))
-            not_ok += step > 0 and result.status != STATUS_OK
+            not_ok += step > 0 and result.status != SolverStatus.OK
             u = np.concatenate([[result.command.thrust_n], result.command.rates_body_rad_s])
             scenario.state = np.asarray(
                 simulate(scenario.state, u, config.control_period_s)).ravel()

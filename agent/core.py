@@ -15,6 +15,7 @@ import numpy as np
 
 from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
 from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hover_command
+from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
@@ -35,9 +36,8 @@ class AgentCoreConfig:
     max_yaw_age_s: float = 0.5
     """Older neighbour yaws are not used for relative yaw."""
     max_state_age_s: float = 0.3
-    slots: int = 4
-    d_hat_mode: str = "constant"
-    """'constant' (d_hat_m), 'desired' (the desired distance) or 'one'."""
+    d_hat_mode: DHatMode = DHatMode.CONSTANT
+    """Where the NMPC's d_hat comes from (the NMPC's slot count is NmpcConfig.slots)."""
     d_hat_m: float = 2.0
     use_mutual_bearings: bool = True
     bring_bearings_to_now: bool = True
@@ -47,19 +47,42 @@ class AgentCoreConfig:
 
 @dataclass(frozen=True)
 class ControlStep:
-    """One control step's output and what the status message reports."""
+    """One control step's output and what the status message reports.
+
+    Exactly one of thrust_rates and velocity_yaw_rate is set. A FLYING step carries the
+    controller's command and its solver status; a HOLD step a hover, its hold reason, and no
+    solver status (no solver ran)."""
 
     thrust_rates: ThrustRates | None
     velocity_yaw_rate: VelocityYawRate | None
-    mode: str
-    """'flying', 'hold_no_data' or 'hold_no_state'."""
-    solver_status: str = "ok"
+    mode: StepMode
+    solver_status: SolverStatus | None = SolverStatus.OK
     solve_ms: float = 0.0
     iterations: int = 0
     cost: float = 0.0
     active_slots: int = 0
     predicted_positions_yaw: np.ndarray | None = field(default=None, repr=False)
     data_ages_s: dict[str, float] = field(default_factory=dict)
+    hold_reason: HoldReason | None = None
+
+    def __post_init__(self) -> None:
+        holding = self.mode is StepMode.HOLD
+        if (self.hold_reason is not None) != holding or (self.solver_status is None) != holding:
+            raise ValueError(f"a {self.mode} step with hold reason {self.hold_reason} and "
+                             f"solver status {self.solver_status}")
+
+    @property
+    def is_fallback(self) -> bool:
+        """Flown on a fallback command: the solver's, or a hold for missing data or state
+        (not a commanded hold). The one definition the agent process and the campaigns count."""
+        if self.hold_reason is not None:
+            return self.hold_reason.is_fallback
+        return self.solver_status is not None and self.solver_status.is_fallback
+
+    @property
+    def status_text(self) -> str:
+        """AgentStatus.solver_status: the solver status, or the hold reason."""
+        return str(self.hold_reason or self.solver_status)
 
 
 @dataclass
@@ -77,6 +100,9 @@ class AgentCore:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {config.controller!r}")
         if config.controller == "mpc" and nmpc is None:
             raise ValueError("the mpc controller needs a BearingNmpc instance")
+        if config.d_hat_mode not in set(DHatMode):
+            raise ValueError(f"d_hat_mode must be one of {[str(m) for m in DHatMode]}, "
+                             f"got {config.d_hat_mode!r}")
         self.agent_id = agent_id
         self.params = params
         self.config = config
@@ -237,13 +263,15 @@ class AgentCore:
         ages = self.data_ages(now_s)
         if not self._fresh(self._state, now_s, self.config.max_state_age_s):
             # A stale attitude must not steer: hover thrust and zero rates only.
-            return ControlStep(level_hover_command(None, self.params), None,
-                               "hold_no_state", solver_status="no_state", data_ages_s=ages)
+            return ControlStep(level_hover_command(None, self.params), None, StepMode.HOLD,
+                               solver_status=None, hold_reason=HoldReason.NO_STATE,
+                               data_ages_s=ages)
         bearings = self.fresh_own_bearings(now_s)
         observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []
         if not bearings and not observed:
             return ControlStep(braking_hover_command(self.state, self.params), None,
-                               "hold_no_data", solver_status="no_data", data_ages_s=ages)
+                               StepMode.HOLD, solver_status=None,
+                               hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(bearings, observed, ages)
         return self._mpc_step(bearings, ages, now_s)
@@ -256,13 +284,13 @@ class AgentCore:
             [bearings[j] for j in targets],
             [self.reference.desired_bearings[(self.agent_id, j)] for j in targets],
             observed, self.config.rigidity, velocity_yaw, yaw_rate)
-        return ControlStep(None, command, "flying", active_slots=len(targets) + len(observed),
-                           data_ages_s=ages)
+        return ControlStep(None, command, StepMode.FLYING,
+                           active_slots=len(targets) + len(observed), data_ages_s=ages)
 
     def _d_hat(self, target: int) -> float:
-        if self.config.d_hat_mode == "desired":
+        if self.config.d_hat_mode is DHatMode.DESIRED:
             return self.reference.desired_distance(self.agent_id, target)
-        if self.config.d_hat_mode == "one":
+        if self.config.d_hat_mode is DHatMode.ONE:
             return 1.0
         return self.config.d_hat_m
 
@@ -279,7 +307,7 @@ class AgentCore:
                   now_s: float) -> ControlStep:
         from agent.nmpc import NmpcInputs
 
-        slots = self.config.slots
+        slots = self.nmpc.config.slots
         targets = sorted(bearings)[:slots]
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))
@@ -299,7 +327,7 @@ class AgentCore:
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw))
         return ControlStep(
-            clamp_thrust_rates(result.command, self.params), None, "flying",
+            clamp_thrust_rates(result.command, self.params), None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,
             iterations=result.iterations, cost=result.cost, active_slots=len(targets),
             predicted_positions_yaw=result.predicted_positions_yaw, data_ages_s=ages)

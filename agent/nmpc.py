@@ -22,12 +22,12 @@ import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from agent.modes import SolverStatus
 from agent.nmpc_cache import CompiledFunctions, CompileOptions, compile_cached
 from agent.nmpc_model import (
     INPUT_SIZE,
@@ -44,24 +44,6 @@ from agent.nmpc_model import (
 from formation.quaternion import quat_multiply, wrap_angle, yaw_from_quaternion
 from formation.types import ThrustRates
 from formation.vehicle import VehicleParams
-
-STATUS_OK = "ok"
-STATUS_FALLBACK_SHIFTED = "fallback_shifted"
-STATUS_FALLBACK_HOVER = "fallback_hover"
-STATUS_INVALID_INPUT = "invalid_input"
-
-
-class DHatSource(StrEnum):
-    """How the caller fills `NmpcInputs.d_hat_m`, the neighbour distance of (15)."""
-
-    CONSTANT = "constant"
-    """`NmpcConfig.d_hat_constant_m` for every slot (2.0 m, as in the paper's experiments)."""
-    DESIRED = "desired"
-    """The desired distance of the edge (from the formation file)."""
-    ESTIMATE = "estimate"
-    """An online distance estimate."""
-    UNIT = "unit"
-    """1.0 for every slot."""
 
 
 @dataclass(frozen=True)
@@ -100,8 +82,6 @@ class NmpcConfig:
     """None: VehicleParams.rates_xy_max_rad_s."""
     rate_z_max_rad_s: float | None = None
     """None: VehicleParams.rate_z_max_rad_s."""
-    d_hat_source: DHatSource = DHatSource.CONSTANT
-    d_hat_constant_m: float = 2.0
     compile: bool = True
     """Compile the QP data with a C compiler (falls back to uncompiled if there is none)."""
     compiler: str = "gcc"
@@ -130,21 +110,6 @@ class NmpcConfig:
         z = params.rate_z_max_rad_s if self.rate_z_max_rad_s is None else self.rate_z_max_rad_s
         return np.array([f_min, -xy, -xy, -z]), np.array([f_max, xy, xy, z])
 
-    def d_hat_for(self, desired_m: np.ndarray | None = None,
-                  estimate_m: np.ndarray | None = None) -> np.ndarray:
-        """d_hat per slot (K,) following `d_hat_source`; unknown entries get the constant."""
-        constant = np.full(self.slots, self.d_hat_constant_m)
-        source = {DHatSource.DESIRED: desired_m, DHatSource.ESTIMATE: estimate_m}.get(
-            self.d_hat_source)
-        if self.d_hat_source is DHatSource.UNIT:
-            return np.ones(self.slots)
-        if source is None:
-            return constant
-        values = np.full(self.slots, np.nan)
-        given = np.asarray(source, float).reshape(-1)[: self.slots]
-        values[: given.size] = given
-        return np.where(np.isfinite(values) & (values > 0), values, constant)
-
 
 @dataclass(frozen=True)
 class NmpcInputs:
@@ -161,7 +126,7 @@ class NmpcInputs:
     slot_weights: np.ndarray
     """(K,) >= 0; 0 disables a slot (its contents are then ignored)."""
     d_hat_m: np.ndarray
-    """(K,) neighbour distance used by the prediction (15), see DHatSource."""
+    """(K,) neighbour distance used by the prediction (15), see agent.modes.DHatMode."""
     velocity_desired_yaw: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """(3,) v_d from (12), m/s, yaw frame."""
     yaw_rate_desired_rad_s: float = 0.0
@@ -172,8 +137,7 @@ class NmpcInputs:
 @dataclass(frozen=True)
 class NmpcResult:
     command: ThrustRates
-    status: str
-    """ok | fallback_shifted | fallback_hover | invalid_input (command from a fallback)."""
+    status: SolverStatus
     iterations: int
     solve_ms: float
     cost: float
@@ -291,24 +255,24 @@ class BearingNmpc:
         try:
             parameters, psi0 = self.parameters_for(inputs)
         except InvalidInputs:
-            return self._fallback(STATUS_INVALID_INPUT, None, start)
+            return self._fallback(SolverStatus.INVALID_INPUT, None, start)
         cold = self._plan is None
         guess = self.initial_guess(parameters, psi0)
         iterations = self.config.cold_start_iterations if cold else self.config.sqp_iterations
         w, ok, done = self._iterate(guess, parameters, iterations)
         solve_ms = (time.perf_counter() - start) * 1e3
         if not ok:
-            return self._fallback(STATUS_FALLBACK_SHIFTED, psi0, start, done)
+            return self._fallback(SolverStatus.FALLBACK_SHIFTED, psi0, start, done)
         states, plan_inputs = split_variables(w, self.structure.horizon_steps)
         previous = self._plan
         self._plan = Plan(states, plan_inputs, psi0)
         if solve_ms > self.config.time_budget_ms and not cold:
             self._plan, fresh = previous, self._plan
-            result = self._fallback(STATUS_FALLBACK_SHIFTED, psi0, start, done)
+            result = self._fallback(SolverStatus.FALLBACK_SHIFTED, psi0, start, done)
             self._plan = fresh  # the late plan is still the best warm start
             return result
         cost = float(self._objective(w, parameters))
-        return NmpcResult(self._command(plan_inputs[0]), STATUS_OK, done, solve_ms, cost,
+        return NmpcResult(self._command(plan_inputs[0]), SolverStatus.OK, done, solve_ms, cost,
                           states[:, 7:10].copy())
 
     def parameters_for(self, inputs: NmpcInputs) -> tuple[np.ndarray, float]:
@@ -418,7 +382,7 @@ class BearingNmpc:
     def _hover_command(self) -> ThrustRates:
         return self._command(self.structure.hover_input)
 
-    def _fallback(self, status: str, psi0: float | None, start: float,
+    def _fallback(self, status: SolverStatus, psi0: float | None, start: float,
                   iterations: int = 0) -> NmpcResult:
         plan, period = self._plan, self.config.control_period_s
         horizon_left = self.structure.horizon_s - self.structure.interval_s
@@ -429,8 +393,8 @@ class BearingNmpc:
             positions = self._plan.states[:, 7:10].copy()
         else:
             self._plan = None
-            status = STATUS_INVALID_INPUT if status == STATUS_INVALID_INPUT \
-                else STATUS_FALLBACK_HOVER
+            status = SolverStatus.INVALID_INPUT if status is SolverStatus.INVALID_INPUT \
+                else SolverStatus.FALLBACK_HOVER
             command = self._hover_command()
             positions = np.zeros((self.structure.horizon_steps + 1, 3))
         solve_ms = (time.perf_counter() - start) * 1e3
@@ -472,6 +436,6 @@ class IpoptReference:
 
 
 __all__ = [
-    "BearingNmpc", "DHatSource", "IpoptReference", "NmpcConfig", "NmpcInputs", "NmpcResult",
+    "BearingNmpc", "IpoptReference", "NmpcConfig", "NmpcInputs", "NmpcResult",
     "Plan", "ReferenceResult", "INPUT_SIZE", "STATE_SIZE", "shift_plan", "yaw_frame_state",
 ]

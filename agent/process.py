@@ -18,6 +18,7 @@ import numpy as np
 from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command, clamp_thrust_rates
 from agent.messages_io import motion_from_message, reference_from_message
+from agent.modes import AgentMode, HoldReason, StepMode
 from agent.reference import FormationReference
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
@@ -28,7 +29,9 @@ from protocol import messages as m
 from transport.bus import Bus
 
 LOG = logging.getLogger("agent")
-FLYING, HOVER, HOLD, EMERGENCY, LANDING = "flying", "hover", "hold", "emergency", "landing"
+_COMMANDED_HOLDS = {AgentMode.HOVER: HoldReason.HOVER, AgentMode.HOLD: HoldReason.HOLD,
+                    AgentMode.EMERGENCY: HoldReason.EMERGENCY,
+                    AgentMode.LANDING: HoldReason.LANDING}
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class AgentProcess:
         self.vehicle = vehicle
         self.config = config
         self.id = core.agent_id
-        self.mode = FLYING if config.autostart else HOVER
+        self.mode = AgentMode.FLYING if config.autostart else AgentMode.HOVER
         self.deadline_misses = 0
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
@@ -162,18 +165,18 @@ class AgentProcess:
     def apply_command(self, command: str) -> None:
         """Mode changes; an emergency stop latches until 'land'."""
         if command == "emergency_stop":
-            self.mode = EMERGENCY
+            self.mode = AgentMode.EMERGENCY
             self.vehicle.hold()
             self._send(braking_hover_command(self.vehicle.state(), self.core.params))
         elif command == "land":
-            self.mode = LANDING
+            self.mode = AgentMode.LANDING
             self.vehicle.land()
-        elif self.mode in (EMERGENCY, LANDING):
+        elif self.mode in (AgentMode.EMERGENCY, AgentMode.LANDING):
             return
         elif command == "hold":
-            self.mode = HOLD
+            self.mode = AgentMode.HOLD
         elif command in ("start", "takeoff"):
-            self.mode = FLYING if command == "start" else HOVER
+            self.mode = AgentMode.FLYING if command == "start" else AgentMode.HOVER
 
     def _on_join(self, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
@@ -208,11 +211,19 @@ class AgentProcess:
             elif delay > 0:
                 stop.wait(delay)
 
-    def _effective_mode(self, now: float) -> str:
-        if self.mode == FLYING and self._gs_seen_s is not None \
-                and now - self._gs_seen_s > self.config.gs_timeout_s:
-            return HOLD
+    def _gs_timed_out(self, now: float) -> bool:
+        return self._gs_seen_s is not None and now - self._gs_seen_s > self.config.gs_timeout_s
+
+    def _effective_mode(self, now: float) -> AgentMode:
+        if self.mode is AgentMode.FLYING and self._gs_timed_out(now):
+            return AgentMode.HOLD
         return self.mode
+
+    def _hold_reason(self, now: float) -> HoldReason:
+        """Why a tick does not fly the controller (see tick)."""
+        if self.mode is not AgentMode.FLYING:
+            return _COMMANDED_HOLDS[self.mode]
+        return HoldReason.GS_TIMEOUT if self._gs_timed_out(now) else HoldReason.NO_FORMATION
 
     def tick(self, now: float) -> ControlStep:
         state = self.vehicle.state()
@@ -222,12 +233,13 @@ class AgentProcess:
             if now - self._motion_s > self.config.motion_timeout_s:
                 self.core.set_motion(TrivialMotion())
             mode = self._effective_mode(now)
-            if mode == FLYING and self.core.reference is not None:
+            if mode is AgentMode.FLYING and self.core.reference is not None:
                 step = self.core.step(now)
-                self.fallbacks += step.solver_status != "ok"
+                self.fallbacks += step.is_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
-                                   "hold_" + mode, solver_status=mode)
+                                   StepMode.HOLD, solver_status=None,
+                                   hold_reason=self._hold_reason(now))
             published_bearings = self.core.fresh_own_bearings(now)
             reference = self.core.reference  # the one these bearings were chosen for
             source_stamp = self.core.newest_bearing_stamp()
@@ -236,7 +248,7 @@ class AgentProcess:
             from formation.cascade import velocity_to_thrust_rates
 
             command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
-        if mode not in (LANDING,):
+        if mode is not AgentMode.LANDING:
             self.vehicle.source_bearing_stamp_s = source_stamp
             self._send(command)
         self.last_step = step
@@ -299,14 +311,14 @@ class AgentProcess:
     def publish_status(self, now: float, step: ControlStep, bearings: dict[int, np.ndarray],
                        reference: FormationReference | None) -> None:
         mode = self._effective_mode(now)
-        status_mode = {FLYING: "flying" if step.mode == "flying" else "hold",
-                       HOVER: "hover", HOLD: "hold", EMERGENCY: "emergency",
-                       LANDING: "landing"}[mode]
+        status_mode = mode
+        if mode is AgentMode.FLYING and step.mode is StepMode.HOLD:
+            status_mode = AgentMode.HOLD
         self._publish["status"].put(
             agent_id=self.id, mode=status_mode,
             controller=self.core.config.controller,
             solve_ms=float(step.solve_ms), iterations=int(step.iterations),
-            solver_status=step.solver_status[:64], deadline_misses=self.deadline_misses,
+            solver_status=step.status_text[:64], deadline_misses=self.deadline_misses,
             rejected_messages=self.bus.rejects.total,
             dropped_messages=self.bus.callback_errors + self.bus.ignored,
             data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},

@@ -187,7 +187,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             for index, core in enumerate(cores):
                 step = core.step(swarm.time_s)
                 solve_ms.append(step.solve_ms)
-                fallbacks += step.solver_status.startswith("fallback")
+                fallbacks += step.is_fallback
                 apply_command(swarm, index, step)
         except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
             failure = f"controller_error: {type(exc).__name__}: {exc}"

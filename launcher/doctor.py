@@ -242,7 +242,8 @@ def check_params(param: Any, timeout_s: float) -> list[Check]:
 # --- NMPC ---------------------------------------------------------------------------------
 
 def check_nmpc(samples: int = 40) -> list[Check]:
-    from agent.nmpc import STATUS_OK, BearingNmpc, NmpcConfig, NmpcInputs
+    from agent.modes import SolverStatus
+    from agent.nmpc import BearingNmpc, NmpcConfig, NmpcInputs
     from formation.vehicle import VehicleParams
 
     start = time.monotonic()
@@ -266,7 +267,7 @@ def check_nmpc(samples: int = 40) -> list[Check]:
         statuses.add(result.status)
     p50, p95 = (float(np.percentile(times[1:], q)) for q in (50, 95))
     fraction = p95 / CONTROL_PERIOD_MS
-    status = PASS if fraction <= 0.75 and statuses <= {STATUS_OK} else \
+    status = PASS if fraction <= 0.75 and statuses <= {SolverStatus.OK} else \
         WARN if p50 <= CONTROL_PERIOD_MS else FAIL
     checks.append(Check("nmpc solve time", status,
                         f"p50 {p50:.1f} ms, p95 {p95:.1f} ms = {fraction:.0%} of the "

@@ -26,12 +26,12 @@ from formation.quaternion import yaw_from_quaternion
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator import mavlink_telemetry as tm
+from simulator.modes import Px4Mode
 from simulator.px4_commands import handle_command, rate_setpoint
 from simulator.px4_modes import (
     DEFAULT_PARAMS,
     FailsafeHold,
     Idle,
-    Px4Mode,
     Px4ModeLogic,
     RateSetpoint,
     VelocityWorld,

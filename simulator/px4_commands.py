@@ -16,7 +16,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator import mavlink_telemetry as tm
-from simulator.px4_modes import Px4Mode, Px4ModeLogic, RateSetpoint, Result
+from simulator.modes import Px4Mode
+from simulator.px4_modes import Px4ModeLogic, RateSetpoint, Result
 
 _FORCE_MAGIC = 21196
 

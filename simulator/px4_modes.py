@@ -1,9 +1,10 @@
-"""PX4 flight modes and a PX4-like per-vehicle mode logic (arming, offboard, failsafe, takeoff).
+"""A PX4-like per-vehicle mode logic (arming, offboard, failsafe, takeoff).
 
-PX4 encodes its mode in HEARTBEAT.custom_mode as ``main << 16 | sub << 24``. The logic below
-is the part of PX4's commander that a companion computer sees: it accepts or refuses arm and
-mode requests, checks the offboard setpoint stream, fails over to HOLD when the stream stops
-for COM_OF_LOSS_T, and runs a simple position controller for TAKEOFF, HOLD and LAND.
+PX4 encodes its mode (simulator/modes.py Px4Mode) in HEARTBEAT.custom_mode as
+``main << 16 | sub << 24``. The logic below is the part of PX4's commander that a companion
+computer sees: it accepts or refuses arm and mode requests, checks the offboard setpoint
+stream, fails over to HOLD when the stream stops for COM_OF_LOSS_T, and runs a simple position
+controller for TAKEOFF, HOLD and LAND.
 
 All positions here are world ENU (the simulator's frame); MAVLink frames are handled by the
 endpoint through formation/frames.py.
@@ -18,44 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from formation.quaternion import wrap_angle
-
-
-class Px4Mode(enum.Enum):
-    """(main mode, sub mode) of PX4's custom_mode."""
-
-    MANUAL = (1, 0)
-    ALTCTL = (2, 0)
-    POSCTL = (3, 0)
-    READY = (4, 1)
-    TAKEOFF = (4, 2)
-    HOLD = (4, 3)
-    MISSION = (4, 4)
-    RTL = (4, 5)
-    LAND = (4, 6)
-    ACRO = (5, 0)
-    OFFBOARD = (6, 0)
-    STABILIZED = (7, 0)
-
-    @property
-    def custom_mode(self) -> int:
-        main, sub = self.value
-        return main << 16 | sub << 24
-
-    @classmethod
-    def from_main_sub(cls, main: int, sub: int) -> Px4Mode | None:
-        for mode in cls:
-            if mode.value == (main, sub) or (mode.value[0] == main and main != 4):
-                return mode
-        return None
-
-    @classmethod
-    def from_custom_mode(cls, custom_mode: int) -> Px4Mode | None:
-        return cls.from_main_sub((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
-
-
-SUPPORTED_MODES = frozenset({Px4Mode.POSCTL, Px4Mode.ALTCTL, Px4Mode.TAKEOFF, Px4Mode.HOLD,
-                             Px4Mode.LAND, Px4Mode.OFFBOARD})
-"""Modes a DO_SET_MODE may request; the others are answered UNSUPPORTED."""
+from simulator.modes import SUPPORTED_MODES, Px4Mode
 
 
 class LandedState(enum.IntEnum):

@@ -1,6 +1,6 @@
 """SimulatedSwarm: n quadrotors, their inner loops and sensors, stepped in lock-step.
 
-Each vehicle holds one command mode until it is replaced:
+Each vehicle holds one command mode (simulator/modes.py CommandMode) until it is replaced:
 - thrust_rates:  ThrustRates -> PX4-like rate loop (simulator/rate_control.py);
 - velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (formation/cascade.py);
 - failsafe hold: the cascade with v_world = (0, 0, -failsafe_descent_m_s), zero yaw rate:
@@ -28,12 +28,10 @@ from formation.quaternion import (
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
 from simulator.mixer import hover_rotor_speed_rad_s
+from simulator.modes import CommandMode
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
 from simulator.rate_control import RateController
 from simulator.sensors import perturb_quaternions, rotate_quaternions_small
-
-MODE_THRUST_RATES, MODE_VELOCITY, MODE_FAILSAFE = 0, 1, 2
-
 
 class SimulatedSwarm:
     def __init__(self, params: VehicleParams, n: int, *, physics_dt_s: float = 1e-3,
@@ -56,7 +54,8 @@ class SimulatedSwarm:
         self._cascade = VelocityCascade(params)
         self._state = self._physics.state
         self._saved = np.zeros((n, STATE_SIZE))
-        self._mode = np.full(n, MODE_VELOCITY)
+        self._mode = np.full(n, CommandMode.VELOCITY, dtype=object)
+        """(n,) CommandMode, an object array compared elementwise."""
         self._thrust_sp = np.full(n, params.weight_n)
         self._rates_sp = np.zeros((n, 3))
         self._velocity_sp_yaw = np.zeros((n, 3))
@@ -79,7 +78,7 @@ class SimulatedSwarm:
         s[:, OMEGA] = hover_rotor_speed_rad_s(self.params)
         self._physics.set_rotor_commands(s[:, OMEGA])
         self._saved[:] = s
-        self._mode[:] = MODE_VELOCITY
+        self._mode[:] = CommandMode.VELOCITY
         self._velocity_sp_yaw[:] = 0.0
         self._yaw_rate_sp[:] = 0.0
         self._thrust_sp[:] = self.params.weight_n
@@ -90,18 +89,18 @@ class SimulatedSwarm:
         self._step_count, self._requested_s = 0, 0.0
 
     def command_thrust_rates(self, index: int, command: ThrustRates) -> None:
-        self._mode[index] = MODE_THRUST_RATES
+        self._mode[index] = CommandMode.THRUST_RATES
         self._thrust_sp[index] = command.thrust_n
         self._rates_sp[index] = command.rates_body_rad_s
 
     def command_velocity_yaw_rate(self, index: int, command: VelocityYawRate) -> None:
-        self._mode[index] = MODE_VELOCITY
+        self._mode[index] = CommandMode.VELOCITY
         self._velocity_sp_yaw[index] = command.velocity_yaw_m_s
         self._yaw_rate_sp[index] = command.yaw_rate_rad_s
 
     def command_failsafe_hold(self, index: int) -> None:
         """Level, zero rates, descend at failsafe_descent_m_s, land at z = 0."""
-        self._mode[index] = MODE_FAILSAFE
+        self._mode[index] = CommandMode.FAILSAFE
 
     # -- stepping ------------------------------------------------------------------------
     def advance(self, duration_s: float) -> None:
@@ -134,9 +133,9 @@ class SimulatedSwarm:
         if self.noise:
             quat = rotate_quaternions_small(quat, noise[:, 6:9])
         thrust, rates = self._thrust_sp.copy(), self._rates_sp.copy()
-        cascaded = self._mode != MODE_THRUST_RATES
+        cascaded = self._mode != CommandMode.THRUST_RATES
         if cascaded.any():
-            failsafe = self._mode == MODE_FAILSAFE
+            failsafe = self._mode == CommandMode.FAILSAFE
             # yaw (8) = atan2(R10, R00); rotate the yaw-frame setpoint into the world
             r00 = 1.0 - 2.0 * (quat[:, 2] ** 2 + quat[:, 3] ** 2)
             r10 = 2.0 * (quat[:, 0] * quat[:, 3] + quat[:, 1] * quat[:, 2])
@@ -152,7 +151,7 @@ class SimulatedSwarm:
             c_thrust, c_rates = self._cascade(v_sp, yaw_rate, velocity, quat, gyro)
             thrust[cascaded], rates[cascaded] = c_thrust[cascaded], c_rates[cascaded]
         omega_cmd = self._rate(thrust, rates, gyro)
-        idle = self._crashed | ((self._mode == MODE_FAILSAFE) & self._on_ground)
+        idle = self._crashed | ((self._mode == CommandMode.FAILSAFE) & self._on_ground)
         if idle.any():
             omega_cmd[idle] = self.params.rotor_speed_min_rad_s
         self._physics.set_rotor_commands(omega_cmd)
@@ -198,9 +197,9 @@ class SimulatedSwarm:
         return np.asarray(yaw_from_quaternion(self._state[:, 6:10]), float)
 
     @property
-    def modes(self) -> np.ndarray:
-        """(n,) MODE_THRUST_RATES / MODE_VELOCITY / MODE_FAILSAFE."""
-        return self._mode.copy()
+    def modes(self) -> list[CommandMode]:
+        """Each vehicle's command mode."""
+        return list(self._mode)
 
     def landed(self) -> np.ndarray:
         """(n,) bool: resting on the ground (z = 0) at the last step."""

@@ -27,7 +27,7 @@ from formation.frames import flu_to_frd
 from formation.types import ThrustRates
 from formation.vehicle import VehicleParams
 from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
-from simulator.px4_modes import Px4Mode
+from simulator.modes import Px4Mode
 from simulator.realtime import RealTimeRunner
 from simulator.world import SimulatedSwarm
 from tests.conftest import REPO

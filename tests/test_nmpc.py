@@ -11,15 +11,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.nmpc import (
-    STATUS_FALLBACK_SHIFTED,
-    STATUS_INVALID_INPUT,
-    STATUS_OK,
-    BearingNmpc,
-    IpoptReference,
-    NmpcConfig,
-    NmpcInputs,
-)
+from agent.modes import SolverStatus
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
 from agent.nmpc_cache import cache_key, generate_source
 from agent.nmpc_model import (
     OcpStructure,
@@ -101,7 +94,7 @@ def test_agent_drives_triangle_bearing_error_below_2deg_within_5s(nmpc: BearingN
         worst_deg.append(float(error_to_angle_deg(
             np.linalg.norm(measured - desired, axis=1).max())))
         result = nmpc.solve(_inputs(q, state[4:7], measured, desired))
-        assert result.status == STATUS_OK
+        assert result.status == SolverStatus.OK
         state = np.asarray(simulate(state, _as_vector(result), 0.02)).ravel()
     assert worst_deg[0] > 20.0
     assert worst_deg[-1] < 2.0
@@ -152,7 +145,7 @@ def test_unused_slots_with_arbitrary_contents_change_nothing(nmpc: BearingNmpc) 
     dirty = nmpc.solve(dataclasses.replace(junk, bearings_yaw=junk_bearings,
                                            desired_bearings_yaw=junk_desired,
                                            d_hat_m=junk_d_hat))
-    assert clean.status == dirty.status == STATUS_OK
+    assert clean.status == dirty.status == SolverStatus.OK
     assert np.array_equal(_as_vector(clean), _as_vector(dirty))
 
 
@@ -177,19 +170,19 @@ def test_nan_measurement_falls_back_without_nan_command(nmpc: BearingNmpc) -> No
     nmpc.reset()
     hover = nmpc.solve(_inputs(q, v, bearings, bearings, bearings_yaw=np.full((SLOTS, 3),
                                                                                np.nan)))
-    assert hover.status == STATUS_INVALID_INPUT and hover.command.is_finite()
+    assert hover.status == SolverStatus.INVALID_INPUT and hover.command.is_finite()
     assert hover.command.thrust_n == pytest.approx(nmpc.params.weight_n)
     ok = nmpc.solve(_inputs(q, v, bearings, bearings))
-    assert ok.status == STATUS_OK
+    assert ok.status == SolverStatus.OK
     bad = _inputs(q, v, bearings, bearings)
     broken = bad.bearings_yaw.copy()
     broken[0, 1] = np.nan
     shifted = nmpc.solve(dataclasses.replace(bad, bearings_yaw=broken))
-    assert shifted.status == STATUS_INVALID_INPUT and shifted.command.is_finite()
+    assert shifted.status == SolverStatus.INVALID_INPUT and shifted.command.is_finite()
     assert np.all(np.isfinite(shifted.predicted_positions_yaw))
     for _ in range(200):
         last = nmpc.solve(dataclasses.replace(bad, bearings_yaw=broken))
-    assert last.status == STATUS_INVALID_INPUT
+    assert last.status == SolverStatus.INVALID_INPUT
     assert last.command.thrust_n == pytest.approx(nmpc.params.weight_n)
 
 
@@ -199,8 +192,8 @@ def test_time_budget_overrun_falls_back_to_shifted_plan(cache_dir: Path) -> None
     bearings = np.array([[1.0, 0.0, 0.0]])
     first = strict.solve(_inputs(q, v, bearings, bearings))  # cold start has no budget
     second = strict.solve(_inputs(q, v, bearings, bearings))
-    assert first.status == STATUS_OK
-    assert second.status == STATUS_FALLBACK_SHIFTED and second.command.is_finite()
+    assert first.status == SolverStatus.OK
+    assert second.status == SolverStatus.FALLBACK_SHIFTED and second.command.is_finite()
 
 
 def test_rti_step_is_close_to_the_ipopt_optimum(nmpc: BearingNmpc) -> None:

@@ -1,0 +1,86 @@
+"""The agent's modes, hold reasons and solver statuses: one enum each.
+
+They are StrEnums, so they go on the wire as the strings they always were (AgentStatus.mode,
+AgentStatus.solver_status; docs/protocol.md).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class AgentMode(StrEnum):
+    """The agent process's mode, set by the ground station's commands (docs/runtime.md).
+
+    Every value is one of the protocol's AgentStatus modes."""
+
+    HOVER = "hover"
+    """Taken off (or just started): hold position until 'start'."""
+    FLYING = "flying"
+    """Fly the formation controller."""
+    HOLD = "hold"
+    """Commanded hold: brake to rest."""
+    EMERGENCY = "emergency"
+    """Emergency stop: latched until 'land'."""
+    LANDING = "landing"
+    """The vehicle lands; no more commands are sent."""
+
+
+class StepMode(StrEnum):
+    """What one control step flew."""
+
+    FLYING = "flying"
+    """The controller's command (which may be the solver's own fallback, see SolverStatus)."""
+    HOLD = "hold"
+    """A braking (or, without a state, level) hover; the step's HoldReason says why."""
+
+
+class HoldReason(StrEnum):
+    """Why a control step holds instead of flying the controller."""
+
+    NO_STATE = "no_state"
+    """The vehicle's state is stale: level hover."""
+    NO_DATA = "no_data"
+    """No fresh bearing (nor, for the rigidity controller, observation) is left."""
+    NO_FORMATION = "no_formation"
+    """Told to fly, but no formation has arrived."""
+    GS_TIMEOUT = "gs_timeout"
+    """Told to fly, but the ground station's heartbeat stopped."""
+    HOVER = "hover"
+    HOLD = "hold"
+    EMERGENCY = "emergency"
+    LANDING = "landing"
+    """The agent's mode (AgentMode) is not FLYING."""
+
+    @property
+    def is_fallback(self) -> bool:
+        """The controller could not run on the data it had (rather than was told not to)."""
+        return self in (HoldReason.NO_STATE, HoldReason.NO_DATA)
+
+
+class SolverStatus(StrEnum):
+    """How the controller produced its command (agent/nmpc.py; the rigidity law is always OK)."""
+
+    OK = "ok"
+    FALLBACK_SHIFTED = "fallback_shifted"
+    """The previous plan, shifted by one control period (solver failure or late solve)."""
+    FALLBACK_HOVER = "fallback_hover"
+    """No usable plan left: the hover input."""
+    INVALID_INPUT = "invalid_input"
+    """The inputs were non-finite or degenerate: a fallback as above."""
+
+    @property
+    def is_fallback(self) -> bool:
+        """The command is not a fresh solution."""
+        return self is not SolverStatus.OK
+
+
+class DHatMode(StrEnum):
+    """Where the NMPC's neighbour distance d_hat of (15) comes from (AgentCoreConfig)."""
+
+    CONSTANT = "constant"
+    """AgentCoreConfig.d_hat_m for every neighbour (2.0 m, as in the paper's experiments)."""
+    DESIRED = "desired"
+    """The desired distance of the edge (from the formation)."""
+    ONE = "one"
+    """1.0 for every neighbour."""
