@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Generic, TypeGuard, TypeVar
 
 import numpy as np
 
@@ -25,7 +26,11 @@ from formation.trivial import TrivialMotion
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
 
+if TYPE_CHECKING:
+    from agent.nmpc import BearingNmpc
+
 CONTROLLERS = ("mpc", "rigidity")
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -86,8 +91,8 @@ class ControlStep:
 
 
 @dataclass
-class _Stamped:
-    value: object
+class _Stamped(Generic[T]):
+    value: T
     stamp_s: float
 
 
@@ -95,7 +100,7 @@ class AgentCore:
     """Agent `agent_id`'s decentralised controller with its data bookkeeping."""
 
     def __init__(self, agent_id: int, params: VehicleParams, config: AgentCoreConfig,
-                 nmpc: object | None = None) -> None:
+                 nmpc: BearingNmpc | None = None) -> None:
         if config.controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {config.controller!r}")
         if config.controller == "mpc" and nmpc is None:
@@ -109,11 +114,11 @@ class AgentCore:
         self.nmpc = nmpc
         self.reference: FormationReference | None = None
         self.motion = TrivialMotion()
-        self._state: _Stamped | None = None
+        self._state: _Stamped[VehicleState] | None = None
         self._motion_history = OwnMotionHistory()
-        self._own_bearings: dict[int, _Stamped] = {}
-        self._neighbour_yaws: dict[int, _Stamped] = {}
-        self._measurements_of_others: dict[tuple[int, int], _Stamped] = {}
+        self._own_bearings: dict[int, _Stamped[np.ndarray]] = {}
+        self._neighbour_yaws: dict[int, _Stamped[float]] = {}
+        self._measurements_of_others: dict[tuple[int, int], _Stamped[np.ndarray]] = {}
         self.relative_yaw_sources: dict[int, str] = {}
         self.departed: set[int] = set()
         """Agents whose process left (liveliness): their slots get weight 0 until they rejoin."""
@@ -184,7 +189,8 @@ class AgentCore:
     def own_yaw(self) -> float:
         return float(yaw_from_quaternion(self._state.value.quaternion)) if self._state else 0.0
 
-    def _fresh(self, item: _Stamped | None, now_s: float, max_age_s: float) -> bool:
+    def _fresh(self, item: _Stamped[T] | None, now_s: float, max_age_s: float
+               ) -> TypeGuard[_Stamped[T]]:
         return item is not None and now_s - item.stamp_s <= max_age_s
 
     def fresh_own_bearings(self, now_s: float) -> dict[int, np.ndarray]:
@@ -221,17 +227,20 @@ class AgentCore:
 
     def observed_bearings(self, now_s: float) -> list[ObservedBearing]:
         """The fresh measurements others make of this agent, with relative yaw (rigidity)."""
-        observed = []
-        for observer in self.reference.in_neighbours(self.agent_id) if self.reference else []:
+        observed: list[ObservedBearing] = []
+        reference = self.reference
+        if reference is None:
+            return observed
+        for observer in reference.in_neighbours(self.agent_id):
             if observer in self.departed:
                 continue
             item = self._measurements_of_others.get((observer, self.agent_id))
-            if not self._fresh(item, now_s, self.config.max_measurement_age_s):
+            if item is None or not self._fresh(item, now_s, self.config.max_measurement_age_s):
                 continue
             relative = self.relative_yaw(observer, now_s)
             if relative is None or not np.all(np.isfinite(item.value)):
                 continue
-            desired = self.reference.desired_bearings[(observer, self.agent_id)]
+            desired = reference.desired_bearings[(observer, self.agent_id)]
             observed.append(ObservedBearing(item.value, desired, relative))
         return observed
 
@@ -252,8 +261,8 @@ class AgentCore:
         ages = {"state": now_s - self._state.stamp_s if self._state else math.inf}
         for j, item in self._own_bearings.items():
             ages[f"bearing/{j}"] = now_s - item.stamp_s
-        for j, item in self._neighbour_yaws.items():
-            ages[f"yaw/{j}"] = now_s - item.stamp_s
+        for j, yaw in self._neighbour_yaws.items():
+            ages[f"yaw/{j}"] = now_s - yaw.stamp_s
         for j in self.departed:
             ages[f"departed/{j}"] = -1.0
         return {k: (v if math.isfinite(v) else -1.0) for k, v in ages.items()}
@@ -261,36 +270,39 @@ class AgentCore:
     # ---- the control step ---------------------------------------------------------------
     def step(self, now_s: float) -> ControlStep:
         ages = self.data_ages(now_s)
-        if not self._fresh(self._state, now_s, self.config.max_state_age_s):
+        stamped_state = self._state
+        if stamped_state is None or not self._fresh(stamped_state, now_s,
+                                                    self.config.max_state_age_s):
             # A stale attitude must not steer: hover thrust and zero rates only.
             return ControlStep(level_hover_command(None, self.params), None, StepMode.HOLD,
                                solver_status=None, hold_reason=HoldReason.NO_STATE,
                                data_ages_s=ages)
         bearings = self.fresh_own_bearings(now_s)
         observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []
-        if not bearings and not observed:
+        reference = self.reference  # None: no bearing is wanted, so none is fresh
+        if reference is None or (not bearings and not observed):
             return ControlStep(braking_hover_command(self.state, self.params), None,
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
-            return self._rigidity_step(bearings, observed, ages)
-        return self._mpc_step(bearings, ages, now_s)
+            return self._rigidity_step(reference, bearings, observed, ages)
+        return self._mpc_step(reference, stamped_state.value, bearings, ages, now_s)
 
-    def _rigidity_step(self, bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
-                       ages: dict[str, float]) -> ControlStep:
+    def _rigidity_step(self, reference: FormationReference, bearings: dict[int, np.ndarray],
+                       observed: list[ObservedBearing], ages: dict[str, float]) -> ControlStep:
         velocity_yaw, yaw_rate, _ = self.desired_motion_yaw()
         targets = sorted(bearings)
         command = rigidity_command(
             [bearings[j] for j in targets],
-            [self.reference.desired_bearings[(self.agent_id, j)] for j in targets],
+            [reference.desired_bearings[(self.agent_id, j)] for j in targets],
             observed, self.config.rigidity, velocity_yaw, yaw_rate)
         return ControlStep(None, command, StepMode.FLYING,
                            active_slots=len(targets) + len(observed), data_ages_s=ages)
 
-    def _d_hat(self, target: int) -> float:
-        if self.config.d_hat_mode is DHatMode.DESIRED:
-            return self.reference.desired_distance(self.agent_id, target)
-        if self.config.d_hat_mode is DHatMode.ONE:
+    def _d_hat(self, reference: FormationReference, target: int) -> float:
+        if self.config.d_hat_mode == DHatMode.DESIRED:
+            return reference.desired_distance(self.agent_id, target)
+        if self.config.d_hat_mode == DHatMode.ONE:
             return 1.0
         return self.config.d_hat_m
 
@@ -303,24 +315,27 @@ class AgentCore:
             np.asarray(self.motion.velocity_world, float), self._motion_history,
             self.config.max_measurement_age_s)
 
-    def _mpc_step(self, bearings: dict[int, np.ndarray], ages: dict[str, float],
+    def _mpc_step(self, reference: FormationReference, state: VehicleState,
+                  bearings: dict[int, np.ndarray], ages: dict[str, float],
                   now_s: float) -> ControlStep:
         from agent.nmpc import NmpcInputs
 
-        slots = self.nmpc.config.slots
+        nmpc = self.nmpc
+        if nmpc is None:
+            raise RuntimeError("the mpc controller has no BearingNmpc")  # __init__ refuses
+        slots = nmpc.config.slots
         targets = sorted(bearings)[:slots]
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))
         weights = np.zeros(slots)
         d_hat = np.full(slots, self.config.d_hat_m)
         for k, j in enumerate(targets):
-            d_hat[k] = self._d_hat(j)
+            d_hat[k] = self._d_hat(reference, j)
             measured[k] = self._bearing_now(j, bearings[j], d_hat[k], now_s)
-            desired[k] = self.reference.desired_bearings[(self.agent_id, j)]
+            desired[k] = reference.desired_bearings[(self.agent_id, j)]
             weights[k] = 1.0
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
-        state = self.state
-        result = self.nmpc.solve(NmpcInputs(
+        result = nmpc.solve(NmpcInputs(
             quaternion_world=np.asarray(state.quaternion, float),
             velocity_world=np.asarray(state.velocity_world_m_s, float),
             bearings_yaw=measured, desired_bearings_yaw=desired, slot_weights=weights,

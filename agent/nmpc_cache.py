@@ -68,7 +68,8 @@ def generate_source(functions: list[ca.Function], stem: str) -> str:
 
 def cache_key(source: str, options: CompileOptions) -> str:
     digest = hashlib.sha256()
-    for part in (source, options.compiler, " ".join(options.flags), ca.__version__,
+    for part in (source, options.compiler, " ".join(options.flags),
+                 ca.__version__,  # type: ignore[attr-defined]  # not in casadi's stub
                  platform.machine(), _cpu_model()):
         digest.update(part.encode())
         digest.update(b"\0")

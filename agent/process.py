@@ -120,7 +120,7 @@ class AgentProcess:
                                       msg.measured_stamp_s, msg.frame)
 
     def _on_neighbour_yaw(self, msg: m.AgentYaw, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         if msg.sender != f"agent/{agent_id}":
             self.bus.rejects.reject(key, f"sender {msg.sender!r} on agent {agent_id}'s key")
         elif agent_id != self.id:
@@ -128,7 +128,7 @@ class AgentProcess:
                 self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
 
     def _on_neighbour_bearings(self, msg: m.AgentBearings, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id:
             self.bus.rejects.reject(key, f"agent {msg.agent_id} from {msg.sender!r} on "
                                     f"agent {agent_id}'s key")
@@ -179,13 +179,13 @@ class AgentProcess:
             self.mode = AgentMode.FLYING if command == "start" else AgentMode.HOVER
 
     def _on_join(self, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         self._alive_agents.add(agent_id)
         with self._lock:
             self.core.rejoin_agent(agent_id)
 
     def _on_leave(self, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         if agent_id == self.id:  # our own token: this session lost the router, we did not leave
             LOG.warning("own liveliness token gone: the link to the swarm is down")
             return

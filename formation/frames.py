@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from formation.quaternion import quat_multiply
 
@@ -14,19 +15,19 @@ _Q_NED_FROM_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 _Q_FRD_FROM_FLU = np.array([0.0, 1.0, 0.0, 0.0])
 
 
-def enu_to_ned(v_enu: np.ndarray) -> np.ndarray:
+def enu_to_ned(v_enu: ArrayLike) -> np.ndarray:
     return np.asarray(v_enu, float) @ _SWAP_ENU_NED.T
 
 
-def ned_to_enu(v_ned: np.ndarray) -> np.ndarray:
+def ned_to_enu(v_ned: ArrayLike) -> np.ndarray:
     return np.asarray(v_ned, float) @ _SWAP_ENU_NED.T
 
 
-def flu_to_frd(v_flu: np.ndarray) -> np.ndarray:
+def flu_to_frd(v_flu: ArrayLike) -> np.ndarray:
     return np.asarray(v_flu, float) @ _FLU_FRD.T
 
 
-def frd_to_flu(v_frd: np.ndarray) -> np.ndarray:
+def frd_to_flu(v_frd: ArrayLike) -> np.ndarray:
     return np.asarray(v_frd, float) @ _FLU_FRD.T
 
 

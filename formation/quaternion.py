@@ -6,6 +6,7 @@ Every function accepts a single quaternion (shape (4,)) or a batch (shape (N, 4)
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -54,7 +55,7 @@ def yaw_from_quaternion(q: np.ndarray) -> np.ndarray | float:
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def quat_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+def quat_from_euler(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
     """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) (ZYX Euler angles, rad)."""
     cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
     cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)

@@ -16,11 +16,12 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from formation.bearings import edge_bearings
-from formation.errors import ConfigError
+from formation.errors import ConfigError, ConfigPath
 
 
 @dataclass(frozen=True)
@@ -59,13 +60,13 @@ class FormationSpec:
                              np.asarray(yaws_rad, float), self.edges, self.name)
 
 
-def _require(table: dict, key: str, where: str, path: Path | str | None):
+def _require(table: dict, key: str, where: str, path: ConfigPath) -> Any:
     if key not in table:
         raise ConfigError(path, where + key, "missing")
     return table[key]
 
 
-def _finite_vector(value, length: int, where: str, path) -> list[float]:
+def _finite_vector(value: object, length: int, where: str, path: ConfigPath) -> list[float]:
     if not isinstance(value, list) or len(value) != length:
         raise ConfigError(path, where, f"expected a list of {length} numbers, got {value!r}")
     out = []
@@ -76,7 +77,7 @@ def _finite_vector(value, length: int, where: str, path) -> list[float]:
     return out
 
 
-def formation_from_dict(data: dict, path: Path | str | None = None) -> FormationSpec:
+def formation_from_dict(data: dict, path: ConfigPath = None) -> FormationSpec:
     """Validate a parsed TOML table; errors name the file, the field and the value."""
     name = data.get("name", Path(path).stem if path else "formation")
     if not isinstance(name, str):

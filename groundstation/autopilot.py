@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.errors import ConfigError
+from formation.errors import ConfigError, ConfigPath
 from formation.trivial import TrivialMotion, formation_scale
 from groundstation.input_mapping import AXES, read_toml
 from groundstation.script_input import check_fields, finite
@@ -106,7 +106,8 @@ class ArenaAutopilot:
         return motion, False
 
 
-def _vector3(table: dict, key: str, where: str, path, default) -> tuple[float, float, float]:
+def _vector3(table: dict, key: str, where: str, path: ConfigPath,
+             default: tuple[float, float, float]) -> tuple[float, float, float]:
     value = table.get(key, list(default))
     if not (isinstance(value, list) and len(value) == 3 and all(
             isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
@@ -115,7 +116,7 @@ def _vector3(table: dict, key: str, where: str, path, default) -> tuple[float, f
     return (float(value[0]), float(value[1]), float(value[2]))
 
 
-def _table(data: dict, key: str, allowed: set[str], path) -> dict:
+def _table(data: dict, key: str, allowed: set[str], path: ConfigPath) -> dict:
     table = data.get(key, {})
     if not isinstance(table, dict):
         raise ConfigError(path, key, "expected a table")
@@ -123,7 +124,7 @@ def _table(data: dict, key: str, allowed: set[str], path) -> dict:
     return table
 
 
-def _positive(table: dict, key: str, where: str, path, default: float,
+def _positive(table: dict, key: str, where: str, path: ConfigPath, default: float,
               allow_zero: bool = False) -> float:
     value = finite(table, key, where, path, default)
     if value < 0 or (value == 0 and not allow_zero):
@@ -131,7 +132,7 @@ def _positive(table: dict, key: str, where: str, path, default: float,
     return value
 
 
-def arena_from_dict(data: dict, path: str | Path | None = None) -> ArenaConfig:
+def arena_from_dict(data: dict, path: ConfigPath = None) -> ArenaConfig:
     """Validate a parsed arena table; errors name the file and the field."""
     d = ArenaConfig()
     check_fields(data, {"rate_hz", "drives", "box", "set_point", "gains", "limits"}, "", path)

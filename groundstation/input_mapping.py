@@ -25,7 +25,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from formation.errors import ConfigError
+from formation.errors import ConfigError, ConfigPath
 from formation.trivial import TrivialMotion
 
 AXES = ("vx", "vy", "vz", "yaw_rate", "scale_rate")
@@ -108,8 +108,8 @@ def order_events(events: Iterable[str]) -> list[str]:
     return ([EMERGENCY_STOP] if EMERGENCY_STOP in events else []) + rest
 
 
-def _number(table: dict, key: str, where: str, path, default: float, lo: float, hi: float,
-            hi_open: bool = False) -> float:
+def _number(table: dict, key: str, where: str, path: ConfigPath, default: float, lo: float,
+            hi: float, hi_open: bool = False) -> float:
     value = table.get(key, default)
     ok = (not isinstance(value, bool) and isinstance(value, int | float) and math.isfinite(value)
           and lo <= value and (value < hi if hi_open else value <= hi))
@@ -119,13 +119,13 @@ def _number(table: dict, key: str, where: str, path, default: float, lo: float, 
     return float(value)
 
 
-def _index(value, where: str, path) -> int:
+def _index(value: object, where: str, path: ConfigPath) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise ConfigError(path, where, f"expected a non-negative integer, got {value!r}")
     return value
 
 
-def mapping_from_dict(data: dict, path: str | Path | None = None) -> InputMapping:
+def mapping_from_dict(data: dict, path: ConfigPath = None) -> InputMapping:
     """Validate a parsed mapping table; errors name the file and the field."""
     name = data.get("name", Path(path).stem if path else "mapping")
     if not isinstance(name, str):

@@ -14,13 +14,14 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from formation.metrics import angle_deg_to_error, error_to_angle_deg  # noqa: E402
 
 COMPONENTS = ("x", "y", "z")
 
 
-def _save(fig, out_png: str | Path) -> Path:
+def _save(fig: Figure, out_png: str | Path) -> Path:
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

@@ -82,13 +82,13 @@ class GroundStation:
         self.view.sim_alive = alive
 
     def _on_join(self, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         self.view.alive.add(agent_id)
         self.view.joined[agent_id] = time.time()
         LOG.info("agent %d joined", agent_id)
 
     def _on_leave(self, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         self.view.alive.discard(agent_id)
         self.view.left[agent_id] = time.time()
         LOG.warning("agent %d left", agent_id)

@@ -19,14 +19,15 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from formation.errors import ConfigError
+from formation.errors import ConfigError, ConfigPath
 from formation.trivial import TrivialMotion
 from groundstation.input_mapping import ACTIONS, InputSample, order_events, read_toml
 
 STEP_FIELDS = ("vx", "vy", "vz", "yaw_rate_deg_s", "scale_rate")
 
 
-def finite(table: dict, key: str, where: str, path, default: float | None = None) -> float:
+def finite(table: dict, key: str, where: str, path: ConfigPath,
+           default: float | None = None) -> float:
     """A finite number from a TOML table; ConfigError naming the field otherwise."""
     if key not in table:
         if default is None:
@@ -38,7 +39,7 @@ def finite(table: dict, key: str, where: str, path, default: float | None = None
     return float(value)
 
 
-def motion_from_table(table: dict, where: str, path) -> TrivialMotion:
+def motion_from_table(table: dict, where: str, path: ConfigPath) -> TrivialMotion:
     """TrivialMotion from vx, vy, vz (m/s), yaw_rate_deg_s (deg/s), scale_rate (m/s)."""
     v = [finite(table, k, where, path, 0.0) for k in ("vx", "vy", "vz")]
     return TrivialMotion(
@@ -48,13 +49,13 @@ def motion_from_table(table: dict, where: str, path) -> TrivialMotion:
     )
 
 
-def check_fields(table: dict, allowed: set[str], where: str, path) -> None:
+def check_fields(table: dict, allowed: set[str], where: str, path: ConfigPath) -> None:
     unknown = set(table) - allowed
     if unknown:
         raise ConfigError(path, where + sorted(unknown)[0], "unknown field")
 
 
-def table_list(data: dict, key: str, path) -> list[dict]:
+def table_list(data: dict, key: str, path: ConfigPath) -> list[dict]:
     items = data.get(key, [])
     if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
         raise ConfigError(path, key, f"expected [[{key}]] tables")
@@ -105,7 +106,7 @@ class ScriptInput:
         self._next_event = 0
 
 
-def script_from_dict(data: dict, path: str | Path | None = None) -> ScriptInput:
+def script_from_dict(data: dict, path: ConfigPath = None) -> ScriptInput:
     check_fields(data, {"name", "step", "event"}, "", path)
     steps: list[ScriptStep] = []
     for k, table in enumerate(table_list(data, "step", path)):

@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from formation.errors import ConfigError
+from formation.errors import ConfigError, ConfigPath
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.trivial import TrivialMotion
 from groundstation.input_mapping import read_toml
@@ -100,7 +100,7 @@ class FormationSequence:
         return TrivialMotion()
 
 
-def _entry(table: dict, k: int, base: Path | None, path) -> SequenceEntry:
+def _entry(table: dict, k: int, base: Path | None, path: ConfigPath) -> SequenceEntry:
     where = f"formation[{k}]."
     check_fields(table, {"file", "t_s", "advance"}, where, path)
     file = table.get("file")
@@ -124,7 +124,7 @@ def _entry(table: dict, k: int, base: Path | None, path) -> SequenceEntry:
     return SequenceEntry(spec, formation_path, t_s)
 
 
-def sequence_from_dict(data: dict, path: str | Path | None = None) -> FormationSequence:
+def sequence_from_dict(data: dict, path: ConfigPath = None) -> FormationSequence:
     """Validate a parsed sequence table; errors name the file and the field."""
     check_fields(data, {"name", "duration_s", "formation", "leg"}, "", path)
     base = Path(path).parent if path is not None else None

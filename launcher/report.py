@@ -41,10 +41,10 @@ class SwarmObserver:
         bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._mocap)
 
     def _join(self, key: str) -> None:
-        self.alive.add(keys.parse_key(key, self.bus.swarm)[1])
+        self.alive.add(keys.agent_id_in_key(key, self.bus.swarm))
 
     def _leave(self, key: str) -> None:
-        agent_id = keys.parse_key(key, self.bus.swarm)[1]
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         self.alive.discard(agent_id)
         self.leaves[agent_id] = time.time()
 

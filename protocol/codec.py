@@ -9,7 +9,7 @@ are lists of [i, j]. Any failure in decode raises ProtocolError and nothing else
 
 from __future__ import annotations
 
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import msgpack
 
@@ -35,7 +35,11 @@ def encode(msg: Message) -> bytes:
     return payload
 
 
-def decode(payload: Any, expected_type: type[M] | None = None) -> M:
+@overload
+def decode(payload: Any, expected_type: type[M]) -> M: ...
+@overload
+def decode(payload: Any, expected_type: None = None) -> Message: ...
+def decode(payload: Any, expected_type: type[Message] | None = None) -> Message:
     """The message in `payload` (bytes-like), checked to be `expected_type` if given."""
     try:
         return _decode(payload, expected_type)
@@ -45,7 +49,7 @@ def decode(payload: Any, expected_type: type[M] | None = None) -> M:
         raise ProtocolError(f"decode: {type(exc).__name__}: {str(exc)[:100]}") from None
 
 
-def _decode(payload: Any, expected_type: type[M] | None) -> M:
+def _decode(payload: Any, expected_type: type[Message] | None) -> Message:
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise ProtocolError(f"decode: payload is {type(payload).__name__}, not bytes")
     if len(payload) > MAX_PAYLOAD:

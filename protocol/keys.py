@@ -205,6 +205,14 @@ def parse_key(key_str: str, swarm: str | None = None) -> tuple[Kind, int | None]
     return kind, agent_id
 
 
+def agent_id_in_key(key_str: str, swarm: str | None = None) -> int:
+    """The agent id of a per-agent key (parse_key); a key without one is a ProtocolError."""
+    kind, agent_id = parse_key(key_str, swarm)
+    if agent_id is None:
+        raise ProtocolError(f"key {key_str!r}: {kind} has no agent id")
+    return agent_id
+
+
 def agent_yaw(swarm: str, agent_id: int) -> str:
     return key(swarm, Kind.AGENT_YAW, agent_id)
 

@@ -12,7 +12,7 @@ import logging
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 from protocol.codec import decode
 from protocol.errors import ProtocolError
@@ -121,9 +121,17 @@ class SequenceTracker:
         self._last.pop((key, sender), None)
 
 
-def receive(payload: Any, expected_type: type[M] | None, *, key: str,
+@overload
+def receive(payload: Any, expected_type: type[M], *, key: str,
             tracker: SequenceTracker | None = None, rejects: RejectCounter | None = None,
-            sender: str | None = None) -> M | None:
+            sender: str | None = None) -> M | None: ...
+@overload
+def receive(payload: Any, expected_type: None, *, key: str,
+            tracker: SequenceTracker | None = None, rejects: RejectCounter | None = None,
+            sender: str | None = None) -> Message | None: ...
+def receive(payload: Any, expected_type: type[Message] | None, *, key: str,
+            tracker: SequenceTracker | None = None, rejects: RejectCounter | None = None,
+            sender: str | None = None) -> Message | None:
     """Decode and sequence-check one sample; None if it is rejected (counted and logged).
 
     sender, if given, is the only sender accepted on this key (e.g. "agent/3").

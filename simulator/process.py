@@ -110,7 +110,7 @@ class SimProcess:
         }
 
     def _on_command(self, msg: m.VehicleCommand, key: str) -> None:
-        _, agent_id = keys.parse_key(key, self.bus.swarm)
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         if agent_id not in self.ids or msg.agent_id != agent_id:
             self.bus.rejects.reject(key, f"command for agent {msg.agent_id} on {key}")
             return

@@ -43,7 +43,7 @@ def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.n
     rot = quat_to_rotation(quaternions[edges[:, 0]])
     body = np.einsum("eji,ej->ei", rot, unit_world)  # R^T u
     if frame == "yaw":
-        bearings = edge_bearings(positions, yaw_from_quaternion(quaternions), edges)
+        bearings = edge_bearings(positions, np.asarray(yaw_from_quaternion(quaternions)), edges)
     else:
         bearings = body
     keep = np.ones(len(edges), bool)
@@ -71,12 +71,12 @@ def rotation_vector_to_quaternion(rotation_vector: np.ndarray) -> np.ndarray:
 
 
 # Coefficients of q_a d_b in q (x) [0, d] (a: qw..qz, b: dx..dz), shape (12, 4).
-_PURE_PRODUCT = np.zeros((4, 3, 4))
+_PRODUCT_TERMS = np.zeros((4, 3, 4))
 for _a, _b, _c, _k in [(1, 0, 0, -1), (2, 1, 0, -1), (3, 2, 0, -1), (0, 0, 1, 1), (2, 2, 1, 1),
                        (3, 1, 1, -1), (0, 1, 2, 1), (1, 2, 2, -1), (3, 0, 2, 1), (0, 2, 3, 1),
                        (1, 1, 3, 1), (2, 0, 3, -1)]:
-    _PURE_PRODUCT[_a, _b, _c] = _k
-_PURE_PRODUCT = _PURE_PRODUCT.reshape(12, 4)
+    _PRODUCT_TERMS[_a, _b, _c] = _k
+_PURE_PRODUCT = _PRODUCT_TERMS.reshape(12, 4)
 
 
 def rotate_quaternions_small(quaternions: np.ndarray, rotation_vector: np.ndarray) -> np.ndarray:

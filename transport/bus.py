@@ -6,7 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
@@ -16,6 +16,7 @@ from protocol.messages import Message, Stamper
 from protocol.receive import RejectCounter, SequenceTracker, receive
 
 LOG = logging.getLogger("transport")
+M = TypeVar("M", bound=Message)
 
 _PRIORITY = {
     Priority.REAL_TIME: zenoh.Priority.REAL_TIME,
@@ -30,10 +31,10 @@ _CONGESTION = {Congestion.BLOCK: zenoh.CongestionControl.BLOCK,
                Congestion.DROP: zenoh.CongestionControl.DROP}
 
 
-class TypedPublisher:
+class TypedPublisher(Generic[M]):
     """Publishes one message type on one key, with this sender's header (seq, stamp)."""
 
-    def __init__(self, session: zenoh.Session, key: str, message_type: type[Message],
+    def __init__(self, session: zenoh.Session, key: str, message_type: type[M],
                  sender: str, kind: Kind) -> None:
         qos = qos_for(kind)
         self.key = key
@@ -44,7 +45,7 @@ class TypedPublisher:
             priority=_PRIORITY[qos.priority], express=qos.express)
         self._lock = threading.Lock()
 
-    def put(self, **fields: Any) -> Message:
+    def put(self, **fields: Any) -> M:
         with self._lock:
             msg = self.message_type(**fields, **self._stamper.header())
             self._publisher.put(encode(msg))
@@ -70,17 +71,17 @@ class Bus:
         self.callback_errors = 0
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
-        self._publishers: list[TypedPublisher] = []
+        self._publishers: list[TypedPublisher[Any]] = []
         self._closed = False
 
-    def publisher(self, key: str, message_type: type[Message]) -> TypedPublisher:
+    def publisher(self, key: str, message_type: type[M]) -> TypedPublisher[M]:
         kind, _ = parse_key(key, self.swarm)
         publisher = TypedPublisher(self.session, key, message_type, self.sender, kind)
         self._publishers.append(publisher)
         return publisher
 
-    def subscribe(self, key_expr: str, message_type: type[Message] | None,
-                  callback: Callable[[Message, str], None],
+    def subscribe(self, key_expr: str, message_type: type[M],
+                  callback: Callable[[M, str], None],
                   accept_key: Callable[[str], bool] | None = None) -> None:
         """Decode, validate and sequence-check each sample; call back with (msg, key).
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from types import FrameType
 
 
 def stop_on_signals() -> threading.Event:
     """An Event set on SIGINT or SIGTERM (so every loop can exit and close its session)."""
     stop = threading.Event()
 
-    def handler(_signum, _frame) -> None:
+    def handler(_signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
