@@ -120,10 +120,10 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
             start = time.perf_counter()
             result = nmpc.solve(inputs)
             elapsed_ms = (time.perf_counter() - start) * 1e3
-            if step > 0 and result.status == SolverStatus.OK:  # step 0 is a cold start
-                records.append(RecordedStep(parameters, guess, nmpc.plan.inputs.copy(),
-                                            elapsed_ms))
-            not_ok += step > 0 and result.status != SolverStatus.OK
+            plan = nmpc.plan  # step 0 is a cold start: not recorded
+            if step > 0 and result.status is SolverStatus.OK and plan is not None:
+                records.append(RecordedStep(parameters, guess, plan.inputs.copy(), elapsed_ms))
+            not_ok += step > 0 and result.status.is_fallback
             u = np.concatenate([[result.command.thrust_n], result.command.rates_body_rad_s])
             scenario.state = np.asarray(
                 simulate(scenario.state, u, config.control_period_s)).ravel()

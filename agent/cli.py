@@ -8,13 +8,15 @@ import typer
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
+from agent.vehicle import VehicleInterface
 from formation.vehicle import VehicleParams, load_vehicle_params
+from transport.bus import Bus
 from transport.lifecycle import setup_logging, stop_on_signals
 from transport.session import DEFAULT_SWARM, open_bus
 
 
-def make_vehicle(kind: str, bus, agent_id: int, mavsdk_url: str | None, params: VehicleParams,
-                 takeoff_height_m: float):
+def make_vehicle(kind: str, bus: Bus, agent_id: int, mavsdk_url: str | None,
+                 params: VehicleParams, takeoff_height_m: float) -> VehicleInterface:
     if kind == "zenoh":
         from agent.vehicle_zenoh import ZenohVehicle
 

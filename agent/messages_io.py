@@ -40,6 +40,7 @@ def reference_from_message(msg: FormationRef) -> FormationReference:
 
 
 def motion_from_message(msg: MotionRef) -> TrivialMotion:
-    return TrivialMotion(velocity_world=tuple(float(v) for v in msg.velocity_world),
+    vx, vy, vz = (float(v) for v in msg.velocity_world)
+    return TrivialMotion(velocity_world=(vx, vy, vz),
                          yaw_rate_rad_s=float(msg.yaw_rate_rad_s),
                          scale_rate_m_s=float(msg.scale_rate_m_s))

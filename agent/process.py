@@ -12,6 +12,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -20,13 +21,14 @@ from agent.fallback import braking_hover_command, clamp_thrust_rates
 from agent.messages_io import motion_from_message, reference_from_message
 from agent.modes import AgentMode, HoldReason, StepMode
 from agent.reference import FormationReference
+from agent.vehicle import VehicleInterface
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
-from formation.types import ThrustRates
+from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol import messages as m
-from transport.bus import Bus
+from transport.bus import Bus, TypedPublisher
 
 LOG = logging.getLogger("agent")
 _COMMANDED_HOLDS = {AgentMode.HOVER: HoldReason.HOVER, AgentMode.HOLD: HoldReason.HOLD,
@@ -50,7 +52,8 @@ class AgentLoopConfig:
 class AgentProcess:
     """Wires one AgentCore to the bus and a vehicle; `run()` is the 50 Hz control loop."""
 
-    def __init__(self, core: AgentCore, bus: Bus, vehicle, config: AgentLoopConfig) -> None:
+    def __init__(self, core: AgentCore, bus: Bus, vehicle: VehicleInterface,
+                 config: AgentLoopConfig) -> None:
         self.core = core
         self.bus = bus
         self.vehicle = vehicle
@@ -68,13 +71,13 @@ class AgentProcess:
         self._alive_agents: set[int] = set()
         self._neighbours: frozenset[int] = frozenset()
         self._publish = self._declare_publishers()
-        self._mirror = None
+        self._mirror: TypedPublisher[m.VehicleCommand] | None = None
         if not getattr(vehicle, "publishes_commands", False):
             self._mirror = bus.publisher(keys.sim_command(bus.swarm, self.id), m.VehicleCommand)
         self._subscribe()
 
     # ---- wiring -------------------------------------------------------------------------
-    def _declare_publishers(self) -> dict[str, object]:
+    def _declare_publishers(self) -> dict[str, TypedPublisher[Any]]:
         swarm, i = self.bus.swarm, self.id
         self.bus.declare_token(keys.agent_alive(swarm, i))
         return {
@@ -243,18 +246,23 @@ class AgentProcess:
             published_bearings = self.core.fresh_own_bearings(now)
             reference = self.core.reference  # the one these bearings were chosen for
             source_stamp = self.core.newest_bearing_stamp()
-        command = step.thrust_rates
-        if step.velocity_yaw_rate is not None:
-            from formation.cascade import velocity_to_thrust_rates
-
-            command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
         if mode is not AgentMode.LANDING:
             self.vehicle.source_bearing_stamp_s = source_stamp
-            self._send(command)
+            self._send(self._thrust_rates_of(step, state))
         self.last_step = step
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
+
+    def _thrust_rates_of(self, step: ControlStep, state: VehicleState | None) -> ThrustRates:
+        """The step's command as thrust and body rates (a velocity through the cascade)."""
+        if step.velocity_yaw_rate is not None and state is not None:
+            from formation.cascade import velocity_to_thrust_rates
+
+            return velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
+        if step.thrust_rates is None:  # a velocity without a state: cannot be flown
+            return braking_hover_command(state, self.core.params)
+        return step.thrust_rates
 
     def _send(self, command: ThrustRates) -> None:
         """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
@@ -272,7 +280,7 @@ class AgentProcess:
                              source_bearing_stamp_s=self.core.newest_bearing_stamp() or now)
 
     # ---- outputs ------------------------------------------------------------------------
-    def _publish_outputs(self, now: float, state, step: ControlStep,
+    def _publish_outputs(self, now: float, state: VehicleState | None, step: ControlStep,
                          bearings: dict[int, np.ndarray],
                          reference: FormationReference | None) -> None:
         if state is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -22,6 +23,9 @@ class FormationReference:
     """Desired beta_ij in i's yaw frame, per edge (i, j) of agent ids."""
     desired_positions: dict[int, np.ndarray] = field(repr=False)
     desired_yaws_rad: dict[int, float] = field(repr=False)
+    _offsets: dict[int, np.ndarray] = field(default_factory=dict, init=False, repr=False,
+                                            compare=False)
+    """offset_from_centroid_yaw's cache."""
 
     def out_neighbours(self, agent_id: int) -> list[int]:
         return [j for i, j in self.edges if i == agent_id]
@@ -31,9 +35,6 @@ class FormationReference:
 
     def desired_distance(self, i: int, j: int) -> float:
         return float(np.linalg.norm(self.desired_positions[j] - self.desired_positions[i]))
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_offsets", {})
 
     def offset_from_centroid_yaw(self, agent_id: int) -> np.ndarray:
         """The documented estimate of r_i = p_i - c_F for (12), in i's yaw frame.
@@ -48,11 +49,12 @@ class FormationReference:
             self._offsets[agent_id] = rot_z(self.desired_yaws_rad[agent_id]).T @ offset_world
         return self._offsets[agent_id]
 
+    @cached_property
+    def _scale(self) -> float:
+        return float(formation_scale(np.array(list(self.desired_positions.values()))))
+
     def desired_scale(self) -> float:
-        if "scale" not in self._offsets:
-            self._offsets["scale"] = formation_scale(
-                np.array(list(self.desired_positions.values())))
-        return self._offsets["scale"]
+        return self._scale
 
 
 def reference_from_spec(spec: FormationSpec, version: int = 1) -> FormationReference:

@@ -56,6 +56,9 @@ class VehicleInterface(Protocol):
 
     def shutdown(self) -> None: ...
 
+    source_bearing_stamp_s: float
+    """Stamp of the newest bearing the next command was computed from (set by the agent)."""
+
     @property
     def link_ok(self) -> bool: ...
 

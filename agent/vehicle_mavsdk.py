@@ -76,8 +76,10 @@ class MavsdkConfig:
 class MavsdkVehicle:
     """VehicleInterface over MAVSDK. One instance (and one UDP port) per vehicle."""
 
-    def __init__(self, params: VehicleParams, config: MavsdkConfig | None = None):
+    def __init__(self, params: VehicleParams, config: MavsdkConfig | None = None) -> None:
         self.params, self.config = params, config or MavsdkConfig()
+        self.source_bearing_stamp_s = 0.0
+        """Unused here: the agent's command mirror carries the stamp (VehicleInterface)."""
         self.thrust_model = ThrustModel.from_params(params)
         self._mavsdk: Mavsdk | None = None
         self._telemetry = TelemetryCache(self.config.link_timeout_s)

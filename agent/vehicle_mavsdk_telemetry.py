@@ -10,9 +10,19 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
-from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+from mavsdk.plugins.telemetry import (
+    AngularVelocityBody,
+    FlightMode,
+    Imu,
+    LandedState,
+    Odometry,
+    PositionVelocityNed,
+    Quaternion,
+    Telemetry,
+)
 
 from formation.frames import frd_to_flu, quat_ned_frd_to_enu_flu
 from formation.quaternion import quat_normalize, quat_to_rotation
@@ -20,7 +30,7 @@ from formation.types import VehicleState
 
 
 class TelemetryCache:
-    def __init__(self, link_timeout_s: float):
+    def __init__(self, link_timeout_s: float) -> None:
         self.link_timeout_s = link_timeout_s
         self._lock = threading.Lock()
         self._q_ned_frd: np.ndarray | None = None
@@ -60,40 +70,40 @@ class TelemetryCache:
                             accel_body_m_s2=frd_to_flu(accel))
 
     # -- callbacks (MAVSDK thread) ---------------------------------------------------------
-    def _on_quaternion(self, q, _ud) -> None:
+    def _on_quaternion(self, q: Quaternion, _ud: Any) -> None:
         value = np.array([q.w, q.x, q.y, q.z], float)
         if np.all(np.isfinite(value)) and np.linalg.norm(value) > 0.5:
             with self._lock:
                 self._q_ned_frd, self._attitude_s = value, time.monotonic()
 
-    def _on_rates(self, w, _ud) -> None:
+    def _on_rates(self, w: AngularVelocityBody, _ud: Any) -> None:
         value = np.array([w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s], float)
         if np.all(np.isfinite(value)):
             with self._lock:
                 self._rates_frd = value
 
-    def _on_odometry(self, odometry, _ud) -> None:
+    def _on_odometry(self, odometry: Odometry, _ud: Any) -> None:
         v = odometry.velocity_body
         value = np.array([v.x_m_s, v.y_m_s, v.z_m_s], float)
         if np.all(np.isfinite(value)):
             with self._lock:
                 self._v_body_frd = value
 
-    def _on_imu(self, imu, _ud) -> None:
+    def _on_imu(self, imu: Imu, _ud: Any) -> None:
         a = imu.acceleration_frd
         value = np.array([a.forward_m_s2, a.right_m_s2, a.down_m_s2], float)
         if np.all(np.isfinite(value)):
             with self._lock:
                 self._accel_frd = value
 
-    def _on_position(self, pv, _ud) -> None:
+    def _on_position(self, pv: PositionVelocityNed, _ud: Any) -> None:
         self.up_m = -float(pv.position.down_m)
 
-    def _on_armed(self, armed, _ud) -> None:
+    def _on_armed(self, armed: bool, _ud: Any) -> None:
         self.armed = bool(armed)
 
-    def _on_flight_mode(self, mode, _ud) -> None:
+    def _on_flight_mode(self, mode: int, _ud: Any) -> None:
         self.mode = FlightMode(mode).name.lower()
 
-    def _on_landed_state(self, state, _ud) -> None:
+    def _on_landed_state(self, state: int, _ud: Any) -> None:
         self.landed_state = LandedState(state)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
@@ -12,7 +13,7 @@ COLOURS = {"mpc": "tab:red", "rigidity": "tab:blue"}
 """The paper's colours: MPC red, rigidity blue."""
 
 
-def _pyplot():
+def _pyplot() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -21,15 +22,20 @@ def _pyplot():
     return plt
 
 
+def _converged_errors_at(records: list[RunRecord], controller: str, k: int) -> list[float]:
+    """The errors at ERROR_TIMES_S[k] of this controller's converged runs."""
+    values = (r.error_at[k] for r in records
+              if r.controller == controller and r.converged and len(r.error_at) > k)
+    return [e for e in values if e is not None]
+
+
 def plot_fig5a(records: list[RunRecord], controllers: tuple[str, ...], out: Path) -> None:
     """Histograms of the normalised bearing error at 1 s intervals, converged runs."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(ERROR_TIMES_S), figsize=(3 * len(ERROR_TIMES_S), 3),
                              sharey=True)
     for k, (ax, t) in enumerate(zip(axes, ERROR_TIMES_S)):
-        groups = {c: [r.error_at[k] for r in records if r.controller == c and r.converged
-                      and len(r.error_at) > k and r.error_at[k] is not None]
-                  for c in controllers}
+        groups = {c: _converged_errors_at(records, c, k) for c in controllers}
         pooled = [e for errors in groups.values() for e in errors]
         top = max(float(np.percentile(pooled, 98)), 0.05) if pooled else 1.0
         bins = np.linspace(0.0, top, 25)

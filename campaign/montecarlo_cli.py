@@ -49,8 +49,9 @@ def run_local(tasks: list[RunTask], config: CampaignConfig, workers: int
             yield future.result()
 
 
-def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str
+def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
              ) -> Iterator[RunRecord]:
+    """The runs on the Dask scheduler at this address (None: a local Dask cluster)."""
     from distributed import Client
     from distributed import as_completed as dask_completed
 

@@ -23,9 +23,9 @@ def generated_formation(n: int, seed: int = 0, spacing_m: float = 1.5) -> Format
                                      1.5 + 0.6 * np.sin(3 * angle)])
         positions += rng.normal(0, 0.15, positions.shape)
         yaws = rng.uniform(-np.pi / 6, np.pi / 6, n)
-        edges = sorted({(i, (i + 1) % n) for i in range(n)} | {((i + 1) % n, i) for i in range(n)}
-                       | {(i, (i + 2) % n) for i in range(n)})
-        edges = np.array(edges, int)
+        edges = np.array(sorted({(i, (i + 1) % n) for i in range(n)}
+                                | {((i + 1) % n, i) for i in range(n)}
+                                | {(i, (i + 2) % n) for i in range(n)}), int)
         if rigidity_report(positions, yaws, edges).rigid:
             return FormationSpec(tuple(range(n)), positions, yaws, edges, f"generated-{n}")
     raise RuntimeError(f"no rigid generated formation for n={n}")

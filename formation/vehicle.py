@@ -10,6 +10,7 @@ import math
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Any
 
 from formation.errors import ConfigError
 
@@ -90,7 +91,7 @@ class VehicleParams:
 def vehicle_params_from_dict(data: dict, path: str | Path | None = None) -> VehicleParams:
     """Override the defaults with the keys of a [vehicle] table; unknown keys are errors."""
     known = {f.name: f for f in fields(VehicleParams)}
-    overrides = {}
+    overrides: dict[str, Any] = {}
     for key, value in data.items():
         if key not in known:
             raise ConfigError(path, f"vehicle.{key}", "unknown parameter")

@@ -79,7 +79,7 @@ def write_scope(role: str, agent_id: int | None = None) -> list[str]:
 
 def access_control(n_agents: int) -> dict[str, Any]:
     """The router's access_control block for a swarm of agents 0..n_agents-1."""
-    writers = [("groundstation", None), ("simulator", None)]
+    writers: list[tuple[str, int | None]] = [("groundstation", None), ("simulator", None)]
     writers += [("agent", i) for i in range(n_agents)]
     names = [identity(role, i) for role, i in writers]
     rules: list[dict[str, Any]] = [

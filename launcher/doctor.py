@@ -17,6 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -227,7 +228,7 @@ def check_params(param: Any, timeout_s: float) -> list[Check]:
     for rule in PARAMS:
         remaining = deadline - time.monotonic()
         getter = param.get_param_float if rule.kind == "float" else param.get_param_int
-        done, value, error = with_timeout(lambda g=getter, r=rule: g(r.name),
+        done, value, error = with_timeout(partial(getter, rule.name),
                                           max(min(remaining, 2.0), 0.1))
         bad = FAIL if rule.required else WARN
         if not done or value is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import defaultdict
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -14,6 +15,9 @@ from formation.spec import FormationSpec
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
+
+if TYPE_CHECKING:
+    from launcher.swarm import SwarmPlan
 
 FIVE_DEG = 2.0 * np.sin(np.radians(5.0) / 2.0)
 
@@ -93,7 +97,7 @@ class SwarmObserver:
         return series
 
 
-def build_report(observer: SwarmObserver | None, plan, sim_stats: dict) -> dict:
+def build_report(observer: SwarmObserver | None, plan: SwarmPlan, sim_stats: dict) -> dict:
     series = observer.error_series() if observer else []
     times = np.array([t for t, _ in series])
     errors = np.array([e for _, e in series])

@@ -33,6 +33,7 @@ from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_forc
 from simulator.rate_control import RateController
 from simulator.sensors import perturb_quaternions, rotate_quaternions_small
 
+
 class SimulatedSwarm:
     def __init__(self, params: VehicleParams, n: int, *, physics_dt_s: float = 1e-3,
                  inner_loop_hz: float = 200.0, seed: int = 0, noise: bool = True,
