@@ -11,6 +11,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from formation.vehicle import VehicleParams
 from simulator.sensors import emulate_bearings
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
+
+if TYPE_CHECKING:
+    from agent.nmpc import BearingNmpc
 
 FIVE_DEG_ERROR = 2.0 * np.sin(np.radians(5.0) / 2.0)
 
@@ -78,7 +82,7 @@ class FlightResult:
         return float(self.errors[k])
 
 
-NmpcFactory = Callable[[int], object]
+NmpcFactory = Callable[[int], "BearingNmpc"]
 """Given an agent index, return a BearingNmpc (reset) for it; may reuse instances."""
 
 
@@ -151,8 +155,10 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
     if step.velocity_yaw_rate is not None:
         swarm.command_velocity_yaw_rate(index, step.velocity_yaw_rate)
-    else:
+    elif step.thrust_rates is not None:
         swarm.command_thrust_rates(index, step.thrust_rates)
+    else:
+        raise ValueError("a ControlStep without a command")
 
 
 def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: np.ndarray

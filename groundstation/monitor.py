@@ -32,9 +32,9 @@ def agent_rows(station: GroundStation, now: float) -> list[AgentStatus]:
             rows.append(AgentStatus(agent_id, agent_id in view.alive))
             continue
         stale = now - st.stamp_s > STATUS_STALE_S
+        ages: dict[int | str, float] = {k: v for k, v in st.data_ages_s.items()}
         rows.append(AgentStatus(
-            agent_id, agent_id in view.alive, st.mode + ("?" if stale else ""),
-            dict(st.data_ages_s),
+            agent_id, agent_id in view.alive, st.mode + ("?" if stale else ""), ages,
             None if st.bearing_error < 0 else st.bearing_error,
             st.solve_ms, st.deadline_misses, st.rejected_messages,
             battery_percent=None if st.battery_fraction < 0 else 100.0 * st.battery_fraction))

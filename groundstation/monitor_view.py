@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from rich import box
-from rich.console import Group
+from rich.console import Group, JustifyMethod
 from rich.table import Table
 from rich.text import Text
 
@@ -120,9 +120,11 @@ def swarm_table(s: MonitorSnapshot) -> Table:
 
 def agents_table(agents: Sequence[AgentStatus]) -> Table:
     table = Table(box=box.ASCII, title="agents", title_justify="left")
-    for name, justify in (("id", "right"), ("alive", "left"), ("mode", "left"),
-                          ("data ages [s]", "left"), ("err", "right"), ("solve ms", "right"),
-                          ("misses", "right"), ("rejected", "right"), ("battery", "right")):
+    columns: tuple[tuple[str, JustifyMethod], ...] = (
+        ("id", "right"), ("alive", "left"), ("mode", "left"), ("data ages [s]", "left"),
+        ("err", "right"), ("solve ms", "right"), ("misses", "right"), ("rejected", "right"),
+        ("battery", "right"))
+    for name, justify in columns:
         table.add_column(name, justify=justify)
     for a in sorted(agents, key=lambda a: a.agent_id):
         table.add_row(

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion
 from protocol import keys
 from protocol import messages as m
-from transport.bus import Bus
+from transport.bus import Bus, TypedPublisher
 
 LOG = logging.getLogger("groundstation")
 
@@ -63,7 +64,7 @@ class GroundStation:
         self.last_mode_command: str | None = None
         self._lock = threading.Lock()
         swarm = bus.swarm
-        self._pub = {
+        self._pub: dict[str, TypedPublisher[Any]] = {
             "formation": bus.publisher(keys.gs_formation(swarm), m.FormationRef),
             "motion": bus.publisher(keys.gs_motion(swarm), m.MotionRef),
             "command": bus.publisher(keys.gs_command(swarm), m.Command),

@@ -20,6 +20,7 @@ from rich.console import Console
 from rich.table import Table
 
 from formation.spec import load_formation
+from launcher.report import SwarmObserver
 from launcher.swarm import SwarmPlan, run_swarm
 from launcher.swarm_cli import resolve_swarm_formation
 
@@ -40,7 +41,7 @@ class FlightSampler:
         self.start: dict | None = None
         self.end: dict | None = None
 
-    def snapshot(self, observer) -> dict:
+    def snapshot(self, observer: SwarmObserver) -> dict:
         pids = json.loads((self.log_dir / "pids.json").read_text())
         cpu = {}
         for name, pid in pids.items():
@@ -53,7 +54,7 @@ class FlightSampler:
         misses = {i: s.deadline_misses for i, s in observer.statuses.items()}
         return {"t": time.monotonic(), "cpu": cpu, "misses": misses}
 
-    def __call__(self, _t: float, observer) -> None:
+    def __call__(self, _t: float, observer: SwarmObserver) -> None:
         snap = self.snapshot(observer)
         if self.start is None:
             self.start = snap
@@ -70,6 +71,8 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
     sampler = FlightSampler(log_dir)
     report = run_swarm(plan, threading.Event(), sampler)
     start, end = sampler.start, sampler.end
+    if start is None or end is None:
+        raise RuntimeError(f"the {n}-agent swarm ended before it was sampled (logs: {log_dir})")
     wall = max(end["t"] - start["t"], 1e-6)
     cpu = [(end["cpu"][k] - start["cpu"].get(k, end["cpu"][k])) / wall for k in end["cpu"]]
     misses = sum(end["misses"].get(i, 0) - start["misses"].get(i, 0) for i in end["misses"])

@@ -1,5 +1,7 @@
 """The `formation` command: one typer app whose subcommands delegate to each package."""
 
+from collections.abc import Callable
+
 import typer
 
 from agent.bench_mpc import bench_mpc
@@ -27,7 +29,7 @@ def main() -> None:
     """Fly quadrotor bearing formations with per-agent NMPC over Zenoh."""
 
 
-COMMANDS = {
+COMMANDS: dict[str, Callable[..., None]] = {
     # the main job and the math
     "demo": demo, "rigidity": rigidity,
     # in-process, lock-step
@@ -37,7 +39,8 @@ COMMANDS = {
     # recordings, deployment and preflight
     "plot": plot, "report": report, "agent-config": agent_config, "doctor": doctor,
 }
-BENCHMARKS = {"mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
+BENCHMARKS: dict[str, Callable[..., None]] = {
+    "mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
 
 for name, command in COMMANDS.items():
     app.command(name)(command)

@@ -16,11 +16,18 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from formation.spec import FormationSpec
 from launcher.report import SwarmObserver, build_report
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from transport.bus import Bus
 
 GRACE_S = 4.0
 
@@ -192,7 +199,7 @@ def prepare_secure_dir(secure_dir: Path, agent_ids: list[int]) -> None:
                            f"0..{needed - 1} (deploy/security/make-certs.sh DIR {needed})")
 
 
-def open_rendezvous(plan: SwarmPlan):
+def open_rendezvous(plan: SwarmPlan) -> tuple[zenoh.Session, Callable[[], Bus]]:
     """The launcher's router and observer sessions (secure: a TLS router with the ACL, the
     observer a TLS client with the ground station's certificate, reading only)."""
     from transport.bus import Bus
@@ -221,7 +228,8 @@ def prebuild_solver(plan: SwarmPlan) -> None:
         BearingNmpc(NmpcConfig())
 
 
-def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
+def run_swarm(plan: SwarmPlan, stop: threading.Event,
+              on_progress: Callable[[float, SwarmObserver], None] | None = None) -> dict:
     """Run the swarm for plan.duration_s (or until stop); return the report."""
     prebuild_solver(plan)
     router, observer_bus = open_rendezvous(plan)

@@ -14,6 +14,7 @@ from formation.errors import ConfigError
 from formation.generate import generated_formation, write_formation
 from formation.metrics import describe_error
 from formation.spec import load_formation, resolve_formation
+from launcher.report import SwarmObserver
 from launcher.swarm import SwarmPlan, run_swarm
 from transport.lifecycle import stop_on_signals
 
@@ -103,7 +104,7 @@ def swarm(
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     last = {"t": -1.0}
 
-    def progress(t: float, observer) -> None:
+    def progress(t: float, observer: SwarmObserver) -> None:
         if t - last["t"] >= 2.0:
             last["t"] = t
             error = observer.latest_error()

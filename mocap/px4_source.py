@@ -14,11 +14,15 @@ import logging
 import math
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from formation.frames import ned_to_enu, quat_ned_frd_to_enu_flu
 from mocap.poses import Frame, make_pose
+
+if TYPE_CHECKING:
+    from mavsdk.plugins.telemetry import Position, PositionVelocityNed, Quaternion
 
 LOG = logging.getLogger("mocap.px4")
 EARTH_RADIUS_M = 6378137.0
@@ -88,20 +92,19 @@ class Px4Source:
         else:
             telemetry.subscribe_position(lambda p, _ud: self._on_global(vehicle, p))
 
-    def _on_attitude(self, vehicle: _Vehicle, q: object) -> None:
-        value = np.array([q.w, q.x, q.y, q.z], float)  # type: ignore[attr-defined]
+    def _on_attitude(self, vehicle: _Vehicle, q: Quaternion) -> None:
+        value = np.array([q.w, q.x, q.y, q.z], float)
         if np.all(np.isfinite(value)) and np.linalg.norm(value) > 0.5:
             with vehicle.lock:
                 vehicle.q_enu_flu = quat_ned_frd_to_enu_flu(value / np.linalg.norm(value))
                 vehicle.stamp_s = time.time()
 
-    def _on_local(self, vehicle: _Vehicle, pv: object) -> None:
-        p = pv.position  # type: ignore[attr-defined]
+    def _on_local(self, vehicle: _Vehicle, pv: PositionVelocityNed) -> None:
+        p = pv.position
         self._set_position(vehicle, ned_to_enu(np.array([p.north_m, p.east_m, p.down_m])))
 
-    def _on_global(self, vehicle: _Vehicle, p: object) -> None:
-        fix = (float(p.latitude_deg), float(p.longitude_deg),  # type: ignore[attr-defined]
-               float(p.absolute_altitude_m))  # type: ignore[attr-defined]
+    def _on_global(self, vehicle: _Vehicle, p: Position) -> None:
+        fix = (float(p.latitude_deg), float(p.longitude_deg), float(p.absolute_altitude_m))
         if not all(math.isfinite(v) for v in fix):
             return
         with self._origin_lock:
