@@ -82,9 +82,10 @@ MESSAGE_TYPES: dict[str, type[Message]] = {}
 class Message:
     """Base of every message: the header, and validation in __post_init__."""
 
-    sender: str = _f(_Sender(32, min_len=1), kw_only=True)
-    seq: int = _f(COUNT, kw_only=True)
-    stamp_s: float = _f(STAMP, kw_only=True)
+    # field() itself, not _f(): type checkers see kw_only only on a direct field() call
+    sender: str = field(metadata={"spec": _Sender(32, min_len=1)}, kw_only=True)
+    seq: int = field(metadata={"spec": COUNT}, kw_only=True)
+    stamp_s: float = field(metadata={"spec": STAMP}, kw_only=True)
 
     schema_version: ClassVar[int] = SCHEMA_VERSION
     _specs: ClassVar[tuple[tuple[str, Spec], ...]] = ()
