@@ -271,8 +271,8 @@ class UdpFaultProxy(_Proxy):
     def _pump(self) -> None:
         while not self._stop.is_set():
             if self.faults.cut and self.reset_flows_on_cut and self._upstreams:
-                for upstream in self._upstreams.values():  # a cut forgets the flows (NAT)
-                    upstream.close()
+                for flow in self._upstreams.values():  # a cut forgets the flows (NAT)
+                    flow.close()
                 self._upstreams.clear()
             sockets = [self._sock, *self._upstreams.values()]
             try:

@@ -22,6 +22,7 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -332,9 +333,12 @@ class Observer(SwarmObserver):
         errors = self.errors_since(time.time() - window_s)
         return float(error_to_angle_deg(float(np.mean(errors)))) if len(errors) else math_nan()
 
-    def last_status(self, agent_id: int) -> m.AgentStatus | None:
+    def last_status(self, agent_id: int) -> m.AgentStatus:
+        """The agent's newest status; AssertionError if it has sent none yet."""
         with self._lock:
-            return self.statuses.get(agent_id)
+            status = self.statuses.get(agent_id)
+        assert status is not None, f"no status from agent {agent_id} yet"
+        return status
 
     def modes_since(self, agent_id: int, t0: float) -> list[str]:
         with self._lock:
@@ -371,7 +375,7 @@ def flood_keys(swarm: str, ids: list[int]) -> list[str]:
     return out
 
 
-def agent_flood_keys(swarm: str, agent_id: int, ids: list[int]) -> list[str]:
+def agent_flood_keys(swarm: str, agent_id: int, ids: Sequence[int]) -> list[str]:
     """The flooded keys agent `agent_id` (zenoh vehicle backend) subscribes to."""
     out = [keys.gs_formation(swarm), keys.gs_motion(swarm), keys.gs_command(swarm),
            keys.gs_heartbeat(swarm), keys.sim_bearings(swarm, agent_id),
@@ -398,6 +402,7 @@ def hostile_payload(key: str, swarm: str, rng: random.Random, samples: dict[type
 
     kind, _ = keys.parse_key(key, swarm)
     schema = keys.schema_for(kind)
+    assert schema is not None, f"{key} carries no message"
     attack = rng.choice(["bytes", "type", "nan", "unit", "version", "replay"])
     if attack == "replay" and captured.get(key):
         return attack, rng.choice(captured[key])

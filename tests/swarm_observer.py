@@ -85,8 +85,8 @@ class Watcher:
         self.bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus,
                            self._status)
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE),
-                                  lambda k: self.alive.add(keys.parse_key(k)[1]),
-                                  lambda k: self.alive.discard(keys.parse_key(k)[1]))
+                                  lambda k: self.alive.add(keys.agent_id_in_key(k)),
+                                  lambda k: self.alive.discard(keys.agent_id_in_key(k)))
 
     def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
         index = [list(msg.ids).index(i) for i in self.spec.ids]
@@ -104,7 +104,7 @@ class Watcher:
         """Mean error over the last half second, in degrees (inf if no data)."""
         with self.lock:
             recent = [e for t, e in self.errors if t > time.monotonic() - 0.5]
-        return float(error_to_angle_deg(np.mean(recent))) if recent else float("inf")
+        return float(error_to_angle_deg(float(np.mean(recent)))) if recent else float("inf")
 
     def all_flying(self) -> bool:
         with self.lock:

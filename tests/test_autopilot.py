@@ -64,7 +64,7 @@ def test_steady_pilot_push_stays_inside_the_margin(axis, sign):
     autopilot = ArenaAutopilot(load_arena(default_arena_path()))
     push = [0.0, 0.0, 0.0]
     push[axis] = sign * 2.5
-    pilot = TrivialMotion(tuple(push), math.radians(45.0), 0.5)
+    pilot = TrivialMotion((push[0], push[1], push[2]), math.radians(45.0), 0.5)
     positions, holds, worst = fly(autopilot, start_positions(), pilot, 30.0)
     assert not any(holds)
     assert worst <= 0.0

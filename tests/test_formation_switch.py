@@ -16,7 +16,13 @@ from agent.process import AgentLoopConfig, AgentProcess
 from formation.spec import load_formation, resolve_formation
 from formation.types import VehicleState
 from protocol.messages import FormationRef
-from tests.test_reliability_input import PARAMS, FakeBus, FakeVehicle, within_bounds
+from tests.test_reliability_input import (
+    PARAMS,
+    FakeVehicle,
+    fake_bus,
+    sent_statuses,
+    within_bounds,
+)
 
 FIG4 = load_formation(resolve_formation("fig4-3"))
 TRIANGLE = load_formation(resolve_formation("triangle"))
@@ -49,8 +55,8 @@ def test_a_switch_during_a_tick_to_a_formation_without_an_edge_keeps_the_agent_f
     assert (2, 1) in FIG4.edge_ids() and (2, 1) not in TRIANGLE.edge_ids()
     core = AgentCore(2, PARAMS, AgentCoreConfig(controller="rigidity"))
     vehicle = SwitchingVehicle(None)
-    process = AgentProcess(core, FakeBus(), vehicle, AgentLoopConfig(autostart=True,
-                                                                     status_hz=50.0))
+    process = AgentProcess(core, fake_bus(), vehicle, AgentLoopConfig(autostart=True,
+                                                                      status_hz=50.0))
     vehicle.switch = lambda: process._on_formation(reference(TRIANGLE, 2), "gs/formation")
     process._on_formation(reference(FIG4, 1), "gs/formation")
     now = time.time()
@@ -61,9 +67,9 @@ def test_a_switch_during_a_tick_to_a_formation_without_an_edge_keeps_the_agent_f
     core.on_own_bearings([0, 1], np.array([bearings[(2, 0)], bearings[(2, 1)]]), now)
     for _ in range(3):
         process.tick(time.time())
-    assert process.core.reference.version == 2
+    assert process.core.reference is not None and process.core.reference.version == 2
     assert len(vehicle.sent) == 3 and all(within_bounds(c) for _, c in vehicle.sent)
-    statuses = process._publish["status"].sent
+    statuses = sent_statuses(process)
     assert [s.mode for s in statuses] == ["flying"] * 3
     assert statuses[0].bearing_error < 1e-9         # fig4-3's bearings against fig4-3
     assert statuses[-1].bearing_error > 0.0         # the bearing of 0 against the triangle

@@ -18,7 +18,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import pytest
@@ -75,14 +77,19 @@ bus.close()
 """
 
 
-def lines_of(stream) -> queue.Queue:
+def lines_of(stream: IO[str]) -> queue.Queue:
     q: queue.Queue = queue.Queue()
-    threading.Thread(target=lambda: [q.put(line) for line in stream], daemon=True).start()
+
+    def pump() -> None:
+        for line in stream:
+            q.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
     return q
 
 
 def run_scenario(station: GroundStation, director: FlightDirector,
-                 steps: list[tuple[float, object]], timeout_s: float) -> None:
+                 steps: list[tuple[float, Callable[[float], bool]]], timeout_s: float) -> None:
     """Run the gs loop in this thread (pygame's); steps[k] = (at s, action(elapsed) -> bool
     done); an action is called every tick from its time on until it returns True."""
     stop = threading.Event()
@@ -116,6 +123,7 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
     bus = None
     sticks: list[VirtualJoystick] = []
     try:
+        assert probe.stdout is not None
         lines = lines_of(probe.stdout)
         assert json.loads(lines.get(timeout=60))["kind"] == "ready"
         mapping = load_mapping(default_mapping_path())
@@ -129,7 +137,8 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
         screens: list[str] = []
         sticks.append(stick)
 
-        def mark(name: str, action=None):
+        def mark(name: str, action: Callable[[], object] | None = None
+                 ) -> Callable[[float], bool]:
             def step(_elapsed: float) -> bool:
                 if action:
                     action()
@@ -148,21 +157,30 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
             sticks[-1].attach()
             sticks[-1].set_axis(4, 1.0)   # right stick full down: -vx
 
+        def push() -> None:
+            stick.set_axis(4, -1.0)
+            stick.set_axis(3, -0.5)
+
+        def release(_elapsed: float) -> bool:
+            sticks[-1].set_button(0, False)
+            sticks[-1].set_button(5, False)
+            return True
+
         run_scenario(station, director, [
-            (2.0, mark("push", lambda: (stick.set_axis(4, -1.0), stick.set_axis(3, -0.5)))),
+            (2.0, mark("push", push)),
             (3.5, mark("unplug", stick.detach)),
             (4.0, screen),
             (5.0, mark("replug", reattach)),
             (6.0, mark("takeoff", lambda: sticks[-1].set_button(0, True))),
             (6.2, mark("next", lambda: sticks[-1].set_button(5, True))),
-            (6.4, lambda _e: (sticks[-1].set_button(0, False), sticks[-1].set_button(5, False))
-             is not None),
+            (6.4, release),
             (7.5, lambda _e: True),
         ], timeout_s=30.0)
     finally:
         for each in sticks:
             each.detach()  # never leave a virtual joystick for the next test
-        probe.stdin.close()
+        if probe.stdin is not None:
+            probe.stdin.close()
         probe.wait(20)
         if bus is not None:
             bus.close()
@@ -171,7 +189,7 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
     motions = [(g["t"], g["v"][0], g["v"][1]) for g in got if g["kind"] == "motion"]
     assert len(motions) > 150   # 50 Hz for 7.5 s
 
-    def window(a: float, b: float) -> list[tuple[float, float]]:
+    def window(a: str, b: str) -> list[tuple[float, float]]:
         return [(vx, vy) for t, vx, vy in motions if marks[a] + 0.2 < t < marks[b]]
 
     vy_half = shape_axis(-0.5, mapping.axes["vy"])
@@ -252,6 +270,7 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
             return True
 
         def watch(_e: float) -> bool:
+            assert view.mocap is not None
             p = np.asarray(view.mocap.positions)
             c = p.mean(axis=0)
             worst["centroid_out"] = max(worst["centroid_out"], float(np.max(np.maximum(
@@ -277,8 +296,7 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
                 and time.time() - marks["estop"] > 1.0
 
         run_scenario(station, director, [
-            (0.0, flying), (0.0, lambda _e: (marks.setdefault("flying", time.monotonic())
-                                             and True)),
+            (0.0, flying), (0.0, lambda _e: marks.setdefault("flying", time.monotonic()) > 0),
             (0.0, lambda _e: time.monotonic() - marks["flying"] > 2.0),
             (0.0, push), (0.0, watch), (0.0, release),
             (0.0, lambda _e: flying(_e) and time.monotonic() - marks["push"] > 12.0),

@@ -22,6 +22,7 @@ from groundstation.input_mapping import (
     shape_axis,
 )
 from groundstation.keyboard import (
+    KeyAction,
     KeyboardInput,
     KeyboardState,
     key_to_action,
@@ -77,11 +78,16 @@ def test_bad_mapping_names_the_field(tmp_path, text, field):
 
 
 def test_keyboard_keys_map_to_actions():
-    assert key_to_action("w").axis == "vx" and key_to_action("w").direction == 1.0
-    assert key_to_action("D").axis == "vy" and key_to_action("d").direction == -1.0
-    assert key_to_action(" ").event == "emergency_stop"
-    assert key_to_action("n").event == "next_formation"
-    assert key_to_action("c").zero and key_to_action("?") is None
+    def action(key: str) -> KeyAction:
+        found = key_to_action(key)
+        assert found is not None, key
+        return found
+
+    assert action("w").axis == "vx" and action("w").direction == 1.0
+    assert action("D").axis == "vy" and action("d").direction == -1.0
+    assert action(" ").event == "emergency_stop"
+    assert action("n").event == "next_formation"
+    assert action("c").zero and key_to_action("?") is None
     state = KeyboardState()
     assert state.apply("aaaq") == []
     assert state.values["vy"] == pytest.approx(3 * 0.2 * 2.5)
@@ -139,7 +145,8 @@ def test_bad_script_names_the_field(tmp_path, text, field):
 def test_shipped_sequences_have_three_formations_and_paced_legs(name, n):
     seq = load_sequence(sequences_dir() / f"{name}.toml")
     assert len(seq.entries) == 3 and len(seq.agent_ids) == n
-    starts = [e.t_s for e in seq.entries]
+    starts = [e.t_s for e in seq.entries if e.t_s is not None]
+    assert len(starts) == len(seq.entries)
     assert [seq.active_index(t + 0.1) for t in starts] == [0, 1, 2]
     peak = max(max(abs(v) for v in leg.motion.velocity_world) for leg in seq.legs)
     assert peak == 2.5

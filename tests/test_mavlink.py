@@ -265,5 +265,6 @@ def test_endpoint_speaks_px4_to_a_raw_client(rig: Rig):
         time.sleep(0.02)
     assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
     assert rig.endpoint.mode(0) is Px4Mode.OFFBOARD
-    assert rig.endpoint.last_setpoint(0).thrust_normalized == pytest.approx(0.3)
+    setpoint = rig.endpoint.last_setpoint(0)
+    assert setpoint is not None and setpoint.thrust_normalized == pytest.approx(0.3)
     gcs.sock.close()

@@ -16,7 +16,13 @@ from protocol import messages as m
 from protocol.codec import decode, encode
 from simulator.modes import CommandMode
 from simulator.world import SimulatedSwarm
-from tests.test_reliability_input import PARAMS, FakeBus, FakeVehicle, formation_message
+from tests.test_reliability_input import (
+    PARAMS,
+    FakeVehicle,
+    fake_bus,
+    formation_message,
+    sent_statuses,
+)
 
 HOVER_COMMAND = ThrustRates(PARAMS.weight_n, np.zeros(3))
 
@@ -78,14 +84,15 @@ def test_the_core_holds_without_a_state_and_without_data() -> None:
 
 def test_an_unknown_d_hat_mode_is_refused() -> None:
     with pytest.raises(ValueError, match="d_hat_mode"):
-        AgentCore(0, PARAMS, AgentCoreConfig(controller="rigidity", d_hat_mode="estimate"))
+        AgentCore(0, PARAMS, AgentCoreConfig(controller="rigidity",
+                                             d_hat_mode="estimate"))  # type: ignore[arg-type]
 
 
 def _process(autostart: bool, with_formation: bool) -> AgentProcess:
     core = AgentCore(0, PARAMS, AgentCoreConfig(controller="rigidity"))
     vehicle = FakeVehicle()
     vehicle.current = level_state(time.time())
-    process = AgentProcess(core, FakeBus(), vehicle,
+    process = AgentProcess(core, fake_bus(), vehicle,
                            AgentLoopConfig(autostart=autostart, status_hz=50.0))
     if with_formation:
         process._on_formation(formation_message(), "formation/t/gs/formation")
@@ -93,8 +100,7 @@ def _process(autostart: bool, with_formation: bool) -> AgentProcess:
 
 
 def _last_status(process: AgentProcess) -> m.AgentStatus:
-    sent = process._publish["status"].sent  # type: ignore[attr-defined]  # FakePublisher
-    return sent[-1]
+    return sent_statuses(process)[-1]
 
 
 @pytest.mark.parametrize(("command", "reason", "wire_mode"), [

@@ -82,7 +82,7 @@ def test_failed_runs_are_recorded_and_the_campaign_goes_on() -> None:
     records, _ = run_campaign(config, workers=1)
     bogus, rigidity = records
     assert not bogus.converged
-    assert bogus.reason.startswith("controller_error: ValueError")
+    assert bogus.reason is not None and bogus.reason.startswith("controller_error: ValueError")
     assert bogus.error_at == [None] * len(ERROR_TIMES_S)
     assert rigidity.controller == "rigidity" and rigidity.error_at[0] is not None
     document = results_document(records, config, 0.0)

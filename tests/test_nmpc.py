@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -45,9 +46,9 @@ def _inputs(q: np.ndarray, v: np.ndarray, bearings: np.ndarray, desired: np.ndar
     count = len(bearings)
     padded_b, padded_d, weights = np.zeros((SLOTS, 3)), np.zeros((SLOTS, 3)), np.zeros(SLOTS)
     padded_b[:count], padded_d[:count], weights[:count] = bearings, desired, 1.0
-    fields = dict(quaternion_world=q, velocity_world=v, bearings_yaw=padded_b,
-                  desired_bearings_yaw=padded_d, slot_weights=weights,
-                  d_hat_m=np.full(SLOTS, 2.0))
+    fields: dict[str, Any] = dict(quaternion_world=q, velocity_world=v, bearings_yaw=padded_b,
+                                  desired_bearings_yaw=padded_d, slot_weights=weights,
+                                  d_hat_m=np.full(SLOTS, 2.0))
     fields.update(overrides)
     return NmpcInputs(**fields)
 
@@ -61,7 +62,8 @@ def test_predicted_bearing_matches_formation_bearings_and_its_jacobian() -> None
     jac_fn = beta_fn.jacobian()
     rng = np.random.default_rng(3)
     for _ in range(10):
-        q = quat_from_euler(*rng.uniform(-0.5, 0.5, 2), rng.uniform(-np.pi, np.pi))
+        roll, pitch = rng.uniform(-0.5, 0.5, 2)
+        q = quat_from_euler(roll, pitch, rng.uniform(-np.pi, np.pi))
         x = np.concatenate([q, rng.normal(size=3), rng.normal(size=3)])
         b0 = rng.normal(size=3)
         b0 /= np.linalg.norm(b0)
@@ -209,6 +211,7 @@ def test_rti_step_is_close_to_the_ipopt_optimum(nmpc: BearingNmpc) -> None:
     nmpc.solve(inputs)
     optimum = reference.solve(parameters, guess)
     assert optimum.success
+    assert nmpc.plan is not None
     rti = nmpc.rollout_cost(nmpc.plan.inputs, parameters)
     best = nmpc.rollout_cost(split_variables(optimum.w, 15)[1], parameters)
     assert (rti - best) / best < 1e-3

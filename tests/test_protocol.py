@@ -103,7 +103,7 @@ def test_every_message_type_has_a_sample_and_a_key():
 
 
 def test_decoded_arrays_are_read_only_float64():
-    msg = decode(encode(SAMPLES[1]))
+    msg = decode(encode(SAMPLES[1]), AgentBearings)
     assert msg.bearings.dtype == np.float64 and not msg.bearings.flags.writeable
     with pytest.raises(ValueError):
         msg.bearings[0, 0] = 2.0

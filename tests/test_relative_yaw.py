@@ -48,7 +48,9 @@ def test_yaw_bias_only_corrupts_the_exchanged_yaw_estimate(mutual):
             if j == i:
                 continue
             truth = true_yaws[j] - true_yaws[i]
-            error_deg = np.degrees(abs(wrap_angle(core.relative_yaw(j, swarm.time_s) - truth)))
+            estimate = core.relative_yaw(j, swarm.time_s)
+            assert estimate is not None, (i, j)
+            error_deg = np.degrees(abs(float(wrap_angle(estimate - truth))))
             bias_gap = abs(BIASES_DEG[j] - BIASES_DEG[i])
             if mutual:
                 assert error_deg < 1e-6, (i, j, core.relative_yaw_sources[j])

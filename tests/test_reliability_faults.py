@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from agent.nmpc import NmpcInputs
-from formation.types import VehicleState
+from agent.nmpc import NmpcInputs, NmpcResult
+from agent.process import AgentProcess
+from formation.types import ThrustRates, VehicleState
 from tests.conftest import free_port
-from tests.swarm_harness import TestSwarm, wait_for
-from tests.test_reliability_input import SPEC, make_process, within_bounds
+from tests.swarm_harness import Observer, TestSwarm, wait_for
+from tests.test_reliability_input import SPEC, make_process, sent_statuses, within_bounds
 from transport.zenoh_config import client_settings
 
 IDS = list(SPEC.ids)
@@ -38,20 +41,25 @@ class LiveVehicle:
     source_bearing_stamp_s = 0.0
 
     def __init__(self) -> None:
-        self.sent: list[tuple[float, object]] = []
+        self.sent: list[tuple[float, ThrustRates]] = []
 
     def state(self) -> VehicleState:
         return level_state()
 
-    def send(self, command) -> None:
+    def send(self, command: ThrustRates) -> None:
         self.sent.append((time.monotonic(), command))
 
     def hold(self) -> None: ...
 
     def land(self) -> None: ...
 
+    def start(self, timeout_s: float = 0.0) -> None: ...
 
-def fly(process, seconds: float, bearings) -> list[tuple[float, object]]:
+    def shutdown(self) -> None: ...
+
+
+def fly(process: AgentProcess, seconds: float, bearings: Callable[[int], np.ndarray]
+        ) -> list[tuple[float, ThrustRates]]:
     """Run the real 50 Hz loop for `seconds`, feeding bearings(now) at 30 Hz."""
     vehicle = LiveVehicle()
     process.vehicle = vehicle
@@ -59,6 +67,7 @@ def fly(process, seconds: float, bearings) -> list[tuple[float, object]]:
     loop = threading.Thread(target=process.run, args=(stop,), daemon=True)
     loop.start()
     end = time.monotonic() + seconds
+    assert process.core.reference is not None
     targets = process.core.reference.out_neighbours(IDS[0])
     while time.monotonic() < end:
         process.core.on_own_bearings(targets, bearings(len(targets)), time.time())
@@ -68,7 +77,7 @@ def fly(process, seconds: float, bearings) -> list[tuple[float, object]]:
     return vehicle.sent
 
 
-def max_gap(sent: list[tuple[float, object]]) -> float:
+def max_gap(sent: list[tuple[float, ThrustRates]]) -> float:
     return float(np.max(np.diff([t for t, _ in sent])))
 
 
@@ -77,7 +86,8 @@ def desired(n: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("fault", ["tiny_budget", "nan_bearings", "slow_solver"])
-def test_solver_fault_uses_fallback_counts_it_and_never_leaves_a_command_gap(fault: str):
+def test_solver_fault_uses_fallback_counts_it_and_never_leaves_a_command_gap(
+        fault: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """Injected: a 1 us time budget, NaN bearings, or a solver that takes 80 ms (4 periods).
     The command comes from a fallback (counted), stays bounded, and never stops."""
     if fault == "tiny_budget":
@@ -87,16 +97,18 @@ def test_solver_fault_uses_fallback_counts_it_and_never_leaves_a_command_gap(fau
     bearings = desired
     if fault == "nan_bearings":
         bearings = lambda n: np.full((n, 3), np.nan)  # noqa: E731
+    nmpc = process.core.nmpc
+    assert nmpc is not None
     if fault == "slow_solver":
-        solve = process.core.nmpc.solve
+        solve = nmpc.solve
 
-        def slow(inputs: NmpcInputs):
+        def slow(inputs: NmpcInputs) -> NmpcResult:
             time.sleep(0.08)
             return solve(inputs)
 
-        process.core.nmpc.solve = slow
+        monkeypatch.setattr(nmpc, "solve", slow)  # not left on the shared, cached NMPC
     sent = fly(process, 2.0, bearings)
-    statuses = process._publish["status"].sent
+    statuses = sent_statuses(process)
     gap = max_gap(sent)
     print(f"{fault}: {len(sent)} commands, fallbacks {process.fallbacks}, deadline misses "
           f"{process.deadline_misses}, max gap {gap * 1e3:.0f} ms, solver status "
@@ -115,6 +127,7 @@ def test_solver_fault_uses_fallback_counts_it_and_never_leaves_a_command_gap(fau
 def test_nmpc_invalid_input_gives_its_hover_fallback() -> None:
     process, _ = make_process("mpc")
     nan3 = np.full((4, 3), np.nan)
+    assert process.core.nmpc is not None
     result = process.core.nmpc.solve(NmpcInputs(
         quaternion_world=np.array([1.0, 0, 0, 0]), velocity_world=np.zeros(3),
         bearings_yaw=nan3, desired_bearings_yaw=nan3, slot_weights=np.ones(4),
@@ -125,7 +138,7 @@ def test_nmpc_invalid_input_gives_its_hover_fallback() -> None:
 
 # --- process faults in a flying swarm ------------------------------------------------------------
 
-def started(tmp: Path, **options) -> tuple[TestSwarm, object]:
+def started(tmp: Path, **options: Any) -> tuple[TestSwarm, Observer]:
     swarm = TestSwarm(tmp, 3, router_port=free_port(), swarm=f"f{free_port()}", **options)
     swarm.start()
     obs = swarm.observer()

@@ -14,6 +14,7 @@ import math
 import subprocess
 import time
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from protocol import messages as m
 from protocol.messages import Stamper
 from tests.conftest import free_port
 from tests.swarm_harness import PYTHON, REPO, TestSwarm, agent_flood_keys, wait_for
+from transport.bus import Bus
 
 PARAMS = VehicleParams()
 LIMITS = np.array([PARAMS.rates_xy_max_rad_s, PARAMS.rates_xy_max_rad_s, PARAMS.rate_z_max_rad_s])
@@ -79,6 +81,17 @@ class FakeBus:
     def watch_liveliness(self, *_args) -> None: ...
 
 
+def fake_bus() -> Bus:
+    """A FakeBus where a Bus is expected (it has what AgentProcess uses of one)."""
+    return cast(Bus, FakeBus())
+
+
+def sent_statuses(process: AgentProcess) -> list[m.AgentStatus]:
+    """The statuses a process on a fake_bus() published."""
+    publisher = cast(FakePublisher, process._publish["status"])
+    return cast(list[m.AgentStatus], publisher.sent)
+
+
 class FakeVehicle:
     publishes_commands = True
     link_ok = True
@@ -99,6 +112,10 @@ class FakeVehicle:
 
     def land(self) -> None: ...
 
+    def start(self, timeout_s: float = 0.0) -> None: ...
+
+    def shutdown(self) -> None: ...
+
 
 def formation_message() -> FormationRef:
     return FormationRef(version=1, name=SPEC.name, ids=tuple(SPEC.ids),
@@ -108,7 +125,7 @@ def formation_message() -> FormationRef:
                         sender="gs", seq=0, stamp_s=time.time())
 
 
-_NMPC = {}
+_NMPC: dict[tuple[tuple[str, Any], ...], Any] = {}
 
 
 def make_process(controller: str, **nmpc_options) -> tuple[AgentProcess, FakeVehicle]:
@@ -123,7 +140,7 @@ def make_process(controller: str, **nmpc_options) -> tuple[AgentProcess, FakeVeh
         nmpc.reset()
     core = AgentCore(SPEC.ids[0], PARAMS, AgentCoreConfig(controller=controller), nmpc)
     vehicle = FakeVehicle()
-    process = AgentProcess(core, FakeBus(), vehicle, AgentLoopConfig(autostart=True))
+    process = AgentProcess(core, fake_bus(), vehicle, AgentLoopConfig(autostart=True))
     process._on_formation(formation_message(), "formation/t/gs/formation")
     return process, vehicle
 
@@ -152,6 +169,7 @@ def test_any_decoded_input_gives_a_finite_bounded_vehicle_command(
     vehicle.current = VehicleState(stamp_s=now - age, quaternion=q, rates_body_rad_s=rates,
                                    velocity_world_m_s=velocity, accel_body_m_s2=accel)
     me = SPEC.ids[0]
+    assert process.core.reference is not None
     targets = process.core.reference.out_neighbours(me)[:len(own)]
     process.core.on_own_bearings(targets, np.array(own[:len(targets)]).reshape(-1, 3), now)
     for k, observer in enumerate(process.core.reference.in_neighbours(me)[:len(observed)]):

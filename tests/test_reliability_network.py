@@ -23,6 +23,7 @@ import subprocess
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -165,7 +166,7 @@ def fly_separated(tmp: Path, faults: Faults, seconds: float = 12.0,
                     operator.put(command="start", target="all")
                     time.sleep(0.3)
                 t_start = time.time()
-                result = {"start_s": t_start - t0}
+                result: dict[str, Any] = {"start_s": t_start - t0}
                 time.sleep(seconds)
                 t_end = time.time()
                 result.update(measure(obs, t_start, t_end))

@@ -25,7 +25,7 @@ def test_yaw_frame_bearings_match_formation_bearings_without_noise():
     got = emulate_bearings(POSITIONS, QUATERNIONS, EDGES, frame="yaw", stamp_s=1.5)
     assert [(m.observer, m.target) for m in got] == [tuple(e) for e in EDGES]
     assert all(m.frame == "yaw" and m.stamp_s == 1.5 for m in got)
-    expected = edge_bearings(POSITIONS, yaw_from_quaternion(QUATERNIONS), EDGES)
+    expected = edge_bearings(POSITIONS, np.asarray(yaw_from_quaternion(QUATERNIONS)), EDGES)
     np.testing.assert_allclose(as_array(got), expected, atol=1e-12)
 
 
