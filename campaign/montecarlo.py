@@ -77,7 +77,7 @@ class RunRecord:
     lowest_z_m: float | None = None
     """Lowest altitude of any vehicle, in the unlifted frame (< 0: below the draw's ground)."""
     fallbacks: int = 0
-    """NMPC steps answered by a fallback (shifted plan or hover)."""
+    """Steps flown on a fallback command (ControlStep.is_fallback)."""
     series_t: list[float] = field(default_factory=list)
     series_e: list[float] = field(default_factory=list)
 
