@@ -181,12 +181,12 @@ class SimProcess:
             self._pending.clear()
             stale = (now - self._last_command_s > self.options.command_timeout_s) \
                 & np.isfinite(self._last_command_s) & ~self._failsafe
-            for stale_index in np.nonzero(stale)[0]:
+            for stale_index in np.flatnonzero(stale):
                 self.swarm.command_failsafe_hold(int(stale_index))
                 self._failsafe[stale_index] = True
                 self.stats.failsafes += 1
                 LOG.warning("vehicle %d: no command for %.1f s, failsafe hold",
-                            self.ids[index], self.options.command_timeout_s)
+                            self.ids[stale_index], self.options.command_timeout_s)
 
     def log_new_crashes(self) -> None:
         new = self.swarm.crashed() & ~self._crash_logged
