@@ -85,7 +85,7 @@ def test_the_core_holds_without_a_state_and_without_data() -> None:
 def test_an_unknown_d_hat_mode_is_refused() -> None:
     with pytest.raises(ValueError, match="d_hat_mode"):
         AgentCore(0, PARAMS, AgentCoreConfig(controller="rigidity",
-                                             d_hat_mode="estimate"))  # type: ignore[arg-type]
+                                             d_hat_mode="estimate"))  # type: ignore[arg-type]  # on purpose
 
 
 def _process(autostart: bool, with_formation: bool) -> AgentProcess:
