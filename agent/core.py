@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hove
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
+
+if TYPE_CHECKING:
+    from agent.nmpc import ObservedSlots
 from formation.bearings import body_to_yaw_frame
 from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
 from formation.trivial import TrivialMotion
@@ -42,6 +46,9 @@ class AgentCoreConfig:
     use_mutual_bearings: bool = True
     bring_bearings_to_now: bool = True
     """NMPC: correct each bearing for the agent's own motion since it was measured."""
+    mpc_observed_bearings: bool = True
+    """NMPC: also steer the bearings in-neighbours measure of this agent, as the rigidity
+    baseline does (docs/math.md); False flies the paper's cost, own bearings only."""
     rigidity: RigidityConfig = field(default_factory=RigidityConfig)
 
 
@@ -206,7 +213,7 @@ class AgentCore:
             if relative is None or not np.all(np.isfinite(item.value)):
                 continue
             desired = self.reference.desired_bearings[(observer, self.agent_id)]
-            observed.append(ObservedBearing(item.value, desired, relative))
+            observed.append(ObservedBearing(item.value, desired, relative, observer))
         return observed
 
     def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
@@ -240,13 +247,16 @@ class AgentCore:
             return ControlStep(level_hover_command(None, self.params), None,
                                "hold_no_state", solver_status="no_state", data_ages_s=ages)
         bearings = self.fresh_own_bearings(now_s)
-        observed = self.observed_bearings(now_s) if self.config.controller == "rigidity" else []
+        observed = self.observed_bearings(now_s) if self._uses_observed_bearings() else []
         if not bearings and not observed:
             return ControlStep(braking_hover_command(self.state, self.params), None,
                                "hold_no_data", solver_status="no_data", data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(bearings, observed, ages)
-        return self._mpc_step(bearings, ages, now_s)
+        return self._mpc_step(bearings, observed, ages, now_s)
+
+    def _uses_observed_bearings(self) -> bool:
+        return self.config.controller == "rigidity" or self.config.mpc_observed_bearings
 
     def _rigidity_step(self, bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
                        ages: dict[str, float]) -> ControlStep:
@@ -275,8 +285,23 @@ class AgentCore:
             np.asarray(self.motion.velocity_world, float), self._motion_history,
             self.config.max_measurement_age_s)
 
-    def _mpc_step(self, bearings: dict[int, np.ndarray], ages: dict[str, float],
-                  now_s: float) -> ControlStep:
+    def _observed_slots(self, observed: list[ObservedBearing]) -> ObservedSlots | None:
+        """In-neighbours' measurements of this agent, turned into its yaw frame."""
+        from agent.nmpc import ObservedSlots
+
+        count = min(len(observed), self.nmpc.config.observed_slots)
+        if count == 0:
+            return None
+        chosen = observed[:count]
+        return ObservedSlots(
+            directions_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.bearing_k_yaw
+                                     for o in chosen]),
+            desired_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.desired_k_yaw for o in chosen]),
+            weights=np.ones(count),
+            d_hat_m=np.array([self._d_hat(o.observer_id) for o in chosen]))
+
+    def _mpc_step(self, bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
+                  ages: dict[str, float], now_s: float) -> ControlStep:
         from agent.nmpc import NmpcInputs
 
         slots = self.config.slots
@@ -297,9 +322,11 @@ class AgentCore:
             velocity_world=np.asarray(state.velocity_world_m_s, float),
             bearings_yaw=measured, desired_bearings_yaw=desired, slot_weights=weights,
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
-            yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw))
+            yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
+            observed=self._observed_slots(observed)))
         return ControlStep(
             clamp_thrust_rates(result.command, self.params), None, "flying",
             solver_status=result.status, solve_ms=result.solve_ms,
-            iterations=result.iterations, cost=result.cost, active_slots=len(targets),
+            iterations=result.iterations, cost=result.cost,
+            active_slots=len(targets) + min(len(observed), self.nmpc.config.observed_slots),
             predicted_positions_yaw=result.predicted_positions_yaw, data_ages_s=ages)

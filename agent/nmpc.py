@@ -74,6 +74,9 @@ class NmpcConfig:
     """Tp."""
     slots: int = 4
     """K, observation slots; unused ones get weight 0."""
+    observed_slots: int = 4
+    """Slots for the bearings in-neighbours measure of this agent (docs/math.md); 0 builds
+    the paper's problem exactly."""
     rk4_substeps: int = 1
     """RK4 steps per shooting interval (dt = Tp/Np = 0.1 s)."""
     sqp_iterations: int = 2
@@ -114,7 +117,8 @@ class NmpcConfig:
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
-                            slots=self.slots, mass_kg=params.mass_kg,
+                            slots=self.slots, observed_slots=self.observed_slots,
+                            mass_kg=params.mass_kg,
                             rk4_substeps=self.rk4_substeps)
 
     def compile_options(self) -> CompileOptions:
@@ -167,6 +171,22 @@ class NmpcInputs:
     yaw_rate_desired_rad_s: float = 0.0
     formation_velocity_yaw: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """(3,) v_F, m/s, in the agent's yaw frame: the neighbours' predicted velocity."""
+    observed: ObservedSlots | None = None
+    """Bearings in-neighbours measure of this agent; None: no observed slot is used."""
+
+
+@dataclass(frozen=True)
+class ObservedSlots:
+    """In-neighbours' measurements of this agent, brought into its yaw frame (M slots)."""
+
+    directions_yaw: np.ndarray
+    """(M, 3) Rz(psi_k - psi_i) beta_ki: unit vector from observer k to this agent."""
+    desired_yaw: np.ndarray
+    """(M, 3) Rz(psi_k - psi_i) beta_d_ki."""
+    weights: np.ndarray
+    """(M,) >= 0; 0 disables a slot."""
+    d_hat_m: np.ndarray
+    """(M,) observer distance used by the prediction (15)."""
 
 
 @dataclass(frozen=True)
@@ -339,8 +359,33 @@ class BearingNmpc:
             raise InvalidInputs("non-finite or degenerate measurement")
         x0, psi0 = yaw_frame_state(q, v)
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
-                                     d_hat, v_d, [yaw_rate], v_f, self._weight_parameters])
+                                     d_hat, v_d, [yaw_rate], v_f,
+                                     self._observed_parameters(inputs.observed),
+                                     self._weight_parameters])
         return parameters, psi0
+
+    def _observed_parameters(self, observed: ObservedSlots | None) -> np.ndarray:
+        """[directions, desired, sqrt(weights), d_hat] of the observed slots; raises
+        InvalidInputs."""
+        m = self.config.observed_slots
+        directions, desired = np.tile([1.0, 0.0, 0.0], (m, 1)), np.tile([1.0, 0.0, 0.0], (m, 1))
+        weights, d_hat = np.zeros(m), np.ones(m)
+        if observed is not None and m > 0:
+            try:
+                given_w = np.asarray(observed.weights, float).reshape(-1)
+                count = min(given_w.size, m)
+                given_d = np.asarray(observed.directions_yaw, float).reshape(-1, 3)[:count]
+                given_b = np.asarray(observed.desired_yaw, float).reshape(-1, 3)[:count]
+                given_h = np.asarray(observed.d_hat_m, float).reshape(-1)[:count]
+                used = given_w[:count] > 0
+                directions[:count][used], desired[:count][used] = given_d[used], given_b[used]
+                weights[:count], d_hat[:count][used] = given_w[:count], given_h[used]
+            except (ValueError, TypeError, IndexError) as exc:
+                raise InvalidInputs(str(exc)) from None
+        values = np.concatenate([directions.ravel(), desired.ravel(), weights, d_hat])
+        if not np.all(np.isfinite(values)) or np.any(weights < 0) or np.any(d_hat <= 0):
+            raise InvalidInputs("non-finite or degenerate observed bearing")
+        return np.concatenate([directions.ravel(), desired.ravel(), np.sqrt(weights), d_hat])
 
     def initial_guess(self, parameters: np.ndarray, psi0: float) -> np.ndarray:
         """Shifted previous plan, or a hover roll-out from x(0) on a cold start."""
@@ -378,16 +423,18 @@ class BearingNmpc:
 
     def _cost_weight_parameters(self) -> np.ndarray:
         """The configured weights' tail of the parameter vector (checked against the layout)."""
-        c, k = self.config, self.config.slots
+        c, k, m = self.config, self.config.slots, self.config.observed_slots
         full = pack_parameters(
-            k, initial_state=np.zeros(STATE_SIZE), bearings_yaw=np.zeros(3 * k),
+            k, m, initial_state=np.zeros(STATE_SIZE), bearings_yaw=np.zeros(3 * k),
             desired_bearings_yaw=np.zeros(3 * k), slot_sqrt_weights=np.zeros(k),
             d_hat_m=np.zeros(k), velocity_desired_yaw=np.zeros(3), yaw_rate_desired=0.0,
-            formation_velocity_yaw=np.zeros(3),
+            formation_velocity_yaw=np.zeros(3), observed_directions_yaw=np.zeros(3 * m),
+            observed_desired_yaw=np.zeros(3 * m), observed_sqrt_weights=np.zeros(m),
+            observed_d_hat_m=np.zeros(m),
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)))
-        return full[parameter_slices(k)["bearing_sqrt_weight"].start:]
+        return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.structure.horizon_steps
@@ -473,5 +520,6 @@ class IpoptReference:
 
 __all__ = [
     "BearingNmpc", "DHatSource", "IpoptReference", "NmpcConfig", "NmpcInputs", "NmpcResult",
+    "ObservedSlots",
     "Plan", "ReferenceResult", "INPUT_SIZE", "STATE_SIZE", "shift_plan", "yaw_frame_state",
 ]

@@ -15,6 +15,15 @@ world attitude and velocity, p(0) = 0).
 - Objective (16)-(19) as a sum of squared residuals, for nodes n = 1..Np:
   sqrt(q_beta w_k) (beta_d_k - beta_k(n)) and sqrt(w Q_M) ([v_d; psi_rate_d t_n] - [v; psi]),
   plus sqrt(R) (u_n - u_hover) for n = 0..Np-1.
+- Observed bearings (a departure from the paper, docs/math.md): up to `observed_slots`
+  bearings beta_ki that in-neighbours k measure of this agent, as the rigidity baseline (10)
+  uses them. Observer k is predicted like a neighbour (15): p_k(t) = -o_k d_hat + v_F t, with
+  o_k = Rz(psi_k - psi_i) beta_ki the unit vector from k to i in i's yaw frame at t0. The
+  residual sqrt(q_beta w_k) (Rz(psi_F' t) o_d_k - (p(t) - p_k(t)) / ||p(t) - p_k(t)||)
+  compares it with the desired o_d_k = Rz(psi_k - psi_i) beta_d_ki, turned by the formation's
+  yaw rate as k's own yaw frame turns. Agent i's own yaw does not enter (k measures in k's
+  frame). With every agent's in- and out-edges in its cost, each agent descends the same
+  total bearing cost, and the decentralised problem is a potential game.
 
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
 constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
@@ -43,6 +52,8 @@ class OcpStructure:
     horizon_steps: int = 15
     horizon_s: float = 1.5
     slots: int = 4
+    observed_slots: int = 4
+    """Slots for bearings that in-neighbours measure of this agent (0: the paper's problem)."""
     mass_kg: float = 1.0
     rk4_substeps: int = 1
     bearing_softening_m: float = 1e-3
@@ -71,7 +82,7 @@ class OcpStructure:
         return np.arange(self.horizon_steps + 1) * self.interval_s
 
 
-def parameter_sizes(slots: int) -> dict[str, int]:
+def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
     """Run-time parameters of the problem, in the order of the parameter vector."""
     return {
         "initial_state": STATE_SIZE,
@@ -82,23 +93,28 @@ def parameter_sizes(slots: int) -> dict[str, int]:
         "velocity_desired_yaw": 3,
         "yaw_rate_desired": 1,
         "formation_velocity_yaw": 3,
+        "observed_directions_yaw": 3 * observed_slots,
+        "observed_desired_yaw": 3 * observed_slots,
+        "observed_sqrt_weights": observed_slots,
+        "observed_d_hat_m": observed_slots,
         "bearing_sqrt_weight": 1,
         "motion_sqrt_weights": MOTION_RESIDUALS,
         "input_sqrt_weights": INPUT_SIZE,
     }
 
 
-def parameter_slices(slots: int) -> dict[str, slice]:
+def parameter_slices(slots: int, observed_slots: int = 0) -> dict[str, slice]:
     slices, offset = {}, 0
-    for name, size in parameter_sizes(slots).items():
+    for name, size in parameter_sizes(slots, observed_slots).items():
         slices[name] = slice(offset, offset + size)
         offset += size
     return slices
 
 
-def pack_parameters(slots: int, **values: np.ndarray | float) -> np.ndarray:
+def pack_parameters(slots: int, observed_slots: int = 0, **values: np.ndarray | float
+                    ) -> np.ndarray:
     """Stack named parameter values (see parameter_sizes) into the parameter vector."""
-    sizes = parameter_sizes(slots)
+    sizes = parameter_sizes(slots, observed_slots)
     missing = set(sizes) - set(values)
     if missing:
         raise ValueError(f"missing parameters: {sorted(missing)}")
@@ -183,6 +199,19 @@ def predicted_bearing_symbolic(x: ca.SX, bearing0: ca.SX, d_hat: ca.SX, formatio
     return rotated / distance
 
 
+def observed_bearing_residual_symbolic(x: ca.SX, direction0: ca.SX, desired: ca.SX, d_hat: ca.SX,
+                                       formation_velocity: ca.SX, yaw_rate: ca.SX,
+                                       t: ca.SX | float, softening_m: float) -> ca.SX:
+    """Desired minus predicted unit vector from an observer k to this agent, in i's t0 frame."""
+    observer_position = -direction0 * d_hat + formation_velocity * t
+    delta = x[7:10] - observer_position
+    distance = ca.sqrt(ca.sumsqr(delta) + softening_m**2)
+    c, s = ca.cos(yaw_rate * t), ca.sin(yaw_rate * t)
+    turned = ca.vertcat(c * desired[0] - s * desired[1], s * desired[0] + c * desired[1],
+                        desired[2])
+    return turned - delta / distance
+
+
 def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
     """CasADi function (x, bearing0, d_hat, v_F, t) -> beta (3,), for tests and tools."""
     x, b0, vf = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("bearing0", 3), ca.SX.sym("v_F", 3)
@@ -222,8 +251,9 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
     s = structure
     n_steps, slots = s.horizon_steps, s.slots
     w = ca.SX.sym("w", s.variable_count)
-    p = ca.SX.sym("p", sum(parameter_sizes(slots).values()))
-    par = {name: p[sl] for name, sl in parameter_slices(slots).items()}
+    observed = s.observed_slots
+    p = ca.SX.sym("p", sum(parameter_sizes(slots, observed).values()))
+    par = {name: p[sl] for name, sl in parameter_slices(slots, observed).items()}
     stage = STATE_SIZE + INPUT_SIZE
     states = [w[k * stage: k * stage + STATE_SIZE] for k in range(n_steps + 1)]
     inputs = [w[k * stage + STATE_SIZE: (k + 1) * stage] for k in range(n_steps)]
@@ -249,6 +279,13 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
                 par["formation_velocity_yaw"], t, s.bearing_softening_m)
             weight = par["bearing_sqrt_weight"] * par["slot_sqrt_weights"][j]
             residuals.append(weight * (par["desired_bearings_yaw"][3 * j: 3 * j + 3] - beta))
+        for k in range(observed):
+            weight = par["bearing_sqrt_weight"] * par["observed_sqrt_weights"][k]
+            residuals.append(weight * observed_bearing_residual_symbolic(
+                x, par["observed_directions_yaw"][3 * k: 3 * k + 3],
+                par["observed_desired_yaw"][3 * k: 3 * k + 3], par["observed_d_hat_m"][k],
+                par["formation_velocity_yaw"], par["yaw_rate_desired"], t,
+                s.bearing_softening_m))
         motion_desired = ca.vertcat(par["velocity_desired_yaw"], par["yaw_rate_desired"] * t)
         motion = ca.vertcat(x[4:7], yaw_symbolic(x[0:4]))
         residuals.append(par["motion_sqrt_weights"] * (motion_desired - motion))

@@ -41,6 +41,7 @@ class ObservedBearing:
     bearing_k_yaw: np.ndarray
     desired_k_yaw: np.ndarray
     relative_yaw_rad: float
+    observer_id: int = -1
 
 
 def projector(beta: np.ndarray) -> np.ndarray:

@@ -58,6 +58,7 @@ class FlightResult:
     """None, 'crash', 'non_finite' or 'controller_error: ...'."""
     fallbacks: int = 0
     final_positions: np.ndarray | None = None
+    final_yaws_rad: np.ndarray | None = None
     lowest_z_m: float = float("nan")
     """Lowest true altitude of any vehicle at any control step."""
 
@@ -204,4 +205,4 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             times.append(k * control_dt)
             errors.append(true_error(swarm, desired, desired_bearings))
     return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
-                        fallbacks, swarm.positions_world.copy(), lowest_z)
+                        fallbacks, swarm.positions_world.copy(), swarm.yaws_rad.copy(), lowest_z)

@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from campaign.flight import FlightResult, FlightSetup, run_flight
+from campaign.montecarlo import CampaignConfig
 from formation.cli import load_inputs_or_exit
 from formation.metrics import error_to_angle_deg
 from simulator.starts import initial_poses
@@ -76,6 +77,10 @@ def fly(
     perturb_yaw_deg: float = typer.Option(20.0, help="Std of the start yaw perturbation."),
     random_start_: bool = typer.Option(False, "--random-start",
                                        help="The Monte Carlo's random start instead."),
+    lift: float | None = typer.Option(None, help=(
+        "Metres added to every start altitude (default: 20 with --random-start, as in the "
+        "campaigns: bearings do not see altitude, so a formation may sink; this keeps the "
+        "ground out of reach; 0 otherwise).")),
     rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
     noise: bool = typer.Option(True, help="Sensor and bearing noise."),
     bearing_frame: str = typer.Option("yaw", help="yaw (mocap, (7)) or body (camera)."),
@@ -88,7 +93,9 @@ def fly(
     spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
-    start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
+    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
+    lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
+    start = (positions + np.array([0.0, 0.0, lift_m]), yaws)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None

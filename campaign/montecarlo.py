@@ -1,7 +1,9 @@
 """The paper's Monte Carlo comparison (Fig. 5): many lock-step flights, both controllers.
 
 A run draws random initial poses and a random desired formation (simulator/starts.py) for a
-seed and an agent count; every controller flies the same draw. A run has converged when the
+seed and an agent count; every controller flies the same draw. With `desired = "shipped"`
+the desired formation is instead a shipped formation's own (deploy/formations/), flown from
+the same random-start distribution: what users fly. A run has converged when the
 average bearing error (the equivalent angle of the normalised error, Table I) is at most
 45 deg at the end; otherwise it failed, with the reason: 'crash', 'non_finite',
 'controller_error: ...' or 'local_minimum' (flew the whole time, did not converge).
@@ -28,9 +30,10 @@ from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.vehicle import VehicleParams
-from simulator.starts import random_desired, random_start
+from simulator.starts import initial_poses, random_desired, random_start
 
 CONVERGED_ERROR = float(angle_deg_to_error(45.0))
+DESIRED_KINDS = ("random", "shipped")
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -50,11 +53,33 @@ class CampaignConfig:
     noise: bool = True
     lift_m: float = 20.0
     """Added to every drawn altitude (start and desired): keeps the ground out of reach."""
+    desired: str = "random"
+    """'random' (the paper's Fig. 5: random desired poses on the Fig. 4 graphs) or 'shipped'
+    (each of `formations` with its own desired poses)."""
+    formations: tuple[str, ...] = ()
+    """Shipped formation names flown when desired is 'shipped'."""
+
+    def __post_init__(self) -> None:
+        if self.desired not in DESIRED_KINDS:
+            raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
+        if self.desired == "shipped" and not self.formations:
+            raise ValueError("desired 'shipped' needs at least one formation")
 
     def tasks(self) -> list[RunTask]:
         """Seed-major, so that a partial campaign covers every agent count and controller."""
+        if self.desired == "shipped":
+            sizes = {name: load_formation(resolve_formation(name)).n for name in self.formations}
+            return [RunTask(self.seed + k, sizes[name], controller, name)
+                    for k in range(self.runs) for name in self.formations
+                    for controller in self.controllers]
         return [RunTask(self.seed + k, n, controller)
                 for k in range(self.runs) for n in self.agents for controller in self.controllers]
+
+    def group_keys(self) -> list[str]:
+        """How the summary groups runs: by formation (shipped) or by agent count."""
+        if self.desired == "shipped":
+            return list(self.formations)
+        return [str(n) for n in self.agents]
 
 
 @dataclass(frozen=True)
@@ -62,6 +87,12 @@ class RunTask:
     seed: int
     agents: int
     controller: str
+    formation: str = ""
+    """The shipped formation flown ('' for a random desired formation)."""
+
+    @property
+    def group(self) -> str:
+        return self.formation or str(self.agents)
 
 
 @dataclass
@@ -80,11 +111,24 @@ class RunRecord:
     """NMPC steps answered by a fallback (shifted plan or hover)."""
     series_t: list[float] = field(default_factory=list)
     series_e: list[float] = field(default_factory=list)
+    formation: str = ""
+    """The shipped formation flown ('' for a random desired formation)."""
+    final_error: float | None = None
+    """Normalised error at the end of the run (the last sample)."""
+
+    @property
+    def group(self) -> str:
+        return self.formation or str(self.agents)
 
 
 def campaign_draw(task: RunTask, lift_m: float = 0.0
                   ) -> tuple[FormationSpec, np.ndarray, np.ndarray]:
-    """The random start and desired formation of a (seed, agents) pair, controller-independent."""
+    """The random start and desired formation of a task, controller-independent. A shipped
+    formation's start is `formation fly --random-start --seed S`'s (lifted alike)."""
+    if task.formation:
+        desired = load_formation(resolve_formation(task.formation))
+        start_positions, start_yaws = initial_poses(desired, task.seed, random=True)
+        return desired, start_positions + np.array([0.0, 0.0, lift_m]), start_yaws
     graph = load_formation(resolve_formation(FIG4_FORMATIONS[task.agents]))
     rng = np.random.default_rng([task.seed, task.agents])
     start_positions, start_yaws = random_start(graph.n, rng)
@@ -129,7 +173,7 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
     except Exception as exc:  # noqa: BLE001 - the campaign goes on
         return RunRecord(task.seed, task.agents, task.controller, False,
                          f"controller_error: {type(exc).__name__}: {exc}",
-                         [None] * len(ERROR_TIMES_S), None)
+                         [None] * len(ERROR_TIMES_S), None, formation=task.formation)
     error_at = [_finite_or_none(result.error_at(t))
                 if t <= result.times_s[-1] + 1e-9 else None for t in ERROR_TIMES_S]
     converged = result.failure is None and result.final_error <= CONVERGED_ERROR
@@ -138,7 +182,8 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                      result.time_to_5deg if result.failure is None else None,
                      _finite_or_none(result.lowest_z_m - config.lift_m),
                      result.fallbacks, [float(t) for t in result.times_s],
-                     [float(e) for e in result.errors])
+                     [float(e) for e in result.errors], task.formation,
+                     _finite_or_none(result.final_error) if result.failure is None else None)
 
 
 def _median(values: Iterable[float | None]) -> float | None:
@@ -153,14 +198,17 @@ def _reason_counts(group: list[RunRecord]) -> dict[str, int]:
 
 
 def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
-    """summary[controller][agents as str | 'all'] = runs, failed, fail_rate, reasons,
-    below_ground, the median error at each second (converged runs) and the median time to
-    5 deg (converged runs that reached it)."""
+    """summary[controller][group | 'all'] = runs, failed, fail_rate, reasons, below_ground,
+    the median error at each second (converged runs), the median time to 5 deg (converged
+    runs that reached it), and the 5 deg columns: below_5deg (runs whose error ends below
+    5 deg and stays there from its time to 5 deg on), below_5deg_rate and
+    median_final_error (every run that flew to the end). Groups are agent counts, or
+    formations for a shipped campaign."""
     summary: dict = {}
     for controller in config.controllers:
         summary[controller] = {}
-        groups = {str(n): [r for r in records if r.controller == controller and r.agents == n]
-                  for n in config.agents}
+        groups = {key: [r for r in records if r.controller == controller and r.group == key]
+                  for key in config.group_keys()}
         groups["all"] = [r for r in records if r.controller == controller]
         for key, group in groups.items():
             failed = sum(not r.converged for r in group)
@@ -176,8 +224,22 @@ def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
                                     for r in group),
                 **medians,
                 "median_time_to_5deg": float(np.median(times)) if times else None,
+                **_five_degree_columns(group),
             }
     return summary
+
+
+def _five_degree_columns(group: list[RunRecord]) -> dict:
+    """Runs that settle below 5 deg (the time to 5 deg is 'stays below from then on')."""
+    settled = sum(r.time_to_5deg is not None for r in group)
+    times = [math.inf if r.time_to_5deg is None else r.time_to_5deg for r in group]
+    median_time = float(np.median(times)) if times else math.inf
+    finals = [math.inf if r.final_error is None else r.final_error for r in group]
+    median_final = float(np.median(finals)) if finals else math.inf
+    return {"below_5deg": settled,
+            "below_5deg_rate": settled / len(group) if group else 0.0,
+            "median_time_to_5deg_all": _finite_or_none(median_time),
+            "median_final_error": _finite_or_none(median_final)}
 
 
 def results_document(records: list[RunRecord], config: CampaignConfig, wall_s: float) -> dict:

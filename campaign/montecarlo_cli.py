@@ -25,6 +25,8 @@ from campaign.montecarlo import (
     results_document,
     run_one,
 )
+from formation.metrics import error_to_angle_deg
+from formation.spec import shipped_formation_names
 
 
 def _parse_list(text: str, kind: type = int) -> tuple:
@@ -126,18 +128,26 @@ def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local
 
 def summary_table(summary: dict) -> Table:
     table = Table(title="Monte Carlo: failures and median normalised error (converged runs)")
-    for column in ("controller", "agents", "runs", "failed", "fail %",
-                   *[f"e({int(t)}s)" for t in ERROR_TIMES_S], "t->5deg"):
+    for column in ("controller", "group", "runs", "failed", "fail %",
+                   *[f"e({int(t)}s)" for t in ERROR_TIMES_S], "t->5deg", "<5deg %",
+                   "t->5deg all", "final deg"):
         table.add_column(column, justify="right", no_wrap=True)
     for controller, groups in summary.items():
         for key, s in groups.items():
             medians = [s[f"median_error_{int(t)}s"] for t in ERROR_TIMES_S]
-            t5 = s["median_time_to_5deg"]
+            final = s["median_final_error"]
             table.add_row(controller, key, str(s["runs"]), str(s["failed"]),
                           f"{100 * s['fail_rate']:.1f}",
                           *["-" if m is None else f"{m:.3f}" for m in medians],
-                          "-" if t5 is None else f"{t5:.2f}")
+                          _seconds(s["median_time_to_5deg"]),
+                          f"{100 * s['below_5deg_rate']:.0f}",
+                          _seconds(s["median_time_to_5deg_all"]),
+                          "-" if final is None else f"{float(error_to_angle_deg(final)):.2f}")
     return table
+
+
+def _seconds(value: float | None) -> str:
+    return "never" if value is None else f"{value:.2f}"
 
 
 def montecarlo(
@@ -154,6 +164,11 @@ def montecarlo(
     scheduler: str | None = typer.Option(None, help="Dask scheduler address (executor dask)."),
     physics_dt: float = typer.Option(5e-3, help="Physics step (s); the authors' model: 5 ms."),
     lift: float = typer.Option(20.0, help="Metres added to every drawn altitude."),
+    desired: str = typer.Option("random", help=(
+        "random: random desired formations on the Fig. 4 graphs (the paper's Fig. 5); "
+        "shipped: each --formations entry's own desired bearings, from random starts.")),
+    formations: str = typer.Option(",".join(shipped_formation_names()), help=(
+        "Shipped formations (names or TOML paths) flown with --desired shipped.")),
     report_only: bool = typer.Option(False, "--report-only", help=(
         "Fly nothing: report the runs already in runs.jsonl (a partial campaign).")),
 ) -> None:
@@ -161,9 +176,14 @@ def montecarlo(
     console = _console()
     if executor == "dask" and not scheduler:
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
-    config = CampaignConfig(agents=_parse_list(agents), runs=runs,
-                            controllers=_parse_list(controllers, str), duration_s=duration,
-                            rate_hz=rate, seed=seed, physics_dt_s=physics_dt, lift_m=lift)
+    try:
+        config = CampaignConfig(
+            agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
+            duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
+            lift_m=lift, desired=desired,
+            formations=_parse_list(formations, str) if desired == "shipped" else ())
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
     if report_only:
         records, wall_s = journal_records(out / "runs.jsonl", config), 0.0

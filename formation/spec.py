@@ -148,6 +148,11 @@ def formations_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "deploy" / "formations"
 
 
+def shipped_formation_names() -> list[str]:
+    """The names of deploy/formations/*.toml, sorted."""
+    return sorted(path.stem for path in formations_dir().glob("*.toml"))
+
+
 def resolve_formation(name_or_path: str | Path) -> Path:
     """A path, or the name of a shipped formation (e.g. 'fig4-4' or 'triangle')."""
     candidate = Path(name_or_path)

@@ -6,6 +6,7 @@ from agent.bench_mpc import bench_mpc
 from agent.cli import agent
 from campaign.fly_cli import fly
 from campaign.montecarlo_cli import bench_montecarlo, montecarlo
+from campaign.switches import switches
 from formation.cli import rigidity
 from groundstation.cli import gs
 from launcher.agent_config import agent_config
@@ -31,7 +32,7 @@ COMMANDS = {
     # the main job and the math
     "demo": demo, "rigidity": rigidity,
     # in-process, lock-step
-    "fly": fly, "montecarlo": montecarlo,
+    "fly": fly, "montecarlo": montecarlo, "switches": switches,
     # the processes of a swarm, and the swarm
     "sim": sim, "agent": agent, "gs": gs, "router": router, "mocap": mocap, "swarm": swarm,
     # recordings, deployment and preflight
