@@ -1,0 +1,1 @@
+"""Controller studies behind docs/math.md and docs/results.md: `python -m campaign.studies.X`."""
