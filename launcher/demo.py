@@ -25,19 +25,22 @@ def check_shipped_formations(console: Console) -> bool:
     return ok
 
 
-def demo() -> None:
+def demo(seed: int = typer.Option(1, help="The random start's seed.")) -> None:
     """Check every shipped formation's rigidity, then fly a simulated swarm and report.
 
     The swarm: the simulator, four agent processes (NMPC, commanding their vehicles through
     MAVSDK offboard attitude-rate mode against PX4-compatible endpoints) and the ground
-    station, all separate processes over Zenoh; 20 s of flight from a perturbed start.
+    station, all separate processes over Zenoh; 20 s of the paper's fig4-4 formation from a
+    random start (the Monte Carlo's distribution: x, y in [-2, 2] m, z in [1, 5] m, yaws
+    +-30 deg; each vehicle takes off to its start first).
     """
     console = Console()
     console.rule("Shipped formations: infinitesimal bearing rigidity")
     if not check_shipped_formations(console):
         raise typer.Exit(1)
-    console.rule("Simulated swarm: fig4-4, 4 agent processes, NMPC, MAVSDK, 20 s")
-    result = subprocess.run([sys.executable, "-m", "launcher", "swarm", "--agents", "4",
-                             "--duration", "20", "--vehicle", "mavsdk",
-                             "--report", "swarm-report.json"])
+    console.rule(f"Simulated swarm: fig4-4 from random start {seed}, 4 agent processes, NMPC, "
+                 "MAVSDK, 20 s")
+    result = subprocess.run([sys.executable, "-m", "launcher", "swarm", "--formation", "fig4-4",
+                             "--duration", "20", "--vehicle", "mavsdk", "--random-start",
+                             "--seed", str(seed), "--report", "swarm-report.json"])
     raise typer.Exit(result.returncode)

@@ -33,6 +33,9 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_dhat_des": ("mpc", {"d_hat_mode": "desired"}, {}),
     "paper_noreg": ("mpc", PAPER, {"input_weights": (1e-4,) * 4}),
     "observed_noreg": ("mpc", {}, {"input_weights": (1e-4,) * 4}),
+    "observed_motion3": ("mpc", {}, {"motion_weight": 3.0}),
+    "observed_wb5": ("mpc", {}, {"bearing_weight": 5.0}),
+    "observed_rates02": ("mpc", {}, {"input_weights": (0.02, 0.2, 0.2, 0.2)}),
 }
 """name -> (controller, AgentCoreConfig overrides, NmpcConfig overrides)."""
 _POOLS: dict[str, NmpcPool] = {}
