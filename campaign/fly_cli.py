@@ -93,9 +93,8 @@ def fly(
     spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
-    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
-    start = (positions + np.array([0.0, 0.0, lift_m]), yaws)
+    start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None

@@ -127,8 +127,9 @@ def campaign_draw(task: RunTask, lift_m: float = 0.0
     formation's start is `formation fly --random-start --seed S`'s (lifted alike)."""
     if task.formation:
         desired = load_formation(resolve_formation(task.formation))
-        start_positions, start_yaws = initial_poses(desired, task.seed, random=True)
-        return desired, start_positions + np.array([0.0, 0.0, lift_m]), start_yaws
+        start_positions, start_yaws = initial_poses(desired, task.seed, random=True,
+                                                    lift_m=lift_m)
+        return desired, start_positions, start_yaws
     graph = load_formation(resolve_formation(FIG4_FORMATIONS[task.agents]))
     rng = np.random.default_rng([task.seed, task.agents])
     start_positions, start_yaws = random_start(graph.n, rng)

@@ -12,6 +12,9 @@ from formation.rigidity import rigidity_report
 from formation.spec import formations_dir, load_formation
 
 
+DEMO_ARENA = formations_dir().parent / "groundstation" / "arena-demo.toml"
+
+
 def check_shipped_formations(console: Console) -> bool:
     ok = True
     for path in sorted(formations_dir().glob("*.toml")):
@@ -32,7 +35,9 @@ def demo(seed: int = typer.Option(1, help="The random start's seed.")) -> None:
     MAVSDK offboard attitude-rate mode against PX4-compatible endpoints) and the ground
     station, all separate processes over Zenoh; 20 s of the paper's fig4-4 formation from a
     random start (the Monte Carlo's distribution: x, y in [-2, 2] m, z in [1, 5] m, yaws
-    +-30 deg; each vehicle takes off to its start first).
+    +-30 deg, lifted 3 m; each vehicle takes off to its start first), with the ground
+    station's arena autopilot holding the formation's altitude (bearings do not see it;
+    deploy/groundstation/arena-demo.toml).
     """
     console = Console()
     console.rule("Shipped formations: infinitesimal bearing rigidity")
@@ -42,5 +47,6 @@ def demo(seed: int = typer.Option(1, help="The random start's seed.")) -> None:
                  "MAVSDK, 20 s")
     result = subprocess.run([sys.executable, "-m", "launcher", "swarm", "--formation", "fig4-4",
                              "--duration", "20", "--vehicle", "mavsdk", "--random-start",
-                             "--seed", str(seed), "--report", "swarm-report.json"])
+                             "--seed", str(seed), "--lift", "3", "--arena", str(DEMO_ARENA),
+                             "--report", "swarm-report.json"])
     raise typer.Exit(result.returncode)

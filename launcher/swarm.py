@@ -38,6 +38,8 @@ class SwarmPlan:
     perturb_m: float = 0.5
     perturb_yaw_deg: float = 20.0
     random_start: bool = False
+    lift_m: float = 0.0
+    """Metres added to every start altitude (the vehicles take off that much higher)."""
     sim_args: list[str] = field(default_factory=list)
     agent_args: list[str] = field(default_factory=list)
     gs_args: list[str] = field(default_factory=list)
@@ -54,7 +56,7 @@ def takeoff_heights(plan: SwarmPlan) -> list[float]:
     from simulator.starts import initial_poses
 
     positions, _ = initial_poses(plan.spec, plan.seed, plan.perturb_m, plan.perturb_yaw_deg,
-                                 plan.random_start)
+                                 plan.random_start, plan.lift_m)
     return [float(max(z, 0.8)) for z in positions[:, 2]]
 
 
@@ -107,6 +109,7 @@ class Swarm:
                             "--perturb-yaw-deg", str(p.perturb_yaw_deg),
                             "--stats-out", str(self.stats_path),
                             *(["--random-start"] if p.random_start else []),
+                            "--lift", str(p.lift_m),
                             *self.vehicle_link_args(), *p.sim_args])
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)

@@ -56,7 +56,9 @@ def swarm(
     seed: int = typer.Option(0),
     perturb: float = typer.Option(0.5),
     perturb_yaw_deg: float = typer.Option(20.0),
-    random_start_: bool = typer.Option(False, "--random-start"),
+    random_start_: bool = typer.Option(False, "--random-start", help=(
+        "The Monte Carlo's random start (x, y in [-2, 2] m, z in [1, 5] m) instead.")),
+    lift: float = typer.Option(0.0, help="Metres added to every start altitude."),
     sim_arg: list[str] = typer.Option([], help="Extra argument for `formation sim`."),
     agent_arg: list[str] = typer.Option([], help="Extra argument for every `formation agent`."),
     sequence: Path | None = typer.Option(None, help="Fly a formation sequence TOML instead."),
@@ -96,7 +98,7 @@ def swarm(
     plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or 20.0, controller=controller,
                      vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
-                     random_start=random_start_, sim_args=list(sim_arg),
+                     random_start=random_start_, lift_m=lift, sim_args=list(sim_arg),
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
                      mavlink_base_port=mavlink_base_port, secure_dir=secure)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "

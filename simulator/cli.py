@@ -41,6 +41,7 @@ def sim(
     perturb_yaw_deg: float = typer.Option(20.0),
     seed: int = typer.Option(0),
     random_start_: bool = typer.Option(False, "--random-start"),
+    lift: float = typer.Option(0.0, help="Metres added to every start altitude."),
     noise: bool = typer.Option(True),
     command_timeout: float = typer.Option(0.5, help="Failsafe hold after this long (s)."),
     duration: float | None = typer.Option(None, help="Stop after this much simulated time."),
@@ -62,7 +63,7 @@ def sim(
     spec, params = load_inputs_or_exit(formation, vehicle_params)
     from simulator.starts import initial_poses
 
-    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
+    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift)
     endpoint = None
     if mavlink:
         from simulator.mavlink_endpoint import EndpointConfig

@@ -56,10 +56,11 @@ def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: fl
 
 
 def initial_poses(spec: FormationSpec, seed: int, perturb_m: float = 0.5,
-                  perturb_yaw_deg: float = 20.0, random: bool = False
+                  perturb_yaw_deg: float = 20.0, random: bool = False, lift_m: float = 0.0
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """The start `formation fly` and `formation sim` use for the same seed and options."""
+    """The start `formation fly`, `formation sim` and the shipped campaign use for the same
+    seed and options; `lift_m` is added to every altitude (bearings do not see it)."""
     rng = np.random.default_rng(seed)
-    if random:
-        return random_start(spec.n, rng)
-    return perturbed_start(spec, rng, perturb_m, perturb_yaw_deg)
+    positions, yaws = (random_start(spec.n, rng) if random
+                       else perturbed_start(spec, rng, perturb_m, perturb_yaw_deg))
+    return positions + np.array([0.0, 0.0, lift_m]), yaws

@@ -36,6 +36,8 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_motion3": ("mpc", {}, {"motion_weight": 3.0}),
     "observed_wb5": ("mpc", {}, {"bearing_weight": 5.0}),
     "observed_rates02": ("mpc", {}, {"input_weights": (0.02, 0.2, 0.2, 0.2)}),
+    "observed_yaw1": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 1.0)}),
+    "observed_yaw3": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 3.0)}),
 }
 """name -> (controller, AgentCoreConfig overrides, NmpcConfig overrides)."""
 _POOLS: dict[str, NmpcPool] = {}
