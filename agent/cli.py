@@ -68,6 +68,8 @@ def agent(
         process = AgentProcess(core, bus, backend, AgentLoopConfig(
             rate_hz=rate, gs_timeout_s=gs_timeout, autostart=autostart))
         process.run(stop)
+        log.info("control loop: %d ticks, %d deadline misses, %.2f s slipped",
+                 process.loop.ticks, process.loop.overruns, process.loop.slipped_s)
     finally:
         if backend is not None:
             backend.shutdown()

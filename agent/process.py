@@ -26,6 +26,7 @@ from formation.types import ThrustRates
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("agent")
 FLYING, HOVER, HOLD, EMERGENCY, LANDING = "flying", "hover", "hold", "emergency", "landing"
@@ -54,7 +55,7 @@ class AgentProcess:
         self.config = config
         self.id = core.agent_id
         self.mode = FLYING if config.autostart else HOVER
-        self.deadline_misses = 0
+        self.loop = RealTimeLoop(1.0 / config.rate_hz)
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
@@ -193,20 +194,16 @@ class AgentProcess:
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        period = 1.0 / self.config.rate_hz
-        next_tick = time.monotonic()
-        while not stop.is_set():
-            started = time.monotonic()
-            self.tick(time.time())
-            if time.monotonic() - started > period:
-                self.deadline_misses += 1
-            next_tick += period
-            delay = next_tick - time.monotonic()
-            if delay < -period:
-                self.deadline_misses += 1
-                next_tick = time.monotonic()
-            elif delay > 0:
-                stop.wait(delay)
+        """tick() at rate_hz on a transport.realtime loop: a tick that ends after the next
+        one was due is a deadline miss; a lag beyond one period is dropped, not caught up."""
+        self.loop.run(stop, self._tick_now)
+
+    def _tick_now(self) -> None:
+        self.tick(time.time())
+
+    @property
+    def deadline_misses(self) -> int:
+        return self.loop.overruns
 
     def _effective_mode(self, now: float) -> str:
         if self.mode == FLYING and self._gs_seen_s is not None \

@@ -16,16 +16,13 @@ import numpy as np
 
 from agent.core import AgentCore, AgentCoreConfig, ControlStep
 from agent.reference import reference_from_spec
-from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg, normalized_bearing_error, time_to_threshold
+from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion
 from formation.vehicle import VehicleParams
 from simulator.sensors import emulate_bearings
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
-
-FIVE_DEG_ERROR = 2.0 * np.sin(np.radians(5.0) / 2.0)
 
 
 @dataclass(frozen=True)
@@ -63,7 +60,9 @@ class FlightResult:
 
     @property
     def final_error(self) -> float:
-        return float(self.errors[-1]) if len(self.errors) else float("nan")
+        """formation.metrics.final_error (mean over the last second); nan if no samples."""
+        error = final_error(self.times_s, self.errors)
+        return float("nan") if error is None else error
 
     @property
     def final_error_deg(self) -> float:
@@ -71,7 +70,7 @@ class FlightResult:
 
     @property
     def time_to_5deg(self) -> float | None:
-        return time_to_threshold(self.times_s, self.errors, FIVE_DEG_ERROR)
+        return time_to_threshold(self.times_s, self.errors)
 
     def error_at(self, t_s: float) -> float:
         k = int(np.argmin(np.abs(self.times_s - t_s)))
@@ -157,8 +156,9 @@ def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
 
 def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: np.ndarray
                ) -> float:
-    bearings = edge_bearings(swarm.positions_world, swarm.yaws_rad, desired.edges)
-    return normalized_bearing_error(bearings, desired_bearings)
+    error = frame_error(desired.ids, swarm.positions_world, swarm.yaws_rad, desired.ids,
+                        desired.edges, desired_bearings)
+    return float("nan") if error is None else error
 
 
 def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,

@@ -1,8 +1,22 @@
-"""Bearing error metrics and Table I of the paper."""
+"""Bearing error metrics and Table I of the paper: the one definition of every report's
+numbers (the swarm report, `formation fly`, the Monte Carlo, `formation report`, the monitor
+and the tests).
+
+- the error: ||e_beta|| / sqrt(|E|) of the true (mocap) bearings, `normalized_bearing_error`;
+  from a mocap frame and a formation, `frame_error`;
+- within the threshold: at or below `THRESHOLD_DEG` (5 deg, `THRESHOLD_ERROR` = 2 sin(2.5 deg));
+- final error: the mean over the last `FINAL_WINDOW_S` (1 s) of a series, `final_error`;
+- time to threshold: the first time after which the error stays at or below the threshold
+  (a crossing followed by an excursion above does not count), `time_to_threshold`.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+
+from formation.bearings import edge_bearings
 
 
 def edge_bearing_errors(bearings: np.ndarray, desired: np.ndarray) -> np.ndarray:
@@ -33,10 +47,50 @@ TABLE_I = (
 """(angle deg, ||e||) pairs as printed in Table I."""
 
 
-def time_to_threshold(
-    times: np.ndarray, errors: np.ndarray, threshold: float
-) -> float | None:
-    """First time after which the error stays at or below threshold; None if never."""
+THRESHOLD_DEG = 5.0
+"""The convergence threshold of every report: 5 deg."""
+
+THRESHOLD_ERROR = float(2.0 * np.sin(np.radians(THRESHOLD_DEG) / 2.0))
+"""THRESHOLD_DEG as an error norm (0.0872)."""
+
+FINAL_WINDOW_S = 1.0
+"""The final error is the mean over the last second of a series."""
+
+
+def final_error(times: np.ndarray, errors: np.ndarray,
+                window_s: float = FINAL_WINDOW_S) -> float | None:
+    """Mean error over the last window_s (default 1 s) of the series: the samples with
+    t >= t_last - window_s; None for an empty series."""
+    times, errors = np.asarray(times, float), np.asarray(errors, float)
+    if len(errors) == 0:
+        return None
+    return float(np.mean(errors[times >= times[-1] - window_s - 1e-9]))
+
+
+def within_threshold(error: float | None) -> bool:
+    """At or below the 5 deg threshold (an unknown or non-finite error is not)."""
+    return error is not None and bool(np.isfinite(error)) and error <= THRESHOLD_ERROR
+
+
+def frame_error(frame_ids: Sequence[int], positions: np.ndarray, yaws: np.ndarray,
+                formation_ids: Sequence[int], edges: np.ndarray, desired: np.ndarray,
+                ) -> float | None:
+    """The error of one mocap frame (ids, world positions, yaws) against a formation (its
+    agent ids, edges as index pairs into them, desired bearings); None when an agent of the
+    formation is missing from the frame."""
+    rows = {agent_id: k for k, agent_id in enumerate(frame_ids)}
+    if not all(agent_id in rows for agent_id in formation_ids):
+        return None
+    index = [rows[agent_id] for agent_id in formation_ids]
+    bearings = edge_bearings(np.asarray(positions, float)[index],
+                             np.asarray(yaws, float)[index], np.asarray(edges, int))
+    return normalized_bearing_error(bearings, desired)
+
+
+def time_to_threshold(times: np.ndarray, errors: np.ndarray,
+                      threshold: float = THRESHOLD_ERROR) -> float | None:
+    """First time after which the error stays at or below threshold (default 5 deg), in the
+    series' own time; the first time if it never goes above; None if it ends above."""
     errors = np.asarray(errors, float)
     above = np.nonzero(~(errors <= threshold))[0]
     if len(above) == 0:

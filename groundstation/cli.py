@@ -123,6 +123,8 @@ def gs(
     finally:
         view.stop()
         pilot.close()
+        console.print(f"[gs] real-time loop: {station.loop.overruns} overruns, "
+                      f"{station.loop.slipped_s:.2f} s slipped", highlight=False)
         if recorder is not None:
             recorder.close()
             console.print(f"[gs] recorded {recorder.messages_written} messages "

@@ -16,15 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg, normalized_bearing_error
+from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from groundstation.recording import read_recording, recording_metadata
 from protocol import messages as m
 from protocol.codec import decode
 from protocol.errors import ProtocolError
 
 SMOOTH_S = 0.2
-FIVE_DEG = 2.0 * np.sin(np.radians(5.0) / 2.0)
 
 
 @dataclass
@@ -34,8 +32,10 @@ class FormationSegment:
     start_s: float
     end_s: float
     final_error: float | None = None
+    """formation.metrics.final_error: the mean over the segment's last second."""
     time_to_5deg_s: float | None = None
-    """First time (s after the switch) the error is at or below 5 deg; None if never."""
+    """formation.metrics.time_to_threshold, in s after the switch: from when on the error
+    stays at or below 5 deg; None if it ends above."""
 
     @property
     def final_error_deg(self) -> float | None:
@@ -81,15 +81,15 @@ class FlightLog:
         times, errors = [], []
         for t, frame in self.mocap:
             ref = self.formation_at(t) or (self.formations[0][1] if self.formations else None)
-            if ref is None or not set(ref.ids) <= set(frame.ids):
+            if ref is None:
                 continue
-            rows = [list(frame.ids).index(i) for i in ref.ids]
             index = {agent_id: k for k, agent_id in enumerate(ref.ids)}
             edges = np.array([[index[i], index[j]] for i, j in ref.edges], int)
-            bearings = edge_bearings(np.asarray(frame.positions)[rows],
-                                     np.asarray(frame.yaws)[rows], edges)
-            times.append(t)
-            errors.append(normalized_bearing_error(bearings, np.asarray(ref.desired_bearings)))
+            error = frame_error(frame.ids, frame.positions, frame.yaws, ref.ids, edges,
+                                np.asarray(ref.desired_bearings))
+            if error is not None:
+                times.append(t)
+                errors.append(error)
         return np.array(times), np.array(errors)
 
     def positions_by_agent(self) -> dict[int, np.ndarray]:
@@ -135,9 +135,9 @@ class FlightLog:
             inside = (times >= max(start, 0.0)) & (times < end)
             if inside.any():
                 t, e = times[inside], errors[inside]
-                seg.final_error = float(np.mean(e[t >= t[-1] - 1.0]))
-                below = np.nonzero(e <= FIVE_DEG)[0]
-                seg.time_to_5deg_s = float(t[below[0]] - max(start, 0.0)) if below.size else None
+                seg.final_error = final_error(t, e)
+                settled = time_to_threshold(t, e)
+                seg.time_to_5deg_s = None if settled is None else settled - max(start, 0.0)
             out.append(seg)
         return out
 

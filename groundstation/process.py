@@ -17,13 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from formation.bearings import edge_bearings
-from formation.metrics import normalized_bearing_error
+from formation.metrics import frame_error
 from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("groundstation")
 
@@ -61,6 +61,8 @@ class GroundStation:
         self.motion = TrivialMotion()
         self.motion_source: Callable[[float], TrivialMotion] | None = None
         self.last_mode_command: str | None = None
+        self.loop = RealTimeLoop(1.0 / self.options.motion_hz)
+        """The motion-rate loop of run(): overruns and slip."""
         self._lock = threading.Lock()
         swarm = bus.swarm
         self._pub = {
@@ -100,12 +102,11 @@ class GroundStation:
         self.view.mocap = msg
         with self._lock:
             spec = self.spec
-        if set(msg.ids) >= set(spec.ids):
-            index = [list(msg.ids).index(i) for i in spec.ids]
-            bearings = edge_bearings(np.asarray(msg.positions)[index],
-                                     np.asarray(msg.yaws)[index], spec.edges)
-            self.view.error = normalized_bearing_error(bearings, spec.desired_bearings())
-            self.view.error_series.append((msg.stamp_s, self.view.error))
+        error = frame_error(msg.ids, msg.positions, msg.yaws, spec.ids, spec.edges,
+                            spec.desired_bearings())
+        if error is not None:
+            self.view.error = error
+            self.view.error_series.append((msg.stamp_s, error))
 
     # ---- outputs ------------------------------------------------------------------------
     def set_formation(self, spec: FormationSpec) -> None:
@@ -138,13 +139,13 @@ class GroundStation:
 
     def run(self, stop: threading.Event, on_tick: Callable[[float], None] | None = None
             ) -> None:
-        """Publish at the configured rates until stop; on_tick(now) runs every motion tick."""
+        """Publish at the configured rates until stop; on_tick(now) runs every motion tick
+        (a transport.realtime loop at motion_hz: overruns and slip in self.loop)."""
         o = self.options
         self.publish_formation()
         last = {"formation": time.monotonic(), "heartbeat": 0.0, "command": time.monotonic()}
-        period = 1.0 / o.motion_hz
-        next_tick = time.monotonic()
-        while not stop.is_set():
+
+        def tick() -> None:
             mono, now = time.monotonic(), time.time()
             if on_tick:
                 on_tick(now)
@@ -158,5 +159,5 @@ class GroundStation:
             if self.last_mode_command and mono - last["command"] >= o.command_repeat_s:
                 self._pub["command"].put(command=self.last_mode_command, target="all")
                 last["command"] = mono
-            next_tick += period
-            stop.wait(max(next_tick - time.monotonic(), 0.0))
+
+        self.loop.run(stop, tick)

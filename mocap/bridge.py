@@ -25,6 +25,7 @@ from mocap.poses import Frame, Pose, PoseSource
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("mocap")
 
@@ -71,6 +72,8 @@ class MocapBridge:
         self._edges: tuple[tuple[int, int], ...] = tuple(spec.edge_ids())
         self._state: dict[str, str] = {}
         self._started = time.monotonic()
+        self.loop = RealTimeLoop(1.0 / options.rate_hz)
+        """Publishing ticks: overruns and slip are in the status line."""
         self._reader: threading.Thread | None = None
         self._bearing_pubs: dict[int, Any] = {}
         self._mocap_pub = bus.publisher(keys.sim_mocap(bus.swarm), m.MocapFrame)
@@ -191,19 +194,19 @@ class MocapBridge:
         self._reader = reader = threading.Thread(target=self.read, args=(source, stop),
                                                  name="mocap-reader", daemon=True)
         reader.start()
-        period = 1.0 / self.options.rate_hz
-        start = next_tick = next_status = self._started = time.monotonic()
-        while not stop.is_set():
+        start = next_status = self._started = time.monotonic()
+
+        def tick() -> bool:
+            nonlocal next_status
             self.tick()
             mono = time.monotonic()
             if self.options.status_interval_s > 0 and mono >= next_status:
                 if mono > start:
                     self.print_status()
                 next_status = mono + self.options.status_interval_s
-            if duration_s is not None and mono - start >= duration_s:
-                break
-            next_tick = max(next_tick + period, mono)
-            stop.wait(max(0.0, next_tick - time.monotonic()))
+            return duration_s is None or mono - start < duration_s
+
+        self.loop.run(stop, tick)
         stop.set()
         source.close()
         reader.join(timeout=2.0)
@@ -218,4 +221,5 @@ class MocapBridge:
         elapsed_s = time.monotonic() - self._started
         print(f"mocap: frames={s.frames} ({s.frames / max(elapsed_s, 1e-9):.1f}/s) "
               f"ticks={s.ticks} missing={s.missing} stale={s.stale} "
-              f"missing_bearings={s.missing_bearings}", flush=True)
+              f"missing_bearings={s.missing_bearings} overruns={self.loop.overruns} "
+              f"slipped={self.loop.slipped_s:.2f}s", flush=True)

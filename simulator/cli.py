@@ -91,4 +91,6 @@ def sim(
         if stats_out:
             process.write_stats(stats_out)
         bus.close()
-        log.info("stopped")
+        summary = process.stats_summary()
+        log.info("stopped (real-time loop: %d overruns, %.2f s slipped)", summary.overruns,
+                 summary.slipped_s)

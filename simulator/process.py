@@ -9,7 +9,6 @@ command_timeout_s holds level and descends slowly, as PX4 would; a fresh command
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -27,9 +26,11 @@ from protocol import messages as m
 from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
 from simulator.px4_modes import RateSetpoint
 from simulator.sensors import emulate_bearings
+from simulator.stats import SimStats, percentile
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
 from transport.bus import Bus
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("simulator")
 
@@ -48,6 +49,8 @@ class SimOptions:
     fov_deg: float | None = None
     yaw_bias_deg: tuple[float, ...] = ()
     command_timeout_s: float = 0.5
+    max_catch_up_s: float = 0.05
+    """Most simulated time one tick catches up; a longer lag is dropped (slipped_s)."""
     noise: bool = True
     seed: int = 0
     physics_dt_s: float = 1e-3
@@ -80,6 +83,7 @@ class SimProcess:
         self.swarm.reset_hover(start_positions, start_yaws)
         self.rng = np.random.default_rng(options.seed + 1)
         self.stats = CommandStats()
+        self.loop: RealTimeLoop | None = None
         self._lock = threading.Lock()
         self._last_command_s = np.full(spec.n, -np.inf)
         self._failsafe = np.zeros(spec.n, bool)
@@ -229,21 +233,26 @@ class SimProcess:
                                       yaws=yaws, missing=())
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
-        """Advance in real time (x speed) until stop; publish at the configured rates."""
+        """Advance in real time (x speed) until stop; publish at the configured rates.
+
+        One transport.realtime loop: every tick_s the commands are applied, the physics is
+        advanced to the loop's time (a lag beyond max_catch_up_s is dropped and counted in
+        the loop's slipped_s, never caught up in one burst) and what is due is published."""
         o = self.options
+        self.loop = RealTimeLoop(o.tick_s / o.speed, max_lag_s=o.max_catch_up_s / o.speed)
         periods = {"state": 1 / o.state_hz, "bearings": 1 / o.bearing_hz,
                    "mocap": 1 / o.mocap_hz}
         due = dict.fromkeys(periods, 0.0)
-        wall_start = time.monotonic()
-        while not stop.is_set():
+
+        def tick() -> bool:
             now = time.time()
             if self.endpoint is not None:
                 self.endpoint.pump(time.monotonic())
             else:
                 self.apply_commands(now)
-            sim_target = (time.monotonic() - wall_start) * o.speed
-            if sim_target > self.swarm.time_s:
-                self.swarm.advance(sim_target - self.swarm.time_s)
+            lag = self.loop.loop_time_s() * o.speed - self.swarm.time_s
+            if lag > 0.0:
+                self.swarm.advance(lag)
             t = self.swarm.time_s
             if t >= due["state"]:
                 self.log_new_crashes()
@@ -255,25 +264,25 @@ class SimProcess:
             if t >= due["mocap"]:
                 self.publish_mocap()
                 due["mocap"] = t + periods["mocap"]
-            if duration_s is not None and t >= duration_s:
-                break
-            stop.wait(max(o.tick_s / o.speed - (time.monotonic() - wall_start
-                                                 - t / o.speed), 0.0005))
+            return duration_s is None or t < duration_s
+
+        self.loop.run(stop, tick)
 
     def close(self) -> None:
         if self.endpoint is not None:
             self.endpoint.close()
 
-    def write_stats(self, path: Path) -> None:
-        def pct(values: list[float], q: float) -> float | None:
-            return float(np.percentile(values, q)) if values else None
+    def stats_summary(self) -> SimStats:
+        s, loop = self.stats, self.loop
+        return SimStats(
+            commands_received=s.received, failsafes=s.failsafes,
+            rejected_messages=self.bus.rejects.total,
+            latency_ms_p50=percentile(s.latencies_ms, 50),
+            latency_ms_p99=percentile(s.latencies_ms, 99),
+            mavsdk_latency_ms_p50=percentile(s.mavsdk_latencies_ms, 50),
+            mavsdk_latency_ms_p99=percentile(s.mavsdk_latencies_ms, 99),
+            crashed=tuple(int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]),
+            overruns=loop.overruns if loop else 0, slipped_s=loop.slipped_s if loop else 0.0)
 
-        s = self.stats
-        path.write_text(json.dumps({
-            "commands_received": s.received, "failsafes": s.failsafes,
-            "rejected_messages": self.bus.rejects.total,
-            "latency_ms_p50": pct(s.latencies_ms, 50), "latency_ms_p99": pct(s.latencies_ms, 99),
-            "mavsdk_latency_ms_p50": pct(s.mavsdk_latencies_ms, 50),
-            "mavsdk_latency_ms_p99": pct(s.mavsdk_latencies_ms, 99),
-            "crashed": [int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]],
-        }))
+    def write_stats(self, path: Path) -> None:
+        path.write_text(self.stats_summary().to_json())
