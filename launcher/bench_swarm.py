@@ -74,14 +74,14 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
     cpu = [(end["cpu"][k] - start["cpu"].get(k, end["cpu"][k])) / wall for k in end["cpu"]]
     misses = sum(end["misses"].get(i, 0) - start["misses"].get(i, 0) for i in end["misses"])
     ticks = RATE_HZ * wall * n
-    solve = [a["solve_ms_p50"] for a in report["per_agent"].values()]
-    solve95 = [a["solve_ms_p95"] for a in report["per_agent"].values()]
+    solve = [a.solve_ms_p50 for a in report.per_agent.values()]
+    solve95 = [a.solve_ms_p95 for a in report.per_agent.values()]
     return {"agents": n, "flight_s": wall, "deadline_misses": misses,
             "missed_share": misses / ticks, "solve_ms_p50": max(solve, default=0.0),
             "solve_ms_p95": max(solve95, default=0.0),
-            "latency_ms_p50": report["latency_ms_p50"], "latency_ms_p99": report["latency_ms_p99"],
+            "latency_ms_p50": report.latency_ms_p50, "latency_ms_p99": report.latency_ms_p99,
             "cpu_per_agent": sum(cpu) / max(len(cpu), 1),
-            "final_error_deg": report["final_error_deg"]}
+            "final_error_deg": report.final_error_deg}
 
 
 def bench_swarm(

@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections import defaultdict
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg, normalized_bearing_error, time_to_threshold
+from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.spec import FormationSpec
 from protocol import keys
 from protocol import messages as m
+from simulator.stats import SimStats
 from transport.bus import Bus
 
-FIVE_DEG = 2.0 * np.sin(np.radians(5.0) / 2.0)
+if TYPE_CHECKING:
+    from launcher.swarm import SwarmPlan
 
 
 class SwarmObserver:
@@ -56,14 +60,12 @@ class SwarmObserver:
                 self.solve_ms[msg.agent_id].append(msg.solve_ms)
 
     def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
-        ids = list(msg.ids)
-        if not set(self.spec.ids) <= set(ids):
+        error = frame_error(msg.ids, msg.positions, msg.yaws, self.spec.ids, self.spec.edges,
+                            self.desired)
+        if error is None:
             return
-        index = [ids.index(i) for i in self.spec.ids]
-        bearings = edge_bearings(np.asarray(msg.positions)[index], np.asarray(msg.yaws)[index],
-                                 self.spec.edges)
         with self._lock:
-            self.errors.append((msg.stamp_s, normalized_bearing_error(bearings, self.desired)))
+            self.errors.append((msg.stamp_s, error))
 
     def wait_for_start(self, stop: threading.Event, timeout_s: float, expected: int) -> None:
         """Until every agent is alive and flying (or the timeout); t = 0 of the report."""
@@ -93,38 +95,99 @@ class SwarmObserver:
         return series
 
 
-def build_report(observer: SwarmObserver | None, plan, sim_stats: dict) -> dict:
+@dataclass(frozen=True)
+class AgentReport:
+    solve_ms_p50: float = 0.0
+    solve_ms_p95: float = 0.0
+    deadline_misses: int = -1
+    """-1: no status was seen."""
+    rejected_messages: int = -1
+    mode: str = "unknown"
+
+
+@dataclass(frozen=True)
+class SwarmReport:
+    """`formation swarm --report FILE.json` (keys in docs/runtime.md)."""
+
+    agents: int
+    formation: str
+    controller: str
+    vehicle: str
+    duration_s: float
+    final_error: float | None
+    """formation.metrics.final_error of error_series: the mean over the last second."""
+    final_error_deg: float | None
+    time_to_5deg: float | None
+    """formation.metrics.time_to_threshold: from when on the error stays at or below 5 deg."""
+    per_agent: dict[str, AgentReport]
+    latency_ms_p50: float | None = None
+    latency_ms_p99: float | None = None
+    mavsdk_latency_ms_p50: float | None = None
+    mavsdk_latency_ms_p99: float | None = None
+    commands_received: int | None = None
+    failsafes: int | None = None
+    crashed: tuple[int, ...] | None = None
+    sim_overruns: int | None = None
+    """The simulator's real-time loop: ticks that ended late, and simulated time dropped."""
+    sim_slipped_s: float | None = None
+    error_series: tuple[tuple[float, float], ...] = ()
+    """(t since every agent flew, error) at 10 Hz, from the mocap truth."""
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    logs: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["crashed"] = None if self.crashed is None else list(self.crashed)
+        out["error_series"] = [list(sample) for sample in self.error_series]
+        return out
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> SwarmReport:
+        raw = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in raw.items() if k in known}
+        values["per_agent"] = {k: AgentReport(**v) for k, v in raw.get("per_agent", {}).items()}
+        values["error_series"] = tuple((float(t), float(e))
+                                       for t, e in raw.get("error_series", []))
+        if values.get("crashed") is not None:
+            values["crashed"] = tuple(values["crashed"])
+        return cls(**values)
+
+
+def agent_report(observer: SwarmObserver | None, agent_id: int) -> AgentReport:
+    solve = observer.solve_ms.get(agent_id, []) if observer else []
+    status = observer.statuses.get(agent_id) if observer else None
+    return AgentReport(
+        solve_ms_p50=float(np.percentile(solve, 50)) if solve else 0.0,
+        solve_ms_p95=float(np.percentile(solve, 95)) if solve else 0.0,
+        deadline_misses=int(status.deadline_misses) if status else -1,
+        rejected_messages=int(status.rejected_messages) if status else -1,
+        mode=status.mode if status else "unknown")
+
+
+def build_report(observer: SwarmObserver | None, plan: SwarmPlan, sim: SimStats | None,
+                 exit_codes: dict[str, int | None] | None = None, logs: str = "",
+                 ) -> SwarmReport:
+    """The report of a flight; sim is None when the simulator wrote no stats."""
     series = observer.error_series() if observer else []
     times = np.array([t for t, _ in series])
     errors = np.array([e for _, e in series])
-    final = float(np.mean(errors[-5:])) if len(errors) else float("nan")
-    per_agent = {}
-    for agent_id in plan.spec.ids:
-        solve = observer.solve_ms.get(agent_id, []) if observer else []
-        status = observer.statuses.get(agent_id) if observer else None
-        per_agent[str(agent_id)] = {
-            "solve_ms_p50": float(np.percentile(solve, 50)) if solve else 0.0,
-            "solve_ms_p95": float(np.percentile(solve, 95)) if solve else 0.0,
-            "deadline_misses": int(status.deadline_misses) if status else -1,
-            "rejected_messages": int(status.rejected_messages) if status else -1,
-            "mode": status.mode if status else "unknown",
-        }
-    return {
-        "agents": plan.spec.n,
-        "formation": plan.spec.name,
-        "controller": plan.controller,
-        "vehicle": plan.vehicle,
-        "duration_s": plan.duration_s,
-        "final_error": final,
-        "final_error_deg": float(error_to_angle_deg(final)) if np.isfinite(final) else None,
-        "time_to_5deg": time_to_threshold(times, errors, FIVE_DEG) if len(errors) else None,
-        "per_agent": per_agent,
-        "latency_ms_p50": sim_stats.get("latency_ms_p50"),
-        "latency_ms_p99": sim_stats.get("latency_ms_p99"),
-        "mavsdk_latency_ms_p50": sim_stats.get("mavsdk_latency_ms_p50"),
-        "mavsdk_latency_ms_p99": sim_stats.get("mavsdk_latency_ms_p99"),
-        "commands_received": sim_stats.get("commands_received"),
-        "failsafes": sim_stats.get("failsafes"),
-        "crashed": sim_stats.get("crashed"),
-        "error_series": series,
-    }
+    final = final_error(times, errors)
+    return SwarmReport(
+        agents=plan.spec.n, formation=plan.spec.name, controller=plan.controller,
+        vehicle=plan.vehicle, duration_s=plan.duration_s, final_error=final,
+        final_error_deg=None if final is None else float(error_to_angle_deg(final)),
+        time_to_5deg=time_to_threshold(times, errors) if len(errors) else None,
+        per_agent={str(i): agent_report(observer, i) for i in plan.spec.ids},
+        latency_ms_p50=sim.latency_ms_p50 if sim else None,
+        latency_ms_p99=sim.latency_ms_p99 if sim else None,
+        mavsdk_latency_ms_p50=sim.mavsdk_latency_ms_p50 if sim else None,
+        mavsdk_latency_ms_p99=sim.mavsdk_latency_ms_p99 if sim else None,
+        commands_received=sim.commands_received if sim else None,
+        failsafes=sim.failsafes if sim else None, crashed=sim.crashed if sim else None,
+        sim_overruns=sim.overruns if sim else None, sim_slipped_s=sim.slipped_s if sim else None,
+        error_series=tuple((t, e) for t, e in series),
+        exit_codes=dict(exit_codes or {}), logs=logs)

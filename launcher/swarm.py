@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from formation.spec import FormationSpec
-from launcher.report import SwarmObserver, build_report
+from launcher.report import SwarmObserver, SwarmReport, build_report
+from simulator.stats import SimStats
 
 GRACE_S = 4.0
 
@@ -221,7 +222,7 @@ def prebuild_solver(plan: SwarmPlan) -> None:
         BearingNmpc(NmpcConfig())
 
 
-def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
+def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> SwarmReport:
     """Run the swarm for plan.duration_s (or until stop); return the report."""
     prebuild_solver(plan)
     router, observer_bus = open_rendezvous(plan)
@@ -243,8 +244,6 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event, on_progress=None) -> dict:
         if observer is not None:
             observer.bus.close()
         router.close()
-    sim_stats = json.loads(swarm.stats_path.read_text()) if swarm.stats_path.exists() else {}
-    report = build_report(observer, plan, sim_stats)
-    report["exit_codes"] = codes
-    report["logs"] = str(swarm.log_dir)
-    return report
+    sim = SimStats.from_json(swarm.stats_path.read_text()) if swarm.stats_path.exists() \
+        else None
+    return build_report(observer, plan, sim, codes, str(swarm.log_dir))

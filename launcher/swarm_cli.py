@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import tempfile
 from pathlib import Path
 
@@ -14,6 +13,7 @@ from formation.errors import ConfigError
 from formation.generate import generated_formation, write_formation
 from formation.metrics import describe_error
 from formation.spec import load_formation, resolve_formation
+from launcher.report import SwarmReport
 from launcher.swarm import SwarmPlan, run_swarm
 from transport.lifecycle import stop_on_signals
 
@@ -29,16 +29,24 @@ def resolve_swarm_formation(formation: str | None, agents: int | None, log_dir: 
     return write_formation(generated_formation(n), log_dir / f"generated-{n}.toml")
 
 
-def report_table(report: dict) -> Table:
-    table = Table(title=f"swarm report: {report['formation']}, {report['controller']}, "
-                        f"{report['vehicle']} vehicles, {report['duration_s']:.0f} s")
+def report_table(report: SwarmReport) -> Table:
+    table = Table(title=f"swarm report: {report.formation}, {report.controller}, "
+                        f"{report.vehicle} vehicles, {report.duration_s:.0f} s")
     for column in ("agent", "mode", "solve p50 ms", "solve p95 ms", "deadline misses",
                    "rejected"):
         table.add_column(column, justify="right")
-    for agent_id, a in report["per_agent"].items():
-        table.add_row(agent_id, a["mode"], f"{a['solve_ms_p50']:.2f}", f"{a['solve_ms_p95']:.2f}",
-                      str(a["deadline_misses"]), str(a["rejected_messages"]))
+    for agent_id, a in report.per_agent.items():
+        table.add_row(agent_id, a.mode, f"{a.solve_ms_p50:.2f}", f"{a.solve_ms_p95:.2f}",
+                      str(a.deadline_misses), str(a.rejected_messages))
     return table
+
+
+def report_summary(report: SwarmReport) -> str:
+    t5 = report.time_to_5deg
+    return (f"final error {describe_error(report.final_error)} (mean of the last second); "
+            f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
+            f"p50 {report.latency_ms_p50 or 0:.2f} ms p99 {report.latency_ms_p99 or 0:.2f} ms; "
+            f"simulator slipped {report.sim_slipped_s or 0:.2f} s")
 
 
 def swarm(
@@ -113,11 +121,7 @@ def swarm(
 
     result = run_swarm(plan, stop, progress)
     console.print(report_table(result))
-    t5 = result["time_to_5deg"]
-    console.print(
-        f"final error {result['final_error']:.4f} ({result['final_error_deg'] or float('nan'):.2f}"
-        f" deg); time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
-        f"p50 {result['latency_ms_p50'] or 0:.2f} ms p99 {result['latency_ms_p99'] or 0:.2f} ms")
+    console.print(report_summary(result), highlight=False)
     if report:
-        report.write_text(json.dumps(result, indent=1))
+        report.write_text(result.to_json())
         console.print(f"wrote {report}")

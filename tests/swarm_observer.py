@@ -13,8 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg, normalized_bearing_error
+from formation.metrics import error_to_angle_deg, frame_error
 from formation.spec import FormationSpec
 from protocol import keys
 from protocol import messages as m
@@ -89,12 +88,12 @@ class Watcher:
                                   lambda k: self.alive.discard(keys.parse_key(k)[1]))
 
     def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
-        index = [list(msg.ids).index(i) for i in self.spec.ids]
-        bearings = edge_bearings(np.asarray(msg.positions)[index], np.asarray(msg.yaws)[index],
-                                 self.spec.edges)
+        error = frame_error(msg.ids, msg.positions, msg.yaws, self.spec.ids, self.spec.edges,
+                            self.desired)
+        if error is None:
+            return
         with self.lock:
-            self.errors.append((time.monotonic(), normalized_bearing_error(bearings,
-                                                                           self.desired)))
+            self.errors.append((time.monotonic(), error))
 
     def _status(self, msg: m.AgentStatus, _key: str) -> None:
         with self.lock:

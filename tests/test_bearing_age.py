@@ -9,6 +9,7 @@ from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
 from agent.core import AgentCoreConfig
 from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
+from formation.metrics import THRESHOLD_DEG
 from formation.quaternion import rot_z
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams
@@ -88,4 +89,4 @@ def test_the_correction_keeps_the_nmpc_converging_at_150ms_of_radio_delay(
     result = run_flight(spec, *initial_poses(spec, 0, 0.5, 20.0, False), setup,
                         VehicleParams(), pool)
     assert result.failure is None
-    assert (result.final_error_deg <= 5.0) == converges, result.final_error_deg
+    assert (result.final_error_deg <= THRESHOLD_DEG) == converges, result.final_error_deg

@@ -10,6 +10,7 @@ import pytest
 
 from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool
+from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams
 from simulator.starts import initial_poses
@@ -26,7 +27,8 @@ def test_formation_converges_from_a_moderate_perturbation(name, controller):
     result = run_flight(spec, *start, setup, nmpc_factory=POOL)
     assert result.failure is None
     assert result.errors[0] > 0.1, "the start was not perturbed"
-    assert result.final_error_deg < 5.0, f"{name} {controller}: {result.final_error_deg:.1f} deg"
+    assert result.final_error_deg < THRESHOLD_DEG, \
+        f"{name} {controller}: {result.final_error_deg:.1f} deg"
 
 
 def test_fly_cli_writes_json_and_plot(tmp_path):

@@ -25,9 +25,10 @@ import pytest
 import zenoh
 from rich.console import Console
 
+from formation.metrics import within_threshold
 from formation.spec import load_formation, resolve_formation
 from groundstation.autopilot import default_arena_path, load_arena
-from groundstation.flight_log import FIVE_DEG, load_flight
+from groundstation.flight_log import load_flight
 from groundstation.input_mapping import default_mapping_path, load_mapping, shape_axis
 from groundstation.inputs import joystick_input
 from groundstation.joystick import VirtualJoystick
@@ -320,14 +321,14 @@ def test_scripted_sequence_of_three_formations_is_flown_recorded_and_plotted(tmp
                      gs_args=["--sequence", str(sequence), "--arena", str(DATA / "arena-e2e.toml"),
                               "--record", str(recording)])
     result = run_swarm(plan, threading.Event())
-    assert result["exit_codes"]["gs"] == 0, (tmp_path / "gs.log").read_text()[-2000:]
+    assert result.exit_codes["gs"] == 0, (tmp_path / "gs.log").read_text()[-2000:]
     log = load_flight(recording)
     segments = log.segments()
     assert [s.name for s in segments] == ["fig4-3", "triangle", "vertical3"]
     assert [s.version for s in segments] == [0, 1, 2]
     assert [round(s.start_s) for s in segments[1:]] == [14, 28]
     for seg in segments:
-        assert seg.final_error is not None and seg.final_error <= FIVE_DEG, segments
+        assert within_threshold(seg.final_error), segments
     topics = set(recording_schemas(recording))
     for agent_id in plan.spec.ids:
         for kind in (keys.Kind.AGENT_STATUS, keys.Kind.AGENT_YAW, keys.Kind.AGENT_BEARINGS,

@@ -9,6 +9,7 @@ from agent.core import AgentCoreConfig
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from campaign.flight import FlightSetup, deliver_measurements, make_cores, run_flight
 from formation.bearings import bearing_yaw
+from formation.metrics import THRESHOLD_DEG
 from formation.quaternion import wrap_angle
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams
@@ -61,4 +62,4 @@ def test_rigidity_flight_with_yaw_bias_converges_using_mutual_bearings():
                         seed=2)
     result = run_flight(SPEC, *initial_poses(SPEC, 2), setup)
     assert result.failure is None
-    assert result.final_error_deg < 5.0
+    assert result.final_error_deg < THRESHOLD_DEG

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from agent.nmpc import NmpcInputs
+from formation.metrics import THRESHOLD_DEG
 from formation.types import VehicleState
 from tests.conftest import free_port
 from tests.swarm_harness import TestSwarm, wait_for
@@ -221,7 +222,7 @@ def test_simulator_restart_agents_hold_then_resume(tmp_path: Path) -> None:
                                        and obs.history[i][-1][0] > t_restart + 0.5
                                        for i in IDS), 60.0)
         resume_s = time.time() - t_restart
-        converged = wait_for(lambda: obs.error_deg(1.0) <= 5.0, 20.0, 0.2)
+        converged = wait_for(lambda: obs.error_deg(1.0) <= THRESHOLD_DEG, 20.0, 0.2)
         error = obs.error_deg(1.0)
         swarm.stop()
     print(f"sim restart: agents hold {hold_s:.2f} s after the kill, resume {resume_s:.1f} s "
@@ -268,4 +269,4 @@ def test_router_restart_in_client_mode_sessions_resume(tmp_path: Path) -> None:
     print(f"router restart: router up in {router_s:.2f} s, statuses back after "
           f"{ {i: round(v, 2) for i, v in back.items()} } s")
     assert ok and flying and same
-    assert max(back.values()) < 5.0
+    assert max(back.values()) < THRESHOLD_DEG

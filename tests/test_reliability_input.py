@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from agent.core import AgentCore, AgentCoreConfig
 from agent.fallback import clamp_thrust_rates
 from agent.process import AgentLoopConfig, AgentProcess
+from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
@@ -231,7 +232,7 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
         assert wait_for(lambda: flooder.poll() is not None, 60.0), "flooder hung"
         assert flooder.returncode == 0, swarm.procs.log("flood")
         t_end = time.time()
-        settled = wait_for(lambda: obs.error_deg(window_s=1.0) <= 5.0, 15.0, 0.2)
+        settled = wait_for(lambda: obs.error_deg(window_s=1.0) <= THRESHOLD_DEG, 15.0, 0.2)
         settle_s = time.time() - t_end
         flood_error = obs.error_deg(window_s=1.0)
         sent = json.loads(out.read_text())["sent"]
@@ -278,7 +279,7 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
     assert sim_stats["rejected_messages"] >= sum(
         v for k, v in sent.items() if k.endswith("/command") or k.endswith("gs/formation"))
     assert "sim/mocap: rejected message" in gs_log
-    assert settled and flood_error <= 5.0
+    assert settled and flood_error <= THRESHOLD_DEG
     assert reached, {i: obs.modes.get(i) for i in SPEC.ids}
     assert not obs.bad_commands, obs.bad_commands[:5]
     assert sum(len(v) for v in obs.commands.values()) > 1000

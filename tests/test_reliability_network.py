@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from formation.metrics import error_to_angle_deg, final_error, time_to_threshold, within_threshold
 from protocol import keys
 from protocol import messages as m
 from tests.conftest import free_port
@@ -36,7 +37,6 @@ from transport.zenoh_config import client_settings
 
 IDS = [0, 1, 2]
 NAMES = ["sim", "gs", *[f"agent-{i}" for i in IDS]]
-FIVE_DEG = 5.0
 RESULTS = Path(os.environ.get("RELIABILITY_RESULTS", "/tmp/reliability-network.jsonl"))
 
 
@@ -188,16 +188,13 @@ def proxy_stats(proxy: UdpFaultProxy) -> dict:
 
 
 def measure(obs, t_start: float, t_end: float) -> dict:
-    from formation.metrics import error_to_angle_deg
-
     errors = obs.errors_since(t_start, t_end)
     with obs._lock:
         times = np.array([t for t, _ in obs.errors if t_start <= t <= t_end]) - t_start
-    below = np.nonzero(errors <= 2 * np.sin(np.radians(FIVE_DEG) / 2))[0]
-    final = float(error_to_angle_deg(float(np.mean(errors[-60:])))) if len(errors) else None
-    return {"final_error_deg": final,
-            "time_to_5deg_s": float(times[below[0]]) if len(below) else None,
-            "converged": final is not None and final <= FIVE_DEG,
+    final = final_error(times, errors)
+    return {"final_error_deg": None if final is None else float(error_to_angle_deg(final)),
+            "time_to_5deg_s": time_to_threshold(times, errors) if len(errors) else None,
+            "converged": within_threshold(final),
             "latency_ms_p50": obs.latency_ms(t_start, t_end, 50),
             "latency_ms_p95": obs.latency_ms(t_start, t_end, 95)}
 

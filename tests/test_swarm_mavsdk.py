@@ -8,6 +8,7 @@ import signal
 
 import pytest
 
+from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from tests.conftest import free_port
 from tests.swarm_observer import SwarmProcess, Watcher
@@ -25,7 +26,7 @@ def test_three_agents_through_mavsdk_converge_within_15s(tmp_path):
         swarm.pids()
         watcher = Watcher(swarm.endpoint, SPEC)
         watcher.wait_until(watcher.all_flying, 120, "every agent flying (after take-off)")
-        watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 15, "mean error <= 5 deg")
+        watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15, "mean error <= 5 deg")
         os.kill(swarm.proc.pid, signal.SIGTERM)
         swarm.proc.wait(15)
         report = json.loads(swarm.report.read_text())

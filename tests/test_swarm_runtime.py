@@ -12,6 +12,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from protocol import keys
 from tests.conftest import free_port
@@ -53,7 +54,7 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
         pids = swarm.pids()
         watcher = Watcher(swarm.endpoint, SPEC)
         watcher.wait_until(watcher.all_flying, 90, "every agent flying")
-        converge_s = watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 15,
+        converge_s = watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15,
                                         "mean error <= 5 deg")
         print(f"converged to 5 deg in {converge_s:.1f} s")
 
@@ -67,7 +68,7 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
         assert all(pid_alive(pid) for pid in pids.values()), "a process died of garbage"
         for i, status in watcher.statuses.items():
             assert status.rejected_messages > rejected_before[i], f"agent {i} counted nothing"
-        watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 10, "still converged")
+        watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 10, "still converged")
 
         killed_at = time.time()
         os.killpg(pids["agent-2"], signal.SIGKILL)
@@ -123,7 +124,7 @@ def test_rigidity_swarm_converges_within_15s(tmp_path, controller):
         swarm.pids()
         watcher = Watcher(swarm.endpoint, SPEC)
         watcher.wait_until(watcher.all_flying, 90, "every agent flying")
-        watcher.wait_until(lambda: watcher.error_deg() <= 5.0, 15, "mean error <= 5 deg")
+        watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15, "mean error <= 5 deg")
     finally:
         if watcher:
             watcher.close()
