@@ -14,11 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
-from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hover_command
+from agent.fallback import braking_hover_command, level_hover_command
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
 from formation.bearings import body_to_yaw_frame
+from formation.cascade import velocity_to_thrust_rates
 from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
 from formation.trivial import TrivialMotion
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
@@ -47,10 +48,13 @@ class AgentCoreConfig:
 
 @dataclass(frozen=True)
 class ControlStep:
-    """One control step's output and what the status message reports."""
+    """One control step's output and what the status message reports (the controller
+    contract, agent/command.py)."""
 
-    thrust_rates: ThrustRates | None
+    thrust_rates: ThrustRates
+    """The vehicle command, whichever controller ran (not yet clamped: CommandGate)."""
     velocity_yaw_rate: VelocityYawRate | None
+    """The rigidity baseline's setpoint that thrust_rates was converted from; else None."""
     mode: str
     """'flying', 'hold_no_data' or 'hold_no_state'."""
     solver_status: str = "ok"
@@ -256,8 +260,9 @@ class AgentCore:
             [bearings[j] for j in targets],
             [self.reference.desired_bearings[(self.agent_id, j)] for j in targets],
             observed, self.config.rigidity, velocity_yaw, yaw_rate)
-        return ControlStep(None, command, "flying", active_slots=len(targets) + len(observed),
-                           data_ages_s=ages)
+        thrust_rates = velocity_to_thrust_rates(command, self.state, self.params)
+        return ControlStep(thrust_rates, command, "flying",
+                           active_slots=len(targets) + len(observed), data_ages_s=ages)
 
     def _d_hat(self, target: int) -> float:
         if self.config.d_hat_mode == "desired":
@@ -299,7 +304,7 @@ class AgentCore:
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw))
         return ControlStep(
-            clamp_thrust_rates(result.command, self.params), None, "flying",
+            result.command, None, "flying",
             solver_status=result.status, solve_ms=result.solve_ms,
             iterations=result.iterations, cost=result.cost, active_slots=len(targets),
             predicted_positions_yaw=result.predicted_positions_yaw, data_ages_s=ages)

@@ -1,4 +1,5 @@
-"""Safe commands used when the controller cannot be trusted."""
+"""Safe commands used when the controller cannot be trusted (clamped, like every command,
+by agent.command.CommandGate before a backend)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def level_hover_command(state: VehicleState | None, params: VehicleParams) -> Th
     roll, pitch, _ = euler_from_quaternion(state.quaternion)
     tilt_cos = max(float(np.cos(roll) * np.cos(pitch)), 0.5)
     rates = np.array([-LEVELLING_GAIN_1_S * float(roll), -LEVELLING_GAIN_1_S * float(pitch), 0.0])
-    return clamp_thrust_rates(ThrustRates(params.weight_n / tilt_cos, rates), params)
+    return ThrustRates(params.weight_n / tilt_cos, rates)
 
 
 def braking_hover_command(state: VehicleState | None, params: VehicleParams) -> ThrustRates:
@@ -32,16 +33,5 @@ def braking_hover_command(state: VehicleState | None, params: VehicleParams) -> 
     from formation.types import VelocityYawRate
 
     rest = VelocityYawRate(velocity_yaw_m_s=np.zeros(3), yaw_rate_rad_s=0.0)
-    return clamp_thrust_rates(velocity_to_thrust_rates(rest, state, params), params)
+    return velocity_to_thrust_rates(rest, state, params)
 
-
-def clamp_thrust_rates(command: ThrustRates, params: VehicleParams) -> ThrustRates:
-    """Clamp to the vehicle's bounds (20); a non-finite command becomes hover."""
-    if not command.is_finite():
-        return ThrustRates(params.weight_n, np.zeros(3))
-    limits = np.array([params.rates_xy_max_rad_s, params.rates_xy_max_rad_s,
-                       params.rate_z_max_rad_s])
-    return ThrustRates(
-        float(np.clip(command.thrust_n, params.thrust_min_n, params.thrust_max_n)),
-        np.clip(np.asarray(command.rates_body_rad_s, float), -limits, limits),
-    )

@@ -8,7 +8,8 @@ Each `BearingNmpc.solve` call:
    dynamics linearisation) come from a CasADi function compiled with gcc (agent/nmpc_cache),
    the QP is solved by CasADi's `hpipm` conic; full steps, no line search;
 4. checks the result (solver status, finiteness, time budget) and otherwise falls back to
-   the shifted previous plan, then to hover. Every command is clamped to the bounds (20).
+   the shifted previous plan, then to hover. The inputs are bounded by (20) in the QP;
+   the command is clamped once, before the vehicle (agent.command.CommandGate).
 
 `IpoptReference` solves the same problem to convergence with ipopt (benchmark and tests).
 """
@@ -28,6 +29,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from agent.command import CommandBounds
 from agent.nmpc_cache import CompiledFunctions, CompileOptions, compile_cached
 from agent.nmpc_model import (
     INPUT_SIZE,
@@ -92,14 +94,6 @@ class NmpcConfig:
     """diag(Q_M) for [v_x, v_y, v_z (m/s, yaw frame), psi (rad)]."""
     input_weights: tuple[float, float, float, float] = (0.02, 0.05, 0.05, 0.05)
     """Regularisation of [f (N), w_x, w_y, w_z (rad/s)] around hover [m g, 0, 0, 0]."""
-    thrust_min_n: float | None = None
-    """None: VehicleParams.thrust_min_n."""
-    thrust_max_n: float | None = None
-    """None: VehicleParams.thrust_max_n."""
-    rates_xy_max_rad_s: float | None = None
-    """None: VehicleParams.rates_xy_max_rad_s."""
-    rate_z_max_rad_s: float | None = None
-    """None: VehicleParams.rate_z_max_rad_s."""
     d_hat_source: DHatSource = DHatSource.CONSTANT
     d_hat_constant_m: float = 2.0
     compile: bool = True
@@ -122,13 +116,12 @@ class NmpcConfig:
                               enabled=self.compile)
 
     def input_bounds(self, params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
-        """(lower, upper) of [f, w_x, w_y, w_z], from (20)."""
-        f_min = params.thrust_min_n if self.thrust_min_n is None else self.thrust_min_n
-        f_max = params.thrust_max_n if self.thrust_max_n is None else self.thrust_max_n
-        xy = params.rates_xy_max_rad_s if self.rates_xy_max_rad_s is None \
-            else self.rates_xy_max_rad_s
-        z = params.rate_z_max_rad_s if self.rate_z_max_rad_s is None else self.rate_z_max_rad_s
-        return np.array([f_min, -xy, -xy, -z]), np.array([f_max, xy, xy, z])
+        """(lower, upper) of [f, w_x, w_y, w_z]: the vehicle command's bounds (20), the ones
+        agent.command.CommandGate clamps to."""
+        bounds = CommandBounds.of(params)
+        rates = np.asarray(bounds.rates_max_rad_s, float)
+        return (np.concatenate([[bounds.thrust_min_n], -rates]),
+                np.concatenate([[bounds.thrust_max_n], rates]))
 
     def d_hat_for(self, desired_m: np.ndarray | None = None,
                   estimate_m: np.ndarray | None = None) -> np.ndarray:
@@ -412,8 +405,9 @@ class BearingNmpc:
         return w_out, bool(np.all(np.isfinite(w_out))), iterations
 
     def _command(self, u: np.ndarray) -> ThrustRates:
-        u = np.clip(np.nan_to_num(u, nan=0.0), self.input_lower, self.input_upper)
-        return ThrustRates(float(u[0]), u[1:4].copy())
+        """The first input of a plan (within the bounds up to the QP's tolerance; clamped,
+        like every command, by agent.command.CommandGate)."""
+        return ThrustRates(float(u[0]), np.asarray(u[1:4], float).copy())
 
     def _hover_command(self) -> ThrustRates:
         return self._command(self.structure.hover_input)

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.command import CommandGate
 from agent.core import AgentCore, ControlStep
-from agent.fallback import braking_hover_command, clamp_thrust_rates
+from agent.fallback import braking_hover_command
 from agent.messages_io import motion_from_message, reference_from_message
 from agent.reference import FormationReference
 from formation.metrics import normalized_bearing_error
@@ -56,6 +57,7 @@ class AgentProcess:
         self.id = core.agent_id
         self.mode = FLYING if config.autostart else HOVER
         self.loop = RealTimeLoop(1.0 / config.rate_hz)
+        self.gate = CommandGate(core.params)
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
@@ -228,26 +230,22 @@ class AgentProcess:
             published_bearings = self.core.fresh_own_bearings(now)
             reference = self.core.reference  # the one these bearings were chosen for
             source_stamp = self.core.newest_bearing_stamp()
-        command = step.thrust_rates
-        if step.velocity_yaw_rate is not None:
-            from formation.cascade import velocity_to_thrust_rates
-
-            command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
         if mode not in (LANDING,):
             self.vehicle.source_bearing_stamp_s = source_stamp
-            self._send(command)
+            self._send(step.thrust_rates)
         self.last_step = step
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
 
     def _send(self, command: ThrustRates) -> None:
-        """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
+        """Every command passes the one clamp (agent.command.CommandGate: finite, within
+        VehicleParams' bounds) right before the vehicle.
 
         Backends that do not carry commands over Zenoh (mavsdk) get a mirror published on
         sim/<id>/command: a record for the monitor, the recorder and the latency report.
         """
-        safe = clamp_thrust_rates(command, self.core.params)
+        safe = self.gate(command)
         self.vehicle.send(safe)
         if self._mirror is not None:
             now = time.time()

@@ -32,10 +32,6 @@ class VehicleStatus:
     """This backend is streaming setpoints in offboard (False after hold/land/watchdog)."""
     sends: int
     """send() calls."""
-    replaced_nonfinite: int
-    """Commands with a non-finite value, replaced by the hover setpoint."""
-    clamped: int
-    """Commands clamped to the rate or thrust bounds."""
     watchdog_trips: int
     link_losses: int
 
@@ -48,7 +44,9 @@ class VehicleInterface(Protocol):
         """Latest onboard estimate, or None before the first one."""
         ...
 
-    def send(self, command: ThrustRates) -> None: ...
+    def send(self, command: ThrustRates) -> None:
+        """A finite command within the bounds (agent.command.CommandGate ran before)."""
+        ...
 
     def hold(self) -> None: ...
 

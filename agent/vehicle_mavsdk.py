@@ -86,8 +86,7 @@ class MavsdkVehicle:
         self._watchdog: threading.Thread | None = None
         self._offboard_active = False
         self._last_send_s = 0.0
-        self._counts = dict(sends=0, replaced_nonfinite=0, clamped=0, watchdog_trips=0,
-                            link_losses=0)
+        self._counts = dict(sends=0, watchdog_trips=0, link_losses=0)
 
     # -- start-up: the story of a flight, one step per line ---------------------------------
     def start(self, timeout_s: float = 60.0) -> None:
@@ -217,24 +216,17 @@ class MavsdkVehicle:
         return self._telemetry.state()
 
     def send(self, command: ThrustRates) -> None:
-        """One offboard setpoint; non-finite values become hover, the rest is clamped."""
+        """One offboard setpoint. The command is finite and within the bounds: the agent's
+        agent.command.CommandGate, the one clamp, ran just before; this only converts it."""
         self._counts["sends"] += 1
         self._last_send_s = time.monotonic()
         self._set_rate(self._attitude_rate(command))
 
     def _attitude_rate(self, command: ThrustRates) -> AttitudeRate:
-        p = self.params
-        if not command.is_finite():
-            self._counts["replaced_nonfinite"] += 1
-            return self._hover_rate()
-        rates = np.asarray(command.rates_body_rad_s, float)
-        limits = np.array([p.rates_xy_max_rad_s, p.rates_xy_max_rad_s, p.rate_z_max_rad_s])
-        rates_flu = np.clip(rates, -limits, limits)
-        thrust_n = min(max(float(command.thrust_n), 0.0), self.thrust_model.max_thrust_n)
-        if thrust_n != command.thrust_n or np.any(rates_flu != rates):
-            self._counts["clamped"] += 1
-        roll, pitch, yaw = (math.degrees(float(r)) for r in flu_to_frd(rates_flu))
-        return AttitudeRate(roll, pitch, yaw, self.thrust_model.normalized(thrust_n))
+        """FLU rad/s -> FRD deg/s, N -> PX4's normalised thrust (ThrustModel)."""
+        rates_frd = flu_to_frd(np.asarray(command.rates_body_rad_s, float))
+        roll, pitch, yaw = (math.degrees(float(r)) for r in rates_frd)
+        return AttitudeRate(roll, pitch, yaw, self.thrust_model.normalized(command.thrust_n))
 
     def _hover_rate(self) -> AttitudeRate:
         return AttitudeRate(0.0, 0.0, 0.0, self.thrust_model.thr_hover)

@@ -14,6 +14,7 @@ from functools import partial
 
 import numpy as np
 
+from agent.command import CommandGate
 from agent.core import AgentCore, AgentCoreConfig, ControlStep
 from agent.reference import reference_from_spec
 from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
@@ -147,11 +148,11 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         radio.deliver_due(now)
 
 
-def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
-    if step.velocity_yaw_rate is not None:
-        swarm.command_velocity_yaw_rate(index, step.velocity_yaw_rate)
-    else:
-        swarm.command_thrust_rates(index, step.thrust_rates)
+def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep, gate: CommandGate
+                  ) -> None:
+    """The vehicle command through the one clamp, to the simulated rate loop, as the agent
+    process sends it to its vehicle (agent/command.py)."""
+    swarm.command_thrust_rates(index, gate(step.thrust_rates))
 
 
 def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: np.ndarray
@@ -181,6 +182,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     radio = Radio(setup.radio_delay_s)
+    gates = [CommandGate(params) for _ in cores]
     for k in range(1, steps + 1):
         deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
         try:
@@ -188,7 +190,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                 step = core.step(swarm.time_s)
                 solve_ms.append(step.solve_ms)
                 fallbacks += step.solver_status.startswith("fallback")
-                apply_command(swarm, index, step)
+                apply_command(swarm, index, step, gates[index])
         except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
             failure = f"controller_error: {type(exc).__name__}: {exc}"
             break

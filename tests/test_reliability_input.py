@@ -2,9 +2,10 @@
 
 In-process (fast): AgentProcess.tick with both controllers over hypothesis-drawn decoded
 states and bearings -> the command handed to the vehicle is finite and inside the bounds;
-the mavsdk backend clamps anything; out-of-order and replayed streams are rejected and
-counted. Multi-process: a swarm flies while another process publishes 10 000 hostile
-messages on every subscribed key; see docs/reliability.md.
+the one clamp (CommandGate) is total, and what passes it is a valid PX4 setpoint;
+out-of-order and replayed streams are rejected and counted. Multi-process: a swarm flies
+while another process publishes 10 000 hostile messages on every subscribed key; see
+docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.command import CommandBounds, CommandGate
 from agent.core import AgentCore, AgentCoreConfig
-from agent.fallback import clamp_thrust_rates
 from agent.process import AgentLoopConfig, AgentProcess
 from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
@@ -34,14 +35,10 @@ from tests.conftest import free_port
 from tests.swarm_harness import PYTHON, REPO, TestSwarm, agent_flood_keys, wait_for
 
 PARAMS = VehicleParams()
-LIMITS = np.array([PARAMS.rates_xy_max_rad_s, PARAMS.rates_xy_max_rad_s, PARAMS.rate_z_max_rad_s])
+BOUNDS = CommandBounds.of(PARAMS)
+LIMITS = np.asarray(BOUNDS.rates_max_rad_s)
 SPEC = load_formation(resolve_formation("fig4-3"))
-
-
-def within_bounds(command: ThrustRates) -> bool:
-    rates = np.asarray(command.rates_body_rad_s, float)
-    return bool(command.is_finite() and PARAMS.thrust_min_n <= command.thrust_n
-                <= PARAMS.thrust_max_n and np.all(np.abs(rates) <= LIMITS))
+within_bounds = BOUNDS.contains
 
 
 # --- in-process fakes ---------------------------------------------------------------------------
@@ -170,25 +167,31 @@ finite_or_not = st.floats(allow_nan=True, allow_infinity=True)
 
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(finite_or_not, finite_or_not, finite_or_not, finite_or_not))
-def test_clamp_thrust_rates_is_total(values) -> None:
+def test_the_one_clamp_is_total_and_counts_what_it_changed(values) -> None:
+    gate = CommandGate(PARAMS)
     command = ThrustRates(values[0], np.array(values[1:]))
-    assert within_bounds(clamp_thrust_rates(command, PARAMS))
+    safe = gate(command)
+    assert within_bounds(safe)
+    changed = gate.replaced_nonfinite + gate.clamped
+    assert changed == (0 if within_bounds(command) else 1)
+    if changed == 0:
+        assert safe is command
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.tuples(finite_or_not, finite_or_not, finite_or_not, finite_or_not))
-def test_mavsdk_backend_clamps_every_setpoint(values) -> None:
-    """The last line before PX4: finite rates within the limits, thrust in [0, 1]."""
+def test_what_passes_the_clamp_is_a_valid_px4_setpoint(values) -> None:
+    """The mavsdk backend only converts: after the gate, finite FRD rates within the limits
+    and a normalised thrust in [0, 1]."""
     from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
 
     vehicle = MavsdkVehicle(PARAMS, MavsdkConfig())
-    rate = vehicle._attitude_rate(ThrustRates(values[0], np.array(values[1:])))
+    gate = CommandGate(PARAMS)
+    rate = vehicle._attitude_rate(gate(ThrustRates(values[0], np.array(values[1:]))))
     deg = np.array([rate.roll_deg_s, rate.pitch_deg_s, rate.yaw_deg_s])
     assert np.all(np.isfinite(deg)) and math.isfinite(rate.thrust_value)
     assert np.all(np.abs(np.radians(deg)) <= LIMITS + 1e-9)
     assert 0.0 <= rate.thrust_value <= 1.0
-    counts = vehicle._counts
-    assert counts["replaced_nonfinite"] + counts["clamped"] <= 1
 
 
 @settings(max_examples=200, deadline=None)
