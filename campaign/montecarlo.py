@@ -31,6 +31,8 @@ from formation.vehicle import VehicleParams
 from simulator.starts import random_desired, random_start
 
 CONVERGED_ERROR = float(angle_deg_to_error(45.0))
+"""The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
+the reports' 5 deg final error (formation/metrics.py), is at most 45 deg."""
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -132,7 +134,8 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                          [None] * len(ERROR_TIMES_S), None)
     error_at = [_finite_or_none(result.error_at(t))
                 if t <= result.times_s[-1] + 1e-9 else None for t in ERROR_TIMES_S]
-    converged = result.failure is None and result.final_error <= CONVERGED_ERROR
+    converged = result.failure is None \
+        and result.error_at(config.duration_s) <= CONVERGED_ERROR  # the error at the end
     reason = result.failure or (None if converged else "local_minimum")
     return RunRecord(task.seed, task.agents, task.controller, converged, reason, error_at,
                      result.time_to_5deg if result.failure is None else None,
