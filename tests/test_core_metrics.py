@@ -7,13 +7,19 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from formation.bearings import bearing_body, bearing_yaw, body_to_yaw_frame
+from formation.bearings import bearing_body, bearing_yaw, body_to_yaw_frame, edge_bearings
 from formation.metrics import (
+    FINAL_WINDOW_S,
     TABLE_I,
+    THRESHOLD_DEG,
+    THRESHOLD_ERROR,
     angle_deg_to_error,
     error_to_angle_deg,
+    final_error,
+    frame_error,
     normalized_bearing_error,
     time_to_threshold,
+    within_threshold,
 )
 from formation.quaternion import (
     euler_from_quaternion,
@@ -23,6 +29,7 @@ from formation.quaternion import (
     rot_z,
     yaw_from_quaternion,
 )
+from formation.spec import load_formation, resolve_formation
 
 
 @pytest.mark.parametrize(("angle_deg", "printed_error"), TABLE_I)
@@ -47,6 +54,41 @@ def test_time_to_threshold_needs_the_error_to_stay_below():
     t = np.arange(6.0)
     assert time_to_threshold(t, np.array([1, 0.5, 0.01, 0.2, 0.01, 0.01]), 0.1) == 4.0
     assert time_to_threshold(t, np.ones(6), 0.1) is None
+    assert time_to_threshold(t, np.full(6, 0.01), 0.1) == 0.0
+    assert time_to_threshold(t, np.array([1, 0.05, 0.05, 0.05, 0.05, 0.2])) is None
+
+
+def test_the_threshold_is_five_degrees():
+    assert THRESHOLD_DEG == 5.0
+    assert THRESHOLD_ERROR == pytest.approx(float(angle_deg_to_error(5.0)))
+    assert within_threshold(THRESHOLD_ERROR) and not within_threshold(THRESHOLD_ERROR * 1.01)
+    assert not within_threshold(None) and not within_threshold(float("nan"))
+
+
+def test_final_error_is_the_mean_over_the_last_second():
+    t = np.arange(0.0, 5.01, 0.1)
+    e = np.where(t < 5.0 - FINAL_WINDOW_S - 1e-9, 1.0, 0.02)
+    assert FINAL_WINDOW_S == 1.0
+    assert final_error(t, e) == pytest.approx(0.02)
+    assert final_error(t, np.r_[np.ones(len(t) - 1), 0.0]) == pytest.approx(10 / 11)
+    assert final_error(np.zeros(0), np.zeros(0)) is None
+
+
+def test_frame_error_matches_the_bearings_in_any_frame_order_and_needs_every_agent():
+    spec = load_formation(resolve_formation("fig4-4"))
+    rng = np.random.default_rng(3)
+    positions = spec.positions + rng.normal(0.0, 0.3, spec.positions.shape)
+    yaws = spec.yaws_rad + rng.normal(0.0, 0.2, spec.n)
+    expected = normalized_bearing_error(edge_bearings(positions, yaws, spec.edges),
+                                        spec.desired_bearings())
+    order = rng.permutation(spec.n)
+    ids = [spec.ids[k] for k in order] + [99]  # shuffled, and an agent not in the formation
+    shuffled_positions = np.vstack([positions[order], [[9.0, 9.0, 9.0]]])
+    shuffled_yaws = np.r_[yaws[order], 0.0]
+    assert frame_error(ids, shuffled_positions, shuffled_yaws, spec.ids, spec.edges,
+                       spec.desired_bearings()) == pytest.approx(expected)
+    assert frame_error(ids[1:], shuffled_positions[1:], shuffled_yaws[1:], spec.ids,
+                       spec.edges, spec.desired_bearings()) is None
 
 
 angles = st.floats(-1.2, 1.2)

@@ -21,6 +21,10 @@ import time
 from collections.abc import Callable
 
 
+EARLY_TOLERANCE_S = 1e-6
+"""A tick this close to its due time is the scheduled one (clocks are not exact)."""
+
+
 class RealTimeLoop:
     def __init__(self, period_s: float, *, max_lag_s: float | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
@@ -49,15 +53,16 @@ class RealTimeLoop:
         self._start = self._clock()
         due = 0.0
         while not stop.is_set():
-            if tick() is False:
-                return
+            go_on = tick()
             due = self._account(due)
+            if go_on is False:
+                return
             wait(max(due - self.loop_time_s(), 0.0))
 
     def _account(self, due: float) -> float:
         """Counts the tick just run; returns when the next one is due (loop time)."""
         now = self.loop_time_s()
-        if now < due:
+        if now < due - EARLY_TOLERANCE_S:
             return due  # an early tick (the wait returned early): the schedule stands
         self.ticks += 1
         due += self.period_s

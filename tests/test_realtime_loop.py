@@ -1,0 +1,85 @@
+"""transport.realtime.RealTimeLoop on a deterministic clock: rate, overruns, bounded catch-up.
+
+The clock is simulated (the loop takes any clock and wait), so the counts are exact and the
+test does not depend on the machine's load."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from transport.realtime import RealTimeLoop
+
+
+class SimulatedTime:
+    """A clock that advances only when the loop waits or a tick works."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def wait(self, timeout_s: float) -> None:
+        self.now += timeout_s
+
+
+def run_ticks(loop: RealTimeLoop, clock: SimulatedTime, work_s: list[float]) -> list[float]:
+    """Run one tick per entry of work_s (each taking that long); returns the loop times at
+    which the ticks started."""
+    started: list[float] = []
+
+    def tick() -> bool:
+        started.append(loop.loop_time_s())
+        clock.now += work_s[len(started) - 1]
+        return len(started) < len(work_s)
+
+    loop.run(threading.Event(), tick, wait=clock.wait)
+    return started
+
+
+def test_ticks_run_at_the_rate_when_they_fit_in_the_period() -> None:
+    clock = SimulatedTime()
+    loop = RealTimeLoop(0.02, clock=clock)
+    started = run_ticks(loop, clock, [0.005] * 10)
+    assert started == pytest.approx([0.02 * k for k in range(10)])
+    assert loop.overruns == 0 and loop.slipped_s == 0.0
+
+
+def test_a_long_tick_is_an_overrun_and_its_lag_is_dropped_not_caught_up() -> None:
+    clock = SimulatedTime()
+    loop = RealTimeLoop(0.02, max_lag_s=0.02, clock=clock)
+    started = run_ticks(loop, clock, [0.005, 0.1, 0.005, 0.005, 0.005])
+    assert loop.overruns == 1
+    assert loop.slipped_s == pytest.approx(0.1 + 0.02 - 0.04)  # ended at 0.12, due at 0.04
+    # the next tick runs at once, then the rate resumes: no burst of missed ticks
+    assert started[2:] == pytest.approx([0.04, 0.06, 0.08])
+
+
+def test_a_lag_within_max_lag_is_caught_up() -> None:
+    clock = SimulatedTime()
+    loop = RealTimeLoop(0.02, max_lag_s=0.1, clock=clock)
+    started = run_ticks(loop, clock, [0.005, 0.05, 0.001, 0.001, 0.001, 0.001])
+    assert loop.slipped_s == 0.0 and loop.overruns == 2
+    # the 50 ms tick ends at 0.07: the two ticks due at 0.04 and 0.06 run back to back
+    assert started == pytest.approx([0.0, 0.02, 0.07, 0.071, 0.08, 0.1])
+
+
+def test_an_early_wake_runs_the_tick_without_moving_the_schedule() -> None:
+    clock = SimulatedTime()
+    loop = RealTimeLoop(0.02, clock=clock)
+    wakes = iter([0.005])  # the first wait returns after 5 ms (a datagram)
+
+    def wait(timeout_s: float) -> None:
+        clock.now += min(next(wakes, timeout_s), timeout_s)
+
+    started: list[float] = []
+
+    def tick() -> bool:
+        started.append(loop.loop_time_s())
+        return len(started) < 4
+
+    loop.run(threading.Event(), tick, wait=wait)
+    assert started == pytest.approx([0.0, 0.005, 0.02, 0.04])
+    assert loop.ticks == 3  # the early tick is not a scheduled one
