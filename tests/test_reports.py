@@ -19,7 +19,8 @@ SIM = SimStats(commands_received=1200, failsafes=1, rejected_messages=3, latency
 
 def documented_report_keys() -> set[str]:
     text = DOCS.read_text()
-    section = text[text.index("## The swarm report"):text.index("## Benchmark")]
+    section = text[text.index("## The swarm report"):]
+    section = section[section.index(" holds "):section.index("`error_series`") + 15]
     names = set(re.findall(r"`([a-z0-9_]+)`", section))
     for stem, low, high in re.findall(r"`([a-z0-9_]+)_p(\d+)/p(\d+)`", section):
         names |= {f"{stem}_p{low}", f"{stem}_p{high}"}

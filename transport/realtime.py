@@ -20,7 +20,6 @@ import threading
 import time
 from collections.abc import Callable
 
-
 EARLY_TOLERANCE_S = 1e-6
 """A tick this close to its due time is the scheduled one (clocks are not exact)."""
 
