@@ -65,6 +65,13 @@ class ControlStep:
     predicted_positions_yaw: np.ndarray | None = field(default=None, repr=False)
     data_ages_s: dict[str, float] = field(default_factory=dict)
 
+    @property
+    def on_fallback(self) -> bool:
+        """The command is not the controller's own answer: a solver fallback (shifted plan,
+        hover, invalid input) or a hold for want of data or state. Every count of fallbacks
+        (the agent process, `formation fly`, the Monte Carlo) is a count of these steps."""
+        return self.solver_status != "ok"
+
 
 @dataclass
 class _Stamped:

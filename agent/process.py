@@ -223,7 +223,7 @@ class AgentProcess:
             mode = self._effective_mode(now)
             if mode == FLYING and self.core.reference is not None:
                 step = self.core.step(now)
-                self.fallbacks += step.solver_status != "ok"
+                self.fallbacks += step.on_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
                                    "hold_" + mode, solver_status=mode)

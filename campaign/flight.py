@@ -2,7 +2,8 @@
 
 No processes, no Zenoh, no wall clock. Every agent sees only what its process would see: its
 own noisy bearings, its own vehicle's sensed state, its neighbours' published yaws and
-bearings. Every error reported here comes from the true simulated state.
+bearings; its vehicle gets what its process would send (thrust and body rates, through the
+one clamp: agent/command.py). Every error reported here comes from the true simulated state.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ class FlightResult:
     failure: str | None = None
     """None, 'crash', 'non_finite' or 'controller_error: ...'."""
     fallbacks: int = 0
+    """Agent steps flown on a fallback (ControlStep.on_fallback)."""
     final_positions: np.ndarray | None = None
     lowest_z_m: float = float("nan")
     """Lowest true altitude of any vehicle at any control step."""
@@ -189,7 +191,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             for index, core in enumerate(cores):
                 step = core.step(swarm.time_s)
                 solve_ms.append(step.solve_ms)
-                fallbacks += step.solver_status.startswith("fallback")
+                fallbacks += step.on_fallback
                 apply_command(swarm, index, step, gates[index])
         except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
             failure = f"controller_error: {type(exc).__name__}: {exc}"

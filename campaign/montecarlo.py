@@ -79,7 +79,8 @@ class RunRecord:
     lowest_z_m: float | None = None
     """Lowest altitude of any vehicle, in the unlifted frame (< 0: below the draw's ground)."""
     fallbacks: int = 0
-    """NMPC steps answered by a fallback (shifted plan or hover)."""
+    """Agent steps flown on a fallback (ControlStep.on_fallback: a solver fallback, or a hold
+    for want of data or state)."""
     series_t: list[float] = field(default_factory=list)
     series_e: list[float] = field(default_factory=list)
 
