@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from agent.command import CommandBounds, CommandGate
+from agent.core import ControlStep
 from campaign.flight import FlightSetup, apply_command, deliver_measurements, make_cores
 from campaign.solvers import NmpcPool
 from formation.cascade import velocity_to_thrust_rates
@@ -74,3 +75,19 @@ def test_the_nmpc_is_bounded_by_the_same_bounds_as_the_gate() -> None:
     bounds = CommandBounds.of(PARAMS)
     np.testing.assert_allclose(lower, [bounds.thrust_min_n, *(-np.array(bounds.rates_max_rad_s))])
     np.testing.assert_allclose(upper, [bounds.thrust_max_n, *bounds.rates_max_rad_s])
+
+
+def test_the_lockstep_vehicle_never_gets_a_non_finite_or_out_of_bounds_command() -> None:
+    """campaign.flight.apply_command passes the same gate as the agent process."""
+    swarm = SimulatedSwarm(PARAMS, 2, noise=False)
+    swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [2.0, 0.0, 5.0]]), np.zeros(2))
+    gate = CommandGate(PARAMS)
+    bad = [ControlStep(ThrustRates(float("nan"), np.zeros(3)), None, "flying"),
+           ControlStep(ThrustRates(1e6, np.array([1e3, -1e3, np.inf])), None, "flying")]
+    for index, step in enumerate(bad):
+        apply_command(swarm, index, step, gate)
+    swarm.advance(0.5)
+    assert gate.replaced_nonfinite == 2 and gate.clamped == 0
+    assert np.all(np.isfinite(swarm.positions_world))
+    assert np.all(np.abs(swarm.rates_body) <= np.asarray(gate.bounds.rates_max_rad_s) + 1e-6)
+    np.testing.assert_allclose(swarm.positions_world[:, 2], 5.0, atol=0.05)  # hover
