@@ -18,8 +18,7 @@ import numpy as np
 
 from agent.nmpc import NmpcConfig
 from agent.nmpc_model import INPUT_SIZE, STATE_SIZE, predicted_bearing_symbolic, rk4_symbolic
-from formation.bearings import edge_bearings
-from formation.metrics import normalized_bearing_error
+from formation.metrics import frame_error
 from formation.quaternion import quat_from_euler, yaw_from_quaternion
 from formation.spec import FormationSpec
 from formation.vehicle import VehicleParams
@@ -105,8 +104,9 @@ class CentralisedNmpc:
 
     def _error(self, states: np.ndarray) -> float:
         yaws = np.array([float(yaw_from_quaternion(states[0:4, i])) for i in range(self.spec.n)])
-        bearings = edge_bearings(states[7:10].T, yaws, self.spec.edges)
-        return normalized_bearing_error(bearings, self.spec.desired_bearings())
+        spec = self.spec
+        return float(frame_error(spec.ids, states[7:10].T, yaws, spec.ids, spec.edges,
+                                 spec.desired_bearings()))
 
 
 def _model_step(mass_kg: float, dt: float, substeps: int) -> ca.Function:

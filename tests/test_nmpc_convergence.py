@@ -17,7 +17,7 @@ from campaign.flight import FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig, RunTask, campaign_draw
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.bearings import bearing_yaw
-from formation.metrics import error_to_angle_deg
+from formation.metrics import THRESHOLD_DEG, error_to_angle_deg
 from formation.quaternion import quat_from_euler, rot_z
 from formation.vehicle import VehicleParams
 
@@ -125,4 +125,4 @@ def test_fig4_4_from_random_starts_settles_below_5_deg(cache_dir: Path) -> None:
         assert result.failure is None, (seed, result.failure)
         finals[seed] = float(error_to_angle_deg(result.final_error))
         assert result.time_to_5deg is not None, finals
-    assert max(finals.values()) < 5.0, finals
+    assert max(finals.values()) < THRESHOLD_DEG, finals
