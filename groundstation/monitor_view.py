@@ -11,7 +11,7 @@ from rich.console import Group
 from rich.table import Table
 from rich.text import Text
 
-from formation.metrics import error_to_angle_deg
+from formation.metrics import describe_error
 from formation.trivial import TrivialMotion
 
 STALE_LINK_S = 0.5
@@ -95,9 +95,7 @@ def swarm_table(s: MonitorSnapshot) -> Table:
     table = Table(box=box.ASCII, show_header=False, title="swarm", title_justify="left")
     table.add_column("field", style="bold")
     table.add_column("value")
-    error = s.bearing_error
-    angle = None if error is None else float(error_to_angle_deg(error))
-    table.add_row("bearing error", f"{_num(error, '.3f')}  ({_num(angle, '.1f')} deg)")
+    table.add_row("bearing error", describe_error(s.bearing_error))
     table.add_row("formation", f"{s.formation_name} ({s.formation_index + 1}/{s.formation_count})"
                   + ("  HOLD" if s.hold else ""))
     table.add_row("M_d", _motion(s.motion))
