@@ -83,7 +83,9 @@ class SimProcess:
         self.swarm.reset_hover(start_positions, start_yaws)
         self.rng = np.random.default_rng(options.seed + 1)
         self.stats = CommandStats()
-        self.loop: RealTimeLoop | None = None
+        self.loop = RealTimeLoop(options.tick_s / options.speed,
+                                 max_lag_s=options.max_catch_up_s / options.speed)
+        """run()'s real-time loop: overruns and slipped time, in the stats."""
         self._lock = threading.Lock()
         self._last_command_s = np.full(spec.n, -np.inf)
         self._failsafe = np.zeros(spec.n, bool)
@@ -239,7 +241,6 @@ class SimProcess:
         advanced to the loop's time (a lag beyond max_catch_up_s is dropped and counted in
         the loop's slipped_s, never caught up in one burst) and what is due is published."""
         o = self.options
-        self.loop = RealTimeLoop(o.tick_s / o.speed, max_lag_s=o.max_catch_up_s / o.speed)
         periods = {"state": 1 / o.state_hz, "bearings": 1 / o.bearing_hz,
                    "mocap": 1 / o.mocap_hz}
         due = dict.fromkeys(periods, 0.0)
@@ -282,7 +283,7 @@ class SimProcess:
             mavsdk_latency_ms_p50=percentile(s.mavsdk_latencies_ms, 50),
             mavsdk_latency_ms_p99=percentile(s.mavsdk_latencies_ms, 99),
             crashed=tuple(int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]),
-            overruns=loop.overruns if loop else 0, slipped_s=loop.slipped_s if loop else 0.0)
+            overruns=loop.overruns, slipped_s=loop.slipped_s * self.options.speed)
 
     def write_stats(self, path: Path) -> None:
         path.write_text(self.stats_summary().to_json())
