@@ -14,6 +14,7 @@ import pytest
 
 from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
+from launcher.report import SwarmReport
 from protocol import keys
 from tests.conftest import free_port
 from tests.swarm_observer import SwarmProcess, Watcher, pid_alive
@@ -100,6 +101,8 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
         assert not left, f"orphans: {left}"
         report = json.loads(swarm.report.read_text())
         assert REPORT_KEYS <= set(report)
+        typed = SwarmReport.from_json(swarm.report.read_text())
+        assert typed.final_error == report["final_error"] and typed.exit_codes["sim"] == 0
         assert report["agents"] == 3 and report["duration_s"] == 120
         assert 0.0 <= report["final_error"] <= 2.0  # agent 2's vehicle has landed by now
         assert 0.0 < report["latency_ms_p50"] < 200.0
