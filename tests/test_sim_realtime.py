@@ -1,0 +1,42 @@
+"""`formation sim`'s real-time loop: a simulator slower than real time drops its lag (counted
+in slipped_s) instead of catching it up in ever longer bursts."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from formation.spec import load_formation, resolve_formation
+from formation.vehicle import VehicleParams
+from simulator.process import SimOptions, SimProcess
+from simulator.stats import SimStats
+from tests.conftest import free_port
+from transport.session import open_bus
+
+
+def test_a_simulator_behind_the_wall_clock_drops_the_lag_and_reports_it(tmp_path):
+    spec = load_formation(resolve_formation("fig4-3"))
+    bus = open_bus(f"rt{free_port()}", "sim", listen=[f"tcp/127.0.0.1:{free_port()}"])
+    # a 10 us physics step: several times slower than real time for three vehicles
+    options = SimOptions(physics_dt_s=1e-5, noise=False)
+    try:
+        sim = SimProcess(spec, spec.positions + [0.0, 0.0, 2.0], spec.yaws_rad, bus,
+                         VehicleParams(), options)
+        stop = threading.Event()
+        runner = threading.Thread(target=sim.run, args=(stop,))
+        started = time.monotonic()
+        runner.start()
+        time.sleep(1.5)
+        stop.set()
+        runner.join(10.0)
+        wall_s = time.monotonic() - started
+        stats = sim.stats_summary()
+        sim.write_stats(tmp_path / "stats.json")
+    finally:
+        bus.close()
+    assert stats.slipped_s > 0.5 and stats.overruns > 0
+    # what was simulated plus what slipped is the wall time, up to the last tick and one
+    # catch-up (bounded: options.max_catch_up_s); the lag was never flown in a burst
+    assert abs(wall_s - (sim.swarm.time_s + stats.slipped_s)) < 0.5
+    assert sim.swarm.time_s < 0.5 * wall_s
+    assert SimStats.from_json((tmp_path / "stats.json").read_text()) == stats
