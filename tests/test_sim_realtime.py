@@ -1,13 +1,17 @@
 """`formation sim`'s real-time loop: a simulator slower than real time drops its lag (counted
-in slipped_s) instead of catching it up in ever longer bursts."""
+in slipped_s) instead of catching it up in ever longer bursts, so it keeps publishing."""
 
 from __future__ import annotations
 
 import threading
 import time
 
+import numpy as np
+
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams
+from protocol import keys
+from protocol import messages as m
 from simulator.process import SimOptions, SimProcess
 from simulator.stats import SimStats
 from tests.conftest import free_port
@@ -18,7 +22,10 @@ def test_a_simulator_behind_the_wall_clock_drops_the_lag_and_reports_it(tmp_path
     spec = load_formation(resolve_formation("fig4-3"))
     bus = open_bus(f"rt{free_port()}", "sim", listen=[f"tcp/127.0.0.1:{free_port()}"])
     # a 10 us physics step: several times slower than real time for three vehicles
-    options = SimOptions(physics_dt_s=1e-5, noise=False)
+    options = SimOptions(physics_dt_s=1e-5, noise=False, max_catch_up_s=0.01)
+    arrivals: list[float] = []
+    bus.subscribe(keys.sim_state(bus.swarm, spec.ids[0]), m.VehicleStateMsg,
+                  lambda _msg, _key: arrivals.append(time.monotonic()))
     try:
         sim = SimProcess(spec, spec.positions + [0.0, 0.0, 2.0], spec.yaws_rad, bus,
                          VehicleParams(), options)
@@ -38,5 +45,7 @@ def test_a_simulator_behind_the_wall_clock_drops_the_lag_and_reports_it(tmp_path
     # what was simulated plus what slipped is the wall time, up to the last tick and one
     # catch-up (bounded: options.max_catch_up_s); the lag was never flown in a burst
     assert abs(wall_s - (sim.swarm.time_s + stats.slipped_s)) < 0.5
-    assert sim.swarm.time_s < 0.5 * wall_s
+    # every tick advances at most period + max_catch_up_s of simulated time, so the states
+    # keep coming (the unbounded catch-up flew one ever longer burst per tick: seconds here)
+    assert len(arrivals) >= 3 and max(np.diff(arrivals)) < 1.0, np.diff(arrivals)
     assert SimStats.from_json((tmp_path / "stats.json").read_text()) == stats
