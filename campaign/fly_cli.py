@@ -81,7 +81,8 @@ def fly(
         "Metres added to every start altitude (default: 20 with --random-start, as in the "
         "campaigns: bearings do not see altitude, so a formation may sink; this keeps the "
         "ground out of reach; 0 otherwise).")),
-    rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
+    rate: float = typer.Option(50.0, help="Formation controller rate (Hz): the vehicle command"
+                               " (rigidity: its velocity converted) is made at it."),
     noise: bool = typer.Option(True, help="Sensor and bearing noise."),
     bearing_frame: str = typer.Option("yaw", help="yaw (mocap, (7)) or body (camera)."),
     vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),

@@ -155,7 +155,8 @@ def montecarlo(
     runs: int = typer.Option(10, help="Seeds per agent count (each flown by every controller)."),
     controllers: str = typer.Option("mpc,rigidity"),
     duration: float = typer.Option(5.0, help="Seconds per run."),
-    rate: float = typer.Option(30.0, help="Formation controller rate (Hz)."),
+    rate: float = typer.Option(30.0, help="Formation controller rate (Hz): the vehicle command"
+                               " (rigidity: its velocity converted) is made at it."),
     seed: int = typer.Option(0, help="First seed."),
     out: Path = typer.Option(Path("runs/montecarlo"), help=(
         "Output directory; runs already in its runs.jsonl (same config) are not flown again.")),
