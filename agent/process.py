@@ -15,8 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.command import CommandGate
 from agent.core import AgentCore, ControlStep
-from agent.fallback import braking_hover_command, clamp_thrust_rates
+from agent.fallback import braking_hover_command
 from agent.messages_io import motion_from_message, reference_from_message
 from agent.reference import FormationReference
 from formation.metrics import normalized_bearing_error
@@ -26,6 +27,7 @@ from formation.types import ThrustRates
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("agent")
 FLYING, HOVER, HOLD, EMERGENCY, LANDING = "flying", "hover", "hold", "emergency", "landing"
@@ -54,7 +56,8 @@ class AgentProcess:
         self.config = config
         self.id = core.agent_id
         self.mode = FLYING if config.autostart else HOVER
-        self.deadline_misses = 0
+        self.loop = RealTimeLoop(1.0 / config.rate_hz)
+        self.gate = CommandGate(core.params)
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
@@ -193,20 +196,16 @@ class AgentProcess:
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        period = 1.0 / self.config.rate_hz
-        next_tick = time.monotonic()
-        while not stop.is_set():
-            started = time.monotonic()
-            self.tick(time.time())
-            if time.monotonic() - started > period:
-                self.deadline_misses += 1
-            next_tick += period
-            delay = next_tick - time.monotonic()
-            if delay < -period:
-                self.deadline_misses += 1
-                next_tick = time.monotonic()
-            elif delay > 0:
-                stop.wait(delay)
+        """tick() at rate_hz on a transport.realtime loop: a tick that ends after the next
+        one was due is a deadline miss; a lag beyond one period is dropped, not caught up."""
+        self.loop.run(stop, self._tick_now)
+
+    def _tick_now(self) -> None:
+        self.tick(time.time())
+
+    @property
+    def deadline_misses(self) -> int:
+        return self.loop.overruns
 
     def _effective_mode(self, now: float) -> str:
         if self.mode == FLYING and self._gs_seen_s is not None \
@@ -224,33 +223,29 @@ class AgentProcess:
             mode = self._effective_mode(now)
             if mode == FLYING and self.core.reference is not None:
                 step = self.core.step(now)
-                self.fallbacks += step.solver_status != "ok"
+                self.fallbacks += step.on_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
                                    "hold_" + mode, solver_status=mode)
             published_bearings = self.core.fresh_own_bearings(now)
             reference = self.core.reference  # the one these bearings were chosen for
             source_stamp = self.core.newest_bearing_stamp()
-        command = step.thrust_rates
-        if step.velocity_yaw_rate is not None:
-            from formation.cascade import velocity_to_thrust_rates
-
-            command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
         if mode not in (LANDING,):
             self.vehicle.source_bearing_stamp_s = source_stamp
-            self._send(command)
+            self._send(step.thrust_rates)
         self.last_step = step
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
 
     def _send(self, command: ThrustRates) -> None:
-        """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
+        """Every command passes the one clamp (agent.command.CommandGate: finite, within
+        VehicleParams' bounds) right before the vehicle.
 
         Backends that do not carry commands over Zenoh (mavsdk) get a mirror published on
         sim/<id>/command: a record for the monitor, the recorder and the latency report.
         """
-        safe = clamp_thrust_rates(command, self.core.params)
+        safe = self.gate(command)
         self.vehicle.send(safe)
         if self._mirror is not None:
             now = time.time()
