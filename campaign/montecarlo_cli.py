@@ -36,7 +36,7 @@ def _parse_list(text: str, kind: type = int) -> tuple:
 def _console() -> Console:
     """A console wide enough for the summary table, even when not on a terminal."""
     console = Console()
-    return console if console.width >= 110 else Console(width=110)
+    return console if console.width >= 160 else Console(width=160)
 
 
 def run_local(tasks: list[RunTask], config: CampaignConfig, workers: int
