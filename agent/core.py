@@ -15,12 +15,13 @@ from typing import TYPE_CHECKING, Generic, TypeGuard, TypeVar
 import numpy as np
 
 from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
-from agent.fallback import braking_hover_command, clamp_thrust_rates, level_hover_command
+from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
 from formation.bearings import body_to_yaw_frame
+from formation.cascade import velocity_to_thrust_rates
 from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
 from formation.trivial import TrivialMotion
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
@@ -55,14 +56,16 @@ class AgentCoreConfig:
 
 @dataclass(frozen=True)
 class ControlStep:
-    """One control step's output and what the status message reports.
+    """One control step's output and what the status message reports (the controller
+    contract, agent/command.py).
 
-    Exactly one of thrust_rates and velocity_yaw_rate is set. A FLYING step carries the
-    controller's command and its solver status; a HOLD step a hover, its hold reason, and no
-    solver status (no solver ran)."""
+    A FLYING step carries the controller's command and its solver status; a HOLD step a
+    hover, its hold reason, and no solver status (no solver ran)."""
 
-    thrust_rates: ThrustRates | None
+    thrust_rates: ThrustRates
+    """The vehicle command, whichever controller ran (not yet clamped: CommandGate)."""
     velocity_yaw_rate: VelocityYawRate | None
+    """The rigidity baseline's setpoint that thrust_rates was converted from; else None."""
     mode: StepMode
     solver_status: SolverStatus | None = SolverStatus.OK
     solve_ms: float = 0.0
@@ -81,8 +84,10 @@ class ControlStep:
 
     @property
     def is_fallback(self) -> bool:
-        """Flown on a fallback command: the solver's, or a hold for missing data or state
-        (not a commanded hold). The one definition the agent process and the campaigns count."""
+        """The command is not the controller's own answer: a solver fallback (shifted plan,
+        hover, invalid input) or a hold for want of data or state (not a commanded hold).
+        Every count of fallbacks (the agent process, `formation fly`, the Monte Carlo) is a
+        count of these steps."""
         if self.hold_reason is not None:
             return self.hold_reason.is_fallback
         return self.solver_status is not None and self.solver_status.is_fallback
@@ -288,21 +293,23 @@ class AgentCore:
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
-            return self._rigidity_step(reference, bearings, observed, ages)
+            return self._rigidity_step(reference, stamped_state.value, bearings, observed, ages)
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
 
     def _uses_observed_bearings(self) -> bool:
         return self.config.controller == "rigidity" or self.config.mpc_observed_bearings
 
-    def _rigidity_step(self, reference: FormationReference, bearings: dict[int, np.ndarray],
-                       observed: list[ObservedBearing], ages: dict[str, float]) -> ControlStep:
+    def _rigidity_step(self, reference: FormationReference, state: VehicleState,
+                       bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
+                       ages: dict[str, float]) -> ControlStep:
         velocity_yaw, yaw_rate, _ = self.desired_motion_yaw()
         targets = sorted(bearings)
         command = rigidity_command(
             [bearings[j] for j in targets],
             [reference.desired_bearings[(self.agent_id, j)] for j in targets],
             observed, self.config.rigidity, velocity_yaw, yaw_rate)
-        return ControlStep(None, command, StepMode.FLYING,
+        thrust_rates = velocity_to_thrust_rates(command, state, self.params)
+        return ControlStep(thrust_rates, command, StepMode.FLYING,
                            active_slots=len(targets) + len(observed), data_ages_s=ages)
 
     def _d_hat(self, reference: FormationReference, target: int) -> float:
@@ -365,7 +372,7 @@ class AgentCore:
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
             observed=self._observed_slots(nmpc, reference, observed)))
         return ControlStep(
-            clamp_thrust_rates(result.command, self.params), None, StepMode.FLYING,
+            result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,
             iterations=result.iterations, cost=result.cost,
             active_slots=len(targets) + min(len(observed), nmpc.config.observed_slots),

@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from agent.command import CommandGate
 from agent.core import AgentCore, ControlStep
-from agent.fallback import braking_hover_command, clamp_thrust_rates
+from agent.fallback import braking_hover_command
 from agent.messages_io import motion_from_message, reference_from_message
 from agent.modes import AgentMode, HoldReason, StepMode
 from agent.reference import FormationReference
@@ -29,6 +30,7 @@ from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus, TypedPublisher
+from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("agent")
 _COMMANDED_HOLDS = {AgentMode.HOVER: HoldReason.HOVER, AgentMode.HOLD: HoldReason.HOLD,
@@ -60,7 +62,8 @@ class AgentProcess:
         self.config = config
         self.id = core.agent_id
         self.mode = AgentMode.FLYING if config.autostart else AgentMode.HOVER
-        self.deadline_misses = 0
+        self.loop = RealTimeLoop(1.0 / config.rate_hz)
+        self.gate = CommandGate(core.params)
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
@@ -199,20 +202,16 @@ class AgentProcess:
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        period = 1.0 / self.config.rate_hz
-        next_tick = time.monotonic()
-        while not stop.is_set():
-            started = time.monotonic()
-            self.tick(time.time())
-            if time.monotonic() - started > period:
-                self.deadline_misses += 1
-            next_tick += period
-            delay = next_tick - time.monotonic()
-            if delay < -period:
-                self.deadline_misses += 1
-                next_tick = time.monotonic()
-            elif delay > 0:
-                stop.wait(delay)
+        """tick() at rate_hz on a transport.realtime loop: a tick that ends after the next
+        one was due is a deadline miss; a lag beyond one period is dropped, not caught up."""
+        self.loop.run(stop, self._tick_now)
+
+    def _tick_now(self) -> None:
+        self.tick(time.time())
+
+    @property
+    def deadline_misses(self) -> int:
+        return self.loop.overruns
 
     def _gs_timed_out(self, now: float) -> bool:
         return self._gs_seen_s is not None and now - self._gs_seen_s > self.config.gs_timeout_s
@@ -248,29 +247,20 @@ class AgentProcess:
             source_stamp = self.core.newest_bearing_stamp()
         if mode is not AgentMode.LANDING:
             self.vehicle.source_bearing_stamp_s = source_stamp
-            self._send(self._thrust_rates_of(step, state))
+            self._send(step.thrust_rates)
         self.last_step = step
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
 
-    def _thrust_rates_of(self, step: ControlStep, state: VehicleState | None) -> ThrustRates:
-        """The step's command as thrust and body rates (a velocity through the cascade)."""
-        if step.velocity_yaw_rate is not None and state is not None:
-            from formation.cascade import velocity_to_thrust_rates
-
-            return velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
-        if step.thrust_rates is None:  # a velocity without a state: cannot be flown
-            return braking_hover_command(state, self.core.params)
-        return step.thrust_rates
-
     def _send(self, command: ThrustRates) -> None:
-        """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
+        """Every command passes the one clamp (agent.command.CommandGate: finite, within
+        VehicleParams' bounds) right before the vehicle.
 
         Backends that do not carry commands over Zenoh (mavsdk) get a mirror published on
         sim/<id>/command: a record for the monitor, the recorder and the latency report.
         """
-        safe = clamp_thrust_rates(command, self.core.params)
+        safe = self.gate(command)
         self.vehicle.send(safe)
         if self._mirror is not None:
             now = time.time()

@@ -2,7 +2,8 @@
 
 No processes, no Zenoh, no wall clock. Every agent sees only what its process would see: its
 own noisy bearings, its own vehicle's sensed state, its neighbours' published yaws and
-bearings. Every error reported here comes from the true simulated state.
+bearings; its vehicle gets what its process would send (thrust and body rates, through the
+one clamp: agent/command.py). Every error reported here comes from the true simulated state.
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agent.command import CommandGate
 from agent.core import AgentCore, AgentCoreConfig, ControlStep
 from agent.reference import reference_from_spec
-from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg, normalized_bearing_error, time_to_threshold
+from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion
 from formation.vehicle import VehicleParams
@@ -28,8 +29,6 @@ from simulator.yaw_bias import apply_yaw_bias
 
 if TYPE_CHECKING:
     from agent.nmpc import BearingNmpc
-
-FIVE_DEG_ERROR = 2.0 * np.sin(np.radians(5.0) / 2.0)
 
 
 @dataclass(frozen=True)
@@ -61,6 +60,7 @@ class FlightResult:
     failure: str | None = None
     """None, 'crash', 'non_finite' or 'controller_error: ...'."""
     fallbacks: int = 0
+    """Agent steps flown on a fallback (ControlStep.is_fallback)."""
     final_positions: np.ndarray | None = None
     final_yaws_rad: np.ndarray | None = None
     lowest_z_m: float = float("nan")
@@ -68,7 +68,9 @@ class FlightResult:
 
     @property
     def final_error(self) -> float:
-        return float(self.errors[-1]) if len(self.errors) else float("nan")
+        """formation.metrics.final_error (mean over the last second); nan if no samples."""
+        error = final_error(self.times_s, self.errors)
+        return float("nan") if error is None else error
 
     @property
     def final_error_deg(self) -> float:
@@ -76,7 +78,7 @@ class FlightResult:
 
     @property
     def time_to_5deg(self) -> float | None:
-        return time_to_threshold(self.times_s, self.errors, FIVE_DEG_ERROR)
+        return time_to_threshold(self.times_s, self.errors)
 
     def error_at(self, t_s: float) -> float:
         k = int(np.argmin(np.abs(self.times_s - t_s)))
@@ -153,19 +155,18 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         radio.deliver_due(now)
 
 
-def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep) -> None:
-    if step.velocity_yaw_rate is not None:
-        swarm.command_velocity_yaw_rate(index, step.velocity_yaw_rate)
-    elif step.thrust_rates is not None:
-        swarm.command_thrust_rates(index, step.thrust_rates)
-    else:
-        raise ValueError("a ControlStep without a command")
+def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep, gate: CommandGate
+                  ) -> None:
+    """The vehicle command through the one clamp, to the simulated rate loop, as the agent
+    process sends it to its vehicle (agent/command.py)."""
+    swarm.command_thrust_rates(index, gate(step.thrust_rates))
 
 
 def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: np.ndarray
                ) -> float:
-    bearings = edge_bearings(swarm.positions_world, swarm.yaws_rad, desired.edges)
-    return normalized_bearing_error(bearings, desired_bearings)
+    error = frame_error(desired.ids, swarm.positions_world, swarm.yaws_rad, desired.ids,
+                        desired.edges, desired_bearings)
+    return float("nan") if error is None else error
 
 
 def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
@@ -188,6 +189,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     radio = Radio(setup.radio_delay_s)
+    gates = [CommandGate(params) for _ in cores]
     for k in range(1, steps + 1):
         deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
         try:
@@ -195,7 +197,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                 step = core.step(swarm.time_s)
                 solve_ms.append(step.solve_ms)
                 fallbacks += step.is_fallback
-                apply_command(swarm, index, step)
+                apply_command(swarm, index, step, gates[index])
         except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
             failure = f"controller_error: {type(exc).__name__}: {exc}"
             break

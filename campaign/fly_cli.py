@@ -81,7 +81,8 @@ def fly(
         "Metres added to every start altitude (default: 20 with --random-start, as in the "
         "campaigns: bearings do not see altitude, so a formation may sink; this keeps the "
         "ground out of reach; 0 otherwise).")),
-    rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
+    rate: float = typer.Option(50.0, help="Formation controller rate (Hz): the vehicle command"
+                               " (rigidity: its velocity converted) is made at it."),
     noise: bool = typer.Option(True, help="Sensor and bearing noise."),
     bearing_frame: str = typer.Option("yaw", help="yaw (mocap, (7)) or body (camera)."),
     vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),
@@ -93,9 +94,8 @@ def fly(
     spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
-    positions, yaws = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_)
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
-    start = (positions + np.array([0.0, 0.0, lift_m]), yaws)
+    start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None

@@ -36,7 +36,7 @@ def _parse_list(text: str, kind: type = int) -> tuple:
 def _console() -> Console:
     """A console wide enough for the summary table, even when not on a terminal."""
     console = Console()
-    return console if console.width >= 110 else Console(width=110)
+    return console if console.width >= 160 else Console(width=160)
 
 
 def run_local(tasks: list[RunTask], config: CampaignConfig, workers: int
@@ -156,7 +156,8 @@ def montecarlo(
     runs: int = typer.Option(10, help="Seeds per agent count (each flown by every controller)."),
     controllers: str = typer.Option("mpc,rigidity"),
     duration: float = typer.Option(5.0, help="Seconds per run."),
-    rate: float = typer.Option(30.0, help="Formation controller rate (Hz)."),
+    rate: float = typer.Option(30.0, help="Formation controller rate (Hz): the vehicle command"
+                               " (rigidity: its velocity converted) is made at it."),
     seed: int = typer.Option(0, help="First seed."),
     out: Path = typer.Option(Path("runs/montecarlo"), help=(
         "Output directory; runs already in its runs.jsonl (same config) are not flown again.")),

@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from formation.spec import FormationSpec
-from launcher.report import SwarmObserver, build_report
+from launcher.report import SwarmObserver, SwarmReport, build_report
+from simulator.stats import SimStats
 
 if TYPE_CHECKING:
     import zenoh
@@ -45,6 +46,8 @@ class SwarmPlan:
     perturb_m: float = 0.5
     perturb_yaw_deg: float = 20.0
     random_start: bool = False
+    lift_m: float = 0.0
+    """Metres added to every start altitude (the vehicles take off that much higher)."""
     sim_args: list[str] = field(default_factory=list)
     agent_args: list[str] = field(default_factory=list)
     gs_args: list[str] = field(default_factory=list)
@@ -61,7 +64,7 @@ def takeoff_heights(plan: SwarmPlan) -> list[float]:
     from simulator.starts import initial_poses
 
     positions, _ = initial_poses(plan.spec, plan.seed, plan.perturb_m, plan.perturb_yaw_deg,
-                                 plan.random_start)
+                                 plan.random_start, plan.lift_m)
     return [float(max(z, 0.8)) for z in positions[:, 2]]
 
 
@@ -114,6 +117,7 @@ class Swarm:
                             "--perturb-yaw-deg", str(p.perturb_yaw_deg),
                             "--stats-out", str(self.stats_path),
                             *(["--random-start"] if p.random_start else []),
+                            "--lift", str(p.lift_m),
                             *self.vehicle_link_args(), *p.sim_args])
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
@@ -229,7 +233,8 @@ def prebuild_solver(plan: SwarmPlan) -> None:
 
 
 def run_swarm(plan: SwarmPlan, stop: threading.Event,
-              on_progress: Callable[[float, SwarmObserver], None] | None = None) -> dict:
+              on_progress: Callable[[float, SwarmObserver], None] | None = None
+              ) -> SwarmReport:
     """Run the swarm for plan.duration_s (or until stop); return the report."""
     prebuild_solver(plan)
     router, observer_bus = open_rendezvous(plan)
@@ -251,8 +256,6 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
         if observer is not None:
             observer.bus.close()
         router.close()
-    sim_stats = json.loads(swarm.stats_path.read_text()) if swarm.stats_path.exists() else {}
-    report = build_report(observer, plan, sim_stats)
-    report["exit_codes"] = codes
-    report["logs"] = str(swarm.log_dir)
-    return report
+    sim = SimStats.from_json(swarm.stats_path.read_text()) if swarm.stats_path.exists() \
+        else None
+    return build_report(observer, plan, sim, codes, str(swarm.log_dir))

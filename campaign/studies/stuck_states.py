@@ -29,7 +29,7 @@ from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig, RunTask, campaign_draw
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.bearings import edge_bearings
-from formation.metrics import error_to_angle_deg
+from formation.metrics import error_to_angle_deg, final_error, time_to_threshold
 from formation.spec import FormationSpec
 from formation.vehicle import VehicleParams
 
@@ -132,11 +132,11 @@ def study(seed: int, centralised: bool) -> list[str]:
             f"{np.linalg.norm(states[-1, 7:10]):.3f} m")
     if centralised:
         flown = CentralisedNmpc(spec).fly(start, yaws0, 10.0, 0.1)
-        degrees = np.asarray(error_to_angle_deg(flown.errors))
-        below = np.nonzero(degrees >= 5.0)[0]
-        settle = flown.times_s[below[-1] + 1] if len(below) and below[-1] + 1 < len(degrees) \
-            else (0.0 if not len(below) else None)
-        lines.append(f"  centralised NMPC (ipopt, whole formation): final {degrees[-1]:.2f} deg, "
+        final_normalised = final_error(flown.times_s, flown.errors)
+        final = float("nan") if final_normalised is None \
+            else float(error_to_angle_deg(final_normalised))
+        settle = time_to_threshold(flown.times_s, flown.errors)
+        lines.append(f"  centralised NMPC (ipopt, whole formation): final {final:.2f} deg, "
                      f"below 5 deg from {settle} s")
     return lines
 
