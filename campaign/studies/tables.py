@@ -23,8 +23,9 @@ def markdown(document: dict) -> str:
     summary = document["summary"]
     controllers = list(summary)
     groups = [g for g in summary[controllers[0]] if g != "all"] + ["all"]
-    lines = ["| group | controller | runs | below 5 deg | failed (45 deg) | median time to 5 deg (s) "
-             "| median final (deg) | e(1 s) | e(2 s) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| group | controller | runs | below 5 deg | failed (45 deg) "
+             "| median time to 5 deg (s) | median final (deg) | e(1 s) | e(2 s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for group in groups:
         for controller in controllers:
             s = summary[controller][group]
