@@ -51,6 +51,8 @@ class AgentCoreConfig:
     mpc_observed_bearings: bool = True
     """NMPC: also steer the bearings in-neighbours measure of this agent, as the rigidity
     baseline does (docs/math.md); False flies the paper's cost, own bearings only."""
+    mpc_observed_weight: float = 1.0
+    """NMPC: weight of each observed slot relative to an own slot."""
     rigidity: RigidityConfig = field(default_factory=RigidityConfig)
 
 
@@ -265,6 +267,17 @@ class AgentCore:
                         + self.motion.scale_rate_m_s / max(scale, 1e-6) * offset_yaw)
         return velocity_yaw, self.motion.yaw_rate_rad_s, v_formation_yaw
 
+    def trivial_velocity_yaw(self, relative_position_yaw: np.ndarray) -> np.ndarray:
+        """(12) at a point `relative_position_yaw` from this agent (its yaw frame): the
+        velocity the trivial motion gives a neighbour there, for the prediction (15)."""
+        v_formation_yaw = rot_z(self.own_yaw()).T @ np.asarray(self.motion.velocity_world, float)
+        if self.reference is None:
+            return v_formation_yaw
+        offset = self.reference.offset_from_centroid_yaw(self.agent_id) + relative_position_yaw
+        return (v_formation_yaw
+                + self.motion.yaw_rate_rad_s * np.cross([0.0, 0.0, 1.0], offset)
+                + self.motion.scale_rate_m_s / max(self.reference.desired_scale(), 1e-6) * offset)
+
     def data_ages(self, now_s: float) -> dict[str, float]:
         ages = {"state": now_s - self._state.stamp_s if self._state else math.inf}
         for j, item in self._own_bearings.items():
@@ -337,12 +350,14 @@ class AgentCore:
         if count == 0:
             return None
         chosen = observed[:count]
+        directions = np.array([rot_z(o.relative_yaw_rad) @ o.bearing_k_yaw for o in chosen])
+        d_hat = np.array([self._d_hat(reference, o.observer_id) for o in chosen])
         return ObservedSlots(
-            directions_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.bearing_k_yaw
-                                     for o in chosen]),
+            directions_yaw=directions,
             desired_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.desired_k_yaw for o in chosen]),
-            weights=np.ones(count),
-            d_hat_m=np.array([self._d_hat(reference, o.observer_id) for o in chosen]))
+            weights=np.full(count, self.config.mpc_observed_weight), d_hat_m=d_hat,
+            velocities_yaw=np.array([self.trivial_velocity_yaw(-o * d)
+                                     for o, d in zip(directions, d_hat)]))
 
     def _mpc_step(self, reference: FormationReference, state: VehicleState,
                   bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
@@ -364,12 +379,15 @@ class AgentCore:
             desired[k] = reference.desired_bearings[(self.agent_id, j)]
             weights[k] = 1.0
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
+        neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
+                                         for b, d in zip(measured, d_hat)])
         result = nmpc.solve(NmpcInputs(
             quaternion_world=np.asarray(state.quaternion, float),
             velocity_world=np.asarray(state.velocity_world_m_s, float),
             bearings_yaw=measured, desired_bearings_yaw=desired, slot_weights=weights,
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
+            neighbour_velocities_yaw=neighbour_velocities,
             observed=self._observed_slots(nmpc, reference, observed)))
         return ControlStep(
             result.command, None, StepMode.FLYING,

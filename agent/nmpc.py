@@ -131,6 +131,9 @@ class NmpcInputs:
     """(3,) v_F, m/s, in the agent's yaw frame: the neighbours' predicted velocity."""
     observed: ObservedSlots | None = None
     """Bearings in-neighbours measure of this agent; None: no observed slot is used."""
+    neighbour_velocities_yaw: np.ndarray | None = None
+    """(K, 3) each slot's neighbour velocity for (15), yaw frame; None: formation_velocity_yaw
+    for every slot."""
 
 
 @dataclass(frozen=True)
@@ -145,6 +148,8 @@ class ObservedSlots:
     """(M,) >= 0; 0 disables a slot."""
     d_hat_m: np.ndarray
     """(M,) observer distance used by the prediction (15)."""
+    velocities_yaw: np.ndarray | None = None
+    """(M, 3) each observer's velocity for (15), yaw frame; None: formation_velocity_yaw."""
 
 
 @dataclass(frozen=True)
@@ -300,6 +305,8 @@ class BearingNmpc:
             d_hat = np.asarray(inputs.d_hat_m, float).reshape(k)
             v_d = np.asarray(inputs.velocity_desired_yaw, float).reshape(3)
             v_f = np.asarray(inputs.formation_velocity_yaw, float).reshape(3)
+            v_n = (np.tile(v_f, (k, 1)) if inputs.neighbour_velocities_yaw is None
+                   else np.asarray(inputs.neighbour_velocities_yaw, float).reshape(k, 3))
             yaw_rate = float(inputs.yaw_rate_desired_rad_s)
         except (ValueError, TypeError) as exc:
             raise InvalidInputs(str(exc)) from None
@@ -309,24 +316,26 @@ class BearingNmpc:
         bearings, desired = bearings.copy(), desired.copy()
         bearings[~used], desired[~used] = (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)
         d_hat = np.where(used, d_hat, 1.0)
-        checked = np.concatenate([q, v, bearings.ravel(), desired.ravel(), d_hat, v_d, v_f,
-                                  [yaw_rate]])
+        checked = np.concatenate([q, v, bearings.ravel(), desired.ravel(), d_hat, v_d,
+                                  v_n.ravel(), [yaw_rate]])
         if not np.all(np.isfinite(checked)) or np.linalg.norm(q) < 1e-6 \
                 or np.any(d_hat <= 0):
             raise InvalidInputs("non-finite or degenerate measurement")
         x0, psi0 = yaw_frame_state(q, v)
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
-                                     d_hat, v_d, [yaw_rate], v_f,
-                                     self._observed_parameters(inputs.observed),
+                                     d_hat, v_d, [yaw_rate], v_n.ravel(),
+                                     self._observed_parameters(inputs.observed, v_f),
                                      self._weight_parameters])
         return parameters, psi0
 
-    def _observed_parameters(self, observed: ObservedSlots | None) -> np.ndarray:
-        """[directions, desired, sqrt(weights), d_hat] of the observed slots; raises
-        InvalidInputs."""
+    def _observed_parameters(self, observed: ObservedSlots | None,
+                             formation_velocity: np.ndarray) -> np.ndarray:
+        """[directions, desired, sqrt(weights), d_hat, velocities] of the observed slots;
+        raises InvalidInputs."""
         m = self.config.observed_slots
         directions, desired = np.tile([1.0, 0.0, 0.0], (m, 1)), np.tile([1.0, 0.0, 0.0], (m, 1))
         weights, d_hat = np.zeros(m), np.ones(m)
+        velocities = np.tile(formation_velocity, (m, 1))
         if observed is not None and m > 0:
             try:
                 given_w = np.asarray(observed.weights, float).reshape(-1)
@@ -337,12 +346,17 @@ class BearingNmpc:
                 used = given_w[:count] > 0
                 directions[:count][used], desired[:count][used] = given_d[used], given_b[used]
                 weights[:count], d_hat[:count][used] = given_w[:count], given_h[used]
+                if observed.velocities_yaw is not None:
+                    given_v = np.asarray(observed.velocities_yaw, float).reshape(-1, 3)[:count]
+                    velocities[:count][used] = given_v[used]
             except (ValueError, TypeError, IndexError) as exc:
                 raise InvalidInputs(str(exc)) from None
-        values = np.concatenate([directions.ravel(), desired.ravel(), weights, d_hat])
+        values = np.concatenate([directions.ravel(), desired.ravel(), weights, d_hat,
+                                 velocities.ravel()])
         if not np.all(np.isfinite(values)) or np.any(weights < 0) or np.any(d_hat <= 0):
             raise InvalidInputs("non-finite or degenerate observed bearing")
-        return np.concatenate([directions.ravel(), desired.ravel(), np.sqrt(weights), d_hat])
+        return np.concatenate([directions.ravel(), desired.ravel(), np.sqrt(weights), d_hat,
+                               velocities.ravel()])
 
     def initial_guess(self, parameters: np.ndarray, psi0: float) -> np.ndarray:
         """Shifted previous plan, or a hover roll-out from x(0) on a cold start."""
@@ -385,9 +399,9 @@ class BearingNmpc:
             k, m, initial_state=np.zeros(STATE_SIZE), bearings_yaw=np.zeros(3 * k),
             desired_bearings_yaw=np.zeros(3 * k), slot_sqrt_weights=np.zeros(k),
             d_hat_m=np.zeros(k), velocity_desired_yaw=np.zeros(3), yaw_rate_desired=0.0,
-            formation_velocity_yaw=np.zeros(3), observed_directions_yaw=np.zeros(3 * m),
+            neighbour_velocities_yaw=np.zeros(3 * k), observed_directions_yaw=np.zeros(3 * m),
             observed_desired_yaw=np.zeros(3 * m), observed_sqrt_weights=np.zeros(m),
-            observed_d_hat_m=np.zeros(m),
+            observed_d_hat_m=np.zeros(m), observed_velocities_yaw=np.zeros(3 * m),
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)))

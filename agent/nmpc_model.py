@@ -7,7 +7,9 @@ world attitude and velocity, p(0) = 0).
 - Dynamics (1)-(3): p' = v, v' = (f/m) R(q) e3 + g, q' = 1/2 q (x) [0, w].
 - Discretisation: multiple shooting, `rk4_substeps` RK4 steps per interval (default 1:
   dt = 0.1 s is well inside RK4's accuracy for these attitude dynamics).
-- Neighbour prediction (15): p_j(t) = beta_ij(t0) d_hat_j + v_F t.
+- Neighbour prediction (15): p_j(t) = beta_ij(t0) d_hat_j + v_j t, v_j the velocity the
+  formation's trivial motion gives neighbour j (v_F under a pure translation, as (15); with a
+  rotation or scaling rate each neighbour's own, docs/math.md item 14).
 - Predicted bearing: beta_j(t) = Rz(psi(t))^T (p_j(t) - p(t)) / ||p_j(t) - p(t)||, with psi(t)
   the yaw (8) of the predicted quaternion relative to the t0 yaw frame. The camera measures
   in the *current* yaw frame, so the agent's own yaw change over the horizon rotates the
@@ -17,7 +19,7 @@ world attitude and velocity, p(0) = 0).
   plus sqrt(R) (u_n - u_hover) for n = 0..Np-1.
 - Observed bearings (a departure from the paper, docs/math.md): up to `observed_slots`
   bearings beta_ki that in-neighbours k measure of this agent, as the rigidity baseline (10)
-  uses them. Observer k is predicted like a neighbour (15): p_k(t) = -o_k d_hat + v_F t, with
+  uses them. Observer k is predicted like a neighbour (15): p_k(t) = -o_k d_hat + v_k t, with
   o_k = Rz(psi_k - psi_i) beta_ki the unit vector from k to i in i's yaw frame at t0. The
   residual sqrt(q_beta w_k) (Rz(psi_F' t) o_d_k - (p(t) - p_k(t)) / ||p(t) - p_k(t)||)
   compares it with the desired o_d_k = Rz(psi_k - psi_i) beta_d_ki, turned by the formation's
@@ -93,11 +95,12 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "d_hat_m": slots,
         "velocity_desired_yaw": 3,
         "yaw_rate_desired": 1,
-        "formation_velocity_yaw": 3,
+        "neighbour_velocities_yaw": 3 * slots,
         "observed_directions_yaw": 3 * observed_slots,
         "observed_desired_yaw": 3 * observed_slots,
         "observed_sqrt_weights": observed_slots,
         "observed_d_hat_m": observed_slots,
+        "observed_velocities_yaw": 3 * observed_slots,
         "bearing_sqrt_weight": 1,
         "motion_sqrt_weights": MOTION_RESIDUALS,
         "input_sqrt_weights": INPUT_SIZE,
@@ -285,7 +288,7 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
         for j in range(slots):
             beta = predicted_bearing_symbolic(
                 x, par["bearings_yaw"][3 * j: 3 * j + 3], par["d_hat_m"][j],
-                par["formation_velocity_yaw"], t, s.bearing_softening_m)
+                par["neighbour_velocities_yaw"][3 * j: 3 * j + 3], t, s.bearing_softening_m)
             weight = par["bearing_sqrt_weight"] * par["slot_sqrt_weights"][j]
             residuals.append(weight * (par["desired_bearings_yaw"][3 * j: 3 * j + 3] - beta))
         for k in range(observed):
@@ -293,7 +296,7 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
             residuals.append(weight * observed_bearing_residual_symbolic(
                 x, par["observed_directions_yaw"][3 * k: 3 * k + 3],
                 par["observed_desired_yaw"][3 * k: 3 * k + 3], par["observed_d_hat_m"][k],
-                par["formation_velocity_yaw"], par["yaw_rate_desired"], t,
+                par["observed_velocities_yaw"][3 * k: 3 * k + 3], par["yaw_rate_desired"], t,
                 s.bearing_softening_m))
         motion_desired = ca.vertcat(par["velocity_desired_yaw"], par["yaw_rate_desired"] * t)
         motion = ca.vertcat(x[4:7], yaw_symbolic(x[0:4]))
