@@ -2,8 +2,15 @@
 
 Inputs (Zenoh): its bearings (sim/<id>/bearings or the mocap bridge), its neighbours' yaws and
 bearings (agent/*/yaw, agent/*/bearings), the ground station's formation, motion, commands
-and heartbeat. Its vehicle's state and commands go through a vehicle backend (zenoh, mavsdk).
-Outputs: agent/<id>/{yaw,bearings,status,trajectory} and a liveliness token.
+and heartbeat. Its vehicle's state and commands go through an agent.vehicle.Vehicle backend
+(zenoh, mavsdk). Outputs: agent/<id>/{yaw,bearings,status,trajectory} and a liveliness token.
+
+Modes: agent/mode_machine.py. Offboard: every step reads the vehicle's status. While the
+vehicle is out of offboard the agent brakes (its setpoints reach nothing but keep the stream
+PX4 needs to re-enter offboard) and its status reports the vehicle's true mode, never
+'flying'. After a watchdog trip (its own loop stalled) it resumes offboard once the loop has
+run on time for RESUME_AFTER_S and PX4 is still in the HOLD the watchdog left it in; any
+other mode means a pilot or a failsafe took over, and the agent leaves the vehicle to it.
 """
 
 from __future__ import annotations
@@ -18,17 +25,26 @@ import numpy as np
 from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command, clamp_thrust_rates
 from agent.messages_io import motion_from_message, reference_from_message
+from agent.mode_machine import BRAKE, FLYING, LANDING, ModeMachine, VehicleRequest
 from agent.reference import FormationReference
+from agent.vehicle import CommandStamp, OffboardExit, Vehicle, VehicleError, VehicleStatus
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
-from formation.types import ThrustRates
+from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus
 
 LOG = logging.getLogger("agent")
-FLYING, HOVER, HOLD, EMERGENCY, LANDING = "flying", "hover", "hold", "emergency", "landing"
+RESUME_AFTER_S = 0.5
+"""After a watchdog trip: the loop runs on time this long before offboard is resumed."""
+RESUME_TIMEOUT_S = 5.0
+VEHICLE_STATUS_MODES = {"hold": "hold", "land": "landing", "takeoff": "takeoff",
+                        "rtl": "failsafe", "offboard": "hold"}
+"""A vehicle out of offboard: its autopilot mode -> the agent's status mode; any other (a
+pilot's posctl, altctl, manual, ...) is 'manual'. ('offboard' here: the backend stopped
+streaming and PX4 has not reported the switch yet.)"""
 
 
 @dataclass(frozen=True)
@@ -47,28 +63,38 @@ class AgentLoopConfig:
 class AgentProcess:
     """Wires one AgentCore to the bus and a vehicle; `run()` is the 50 Hz control loop."""
 
-    def __init__(self, core: AgentCore, bus: Bus, vehicle, config: AgentLoopConfig) -> None:
+    def __init__(self, core: AgentCore, bus: Bus, vehicle: Vehicle,
+                 config: AgentLoopConfig) -> None:
         self.core = core
         self.bus = bus
         self.vehicle = vehicle
         self.config = config
         self.id = core.agent_id
-        self.mode = FLYING if config.autostart else HOVER
+        self.modes = ModeMachine.initial(config.autostart, config.gs_timeout_s)
         self.deadline_misses = 0
         self.fallbacks = 0
         """Steps flown on a fallback command (solver fallback, no data, no state)."""
         self.steps = 0
         self.last_step: ControlStep | None = None
+        self.vehicle_status: VehicleStatus = vehicle.status()
         self._lock = threading.Lock()
         self._motion_s = 0.0
-        self._gs_seen_s: float | None = None
         self._alive_agents: set[int] = set()
         self._neighbours: frozenset[int] = frozenset()
         self._publish = self._declare_publishers()
         self._mirror = None
-        if not getattr(vehicle, "publishes_commands", False):
+        if not vehicle.commands_on_bus:
             self._mirror = bus.publisher(keys.sim_command(bus.swarm, self.id), m.VehicleCommand)
+        self._commands_sent = 0
+        self._last_tick_s: float | None = None
+        self._on_time_since_s = 0.0
+        self._resuming: threading.Thread | None = None
         self._subscribe()
+
+    @property
+    def mode(self) -> str:
+        """The commanded agent mode (agent/mode_machine.py)."""
+        return self.modes.mode
 
     # ---- wiring -------------------------------------------------------------------------
     def _declare_publishers(self) -> dict[str, object]:
@@ -151,29 +177,22 @@ class AgentProcess:
             self._motion_s = time.time()
 
     def _on_heartbeat(self, _msg: m.GsHeartbeat, _key: str) -> None:
-        self._gs_seen_s = time.time()
+        self.modes.heartbeat(time.time())
 
     def _on_command(self, msg: m.Command, _key: str) -> None:
         if msg.target not in ("all", self.id):
             return
-        self._gs_seen_s = time.time()
         self.apply_command(msg.command)
 
     def apply_command(self, command: str) -> None:
-        """Mode changes; an emergency stop latches until 'land'."""
-        if command == "emergency_stop":
-            self.mode = EMERGENCY
-            self.vehicle.hold()
-            self._send(braking_hover_command(self.vehicle.state(), self.core.params))
-        elif command == "land":
-            self.mode = LANDING
+        """A ground-station command: the mode machine, then what it asks of the vehicle."""
+        request = self.modes.command(command, time.time())
+        if request is VehicleRequest.AUTOPILOT_HOLD:
+            self.vehicle.autopilot_hold()
+            self._send(braking_hover_command(self.vehicle.state(), self.core.params),
+                       time.time(), 0.0)
+        elif request is VehicleRequest.LAND:
             self.vehicle.land()
-        elif self.mode in (EMERGENCY, LANDING):
-            return
-        elif command == "hold":
-            self.mode = HOLD
-        elif command in ("start", "takeoff"):
-            self.mode = FLYING if command == "start" else HOVER
 
     def _on_join(self, key: str) -> None:
         _, agent_id = keys.parse_key(key, self.bus.swarm)
@@ -207,14 +226,57 @@ class AgentProcess:
                 next_tick = time.monotonic()
             elif delay > 0:
                 stop.wait(delay)
+        self.wait_for_resume()
+
+    def wait_for_resume(self, timeout_s: float = RESUME_TIMEOUT_S + 2.0) -> None:
+        """Join a resume_offboard() in progress (before the vehicle is shut down)."""
+        if self._resuming is not None:
+            self._resuming.join(timeout_s)
 
     def _effective_mode(self, now: float) -> str:
-        if self.mode == FLYING and self._gs_seen_s is not None \
-                and now - self._gs_seen_s > self.config.gs_timeout_s:
-            return HOLD
-        return self.mode
+        """The mode flown this step: the mode machine's, braking while out of offboard."""
+        mode = self.modes.effective(now)
+        if mode != LANDING and not self.vehicle_status.offboard and self.modes.wants_offboard():
+            return BRAKE
+        return mode
 
+    # ---- offboard supervision -----------------------------------------------------------
+    def _note_tick(self, now_mono: float) -> None:
+        """Tracks since when the loop has run on time (a gap > 3 periods restarts it)."""
+        if self._last_tick_s is None or now_mono - self._last_tick_s > 3.0 / self.config.rate_hz:
+            self._on_time_since_s = now_mono
+        self._last_tick_s = now_mono
+
+    def _supervise_offboard(self, now_mono: float) -> None:
+        """Read the vehicle's status; resume offboard after a watchdog trip once the loop
+        is on time again and PX4 is still holding (anything else: a pilot or a failsafe)."""
+        self._note_tick(now_mono)
+        status = self.vehicle.status()
+        if status.offboard_exit is not self.vehicle_status.offboard_exit:
+            LOG.warning("vehicle %s offboard (%s); vehicle mode %s",
+                        "back in" if status.offboard else "left",
+                        status.offboard_exit or "resumed", status.mode)
+        self.vehicle_status = status
+        if self._should_resume(status, now_mono):
+            self._resuming = threading.Thread(target=self._resume, name="resume-offboard",
+                                              daemon=True)
+            self._resuming.start()
+
+    def _should_resume(self, status: VehicleStatus, now_mono: float) -> bool:
+        return (not status.offboard and status.offboard_exit is OffboardExit.WATCHDOG
+                and status.mode == "hold" and status.link_ok and self.modes.wants_offboard()
+                and now_mono - self._on_time_since_s >= RESUME_AFTER_S
+                and (self._resuming is None or not self._resuming.is_alive()))
+
+    def _resume(self) -> None:
+        try:
+            self.vehicle.resume_offboard(RESUME_TIMEOUT_S)
+        except VehicleError as exc:
+            LOG.error("cannot resume offboard: %s", exc)
+
+    # ---- the control step ---------------------------------------------------------------
     def tick(self, now: float) -> ControlStep:
+        self._supervise_offboard(time.monotonic())
         state = self.vehicle.state()
         with self._lock:
             if state is not None:
@@ -236,31 +298,32 @@ class AgentProcess:
             from formation.cascade import velocity_to_thrust_rates
 
             command = velocity_to_thrust_rates(step.velocity_yaw_rate, state, self.core.params)
-        if mode not in (LANDING,):
-            self.vehicle.source_bearing_stamp_s = source_stamp
-            self._send(command)
+        if mode != LANDING:
+            self._send(command, now, source_stamp)
         self.last_step = step
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
 
-    def _send(self, command: ThrustRates) -> None:
+    def _send(self, command: ThrustRates, built_s: float, source_bearing_s: float) -> None:
         """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
 
-        Backends that do not carry commands over Zenoh (mavsdk) get a mirror published on
-        sim/<id>/command: a record for the monitor, the recorder and the latency report.
+        Backends that do not carry commands over Zenoh (mavsdk) get a record published on
+        sim/<id>/command (the monitor, the recorder and the latency report read it); its
+        header seq is the command's CommandStamp.sequence.
         """
         safe = clamp_thrust_rates(command, self.core.params)
-        self.vehicle.send(safe)
+        stamp = CommandStamp(self._commands_sent, built_s, source_bearing_s)
+        self._commands_sent += 1
+        self.vehicle.send(safe, stamp)
         if self._mirror is not None:
-            now = time.time()
             self._mirror.put(agent_id=self.id, thrust_n=float(safe.thrust_n),
                              rates_body=np.asarray(safe.rates_body_rad_s, float),
-                             built_stamp_s=now,
-                             source_bearing_stamp_s=self.core.newest_bearing_stamp() or now)
+                             built_stamp_s=stamp.built_s,
+                             source_bearing_stamp_s=stamp.source_bearing_s or stamp.built_s)
 
     # ---- outputs ------------------------------------------------------------------------
-    def _publish_outputs(self, now: float, state, step: ControlStep,
+    def _publish_outputs(self, now: float, state: VehicleState | None, step: ControlStep,
                          bearings: dict[int, np.ndarray],
                          reference: FormationReference | None) -> None:
         if state is not None:
@@ -296,14 +359,21 @@ class AgentProcess:
         desired = np.array([reference.desired_bearings[(self.id, j)] for j in targets])
         return normalized_bearing_error(np.array([bearings[j] for j in targets]), desired)
 
+    def status_mode(self, now: float, step: ControlStep) -> str:
+        """The status message's mode: never 'flying' unless the controller flies the vehicle."""
+        vehicle = self.vehicle_status
+        if not vehicle.offboard and self.modes.wants_offboard():
+            return VEHICLE_STATUS_MODES.get(vehicle.mode, "manual")
+        mode = self.modes.effective(now)
+        if mode == FLYING and step.mode != "flying":
+            return BRAKE
+        return mode
+
     def publish_status(self, now: float, step: ControlStep, bearings: dict[int, np.ndarray],
                        reference: FormationReference | None) -> None:
-        mode = self._effective_mode(now)
-        status_mode = {FLYING: "flying" if step.mode == "flying" else "hold",
-                       HOVER: "hover", HOLD: "hold", EMERGENCY: "emergency",
-                       LANDING: "landing"}[mode]
+        vehicle = self.vehicle_status
         self._publish["status"].put(
-            agent_id=self.id, mode=status_mode,
+            agent_id=self.id, mode=self.status_mode(now, step),
             controller=self.core.config.controller,
             solve_ms=float(step.solve_ms), iterations=int(step.iterations),
             solver_status=step.solver_status[:64], deadline_misses=self.deadline_misses,
@@ -311,4 +381,8 @@ class AgentProcess:
             dropped_messages=self.bus.callback_errors + self.bus.ignored,
             data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},
             bearing_error=float(self.own_bearing_error(bearings, reference)), battery_fraction=-1.0,
-            link_ok=bool(self.vehicle.link_ok))
+            link_ok=bool(vehicle.link_ok), vehicle_mode=vehicle.mode[:16],
+            offboard=bool(vehicle.offboard), offboard_exit=str(vehicle.offboard_exit),
+            vehicle_sends=vehicle.sends, replaced_nonfinite=vehicle.replaced_nonfinite,
+            clamped=vehicle.clamped, watchdog_trips=vehicle.watchdog_trips,
+            link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes)

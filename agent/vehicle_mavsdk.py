@@ -7,8 +7,11 @@ SET_ATTITUDE_TARGET body rates + thrust (Offboard.set_attitude_rate).
 Watchdog: MAVSDK re-sends the last setpoint at 20 Hz forever, so a stalled control loop
 would never trip PX4's offboard-loss failsafe. A thread here checks that send() was called
 within watchdog_s; if not it sends a level hover setpoint (zero rates, hover thrust) and
-stops offboard, which puts PX4 in HOLD. After that, send() no longer reaches the vehicle's
-controller until resume_offboard(). The same thread counts telemetry link losses.
+stops offboard, which puts PX4 in HOLD (status().offboard_exit WATCHDOG). After that, send()
+no longer reaches the vehicle's controller until resume_offboard(), which the agent calls once
+its loop runs again and PX4 is still in HOLD. The same thread sees PX4 leave offboard by
+itself (a pilot's mode switch, a failsafe: offboard_exit AUTOPILOT) and counts telemetry link
+losses.
 
 Offboard loss: when this process or its link dies, PX4 keeps flying the last body-rate
 setpoint, open loop, until COM_OF_LOSS_T has passed (PX4's default 1 s). A rate and a thrust
@@ -34,7 +37,7 @@ from mavsdk.plugins.param import Param, ParamError
 from mavsdk.plugins.telemetry import LandedState, Telemetry
 
 from agent.thrust_model import ThrustModel
-from agent.vehicle import VehicleError, VehicleStatus
+from agent.vehicle import CommandStamp, OffboardExit, VehicleError, VehicleStatus
 from agent.vehicle_mavsdk_telemetry import TelemetryCache
 from formation.frames import flu_to_frd
 from formation.types import ThrustRates, VehicleState
@@ -74,7 +77,9 @@ class MavsdkConfig:
 
 
 class MavsdkVehicle:
-    """VehicleInterface over MAVSDK. One instance (and one UDP port) per vehicle."""
+    """agent.vehicle.Vehicle over MAVSDK. One instance (and one UDP port) per vehicle."""
+
+    commands_on_bus = False
 
     def __init__(self, params: VehicleParams, config: MavsdkConfig | None = None):
         self.params, self.config = params, config or MavsdkConfig()
@@ -84,10 +89,14 @@ class MavsdkVehicle:
         self._cmd_lock = threading.Lock()
         self._stop = threading.Event()
         self._watchdog: threading.Thread | None = None
+        self._transition = threading.Lock()
+        """Held while offboard is entered or left (the watchdog thread and the agent's)."""
         self._offboard_active = False
+        self._exit = OffboardExit.NONE
         self._last_send_s = 0.0
+        self._streaming_since_s = 0.0
         self._counts = dict(sends=0, replaced_nonfinite=0, clamped=0, watchdog_trips=0,
-                            link_losses=0)
+                            link_losses=0, offboard_resumes=0)
 
     # -- start-up: the story of a flight, one step per line ---------------------------------
     def start(self, timeout_s: float = 60.0) -> None:
@@ -205,21 +214,39 @@ class MavsdkVehicle:
         _wait_until(lambda: self._telemetry.mode == "offboard", timeout_s,
                     "offboard: mode not reported")
         self._last_send_s = time.monotonic()
-        self._offboard_active = True
+        self._offboard_active, self._exit = True, OffboardExit.NONE
 
     def resume_offboard(self, timeout_s: float = 5.0) -> None:
-        """Back to offboard after hold() or a watchdog trip (streams hover first)."""
-        self._stream_hover(self.config.hover_stream_s)
-        self._start_offboard(timeout_s)
+        """Back to offboard after autopilot_hold() or a watchdog trip. PX4 wants setpoints
+        streamed first: the control loop's own send() calls when it is running, otherwise
+        hover setpoints streamed here."""
+        with self._transition:
+            if self._offboard_active:
+                return
+            if self._loop_streaming():
+                _wait_until(lambda: time.monotonic() - self._streaming_since_s
+                            >= self.config.hover_stream_s, timeout_s,
+                            "resume: control loop not streaming setpoints")
+            else:
+                self._stream_hover(self.config.hover_stream_s)
+            self._start_offboard(timeout_s)
+            self._counts["offboard_resumes"] += 1
+        log.info("back in offboard")
+
+    def _loop_streaming(self) -> bool:
+        return time.monotonic() - self._last_send_s < self.config.watchdog_s
 
     # -- the control loop ------------------------------------------------------------------
     def state(self) -> VehicleState | None:
         return self._telemetry.state()
 
-    def send(self, command: ThrustRates) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
         """One offboard setpoint; non-finite values become hover, the rest is clamped."""
+        now = time.monotonic()
+        if not self._loop_streaming():
+            self._streaming_since_s = now
         self._counts["sends"] += 1
-        self._last_send_s = time.monotonic()
+        self._last_send_s = now
         self._set_rate(self._attitude_rate(command))
 
     def _attitude_rate(self, command: ThrustRates) -> AttitudeRate:
@@ -247,16 +274,22 @@ class MavsdkVehicle:
                 log.debug("set_attitude_rate failed: %s", exc)
 
     # -- handing back to the autopilot -----------------------------------------------------
-    def hold(self) -> None:
-        self._offboard_active = False
-        try:
-            self._offboard.stop()
-        except OffboardError:
-            _action("hold", self._action.hold)
+    def autopilot_hold(self) -> None:
+        """PX4 HOLD: stop offboard (PX4 falls back to HOLD), or command HOLD if that fails."""
+        with self._transition:
+            self._leave_offboard(OffboardExit.AUTOPILOT_HOLD)
+            try:
+                self._offboard.stop()
+            except OffboardError:
+                _action("hold", self._action.hold)
 
     def land(self) -> None:
-        self._offboard_active = False
-        _action("land", self._action.land)
+        with self._transition:
+            self._leave_offboard(OffboardExit.LAND)
+            _action("land", self._action.land)
+
+    def _leave_offboard(self, why: OffboardExit) -> None:
+        self._offboard_active, self._exit = False, why
 
     def shutdown(self) -> None:
         """Land and disarm (or hold if landing fails), then release MAVSDK."""
@@ -272,7 +305,7 @@ class MavsdkVehicle:
         except VehicleError as exc:
             log.error("%s; leaving the vehicle in HOLD", exc)
             try:
-                self.hold()
+                self.autopilot_hold()
             except VehicleError:
                 pass
         finally:
@@ -297,7 +330,8 @@ class MavsdkVehicle:
 
     def status(self) -> VehicleStatus:
         return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=self.armed,
-                             offboard=self._offboard_active, **self._counts)
+                             offboard=self._offboard_active, offboard_exit=self._exit,
+                             **self._counts)
 
     def _watch(self) -> None:
         was_ok = True
@@ -307,13 +341,27 @@ class MavsdkVehicle:
                 self._counts["link_losses"] += 1
                 log.warning("telemetry link lost")
             was_ok = ok
-            stale_s = time.monotonic() - self._last_send_s
-            if self._offboard_active and stale_s > self.config.watchdog_s:
-                self._trip(stale_s)
+            if self._offboard_active and self._transition.acquire(blocking=False):
+                try:
+                    self._check_offboard()
+                finally:
+                    self._transition.release()
+
+    def _check_offboard(self) -> None:
+        """(Watchdog thread, transition lock held.) Trip on a stalled loop; notice PX4
+        leaving offboard by itself."""
+        if not self._offboard_active:
+            return
+        stale_s = time.monotonic() - self._last_send_s
+        if stale_s > self.config.watchdog_s:
+            self._trip(stale_s)
+        elif self._telemetry.link_ok() and self._telemetry.mode != "offboard":
+            log.warning("PX4 left offboard by itself (now %s)", self._telemetry.mode)
+            self._leave_offboard(OffboardExit.AUTOPILOT)
 
     def _trip(self, stale_s: float) -> None:
         log.warning("no command for %.2f s: hover, then HOLD", stale_s)
-        self._offboard_active = False
+        self._leave_offboard(OffboardExit.WATCHDOG)
         self._counts["watchdog_trips"] += 1
         self._set_rate(self._hover_rate())
         try:

@@ -1,5 +1,8 @@
-"""The direct `zenoh` vehicle backend: sensed state from sim/<id>/state, commands to
-sim/<id>/command. The simulator plays the flight controller's rate loop."""
+"""The direct `zenoh` vehicle backend (agent.vehicle.Vehicle): sensed state from
+sim/<id>/state, commands to sim/<id>/command. The simulator plays the flight controller's
+rate loop; it has no autopilot modes on this path, so autopilot_hold() and land() only change
+the reported mode (the agent keeps sending its braking command, or stops sending and the
+simulator's command timeout holds the vehicle)."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import time
 
 import numpy as np
 
+from agent.vehicle import CommandStamp, OffboardExit, VehicleStatus
 from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol.messages import VehicleCommand, VehicleStateMsg
@@ -19,7 +23,7 @@ LINK_TIMEOUT_S = 0.5
 class ZenohVehicle:
     """A simulated vehicle reached over Zenoh (no MAVLink)."""
 
-    publishes_commands = True
+    commands_on_bus = True
 
     def __init__(self, bus: Bus, agent_id: int) -> None:
         self.agent_id = agent_id
@@ -30,7 +34,9 @@ class ZenohVehicle:
         self._command = bus.publisher(keys.sim_command(bus.swarm, agent_id), VehicleCommand)
         bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg, self._on_state)
         self.mode = "offboard"
-        self.source_bearing_stamp_s = 0.0
+        self._exit = OffboardExit.NONE
+        self._sends = 0
+        self._resumes = 0
 
     def _on_state(self, msg: VehicleStateMsg, _key: str) -> None:
         state = VehicleState(stamp_s=msg.stamp_s, quaternion=np.asarray(msg.quaternion),
@@ -58,20 +64,31 @@ class ZenohVehicle:
     def link_ok(self) -> bool:
         return time.time() - self._received_s < LINK_TIMEOUT_S
 
-    def send(self, command: ThrustRates) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
         if not command.is_finite():
             raise ValueError("refusing to send a non-finite command")
-        now = time.time()
+        self._sends += 1
         self._command.put(agent_id=self.agent_id, thrust_n=float(command.thrust_n),
                           rates_body=np.asarray(command.rates_body_rad_s, float),
-                          built_stamp_s=now,
-                          source_bearing_stamp_s=self.source_bearing_stamp_s or now)
+                          built_stamp_s=stamp.built_s,
+                          source_bearing_stamp_s=stamp.source_bearing_s or stamp.built_s)
 
-    def hold(self) -> None:
-        self.mode = "hold"
+    def autopilot_hold(self) -> None:
+        self.mode, self._exit = "hold", OffboardExit.AUTOPILOT_HOLD
 
     def land(self) -> None:
-        self.mode = "land"
+        self.mode, self._exit = "land", OffboardExit.LAND
+
+    def resume_offboard(self, timeout_s: float = 5.0) -> None:
+        self.mode, self._exit = "offboard", OffboardExit.NONE
+        self._resumes += 1
+
+    def status(self) -> VehicleStatus:
+        return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=True,
+                             offboard=self._exit is OffboardExit.NONE,
+                             offboard_exit=self._exit, sends=self._sends,
+                             replaced_nonfinite=0, clamped=0, watchdog_trips=0,
+                             link_losses=0, offboard_resumes=self._resumes)
 
     def shutdown(self) -> None:
         """The simulator's failsafe takes over when commands stop."""

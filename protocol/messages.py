@@ -24,14 +24,16 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: AgentStatus carries the vehicle's mode, offboard state and counters."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
 MAX_EDGES = 1024
 
 MODES = frozenset({"idle", "takeoff", "hover", "flying", "hold", "landing", "landed",
-                   "emergency", "failsafe"})
+                   "emergency", "failsafe", "manual"})
+OFFBOARD_EXITS = frozenset({"", "watchdog", "autopilot_hold", "land", "autopilot"})
 COMMANDS = frozenset({"takeoff", "start", "hold", "land", "emergency_stop"})
 BEARING_FRAMES = frozenset({"yaw", "body"})
 
@@ -183,6 +185,12 @@ class AgentStatus(Message):
     bearing_error and battery_fraction are -1.0 when unknown (never NaN). data_ages_s maps a
     stream name ("state", "bearings", "yaw/2", ...) to the age of its newest sample (s); a
     stream never received is left out.
+
+    The vehicle (agent.vehicle.VehicleStatus): vehicle_mode is the autopilot's own mode
+    ('offboard', 'hold', 'posctl', ...); offboard whether the agent's setpoints fly it, and if
+    not, offboard_exit why ('watchdog', 'autopilot_hold', 'land', 'autopilot'); then the
+    backend's counters. mode is 'manual' when a pilot (or anything but the agent) has the
+    vehicle, never 'flying' when the agent's setpoints do not fly it.
     """
 
     agent_id: int = _f(ID)
@@ -198,6 +206,15 @@ class AgentStatus(Message):
     bearing_error: float = _f(Float(0.0, 1e6, unknown=-1.0))
     battery_fraction: float = _f(Float(0.0, 1.0, unknown=-1.0))
     link_ok: bool = _f(Bool())
+    vehicle_mode: str = _f(Str(16), default="")
+    offboard: bool = _f(Bool(), default=True)
+    offboard_exit: str = _f(Str(16, OFFBOARD_EXITS), default="")
+    vehicle_sends: int = _f(COUNT, default=0)
+    replaced_nonfinite: int = _f(COUNT, default=0)
+    clamped: int = _f(COUNT, default=0)
+    watchdog_trips: int = _f(COUNT, default=0)
+    link_losses: int = _f(COUNT, default=0)
+    offboard_resumes: int = _f(COUNT, default=0)
 
 
 @dataclass(frozen=True, eq=False)

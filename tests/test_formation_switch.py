@@ -38,8 +38,8 @@ class SwitchingVehicle(FakeVehicle):
         super().__init__()
         self.switch = switch
 
-    def send(self, command) -> None:
-        super().send(command)
+    def send(self, command, stamp) -> None:
+        super().send(command, stamp)
         if self.switch is not None:
             self.switch()
             self.switch = None

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from agent.vehicle import VehicleInterface
+from agent.vehicle import CommandStamp, OffboardExit, Vehicle
 from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
 from formation.frames import flu_to_frd
 from formation.types import ThrustRates
@@ -66,6 +66,10 @@ def rig() -> Iterator[Rig]:
     assert runner.error is None
 
 
+def stamp() -> CommandStamp:
+    return CommandStamp(0, time.time(), 0.0)
+
+
 def wait_for(predicate: Callable[[], bool], timeout_s: float) -> float:
     """Seconds until predicate() holds; fails after timeout_s."""
     start = time.monotonic()
@@ -89,7 +93,7 @@ def record_modes(vehicle: MavsdkVehicle, stop: threading.Event) -> list[str]:
 
 def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     vehicle = rig.vehicle()
-    assert isinstance(vehicle, VehicleInterface)
+    assert isinstance(vehicle, Vehicle)
     stop = threading.Event()
     modes = record_modes(vehicle, stop)
     vehicle.start(timeout_s=40.0)
@@ -108,7 +112,7 @@ def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     latencies = []
     for _ in range(100):  # 2 s at 50 Hz
         sent = time.monotonic()
-        vehicle.send(command)
+        vehicle.send(command, stamp())
         time.sleep(0.02)
         if received:
             latencies.append(received[-1][0] - sent)
@@ -125,7 +129,7 @@ def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     assert np.allclose(state.velocity_world_m_s, rig.sim.velocities_world[0], atol=0.1)
     assert np.median(latencies) < 0.02
 
-    vehicle.hold()
+    vehicle.autopilot_hold()
     wait_for(lambda: vehicle.mode == "hold" and rig.endpoint.mode(0) is Px4Mode.HOLD, 5.0)
     vehicle.land()
     wait_for(lambda: vehicle.mode == "land", 5.0)
@@ -140,21 +144,23 @@ def test_frozen_control_loop_trips_watchdog_to_hold(rig: Rig):
     vehicle = rig.vehicle(watchdog_s=0.3)
     vehicle.start(timeout_s=40.0)
     for _ in range(25):
-        vehicle.send(ThrustRates(PARAMS.weight_n, np.zeros(3)))
+        vehicle.send(ThrustRates(PARAMS.weight_n, np.zeros(3)), stamp())
         time.sleep(0.02)
     frozen_at = time.monotonic()
     wait_for(lambda: rig.endpoint.mode(0) is Px4Mode.HOLD, 3.0)
     assert time.monotonic() - frozen_at < 0.3 + 0.5
     assert not rig.endpoint.in_failsafe(0)  # handed over to HOLD, not an offboard loss
     wait_for(lambda: vehicle.mode == "hold", 2.0)
-    assert vehicle.status().watchdog_trips == 1 and not vehicle.status().offboard
+    status = vehicle.status()
+    assert status.watchdog_trips == 1 and not status.offboard
+    assert status.offboard_exit is OffboardExit.WATCHDOG
     vehicle.shutdown()
 
 
 def test_vehicle_loss_is_reported_within_3_5_s_and_recovers(rig: Rig):
     vehicle = rig.vehicle()
     vehicle.start(timeout_s=40.0)
-    vehicle.hold()
+    vehicle.autopilot_hold()
     rig.endpoint.close()
     assert wait_for(lambda: not vehicle.link_ok, 3.5) < 3.5
     time.sleep(0.5)
@@ -167,6 +173,7 @@ def test_vehicle_loss_is_reported_within_3_5_s_and_recovers(rig: Rig):
 AGENT_SCRIPT = textwrap.dedent("""
     import sys, time
     import numpy as np
+    from agent.vehicle import CommandStamp
     from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
     from formation.types import ThrustRates
     from formation.vehicle import VehicleParams
@@ -175,7 +182,7 @@ AGENT_SCRIPT = textwrap.dedent("""
     vehicle.start(timeout_s=40.0)
     print("OFFBOARD", flush=True)
     while True:
-        vehicle.send(ThrustRates(params.weight_n, np.zeros(3)))
+        vehicle.send(ThrustRates(params.weight_n, np.zeros(3)), CommandStamp(0, time.time(), 0.0))
         time.sleep(0.02)
 """)
 

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from agent.nmpc import NmpcInputs
+from agent.vehicle import CommandStamp, VehicleStatus
 from formation.types import VehicleState
 from tests.conftest import free_port
 from tests.swarm_harness import TestSwarm, wait_for
-from tests.test_reliability_input import SPEC, make_process, within_bounds
+from tests.test_reliability_input import IN_OFFBOARD, SPEC, make_process, within_bounds
 from transport.zenoh_config import client_settings
 
 IDS = list(SPEC.ids)
@@ -32,10 +33,9 @@ def level_state() -> VehicleState:
 class LiveVehicle:
     """Fresh level state on every read; records when each command arrived."""
 
-    publishes_commands = True
+    commands_on_bus = True
     link_ok = True
     mode = "offboard"
-    source_bearing_stamp_s = 0.0
 
     def __init__(self) -> None:
         self.sent: list[tuple[float, object]] = []
@@ -43,12 +43,15 @@ class LiveVehicle:
     def state(self) -> VehicleState:
         return level_state()
 
-    def send(self, command) -> None:
+    def send(self, command, stamp: CommandStamp) -> None:
         self.sent.append((time.monotonic(), command))
 
-    def hold(self) -> None: ...
+    def autopilot_hold(self) -> None: ...
 
     def land(self) -> None: ...
+
+    def status(self) -> VehicleStatus:
+        return IN_OFFBOARD
 
 
 def fly(process, seconds: float, bearings) -> list[tuple[float, object]]:

@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from agent.core import AgentCore, AgentCoreConfig
 from agent.fallback import clamp_thrust_rates
 from agent.process import AgentLoopConfig, AgentProcess
+from agent.vehicle import CommandStamp, OffboardExit, VehicleStatus
 from formation.spec import load_formation, resolve_formation
 from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
@@ -79,25 +80,32 @@ class FakeBus:
     def watch_liveliness(self, *_args) -> None: ...
 
 
+IN_OFFBOARD = VehicleStatus(link_ok=True, mode="offboard", armed=True, offboard=True,
+                            offboard_exit=OffboardExit.NONE, sends=0, replaced_nonfinite=0,
+                            clamped=0, watchdog_trips=0, link_losses=0, offboard_resumes=0)
+
+
 class FakeVehicle:
-    publishes_commands = True
+    commands_on_bus = True
     link_ok = True
     mode = "offboard"
 
     def __init__(self) -> None:
         self.current: VehicleState | None = None
         self.sent: list[tuple[float, ThrustRates]] = []
-        self.source_bearing_stamp_s = 0.0
 
     def state(self) -> VehicleState | None:
         return self.current
 
-    def send(self, command: ThrustRates) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
         self.sent.append((time.monotonic(), command))
 
-    def hold(self) -> None: ...
+    def autopilot_hold(self) -> None: ...
 
     def land(self) -> None: ...
+
+    def status(self) -> VehicleStatus:
+        return IN_OFFBOARD
 
 
 def formation_message() -> FormationRef:
