@@ -408,7 +408,9 @@ def hostile_payload(key: str, swarm: str, rng: random.Random, samples: dict[type
         return attack, msgpack.packb(samples[other], use_bin_type=True)
     raw = json_copy(samples[schema])
     if attack == "version":
-        raw["v"] = rng.choice([0, 2, 99, -1])
+        from protocol.messages import SCHEMA_VERSION
+
+        raw["v"] = rng.choice([SCHEMA_VERSION - 1, SCHEMA_VERSION + 1, 99, -1])
         return attack, msgpack.packb(raw, use_bin_type=True)
     arrays = [k for k, v in raw.items() if isinstance(v, dict) and v.get("data")]
     if attack == "unit":

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from formation.spec import load_formation, resolve_formation
-from protocol import keys
+from protocol import SCHEMA_VERSION, keys
 from tests.conftest import free_port
 from tests.swarm_observer import SwarmProcess, Watcher, pid_alive
 
@@ -24,10 +24,10 @@ REPORT_KEYS = {"agents", "duration_s", "final_error", "final_error_deg", "time_t
 
 
 def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
-    nan_yaw = {"v": 1, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
+    nan_yaw = {"v": SCHEMA_VERSION, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
                "stamp_s": time.time(), "yaw_rad": float("nan"), "yaw_rate_rad_s": 0.0}
     future = dict(nan_yaw, v=99, yaw_rad=0.1)
-    bad_bearings = {"v": 1, "type": "SimBearings", "sender": "sim", "seq": 10**9,
+    bad_bearings = {"v": SCHEMA_VERSION, "type": "SimBearings", "sender": "sim", "seq": 10**9,
                     "stamp_s": time.time(), "agent_id": 0, "targets": [1],
                     "bearings": {"shape": [1, 3], "data": np.array([3.0, 0, 0]).tobytes()},
                     "frame": "yaw", "measured_stamp_s": time.time(), "missing": []}
