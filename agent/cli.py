@@ -2,71 +2,211 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
+from agent.rigidity_controller import RigidityConfig
+from agent.vehicle import Vehicle
+from agent.vehicle_config import (
+    AgentConfig,
+    ControllerSettings,
+    load_agent_config,
+    nmpc_config_with,
+    rigidity_config_with,
+    vehicle_params_with_limits,
+)
+from formation.errors import ConfigError
 from formation.vehicle import VehicleParams, load_vehicle_params
+from transport.bus import Bus
 from transport.lifecycle import setup_logging, stop_on_signals
 from transport.session import DEFAULT_SWARM, open_bus
 
+VEHICLES = ("mavsdk", "zenoh")
+DEFAULT_RATE_HZ = 50.0
+DEFAULT_TAKEOFF_M = 1.5
+START_TIMEOUT_S = {"mavsdk": 60.0, "zenoh": 10.0}
+"""Connect, arm, take off and enter offboard (mavsdk); the simulator's first state (zenoh)."""
 
-def make_vehicle(kind: str, bus, agent_id: int, mavsdk_url: str | None, params: VehicleParams,
-                 takeoff_height_m: float):
-    if kind == "zenoh":
+
+@dataclass(frozen=True)
+class AgentFlags:
+    """The `formation agent` flags a vehicle config may also set (None: not given)."""
+
+    agent_id: int | None = None
+    controller: str | None = None
+    rate: float | None = None
+    vehicle: str = "mavsdk"
+    mavsdk_url: str | None = None
+    takeoff_height: float | None = None
+    swarm: str | None = None
+    zenoh_config: Path | None = None
+    vehicle_params: Path | None = None
+    max_age: float = 0.3
+    d_hat: float = 2.0
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """The command line and the --config file, merged: what the agent runs with."""
+
+    agent_id: int
+    swarm: str
+    controller: str
+    rate_hz: float
+    vehicle: str
+    mavsdk_url: str | None
+    takeoff_height_m: float
+    zenoh_config: Path | None
+    params: VehicleParams
+    core: AgentCoreConfig
+    nmpc_settings: ControllerSettings
+
+
+def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
+          flag_value: Any, default: Any) -> Any:
+    """One setting from the flag or the file (both, and different: an error), else the
+    default."""
+    if file_value is not None and flag_value is not None and file_value != flag_value:
+        assert config is not None
+        raise config.error(field, f"{file_value!r} here, but {flag} {flag_value!r}: set it "
+                           "in one place")
+    if flag_value is not None:
+        return flag_value
+    return default if file_value is None else file_value
+
+
+def _refuse_unused(config: AgentConfig | None, vehicle: str) -> None:
+    """A field the chosen vehicle would ignore is an error, not silence."""
+    if config is None or vehicle == "mavsdk":
+        return
+    for field, value in (("mavsdk_url", config.mavsdk_url),
+                         ("takeoff_height_m", config.takeoff_height_m)):
+        if value is not None:
+            raise config.error(field, f"only --vehicle mavsdk uses it (this is --vehicle "
+                               f"{vehicle})")
+
+
+def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettings:
+    """Merge the flags with the --config file; raises ConfigError (exit 2)."""
+    config = load_agent_config(config_path) if config_path is not None else None
+    file = config or AgentConfig(id=-1)
+    ctl = file.controller
+
+    def pick(field: str, file_value: Any, flag: str, default: Any) -> Any:
+        attr = "agent_id" if flag == "--id" else flag.removeprefix("--").replace("-", "_")
+        return _pick(config, field, file_value, flag, getattr(flags, attr), default)
+
+    agent_id = pick("id", config.id if config else None, "--id", None)
+    if agent_id is None:
+        raise typer.BadParameter("give --id, or --config with an id", param_hint="--id")
+    vehicle = flags.vehicle
+    if vehicle not in VEHICLES:
+        raise typer.BadParameter(f"{vehicle!r}: expected one of {', '.join(VEHICLES)}",
+                                 param_hint="--vehicle")
+    _refuse_unused(config, vehicle)
+    params = load_vehicle_params(flags.vehicle_params) if flags.vehicle_params \
+        else VehicleParams()
+    params = vehicle_params_with_limits(params, file.limits, file.source)
+    controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
+    rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
+    return AgentSettings(
+        agent_id=agent_id, swarm=pick("swarm", file.swarm, "--swarm", DEFAULT_SWARM),
+        controller=controller,
+        rate_hz=pick("controller.rate_hz", ctl.rate_hz, "--rate", DEFAULT_RATE_HZ),
+        vehicle=vehicle, mavsdk_url=pick("mavsdk_url", file.mavsdk_url, "--mavsdk-url", None),
+        takeoff_height_m=pick("takeoff_height_m", file.takeoff_height_m, "--takeoff-height",
+                              DEFAULT_TAKEOFF_M),
+        zenoh_config=pick("zenoh_config", file.zenoh_config, "--zenoh-config", None),
+        params=params,
+        core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
+                             d_hat_m=flags.d_hat, rigidity=rigidity),
+        nmpc_settings=ctl)
+
+
+def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
+    if settings.vehicle == "zenoh":
         from agent.vehicle_zenoh import ZenohVehicle
 
-        return ZenohVehicle(bus, agent_id)
-    if kind == "mavsdk":
-        from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle, default_url
+        return ZenohVehicle(bus, settings.agent_id)
+    from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle, default_url
 
-        url = mavsdk_url or default_url(agent_id)
-        return MavsdkVehicle(params, MavsdkConfig(url=url, takeoff_height_m=takeoff_height_m))
-    raise typer.BadParameter(f"unknown vehicle backend {kind!r} (zenoh or mavsdk)")
+    url = settings.mavsdk_url or default_url(settings.agent_id)
+    return MavsdkVehicle(settings.params, MavsdkConfig(
+        url=url, takeoff_height_m=settings.takeoff_height_m))
+
+
+def make_core(settings: AgentSettings) -> AgentCore:
+    nmpc = None
+    if settings.controller == "mpc":
+        from agent.nmpc import BearingNmpc, NmpcConfig
+
+        base = NmpcConfig(control_period_s=1.0 / settings.rate_hz)
+        nmpc = BearingNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
+    return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
 
 def agent(
-    agent_id: int = typer.Option(..., "--id", help="This agent's id in the formation."),
-    controller: str = typer.Option("mpc", help="mpc or rigidity."),
-    rate: float = typer.Option(50.0, help="Control loop rate (Hz)."),
-    vehicle: str = typer.Option("zenoh", help="Vehicle backend: zenoh (simulator) or mavsdk."),
-    mavsdk_url: str | None = typer.Option(None, help="MAVSDK URL (default udpin://0.0.0.0:14540+id)."),
-    takeoff_height: float = typer.Option(1.5, help="Take-off height for the mavsdk backend (m)."),
-    swarm: str = typer.Option(DEFAULT_SWARM, help="Swarm name (the key-space prefix)."),
+    agent_id: int | None = typer.Option(None, "--id",
+                                        help="This agent's id in the formation (or --config's)."),
+    config: Path | None = typer.Option(
+        None, "--config", help="Vehicle TOML (deploy/vehicles/agent-<id>.toml); every field "
+        "acts (docs/vehicles.md); a flag may repeat a field's value, not change it."),
+    controller: str | None = typer.Option(None, help="mpc or rigidity (default mpc)."),
+    rate: float | None = typer.Option(None, help="Control loop rate (Hz) (default 50)."),
+    vehicle: str = typer.Option(
+        AgentFlags.vehicle, help="mavsdk (PX4 offboard through MAVLink, as on a real "
+        "vehicle) or zenoh (the simulator's direct path)."),
+    mavsdk_url: str | None = typer.Option(
+        None, help="MAVSDK URL (default udpin://0.0.0.0:14540+id)."),
+    takeoff_height: float | None = typer.Option(
+        None, help="Take-off height for the mavsdk vehicle (m) (default 1.5)."),
+    swarm: str | None = typer.Option(None, help="Swarm name, the key-space prefix "
+                                     f"(default {DEFAULT_SWARM})."),
     zenoh_config: Path | None = typer.Option(None, help="Zenoh JSON5 config (deployment)."),
     zenoh_connect: list[str] = typer.Option([], help="Endpoint(s) to dial (peer mode)."),
     security_dir: Path | None = typer.Option(None, help="Certificates for *-secure configs."),
-    max_age: float = typer.Option(0.3, help="Measurements older than this get weight 0 (s)."),
-    d_hat: float = typer.Option(2.0, help="Constant distance estimate d_hat (m)."),
+    max_age: float = typer.Option(AgentFlags.max_age,
+                                  help="Measurements older than this get weight 0 (s)."),
+    d_hat: float = typer.Option(AgentFlags.d_hat, help="Constant distance estimate d_hat (m)."),
     gs_timeout: float = typer.Option(5.0, help="Hold after this long without the ground station."),
     autostart: bool = typer.Option(False, help="Fly on the first formation, without 'start'."),
-    vehicle_params: Path | None = typer.Option(None, "--vehicle-params", help="Vehicle TOML."),
+    vehicle_params: Path | None = typer.Option(None, "--vehicle-params",
+                                               help="Vehicle model TOML (a vehicle table)."),
     log_level: str = typer.Option("INFO"),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
-    log = setup_logging(f"agent/{agent_id}", log_level)
-    stop = stop_on_signals()
-    params = load_vehicle_params(vehicle_params) if vehicle_params else VehicleParams()
-    core_config = AgentCoreConfig(controller=controller, max_measurement_age_s=max_age,
-                                  d_hat_m=d_hat)
-    nmpc = None
-    if controller == "mpc":
-        from agent.nmpc import BearingNmpc, NmpcConfig
-
-        nmpc = BearingNmpc(NmpcConfig(control_period_s=1.0 / rate), params)
-    core = AgentCore(agent_id, params, core_config, nmpc)
-    bus = open_bus(swarm, f"agent/{agent_id}", zenoh_config, zenoh_connect or None,
-                   security_dir=security_dir)
-    backend = None
+    flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
+                       mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
+                       zenoh_config=zenoh_config, vehicle_params=vehicle_params,
+                       max_age=max_age, d_hat=d_hat)
     try:
-        backend = make_vehicle(vehicle, bus, agent_id, mavsdk_url, params, takeoff_height)
-        backend.start()
-        log.info("vehicle ready (%s); control loop at %.0f Hz with %s", vehicle, rate,
-                 controller)
+        settings = resolve_settings(flags, config)
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    run_agent(settings, zenoh_connect, security_dir, gs_timeout, autostart, log_level)
+
+
+def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: Path | None,
+              gs_timeout_s: float, autostart: bool, log_level: str) -> None:
+    log = setup_logging(f"agent/{settings.agent_id}", log_level)
+    stop = stop_on_signals()
+    core = make_core(settings)
+    bus = open_bus(settings.swarm, f"agent/{settings.agent_id}", settings.zenoh_config,
+                   zenoh_connect or None, security_dir=security_dir)
+    backend: Vehicle | None = None
+    try:
+        backend = make_vehicle(settings, bus)
+        backend.start(START_TIMEOUT_S[settings.vehicle])
+        log.info("vehicle ready (%s); control loop at %.0f Hz with %s", settings.vehicle,
+                 settings.rate_hz, settings.controller)
         process = AgentProcess(core, bus, backend, AgentLoopConfig(
-            rate_hz=rate, gs_timeout_s=gs_timeout, autostart=autostart))
+            rate_hz=settings.rate_hz, gs_timeout_s=gs_timeout_s, autostart=autostart))
         process.run(stop)
     finally:
         if backend is not None:

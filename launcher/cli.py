@@ -8,7 +8,6 @@ from campaign.fly_cli import fly
 from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from formation.cli import rigidity
 from groundstation.cli import gs
-from launcher.agent_config import agent_config
 from launcher.bench_swarm import bench_swarm
 from launcher.demo import demo
 from launcher.doctor import doctor
@@ -35,7 +34,7 @@ COMMANDS = {
     # the processes of a swarm, and the swarm
     "sim": sim, "agent": agent, "gs": gs, "router": router, "mocap": mocap, "swarm": swarm,
     # recordings, deployment and preflight
-    "plot": plot, "report": report, "agent-config": agent_config, "doctor": doctor,
+    "plot": plot, "report": report, "doctor": doctor,
 }
 BENCHMARKS = {"mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
 

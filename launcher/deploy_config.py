@@ -1,4 +1,5 @@
-"""Deployment material: secure (TLS + ACL) Zenoh configs, test certificates, vehicle configs.
+"""Deployment material: secure (TLS + ACL) Zenoh configs and test certificates (a vehicle's
+agent TOML is read by agent/vehicle_config.py).
 
 Identities are certificate common names: "router", "groundstation", "simulator" and
 "agent-<id>". The router enforces who may write where (see docs/security.md):
@@ -13,17 +14,12 @@ denied, including subscriptions wider than formation/**.
 
 from __future__ import annotations
 
-import math
-import re
 import subprocess
-import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from formation.errors import ConfigError
 from transport.zenoh_config import CONNECT_RETRY, base_settings, config_from_settings
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -136,171 +132,3 @@ def secure_config(role: str, agent_id: int | None, security_dir: str | Path, *,
     """The zenoh.Config of `secure_settings` (router: n_agents defaults to the cert count)."""
     return config_from_settings(secure_settings(role, agent_id, security_dir, port=port,
                                                 host=host, n_agents=n_agents))
-
-
-# --- per-vehicle agent config -------------------------------------------------------------
-
-CONTROLLERS = ("mpc", "rigidity")
-MAX_AGENT_ID = 9999
-_SWARM_NAME = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
-_MAVSDK_URL = re.compile(r"^(serial|udpin|udpout|tcpin|tcpout)://\S+$")
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    kind: str                 # "mpc" | "rigidity"
-    rate_hz: float            # control loop rate
-    horizon_steps: int        # NMPC prediction steps Np
-    step_s: float             # NMPC prediction step
-    sqp_iterations: int       # real-time iterations per control step
-    rigidity_gain: float      # baseline controller gain, 1/s
-
-
-@dataclass(frozen=True)
-class Limits:
-    max_thrust: float                   # normalised collective thrust, 0..1 (PX4 offboard)
-    min_thrust: float                   # normalised, 0..max_thrust
-    max_roll_pitch_rate_rad_s: float
-    max_yaw_rate_rad_s: float
-    max_speed_m_s: float                # rigidity baseline / fallback velocity clamp
-    max_tilt_rad: float
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """One vehicle's `formation agent` configuration (deploy/vehicles/agent-<id>.toml)."""
-
-    id: int
-    swarm: str
-    mavsdk_url: str                     # serial:///dev/ttyAMA0:921600, udpin://0.0.0.0:14540
-    zenoh_config: Path | None           # JSON5, resolved against the TOML's directory
-    takeoff_height_m: float
-    controller: ControllerSettings
-    limits: Limits
-    source: Path | None = None
-
-
-class _Fields:
-    """Reads typed fields from one TOML table, raising ConfigError(path, dotted.field, ...)."""
-
-    def __init__(self, path: Path, table: dict[str, Any], prefix: str = "") -> None:
-        self.path, self.table, self.prefix = path, table, prefix
-        self.used: set[str] = set()
-
-    def error(self, key: str, reason: str) -> ConfigError:
-        return ConfigError(self.path, self.prefix + key, reason)
-
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self.used.add(key)
-        if key not in self.table:
-            if default is ...:
-                raise self.error(key, "missing")
-            return default
-        return self.table[key]
-
-    def number(self, key: str, default: Any = ..., *, low: float | None = None,
-               high: float | None = None, strict_low: bool = False) -> float:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.error(key, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
-            raise self.error(key, f"must be finite, got {value}")
-        if low is not None and (value <= low if strict_low else value < low):
-            raise self.error(key, f"must be {'>' if strict_low else '>='} {low}, got {value}")
-        if high is not None and value > high:
-            raise self.error(key, f"must be <= {high}, got {value}")
-        return float(value)
-
-    def integer(self, key: str, default: Any = ..., *, low: int = 0) -> int:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(key, f"expected an integer, got {value!r}")
-        if value < low:
-            raise self.error(key, f"must be >= {low}, got {value}")
-        return value
-
-    def string(self, key: str, default: Any = ...) -> str:
-        value = self.raw(key, default)
-        if not isinstance(value, str) or not value:
-            raise self.error(key, f"expected a non-empty string, got {value!r}")
-        return value
-
-    def sub(self, key: str) -> _Fields:
-        value = self.raw(key, {})
-        if not isinstance(value, dict):
-            raise self.error(key, "expected a table")
-        return _Fields(self.path, value, f"{self.prefix}{key}.")
-
-    def no_extras(self) -> None:
-        for key in self.table:
-            if key not in self.used:
-                raise self.error(key, "unknown field")
-
-
-def load_agent_config(path: str | Path) -> AgentConfig:
-    """Read and validate an agent TOML; every problem is a ConfigError naming file and field."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as exc:
-        raise ConfigError(path, "<file>", f"cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "<toml>", str(exc)) from None
-    top = _Fields(path, data)
-    agent_id = top.integer("id")
-    if agent_id > MAX_AGENT_ID:
-        raise top.error("id", f"must be <= {MAX_AGENT_ID} (a key chunk), got {agent_id}")
-    swarm = top.string("swarm", "default")
-    if not _SWARM_NAME.match(swarm):
-        raise top.error("swarm", "must match [A-Za-z0-9_-]{1,32} (a key chunk), "
-                        f"got {swarm!r}")
-    url = top.string("mavsdk_url")
-    if not _MAVSDK_URL.match(url):
-        raise top.error("mavsdk_url", "expected serial://, udpin://, udpout://, tcpin:// or "
-                        f"tcpout:// followed by an address, got {url!r}")
-    zenoh_path = top.raw("zenoh_config", None)
-    if zenoh_path is not None:
-        if not isinstance(zenoh_path, str) or not zenoh_path:
-            raise top.error("zenoh_config", f"expected a path string, got {zenoh_path!r}")
-        zenoh_path = (path.parent / zenoh_path) if not Path(zenoh_path).is_absolute() \
-            else Path(zenoh_path)
-    takeoff = top.number("takeoff_height_m", 1.0, low=0.2, high=10.0)
-    controller = _controller(top.sub("controller"))
-    limits = _limits(top.sub("limits"))
-    top.no_extras()
-    return AgentConfig(id=agent_id, swarm=swarm, mavsdk_url=url, zenoh_config=zenoh_path,
-                       takeoff_height_m=takeoff, controller=controller, limits=limits,
-                       source=path)
-
-
-def _controller(f: _Fields) -> ControllerSettings:
-    kind = f.string("kind", "mpc")
-    if kind not in CONTROLLERS:
-        raise f.error("kind", f"expected one of {', '.join(CONTROLLERS)}, got {kind!r}")
-    settings = ControllerSettings(
-        kind=kind,
-        rate_hz=f.number("rate_hz", 50.0, low=1.0, high=500.0),
-        horizon_steps=f.integer("horizon_steps", 15, low=1),
-        step_s=f.number("step_s", 0.1, low=0.0, high=1.0, strict_low=True),
-        sqp_iterations=f.integer("sqp_iterations", 1, low=1),
-        rigidity_gain=f.number("rigidity_gain", 1.0, low=0.0, strict_low=True),
-    )
-    f.no_extras()
-    return settings
-
-
-def _limits(f: _Fields) -> Limits:
-    max_thrust = f.number("max_thrust", 0.8, low=0.0, high=1.0, strict_low=True)
-    limits = Limits(
-        max_thrust=max_thrust,
-        min_thrust=f.number("min_thrust", 0.05, low=0.0, high=max_thrust),
-        max_roll_pitch_rate_rad_s=f.number("max_roll_pitch_rate_rad_s", 3.0, low=0.0,
-                                           high=20.0, strict_low=True),
-        max_yaw_rate_rad_s=f.number("max_yaw_rate_rad_s", 1.0, low=0.0, high=10.0,
-                                    strict_low=True),
-        max_speed_m_s=f.number("max_speed_m_s", 1.5, low=0.0, high=20.0, strict_low=True),
-        max_tilt_rad=math.radians(f.number("max_tilt_deg", 30.0, low=0.0, high=80.0,
-                                           strict_low=True)),
-    )
-    f.no_extras()
-    return limits

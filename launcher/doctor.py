@@ -338,11 +338,11 @@ def doctor(
 
     try:
         if config is not None:
-            from launcher.deploy_config import load_agent_config
+            from agent.vehicle_config import load_agent_config
 
             vehicle = load_agent_config(config)
             agent_id = vehicle.id if agent_id is None else agent_id
-            swarm = vehicle.swarm if swarm == DEFAULT_SWARM else swarm
+            swarm = vehicle.swarm or swarm if swarm == DEFAULT_SWARM else swarm
             mavsdk_url = mavsdk_url or vehicle.mavsdk_url
             zenoh_config = zenoh_config or vehicle.zenoh_config
         zconfig = runtime_config(zenoh_config, zenoh_connect or None, security_dir=security_dir)

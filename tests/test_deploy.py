@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from formation.errors import ConfigError
-from launcher.deploy_config import AgentConfig, load_agent_config
+from agent.vehicle_config import AgentConfig, load_agent_config
 from tests.conftest import free_port
 from tests.processes import spawn, wait_line
 from transport.zenoh_config import (
@@ -199,6 +199,7 @@ def test_shipped_vehicle_config_loads(path: Path) -> None:
     assert isinstance(config, AgentConfig)
     assert path.name == f"agent-{config.id}.toml"
     assert config.controller.kind in ("mpc", "rigidity")
+    assert config.limits.min_thrust is not None and config.limits.max_thrust is not None
     assert 0 < config.limits.min_thrust < config.limits.max_thrust <= 1
 
 
@@ -217,7 +218,7 @@ max_thrust = 0.7
 
 
 @pytest.mark.parametrize(("edit", "field"), [
-    (lambda t: t.replace('mavsdk_url = "udpin://0.0.0.0:14542"\n', ""), "mavsdk_url"),
+    (lambda t: t.replace("id = 2\n", ""), "id"),
     (lambda t: t.replace('"udpin://0.0.0.0:14542"', '"com3"'), "mavsdk_url"),
     (lambda t: t.replace("id = 2", 'id = "two"'), "id"),
     (lambda t: t.replace('kind = "mpc"', 'kind = "pid"'), "controller.kind"),

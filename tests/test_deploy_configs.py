@@ -1,5 +1,5 @@
-"""Every shipped deploy/ config loads and validates; the systemd units and the vehicle files
-match the real CLI (subcommands and flags); agent-config maps a vehicle file to a command.
+"""Every shipped deploy/ config loads and validates; the systemd units match the real CLI
+(subcommands and flags). What the vehicle files set: tests/test_vehicle_config.py.
 
 Zenoh JSON5, vehicle TOMLs and `systemd-analyze verify` are in tests/test_deploy.py."""
 
@@ -18,8 +18,6 @@ from formation.spec import load_formation
 from groundstation.autopilot import load_arena
 from groundstation.input_mapping import load_mapping
 from groundstation.sequence import load_sequence
-from launcher.agent_config import agent_arguments
-from launcher.deploy_config import load_agent_config
 from tests.conftest import REPO
 
 DEPLOY = REPO / "deploy"
@@ -59,9 +57,14 @@ def test_shipped_sequence_loads(path: Path) -> None:
     assert all(set(spec.ids) == set(sequence.agent_ids) for spec in sequence.formations)
 
 
-def test_shipped_groundstation_configs_load() -> None:
-    load_arena(DEPLOY / "groundstation" / "arena-default.toml")
-    load_mapping(DEPLOY / "groundstation" / "joystick-default.toml")
+def test_shipped_groundstation_configs_load_what_they_say() -> None:
+    arena = load_arena(DEPLOY / "groundstation" / "arena-default.toml")
+    assert arena.box_min_m == (-2.0, -3.0, 0.0) and arena.box_max_m == (2.0, 3.0, 4.0)
+    assert arena.drives == frozenset({"vx", "vz", "scale_rate"}) and arena.rate_hz == 20.0
+    mapping = load_mapping(DEPLOY / "groundstation" / "joystick-default.toml")
+    assert mapping.name == "xbox-linux"
+    assert mapping.axes["vx"].index == 4 and mapping.axes["vx"].invert
+    assert mapping.axes["yaw_rate"].limit == 45.0
 
 
 def exec_starts(unit: Path) -> list[str]:
@@ -91,17 +94,3 @@ def test_mocap_unit_example_arguments_are_real_flags() -> None:
     assert example is not None
     flags = {a for a in shlex.split(example.group(1)) if a.startswith("--")}
     assert flags <= flags_of("mocap")
-
-
-@pytest.mark.parametrize("path", sorted((DEPLOY / "vehicles").glob("*.toml")),
-                         ids=lambda p: p.stem)
-def test_vehicle_file_maps_to_a_valid_agent_command(path: Path) -> None:
-    config = load_agent_config(path)
-    args = agent_arguments(config)
-    assert {a for a in args if a.startswith("--")} <= flags_of("agent")
-    assert args[args.index("--id") + 1] == str(config.id)
-    assert args[args.index("--mavsdk-url") + 1] == config.mavsdk_url
-    out = subprocess.run([FORMATION_BIN, "agent-config", str(path)], capture_output=True,
-                         text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert shlex.split(out.stdout.strip()) == ["formation", "agent", *args]

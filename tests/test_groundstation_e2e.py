@@ -217,7 +217,8 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
     common = ["--swarm", swarm, "--zenoh-connect", endpoint]
     router = open_session(swarm_router_config([endpoint]))
     children = [spawn(tmp_path, "sim", "sim", "--formation", str(spec_path), *common)]
-    children += [spawn(tmp_path, f"agent-{i}", "agent", "--id", str(i), *common)
+    children += [spawn(tmp_path, f"agent-{i}", "agent", "--id", str(i), "--vehicle", "zenoh",
+                       *common)
                  for i in spec.ids]
     bus = recorder = None
     commands: list[tuple[float, int, float]] = []
