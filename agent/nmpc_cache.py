@@ -22,13 +22,10 @@ from pathlib import Path
 
 import casadi as ca
 
+from formation.cache import default_cache_dir
+
 LOG = logging.getLogger(__name__)
 _warned_no_compiler = False
-
-
-def default_cache_dir() -> Path:
-    env = os.environ.get("FORMATION_CACHE_DIR")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "bearing-formations"
 
 
 @dataclass(frozen=True)

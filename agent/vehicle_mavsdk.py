@@ -39,6 +39,7 @@ from mavsdk.plugins.telemetry import LandedState, Telemetry
 from agent.thrust_model import ThrustModel
 from agent.vehicle import CommandStamp, OffboardExit, VehicleError, VehicleStatus
 from agent.vehicle_mavsdk_telemetry import TelemetryCache
+from formation.cache import private_native_tmpdir
 from formation.frames import flu_to_frd
 from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
@@ -114,6 +115,7 @@ class MavsdkVehicle:
         self._start_offboard(self._budget(deadline, self.config.step_timeout_s))
 
     def _connect(self, timeout_s: float) -> None:
+        private_native_tmpdir()  # MAVSDK's temporary folders: removed when this process exits
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
         self._mavsdk = Mavsdk(config)
         result = self._mavsdk.add_any_connection(self.config.url)
@@ -296,12 +298,16 @@ class MavsdkVehicle:
         if self._mavsdk is None:
             return
         try:
+            log.info("shutdown: armed %s, %s, mode %s", self._telemetry.armed,
+                     self._telemetry.landed_state, self._telemetry.mode)
             if self._telemetry.armed and self._telemetry.landed_state != LandedState.ON_GROUND:
                 self.land()
                 _wait_until(lambda: self._telemetry.landed_state == LandedState.ON_GROUND,
                             self.config.land_timeout_s, "shutdown: not landed")
+                log.info("shutdown: landed")
             if self._telemetry.armed:
                 _action("disarm", self._action.disarm)
+                log.info("shutdown: disarmed")
         except VehicleError as exc:
             log.error("%s; leaving the vehicle in HOLD", exc)
             try:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import socket
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -19,6 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from formation.cache import new_run_dir
 from formation.spec import load_formation
 from launcher.swarm import SwarmPlan, run_swarm
 from launcher.swarm_cli import resolve_swarm_formation
@@ -61,7 +61,7 @@ class FlightSampler:
 
 
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
-    log_dir = Path(tempfile.mkdtemp(prefix=f"bench-swarm-{n}-"))
+    log_dir = new_run_dir(f"bench-swarm-{n}")
     path = resolve_swarm_formation(None, n, log_dir)
     plan = SwarmPlan(spec_path=path, spec=load_formation(path), duration_s=duration_s,
                      controller=controller, vehicle=vehicle, log_dir=log_dir,

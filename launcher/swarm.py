@@ -13,12 +13,12 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from formation.cache import new_run_dir
 from formation.spec import FormationSpec
 from launcher.report import SwarmObserver, build_report
 
@@ -68,7 +68,7 @@ class Swarm:
     def __init__(self, plan: SwarmPlan) -> None:
         self.plan = plan
         self.children: dict[str, subprocess.Popen] = {}
-        self.log_dir = plan.log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+        self.log_dir = plan.log_dir or new_run_dir("swarm")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.stats_path = self.log_dir / "sim-stats.json"
 

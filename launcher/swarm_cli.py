@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-import tempfile
 from pathlib import Path
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
+from formation.cache import new_run_dir
 from formation.errors import ConfigError
 from formation.generate import generated_formation, write_formation
 from formation.metrics import describe_error
@@ -65,7 +65,9 @@ def swarm(
                                    " gets a timestamped recording."),
     arena: Path | None = typer.Option(None, help="Arena autopilot TOML for the ground station."),
     report: Path | None = typer.Option(None, help="Write the report JSON here."),
-    log_dir: Path | None = typer.Option(None, help="Child process logs (default: a temp dir)."),
+    log_dir: Path | None = typer.Option(
+        None, help="Child process logs (default: a new runs/ folder in the cache, "
+        "~/.cache/bearing-formations; docs/runtime.md)."),
     secure: Path | None = typer.Option(
         None, help="TLS + mutual auth + ACL with the certificates in DIR (made there if it "
         "is empty); --zenoh-listen's port becomes the secure router's tls/127.0.0.1 port."),
@@ -73,7 +75,7 @@ def swarm(
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
     stop = stop_on_signals()
-    log_dir = log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+    log_dir = log_dir or new_run_dir("swarm")
     gs_args: list[str] = []
     try:
         if sequence is not None:

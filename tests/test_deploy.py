@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from formation.errors import ConfigError
 from agent.vehicle_config import AgentConfig, load_agent_config
+from formation.errors import ConfigError
 from tests.conftest import free_port
 from tests.processes import spawn, wait_line
 from transport.zenoh_config import (
