@@ -208,6 +208,7 @@ def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: P
         process = AgentProcess(core, bus, backend, AgentLoopConfig(
             rate_hz=settings.rate_hz, gs_timeout_s=gs_timeout_s, autostart=autostart))
         process.run(stop)
+        log.info("stop requested: releasing the vehicle")
     finally:
         if backend is not None:
             backend.shutdown()

@@ -72,7 +72,9 @@ class MavsdkConfig:
     step_timeout_s: float = 10.0
     """Telemetry, parameter, arm and offboard steps."""
     takeoff_timeout_s: float = 30.0
-    land_timeout_s: float = 60.0
+    land_timeout_s: float = 15.0
+    """shutdown(): LAND until touchdown (PX4 descends at 0.7 m/s: under 6 s from 4 m)."""
+    disarm_timeout_s: float = 3.0
     hover_stream_s: float = 1.2
     """Hover setpoints streamed before offboard (PX4 wants > 1 s)."""
 
@@ -298,16 +300,7 @@ class MavsdkVehicle:
         if self._mavsdk is None:
             return
         try:
-            log.info("shutdown: armed %s, %s, mode %s", self._telemetry.armed,
-                     self._telemetry.landed_state, self._telemetry.mode)
-            if self._telemetry.armed and self._telemetry.landed_state != LandedState.ON_GROUND:
-                self.land()
-                _wait_until(lambda: self._telemetry.landed_state == LandedState.ON_GROUND,
-                            self.config.land_timeout_s, "shutdown: not landed")
-                log.info("shutdown: landed")
-            if self._telemetry.armed:
-                _action("disarm", self._action.disarm)
-                log.info("shutdown: disarmed")
+            self._land_and_disarm()
         except VehicleError as exc:
             log.error("%s; leaving the vehicle in HOLD", exc)
             try:
@@ -315,11 +308,40 @@ class MavsdkVehicle:
             except VehicleError:
                 pass
         finally:
-            self._stop.set()
-            if self._watchdog is not None:
-                self._watchdog.join(timeout=2.0)
-            self._mavsdk.destroy()
-            self._mavsdk = None
+            self._release()
+
+    def _land_and_disarm(self) -> None:
+        """LAND also on the ground (offboard there still spins the motors), then disarm."""
+        t = self._telemetry
+        log.info("shutdown: armed %s, %s, mode %s", t.armed, t.landed_state.name, t.mode)
+        if not t.armed:
+            return
+        self.land()
+        _wait_until(lambda: t.landed_state == LandedState.ON_GROUND or not t.armed,
+                    self.config.land_timeout_s, "shutdown: not landed")
+        log.info("shutdown: landed")
+        self._disarm(self.config.disarm_timeout_s)
+        log.info("shutdown: disarmed")
+
+    def _disarm(self, timeout_s: float) -> None:
+        """Disarm; PX4 refuses until its own land detector agrees (and may disarm first)."""
+        end = time.monotonic() + timeout_s
+        while self._telemetry.armed:
+            try:
+                _action("disarm", self._action.disarm)
+                return
+            except VehicleError:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.3)
+
+    def _release(self) -> None:
+        self._stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=2.0)
+        assert self._mavsdk is not None
+        self._mavsdk.destroy()
+        self._mavsdk = None
 
     # -- status ----------------------------------------------------------------------------
     @property

@@ -3,7 +3,12 @@
 The launcher holds the rendezvous (a Zenoh router on --zenoh-listen, printed at start) and an
 observer session that records the report; it starts `formation sim`, one `formation agent`
 per vehicle and `formation gs` as child processes, and stops them all cleanly at the end of
-the duration, on Ctrl-C or on SIGTERM (SIGTERM, then SIGKILL after a grace period).
+the duration, on Ctrl-C or on SIGTERM.
+
+Stopping is two stages, each with its own grace (SIGTERM, then SIGKILL after it): first the
+ground station and the agents (a mavsdk agent lands and disarms its vehicle before it exits,
+so its grace covers a landing), then the simulator, which flies those landings and so must
+outlive them, and writes its stats.
 """
 
 from __future__ import annotations
@@ -22,7 +27,12 @@ from formation.cache import new_run_dir
 from formation.spec import FormationSpec
 from launcher.report import SwarmObserver, build_report
 
-GRACE_S = 4.0
+GS_GRACE_S = 4.0
+AGENT_GRACE_S = {"zenoh": 4.0, "mavsdk": 20.0}
+"""SIGTERM -> exit of an agent. mavsdk: it lands first; PX4 descends at MPC_LAND_SPEED (0.7 m/s),
+under 6 s from the arena's 4 m ceiling, then detects the touchdown and disarms."""
+SIM_GRACE_S = 4.0
+KILL_WAIT_S = 2.0
 
 
 @dataclass
@@ -144,25 +154,31 @@ class Swarm:
     def alive(self) -> dict[str, bool]:
         return {name: child.poll() is None for name, child in self.children.items()}
 
-    def stop(self) -> dict[str, int | None]:
-        """SIGTERM the ground station and the agents (they land or hold their vehicles), then
-        the simulator; SIGKILL whatever is left after the grace period. Idempotent."""
-        vehicles_last = [[n for n in self.children if n != "sim"],
-                         [n for n in self.children if n == "sim"]]
-        deadline = time.monotonic() + GRACE_S
-        for group in vehicles_last:
-            for name in group:
-                self._signal(name, signal.SIGTERM)
-            for name in group:
-                try:
-                    self.children[name].wait(max(deadline - time.monotonic(), 0.05))
-                except subprocess.TimeoutExpired:
-                    pass
-        for name in self.children:
-            if self.children[name].poll() is None:
+    def stop(self, names: list[str] | None = None) -> dict[str, int | None]:
+        """Stop these children (default all) in two stages, each with its own grace: the ground
+        station and the agents, then the simulator. Idempotent; returns the exit codes."""
+        names = list(self.children) if names is None else names
+        self._stop_stage({n: self.grace_s(n) for n in names if n != "sim"})
+        self._stop_stage({n: self.grace_s(n) for n in names if n == "sim"})
+        return {name: self.children[name].returncode for name in names}
+
+    def grace_s(self, name: str) -> float:
+        if name.startswith("agent-"):
+            return AGENT_GRACE_S[self.plan.vehicle]
+        return SIM_GRACE_S if name == "sim" else GS_GRACE_S
+
+    def _stop_stage(self, graces: dict[str, float]) -> None:
+        """SIGTERM every one at once; SIGKILL each one still running after its own grace."""
+        started = time.monotonic()
+        for name in graces:
+            self._signal(name, signal.SIGTERM)
+        for name, grace in sorted(graces.items(), key=lambda item: item[1]):
+            child = self.children[name]
+            try:
+                child.wait(max(started + grace - time.monotonic(), 0.05))
+            except subprocess.TimeoutExpired:
                 self._signal(name, signal.SIGKILL)
-                self.children[name].wait(2.0)
-        return {name: child.returncode for name, child in self.children.items()}
+                child.wait(KILL_WAIT_S)
 
     def _signal(self, name: str, signum: int) -> None:
         child = self.children[name]

@@ -229,22 +229,10 @@ class TestSwarm:
         path = self.swarm.stats_path
         return json.loads(path.read_text()) if path.exists() else {}
 
-    def stop(self, grace_s: float = 8.0) -> dict[str, int | None]:
-        """Graceful stop as `formation swarm` does it: SIGTERM the agents and the gs, then the
-        simulator (which writes its stats), each group with its own grace; then SIGKILL."""
-        children = self.procs.children
-        groups = [[n for n in children if n not in ("sim", "router")], ["sim"]]
-        for group in groups:
-            group = [n for n in group if n in children]
-            for name in group:
-                killpg(children[name], signal.SIGTERM)
-            deadline = time.monotonic() + grace_s
-            for name in group:
-                try:
-                    children[name].wait(max(deadline - time.monotonic(), 0.05))
-                except subprocess.TimeoutExpired:
-                    killpg(children[name], signal.SIGKILL)
-        return {n: c.poll() for n, c in children.items() if n != "router"}
+    def stop(self) -> dict[str, int | None]:
+        """Graceful stop as `formation swarm` does it (launcher.swarm.Swarm.stop): SIGTERM the
+        agents and the gs, then the simulator, each with its own grace; then SIGKILL."""
+        return self.swarm.stop([n for n in self.procs.children if n != "router"])
 
     def close(self) -> None:
         for obs in self._observers:
