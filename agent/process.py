@@ -82,9 +82,10 @@ class AgentProcess:
         self._alive_agents: set[int] = set()
         self._neighbours: frozenset[int] = frozenset()
         self._publish = self._declare_publishers()
-        self._mirror = None
+        self._command_record = None
         if not vehicle.commands_on_bus:
-            self._mirror = bus.publisher(keys.sim_command(bus.swarm, self.id), m.VehicleCommand)
+            self._command_record = bus.publisher(keys.sim_command(bus.swarm, self.id),
+                                                 m.VehicleCommand)
         self._commands_sent = 0
         self._last_tick_s: float | None = None
         self._on_time_since_s = 0.0
@@ -309,18 +310,19 @@ class AgentProcess:
         """Every command is clamped to its bounds (and finite) before it reaches the vehicle.
 
         Backends that do not carry commands over Zenoh (mavsdk) get a record published on
-        sim/<id>/command (the monitor, the recorder and the latency report read it); its
-        header seq is the command's CommandStamp.sequence.
+        sim/<id>/command (the monitor, the recorder and the latency report read it), with
+        the stamp the setpoint went out with; its header seq is CommandStamp.sequence.
         """
         safe = clamp_thrust_rates(command, self.core.params)
         stamp = CommandStamp(self._commands_sent, built_s, source_bearing_s)
         self._commands_sent += 1
-        self.vehicle.send(safe, stamp)
-        if self._mirror is not None:
-            self._mirror.put(agent_id=self.id, thrust_n=float(safe.thrust_n),
-                             rates_body=np.asarray(safe.rates_body_rad_s, float),
-                             built_stamp_s=stamp.built_s,
-                             source_bearing_stamp_s=stamp.source_bearing_s or stamp.built_s)
+        setpoint_stamp_ms = self.vehicle.send(safe, stamp)
+        if self._command_record is not None:
+            self._command_record.put(
+                agent_id=self.id, thrust_n=float(safe.thrust_n),
+                rates_body=np.asarray(safe.rates_body_rad_s, float), built_stamp_s=stamp.built_s,
+                source_bearing_stamp_s=stamp.source_bearing_s or stamp.built_s,
+                setpoint_stamp_ms=setpoint_stamp_ms)
 
     # ---- outputs ------------------------------------------------------------------------
     def _publish_outputs(self, now: float, state: VehicleState | None, step: ControlStep,

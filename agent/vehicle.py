@@ -101,8 +101,10 @@ class Vehicle(Protocol):
         """Latest onboard estimate, or None before the first one."""
         ...
 
-    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
-        """One setpoint (already clamped by the agent; non-finite values become hover)."""
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> int:
+        """One setpoint (already clamped by the agent; non-finite values become hover).
+        Returns the stamp the vehicle's link carries it with (mavsdk: MAVLink time_boot_ms
+        from, see simulator/setpoint_match.py), 0 if none; it goes into the record."""
         ...
 
     def autopilot_hold(self) -> None:

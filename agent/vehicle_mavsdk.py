@@ -244,14 +244,19 @@ class MavsdkVehicle:
     def state(self) -> VehicleState | None:
         return self._telemetry.state()
 
-    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
-        """One offboard setpoint; non-finite values become hover, the rest is clamped."""
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> int:
+        """One offboard setpoint; non-finite values become hover, the rest is clamped.
+        Returns the lower bound of the time_boot_ms MAVSDK stamps it with (its clock is
+        CLOCK_MONOTONIC in ms, time.monotonic()'s)."""
         now = time.monotonic()
         if not self._loop_streaming():
             self._streaming_since_s = now
         self._counts["sends"] += 1
         self._last_send_s = now
-        self._set_rate(self._attitude_rate(command))
+        rate = self._attitude_rate(command)
+        sent_ms = int(time.monotonic() * 1e3) % 2**32
+        self._set_rate(rate)
+        return sent_ms
 
     def _attitude_rate(self, command: ThrustRates) -> AttitudeRate:
         p = self.params

@@ -64,7 +64,7 @@ class ZenohVehicle:
     def link_ok(self) -> bool:
         return time.time() - self._received_s < LINK_TIMEOUT_S
 
-    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> int:
         if not command.is_finite():
             raise ValueError("refusing to send a non-finite command")
         self._sends += 1
@@ -72,6 +72,7 @@ class ZenohVehicle:
                           rates_body=np.asarray(command.rates_body_rad_s, float),
                           built_stamp_s=stamp.built_s,
                           source_bearing_stamp_s=stamp.source_bearing_s or stamp.built_s)
+        return 0
 
     def autopilot_hold(self) -> None:
         self.mode, self._exit = "hold", OffboardExit.AUTOPILOT_HOLD

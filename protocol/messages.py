@@ -276,6 +276,9 @@ class VehicleCommand(Message):
     rates_body: np.ndarray = _a(Array((3,), limit=RATE))
     built_stamp_s: float = _f(STAMP)
     source_bearing_stamp_s: float = _f(STAMP)
+    setpoint_stamp_ms: int = _f(Int(0, 2**32 - 1), default=0)
+    """A mavsdk agent's record of a command: the stamp its MAVLink setpoint carries from
+    (time_boot_ms, simulator/setpoint_match.py); 0 on the zenoh path."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,6 +27,7 @@ from protocol import messages as m
 from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
 from simulator.px4_modes import RateSetpoint
 from simulator.sensors import emulate_bearings
+from simulator.setpoint_match import CommandRecord, Match, Setpoint, SetpointMatcher
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
 from transport.bus import Bus
@@ -85,9 +86,8 @@ class SimProcess:
         self._failsafe = np.zeros(spec.n, bool)
         self._crash_logged = np.zeros(spec.n, bool)
         self._pending: dict[int, ThrustRates] = {}
-        self._mirrors: dict[int, list[tuple[np.ndarray, float, float]]] = {}
-        self._setpoints: dict[int, list[tuple[np.ndarray, float]]] = {}
-        """Recent MAVLink setpoints (rates, receipt time) not yet matched to a mirror."""
+        self._setpoint_matcher = SetpointMatcher()
+        """mavsdk: the agents' command records (sim/<id>/command) against MAVLink setpoints."""
         self.endpoint: MavlinkEndpoint | None = None
         if options.mavlink is not None:
             self.endpoint = MavlinkEndpoint(self.swarm, params, spec.n, options.mavlink)
@@ -118,12 +118,9 @@ class SimProcess:
         with self._lock:
             index = self.ids.index(agent_id)
             if self.endpoint is not None:
-                mirror = (np.asarray(msg.rates_body, float), msg.built_stamp_s,
-                          msg.source_bearing_stamp_s)
-                if not self._match_setpoint(index, mirror):
-                    mirrors = self._mirrors.setdefault(index, [])
-                    mirrors.append(mirror)
-                    del mirrors[:-20]
+                record = CommandRecord(msg.setpoint_stamp_ms, msg.built_stamp_s,
+                                       msg.source_bearing_stamp_s)
+                self._record_mavsdk_latency(self._setpoint_matcher.on_record(index, record))
                 return
             self._pending[index] = ThrustRates(msg.thrust_n, np.asarray(msg.rates_body))
             self._last_command_s[index] = now
@@ -132,37 +129,20 @@ class SimProcess:
                 self.stats.latencies_ms.append(1e3 * (now - msg.source_bearing_stamp_s))
 
     def _on_mavlink_setpoint(self, index: int, setpoint: RateSetpoint) -> None:
-        """Match a MAVLink setpoint to the agent's mirrored command (same rates) for latency;
-        the mirror crosses the radio, so it may come before or after the setpoint."""
-        from formation.frames import frd_to_flu
-
-        now = time.time()
-        rates_flu = frd_to_flu(setpoint.rates_frd_rad_s)
+        """Match a MAVLink setpoint to the agent's record of it by stamp, for latency
+        (simulator/setpoint_match.py)."""
         with self._lock:
             self.stats.received += 1
-            for rates, built, source in reversed(self._mirrors.get(index, [])):
-                if np.allclose(rates, rates_flu, rtol=1e-5, atol=1e-5):
-                    self._record_mavsdk_latency(now, built, source)
-                    self._mirrors[index] = []
-                    return
-            setpoints = self._setpoints.setdefault(index, [])
-            setpoints.append((rates_flu, now))
-            del setpoints[:-20]
+            self._record_mavsdk_latency(self._setpoint_matcher.on_setpoint(
+                index, Setpoint(setpoint.time_boot_ms, time.time())))
 
-    def _match_setpoint(self, index: int, mirror: tuple[np.ndarray, float, float]) -> bool:
-        rates, built, source = mirror
-        setpoints = self._setpoints.get(index, [])
-        for k in range(len(setpoints) - 1, -1, -1):
-            if np.allclose(setpoints[k][0], rates, rtol=1e-5, atol=1e-5):
-                self._record_mavsdk_latency(setpoints[k][1], built, source)
-                del setpoints[:k + 1]
-                return True
-        return False
-
-    def _record_mavsdk_latency(self, received_s: float, built_s: float, source_s: float) -> None:
-        self.stats.mavsdk_latencies_ms.append(1e3 * (received_s - built_s))
-        if source_s > 0:
-            self.stats.latencies_ms.append(1e3 * (received_s - source_s))
+    def _record_mavsdk_latency(self, match: Match | None) -> None:
+        if match is None:
+            return
+        self.stats.mavsdk_latencies_ms.append(1e3 * (match.received_s - match.record.built_s))
+        if match.record.source_bearing_s > 0:
+            self.stats.latencies_ms.append(
+                1e3 * (match.received_s - match.record.source_bearing_s))
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if set(msg.ids) != set(self.ids):

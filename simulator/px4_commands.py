@@ -56,7 +56,8 @@ def rate_setpoint(msg: mavlink.MAVLink_message, now_s: float) -> RateSetpoint | 
     rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], float)
     if not (np.all(np.isfinite(rates_frd)) and math.isfinite(msg.thrust)):
         return None
-    return RateSetpoint(rates_frd, min(max(float(msg.thrust), 0.0), 1.0), now_s)
+    return RateSetpoint(rates_frd, min(max(float(msg.thrust), 0.0), 1.0), now_s,
+                        int(msg.time_boot_ms))
 
 
 def requested_message(mav: mavlink.MAVLink, msg_id: int, logic: Px4ModeLogic, *, sysid: int,

@@ -86,6 +86,8 @@ class RateSetpoint:
     thrust_normalized: float
     received_s: float
     """time.monotonic() at receipt."""
+    time_boot_ms: int = 0
+    """The message's time_boot_ms (MAVSDK: the sender's CLOCK_MONOTONIC, ms)."""
 
 
 @dataclass(frozen=True)

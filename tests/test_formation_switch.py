@@ -38,11 +38,12 @@ class SwitchingVehicle(FakeVehicle):
         super().__init__()
         self.switch = switch
 
-    def send(self, command, stamp) -> None:
+    def send(self, command, stamp) -> int:
         super().send(command, stamp)
         if self.switch is not None:
             self.switch()
             self.switch = None
+        return 0
 
 
 def test_a_switch_during_a_tick_to_a_formation_without_an_edge_keeps_the_agent_flying() -> None:

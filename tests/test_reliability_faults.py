@@ -43,8 +43,9 @@ class LiveVehicle:
     def state(self) -> VehicleState:
         return level_state()
 
-    def send(self, command, stamp: CommandStamp) -> None:
+    def send(self, command, stamp: CommandStamp) -> int:
         self.sent.append((time.monotonic(), command))
+        return 0
 
     def autopilot_hold(self) -> None: ...
 

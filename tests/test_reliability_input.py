@@ -97,8 +97,9 @@ class FakeVehicle:
     def state(self) -> VehicleState | None:
         return self.current
 
-    def send(self, command: ThrustRates, stamp: CommandStamp) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> int:
         self.sent.append((time.monotonic(), command))
+        return 0
 
     def autopilot_hold(self) -> None: ...
 
