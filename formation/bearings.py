@@ -49,16 +49,3 @@ def body_to_yaw_frame(bearing_body_frame: np.ndarray, q_i: np.ndarray) -> np.nda
 
     r_yaw_from_body = rot_z(yaw_from_quaternion(q_i)).T @ quat_to_rotation(q_i)
     return np.asarray(bearing_body_frame, float) @ r_yaw_from_body.T
-
-
-def normalize_rows(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, float)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def perturb_bearings(
-    bearings: np.ndarray, sigma: float, rng: np.random.Generator
-) -> np.ndarray:
-    """Add isotropic noise of std sigma across the line of sight, then re-normalise."""
-    noisy = np.asarray(bearings, float) + rng.normal(0.0, sigma, np.shape(bearings))
-    return normalize_rows(noisy)

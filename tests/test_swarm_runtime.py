@@ -113,11 +113,10 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
         swarm.stop()
 
 
-@pytest.mark.parametrize("controller", ["rigidity"])
-def test_rigidity_swarm_converges_within_15s(tmp_path, controller):
+def test_rigidity_swarm_converges_within_15s(tmp_path):
     port = free_port()
     swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "40",
-                         "--controller", controller, "--seed", "5")
+                         "--controller", "rigidity", "--seed", "5")
     watcher = None
     try:
         swarm.pids()
