@@ -115,7 +115,8 @@ KEY_TABLE: dict[Kind, KeySpec] = {s.kind: s for s in (
     KeySpec(Kind.SIM_STATE, "sim", ("agent <id>",), 100.0, m.VehicleStateMsg, _CTRL,
             "onboard sensors, 'zenoh' vehicle backend"),
     KeySpec(Kind.SIM_COMMAND, "agent <id>", ("sim",), 50.0, m.VehicleCommand, _CMD,
-            "thrust + rates, 'zenoh' vehicle backend"),
+            "thrust + rates, 'zenoh' vehicle backend; with 'mavsdk' a record of each "
+            "command (latency, monitor, recorder)"),
     KeySpec(Kind.SIM_MOCAP, "sim", ("gs monitor", "gs report", "gs autopilot"), 30.0,
             m.MocapFrame, _TELEMETRY, "truth; never for agents"),
     KeySpec(Kind.SIM_ALIVE, "sim", ("agents", "gs"), None, None, _TOKEN, "liveliness token"),
