@@ -11,7 +11,7 @@ import typer
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
-from agent.vehicle import Vehicle
+from agent.vehicle import Vehicle, VehicleError
 from agent.vehicle_config import (
     AgentConfig,
     ControllerSettings,
@@ -202,7 +202,13 @@ def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: P
     backend: Vehicle | None = None
     try:
         backend = make_vehicle(settings, bus)
-        backend.start(START_TIMEOUT_S[settings.vehicle])
+        try:
+            backend.start(START_TIMEOUT_S[settings.vehicle], stop)
+        except VehicleError:
+            if not stop.is_set():
+                raise
+            log.info("stopped during start-up")
+            return
         log.info("vehicle ready (%s); control loop at %.0f Hz with %s", settings.vehicle,
                  settings.rate_hz, settings.controller)
         process = AgentProcess(core, bus, backend, AgentLoopConfig(

@@ -18,6 +18,7 @@ agent reads it every control step (agent/process.py).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol, runtime_checkable
@@ -95,7 +96,10 @@ class Vehicle(Protocol):
         read it)."""
         ...
 
-    def start(self, timeout_s: float) -> None: ...
+    def start(self, timeout_s: float, cancel: threading.Event | None = None) -> None:
+        """Bring the vehicle to an offboard-ready hover; raises VehicleError naming the step
+        (also when `cancel` is set meanwhile: a SIGTERM during start-up)."""
+        ...
 
     def state(self) -> VehicleState | None:
         """Latest onboard estimate, or None before the first one."""

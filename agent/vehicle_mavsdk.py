@@ -100,10 +100,13 @@ class MavsdkVehicle:
         self._streaming_since_s = 0.0
         self._counts = dict(sends=0, replaced_nonfinite=0, clamped=0, watchdog_trips=0,
                             link_losses=0, offboard_resumes=0)
+        self._cancel = threading.Event()
 
     # -- start-up: the story of a flight, one step per line ---------------------------------
-    def start(self, timeout_s: float = 60.0) -> None:
-        """Connect, arm, take off and enter offboard; the vehicle then hovers on send()."""
+    def start(self, timeout_s: float = 60.0, cancel: threading.Event | None = None) -> None:
+        """Connect, arm, take off and enter offboard; the vehicle then hovers on send().
+        `cancel` set (SIGTERM) ends it between and within steps with a VehicleError."""
+        self._cancel = cancel or threading.Event()
         deadline = time.monotonic() + timeout_s
         self._connect(self._budget(deadline, self.config.connect_timeout_s))
         self._wait_for_telemetry(self._budget(deadline, self.config.step_timeout_s))
@@ -137,8 +140,8 @@ class MavsdkVehicle:
         self._watchdog.start()
 
     def _wait_for_telemetry(self, timeout_s: float) -> None:
-        _wait_until(lambda: self._telemetry.state() is not None and self._telemetry.link_ok(),
-                    timeout_s, "telemetry: no attitude, rates and velocity")
+        self._wait(lambda: self._telemetry.state() is not None and self._telemetry.link_ok(),
+                   timeout_s, "telemetry: no attitude, rates and velocity")
 
     def _read_hover_thrust(self, timeout_s: float) -> None:
         try:
@@ -169,7 +172,7 @@ class MavsdkVehicle:
         while True:
             _action("arm", self._action.arm)
             wait_s = min(_REARM_S, end - time.monotonic())
-            if _holds_within(lambda: self._telemetry.armed, wait_s):
+            if self._holds_within(lambda: self._telemetry.armed, wait_s):
                 return
             if time.monotonic() >= end:
                 raise VehicleError(f"arm: not reported armed within {timeout_s:.1f} s")
@@ -186,7 +189,8 @@ class MavsdkVehicle:
                 self._take_off(self._budget(deadline, self.config.takeoff_timeout_s))
                 return
             except VehicleError:
-                if attempt == 2 or not _holds_within(lambda: not self._telemetry.armed, 1.0):
+                if attempt == 2 or not self._holds_within(lambda: not self._telemetry.armed,
+                                                          1.0):
                     raise
                 log.warning("disarmed by PX4 during take-off (auto-disarm after a landing): "
                             "arming again")
@@ -197,10 +201,10 @@ class MavsdkVehicle:
         _action("takeoff", self._action.takeoff)
         # PX4 climbs to the take-off altitude above home (the local origin), also when the
         # vehicle is already in the air (e.g. descending in a failsafe).
-        _wait_until(lambda: not self._telemetry.armed
-                    or (self._telemetry.up_m >= height_m - 0.3
-                        and self._telemetry.landed_state == LandedState.IN_AIR),
-                    timeout_s, f"takeoff: {height_m:.1f} m not reached")
+        self._wait(lambda: not self._telemetry.armed
+                   or (self._telemetry.up_m >= height_m - 0.3
+                       and self._telemetry.landed_state == LandedState.IN_AIR),
+                   timeout_s, f"takeoff: {height_m:.1f} m not reached")
         if not self._telemetry.armed:
             raise VehicleError("takeoff: disarmed before reaching the height")
 
@@ -215,8 +219,8 @@ class MavsdkVehicle:
             self._offboard.start()
         except OffboardError as exc:
             raise VehicleError(f"offboard: PX4 refused to start offboard: {exc}") from None
-        _wait_until(lambda: self._telemetry.mode == "offboard", timeout_s,
-                    "offboard: mode not reported")
+        self._wait(lambda: self._telemetry.mode == "offboard", timeout_s,
+                   "offboard: mode not reported")
         self._last_send_s = time.monotonic()
         self._offboard_active, self._exit = True, OffboardExit.NONE
 
@@ -402,8 +406,22 @@ class MavsdkVehicle:
         except OffboardError as exc:
             log.error("watchdog: offboard stop failed: %s", exc)
 
-    @staticmethod
-    def _budget(deadline: float, step_s: float) -> float:
+    def _wait(self, predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """_wait_until, ended early (VehicleError) when start() is cancelled."""
+        _wait_until(lambda: predicate() or self._cancel.is_set(), timeout_s, what)
+        self._check_cancel()
+
+    def _holds_within(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        held = _holds_within(lambda: predicate() or self._cancel.is_set(), timeout_s)
+        self._check_cancel()
+        return held
+
+    def _check_cancel(self) -> None:
+        if self._cancel.is_set():
+            raise VehicleError("start: stopped (SIGTERM or Ctrl-C)")
+
+    def _budget(self, deadline: float, step_s: float) -> float:
+        self._check_cancel()
         remaining = deadline - time.monotonic()
         if remaining <= 0.0:
             raise VehicleError("start: overall timeout exceeded")

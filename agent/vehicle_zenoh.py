@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from agent.vehicle import CommandStamp, OffboardExit, VehicleStatus
+from agent.vehicle import CommandStamp, OffboardExit, VehicleError, VehicleStatus
 from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol.messages import VehicleCommand, VehicleStateMsg
@@ -47,10 +47,12 @@ class ZenohVehicle:
             self._state = state
             self._received_s = time.time()
 
-    def start(self, timeout_s: float = 10.0) -> None:
+    def start(self, timeout_s: float = 10.0, cancel: threading.Event | None = None) -> None:
         """Wait for the simulator's first state message."""
         deadline = time.monotonic() + timeout_s
         while self.state() is None:
+            if cancel is not None and cancel.is_set():
+                raise VehicleError("start: stopped (SIGTERM or Ctrl-C)")
             if time.monotonic() > deadline:
                 raise TimeoutError(f"no state from the simulator for agent {self.agent_id} "
                                    f"within {timeout_s:.0f} s (is `formation sim` running?)")

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from agent.vehicle import CommandStamp, OffboardExit, Vehicle
+from agent.vehicle import CommandStamp, OffboardExit, Vehicle, VehicleError
 from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
 from formation.frames import flu_to_frd
 from formation.types import ThrustRates
@@ -155,6 +155,30 @@ def test_frozen_control_loop_trips_watchdog_to_hold(rig: Rig):
     assert status.watchdog_trips == 1 and not status.offboard
     assert status.offboard_exit is OffboardExit.WATCHDOG
     vehicle.shutdown()
+
+
+def test_start_is_cancelled_during_take_off_and_shutdown_lands(rig: Rig):
+    """SIGTERM during start-up: start() ends within a step, shutdown() lands and disarms."""
+    vehicle = rig.vehicle()
+    cancel = threading.Event()
+    errors: list[Exception] = []
+
+    def start() -> None:
+        try:
+            vehicle.start(timeout_s=40.0, cancel=cancel)
+        except VehicleError as exc:
+            errors.append(exc)
+
+    starter = threading.Thread(target=start, daemon=True)
+    starter.start()
+    wait_for(lambda: rig.endpoint.mode(0) is Px4Mode.TAKEOFF, 30.0)
+    cancel.set()
+    cancelled_at = time.monotonic()
+    starter.join(5.0)
+    assert not starter.is_alive() and time.monotonic() - cancelled_at < 1.0
+    assert errors and "stopped" in str(errors[0])
+    vehicle.shutdown()
+    assert not rig.endpoint.armed(0) and rig.sim.positions_world[0, 2] < 0.05
 
 
 def test_vehicle_loss_is_reported_within_3_5_s_and_recovers(rig: Rig):
