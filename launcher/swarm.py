@@ -178,7 +178,10 @@ class Swarm:
                 child.wait(max(started + grace - time.monotonic(), 0.05))
             except subprocess.TimeoutExpired:
                 self._signal(name, signal.SIGKILL)
-                child.wait(KILL_WAIT_S)
+                try:
+                    child.wait(KILL_WAIT_S)
+                except subprocess.TimeoutExpired:  # unkillable (D state): report it as None
+                    pass
 
     def _signal(self, name: str, signum: int) -> None:
         child = self.children[name]
