@@ -33,9 +33,15 @@ def new_run_dir(name: str) -> Path:
     runs = sorted(root.iterdir(), key=lambda p: p.stat().st_mtime)
     for old in runs[:max(len(runs) - (KEEP_RUNS - 1), 0)]:
         shutil.rmtree(old, ignore_errors=True)
-    path = root / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
-    path.mkdir()
-    return path
+    stem = f"{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
+    for k in range(1000):
+        path = root / (stem if k == 0 else f"{stem}-{k}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{root / stem}: a thousand runs this second")
 
 
 _process_tmp: Path | None = None
