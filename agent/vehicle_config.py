@@ -92,7 +92,7 @@ def vehicle_params_with_limits(params: VehicleParams, limits: Limits,
                                source: Path | None = None) -> VehicleParams:
     """The [limits] that bound commands: thrust, rates, tilt."""
     peak = params.rotor_thrust_peak_n
-    changes: dict[str, float] = {}
+    changes: dict[str, Any] = {}
     if limits.max_thrust is not None:
         changes["thrust_max_fraction"] = limits.max_thrust
     if limits.min_thrust is not None:
@@ -123,7 +123,7 @@ def nmpc_config_with(base: NmpcConfig, controller: ControllerSettings) -> NmpcCo
 
 def rigidity_config_with(base: RigidityConfig, controller: ControllerSettings,
                          limits: Limits) -> RigidityConfig:
-    changes: dict[str, float] = {}
+    changes: dict[str, Any] = {}
     if controller.rigidity_gain is not None:
         changes["gain"] = controller.rigidity_gain
     if limits.max_speed_m_s is not None:

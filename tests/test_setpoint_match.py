@@ -30,8 +30,10 @@ def test_equal_rates_do_not_matter_only_stamps_do() -> None:
     matcher = SetpointMatcher()
     for stamp in (1000, 1020):
         matcher.on_record(0, record(stamp))
-    assert matcher.on_setpoint(0, Setpoint(1001, 1.0)).record.stamp_ms == 1000
-    assert matcher.on_setpoint(0, Setpoint(1021, 1.1)).record.stamp_ms == 1020
+    first, second = matcher.on_setpoint(0, Setpoint(1001, 1.0)), \
+        matcher.on_setpoint(0, Setpoint(1021, 1.1))
+    assert first is not None and first.record.stamp_ms == 1000
+    assert second is not None and second.record.stamp_ms == 1020
     assert matcher.on_setpoint(0, Setpoint(1071, 1.2)) is None  # a re-send
     assert matcher.on_setpoint(0, Setpoint(1020 + MATCH_WINDOW_MS, 1.3)) is None
 

@@ -32,6 +32,7 @@ VEHICLE_FILES = sorted((REPO / "deploy" / "vehicles").glob("*.toml"))
 def test_every_field_of_a_shipped_vehicle_file_reaches_the_agent(path: Path) -> None:
     config = load_agent_config(path)
     ctl, limits = config.controller, config.limits
+    assert ctl.horizon_steps and ctl.step_s and limits.max_thrust and limits.min_thrust
     settings = resolve_settings(AgentFlags(), path)
     assert settings.agent_id == config.id and settings.swarm == config.swarm
     assert settings.vehicle == "mavsdk" and settings.mavsdk_url == config.mavsdk_url
