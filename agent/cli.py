@@ -73,11 +73,15 @@ def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
     default."""
     if file_value is not None and flag_value is not None and file_value != flag_value:
         assert config is not None
-        raise config.error(field, f"{file_value!r} here, but {flag} {flag_value!r}: set it "
-                           "in one place")
+        raise config.error(field, f"{_shown(file_value)} here, but {flag} "
+                           f"{_shown(flag_value)}: set it in one place")
     if flag_value is not None:
         return flag_value
     return default if file_value is None else file_value
+
+
+def _shown(value: Any) -> str:
+    return str(value) if isinstance(value, Path) else repr(value)
 
 
 def _refuse_unused(config: AgentConfig | None, vehicle: str) -> None:

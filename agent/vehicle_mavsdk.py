@@ -126,7 +126,7 @@ class MavsdkVehicle:
         result = self._mavsdk.add_any_connection(self.config.url)
         if int(result) != 0:
             raise VehicleError(f"connect: cannot open {self.config.url}: {result!r}")
-        system = self._mavsdk.first_autopilot(timeout_s)
+        system = self._first_autopilot(timeout_s)
         if system is None:
             raise VehicleError(f"connect: no autopilot on {self.config.url} "
                                f"within {timeout_s:.1f} s")
@@ -138,6 +138,16 @@ class MavsdkVehicle:
         self._watchdog = threading.Thread(target=self._watch, name="mavsdk-watchdog",
                                           daemon=True)
         self._watchdog.start()
+
+    def _first_autopilot(self, timeout_s: float) -> object | None:
+        """MAVSDK's first_autopilot, in 0.5 s slices so that a cancel is seen."""
+        assert self._mavsdk is not None
+        end = time.monotonic() + timeout_s
+        while True:
+            system = self._mavsdk.first_autopilot(min(0.5, max(end - time.monotonic(), 0.0)))
+            if system is not None or time.monotonic() >= end:
+                return system
+            self._check_cancel()
 
     def _wait_for_telemetry(self, timeout_s: float) -> None:
         self._wait(lambda: self._telemetry.state() is not None and self._telemetry.link_ok(),
