@@ -11,7 +11,6 @@ from rich.console import Console
 from formation.rigidity import rigidity_report
 from formation.spec import formations_dir, load_formation
 
-
 DEMO_ARENA = formations_dir().parent / "groundstation" / "arena-demo.toml"
 
 

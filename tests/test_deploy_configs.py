@@ -38,6 +38,7 @@ def flags_of(subcommand: str) -> frozenset[str]:
 def test_every_toml_under_deploy_is_covered() -> None:
     covered = set(FORMATIONS) | set(SEQUENCES) | set((DEPLOY / "vehicles").glob("*.toml")) | {
         DEPLOY / "groundstation" / "arena-default.toml",
+        DEPLOY / "groundstation" / "arena-demo.toml",
         DEPLOY / "groundstation" / "joystick-default.toml"}
     assert set(DEPLOY.rglob("*.toml")) == covered
 
@@ -61,6 +62,8 @@ def test_shipped_groundstation_configs_load_what_they_say() -> None:
     arena = load_arena(DEPLOY / "groundstation" / "arena-default.toml")
     assert arena.box_min_m == (-2.0, -3.0, 0.0) and arena.box_max_m == (2.0, 3.0, 4.0)
     assert arena.drives == frozenset({"vx", "vz", "scale_rate"}) and arena.rate_hz == 20.0
+    demo = load_arena(DEPLOY / "groundstation" / "arena-demo.toml")
+    assert demo.drives == frozenset({"vz"}) and demo.centre_m == (0.0, 0.0, 6.0)
     mapping = load_mapping(DEPLOY / "groundstation" / "joystick-default.toml")
     assert mapping.name == "xbox-linux"
     assert mapping.axes["vx"].index == 4 and mapping.axes["vx"].invert
