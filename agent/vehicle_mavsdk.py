@@ -72,8 +72,9 @@ class MavsdkConfig:
     step_timeout_s: float = 10.0
     """Telemetry, parameter, arm and offboard steps."""
     takeoff_timeout_s: float = 30.0
-    land_timeout_s: float = 15.0
-    """shutdown(): LAND until touchdown (PX4 descends at 0.7 m/s: under 6 s from 4 m)."""
+    land_timeout_s: float = 30.0
+    """shutdown(): LAND until touchdown (PX4 descends at MPC_LAND_SPEED, 0.7 m/s: 20 m in
+    under 30 s; the demo's arena is 14 m high)."""
     disarm_timeout_s: float = 3.0
     hover_stream_s: float = 1.2
     """Hover setpoints streamed before offboard (PX4 wants > 1 s)."""

@@ -28,9 +28,9 @@ from formation.spec import FormationSpec
 from launcher.report import SwarmObserver, build_report
 
 GS_GRACE_S = 4.0
-AGENT_GRACE_S = {"zenoh": 4.0, "mavsdk": 20.0}
-"""SIGTERM -> exit of an agent. mavsdk: it lands first; PX4 descends at MPC_LAND_SPEED (0.7 m/s),
-under 6 s from the arena's 4 m ceiling, then detects the touchdown and disarms."""
+AGENT_GRACE_S = {"zenoh": 4.0, "mavsdk": 35.0}
+"""SIGTERM -> exit of an agent. mavsdk: it lands first (PX4 descends at MPC_LAND_SPEED, 0.7 m/s;
+MavsdkConfig.land_timeout_s 30 s covers 20 m), then disarms (disarm_timeout_s 3 s)."""
 SIM_GRACE_S = 4.0
 KILL_WAIT_S = 2.0
 
