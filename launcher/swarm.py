@@ -3,7 +3,12 @@
 The launcher holds the rendezvous (a Zenoh router on --zenoh-listen, printed at start) and an
 observer session that records the report; it starts `formation sim`, one `formation agent`
 per vehicle and `formation gs` as child processes, and stops them all cleanly at the end of
-the duration, on Ctrl-C or on SIGTERM (SIGTERM, then SIGKILL after a grace period).
+the duration, on Ctrl-C or on SIGTERM.
+
+Stopping is two stages, each with its own grace (SIGTERM, then SIGKILL after it): first the
+ground station and the agents (a mavsdk agent lands and disarms its vehicle before it exits,
+so its grace covers a landing), then the simulator, which flies those landings and so must
+outlive them, and writes its stats.
 """
 
 from __future__ import annotations
@@ -13,17 +18,22 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from formation.cache import new_run_dir
 from formation.spec import FormationSpec
 from launcher.report import SwarmObserver, SwarmReport, build_report
 from simulator.stats import SimStats
 
-GRACE_S = 4.0
+GS_GRACE_S = 4.0
+AGENT_GRACE_S = {"zenoh": 4.0, "mavsdk": 35.0}
+"""SIGTERM -> exit of an agent. mavsdk: it lands first (PX4 descends at MPC_LAND_SPEED, 0.7 m/s;
+MavsdkConfig.land_timeout_s 30 s covers 20 m), then disarms (disarm_timeout_s 3 s)."""
+SIM_GRACE_S = 4.0
+KILL_WAIT_S = 2.0
 
 
 @dataclass
@@ -71,7 +81,7 @@ class Swarm:
     def __init__(self, plan: SwarmPlan) -> None:
         self.plan = plan
         self.children: dict[str, subprocess.Popen] = {}
-        self.log_dir = plan.log_dir or Path(tempfile.mkdtemp(prefix="swarm-"))
+        self.log_dir = plan.log_dir or new_run_dir("swarm")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.stats_path = self.log_dir / "sim-stats.json"
 
@@ -148,25 +158,34 @@ class Swarm:
     def alive(self) -> dict[str, bool]:
         return {name: child.poll() is None for name, child in self.children.items()}
 
-    def stop(self) -> dict[str, int | None]:
-        """SIGTERM the ground station and the agents (they land or hold their vehicles), then
-        the simulator; SIGKILL whatever is left after the grace period. Idempotent."""
-        vehicles_last = [[n for n in self.children if n != "sim"],
-                         [n for n in self.children if n == "sim"]]
-        deadline = time.monotonic() + GRACE_S
-        for group in vehicles_last:
-            for name in group:
-                self._signal(name, signal.SIGTERM)
-            for name in group:
-                try:
-                    self.children[name].wait(max(deadline - time.monotonic(), 0.05))
-                except subprocess.TimeoutExpired:
-                    pass
-        for name in self.children:
-            if self.children[name].poll() is None:
+    def stop(self, names: list[str] | None = None) -> dict[str, int | None]:
+        """Stop these children (default all) in two stages, each with its own grace: the ground
+        station and the agents, then the simulator. Idempotent; returns the exit codes."""
+        names = list(self.children) if names is None else names
+        self._stop_stage({n: self.grace_s(n) for n in names if n != "sim"})
+        self._stop_stage({n: self.grace_s(n) for n in names if n == "sim"})
+        return {name: self.children[name].returncode for name in names}
+
+    def grace_s(self, name: str) -> float:
+        if name.startswith("agent-"):
+            return AGENT_GRACE_S[self.plan.vehicle]
+        return SIM_GRACE_S if name == "sim" else GS_GRACE_S
+
+    def _stop_stage(self, graces: dict[str, float]) -> None:
+        """SIGTERM every one at once; SIGKILL each one still running after its own grace."""
+        started = time.monotonic()
+        for name in graces:
+            self._signal(name, signal.SIGTERM)
+        for name, grace in sorted(graces.items(), key=lambda item: item[1]):
+            child = self.children[name]
+            try:
+                child.wait(max(started + grace - time.monotonic(), 0.05))
+            except subprocess.TimeoutExpired:
                 self._signal(name, signal.SIGKILL)
-                self.children[name].wait(2.0)
-        return {name: child.returncode for name, child in self.children.items()}
+                try:
+                    child.wait(KILL_WAIT_S)
+                except subprocess.TimeoutExpired:  # unkillable (D state): report it as None
+                    pass
 
     def _signal(self, name: str, signum: int) -> None:
         child = self.children[name]

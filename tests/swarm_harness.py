@@ -229,22 +229,10 @@ class TestSwarm:
         path = self.swarm.stats_path
         return json.loads(path.read_text()) if path.exists() else {}
 
-    def stop(self, grace_s: float = 8.0) -> dict[str, int | None]:
-        """Graceful stop as `formation swarm` does it: SIGTERM the agents and the gs, then the
-        simulator (which writes its stats), each group with its own grace; then SIGKILL."""
-        children = self.procs.children
-        groups = [[n for n in children if n not in ("sim", "router")], ["sim"]]
-        for group in groups:
-            group = [n for n in group if n in children]
-            for name in group:
-                killpg(children[name], signal.SIGTERM)
-            deadline = time.monotonic() + grace_s
-            for name in group:
-                try:
-                    children[name].wait(max(deadline - time.monotonic(), 0.05))
-                except subprocess.TimeoutExpired:
-                    killpg(children[name], signal.SIGKILL)
-        return {n: c.poll() for n, c in children.items() if n != "router"}
+    def stop(self) -> dict[str, int | None]:
+        """Graceful stop as `formation swarm` does it (launcher.swarm.Swarm.stop): SIGTERM the
+        agents and the gs, then the simulator, each with its own grace; then SIGKILL."""
+        return self.swarm.stop([n for n in self.procs.children if n != "router"])
 
     def close(self) -> None:
         for obs in self._observers:
@@ -408,7 +396,9 @@ def hostile_payload(key: str, swarm: str, rng: random.Random, samples: dict[type
         return attack, msgpack.packb(samples[other], use_bin_type=True)
     raw = json_copy(samples[schema])
     if attack == "version":
-        raw["v"] = rng.choice([0, 2, 99, -1])
+        from protocol.messages import SCHEMA_VERSION
+
+        raw["v"] = rng.choice([SCHEMA_VERSION - 1, SCHEMA_VERSION + 1, 99, -1])
         return attack, msgpack.packb(raw, use_bin_type=True)
     arrays = [k for k, v in raw.items() if isinstance(v, dict) and v.get("data")]
     if attack == "unit":

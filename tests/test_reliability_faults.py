@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from agent.nmpc import NmpcInputs
+from agent.vehicle import CommandStamp, VehicleStatus
 from formation.metrics import THRESHOLD_DEG
 from formation.types import VehicleState
 from tests.conftest import free_port
 from tests.swarm_harness import TestSwarm, wait_for
-from tests.test_reliability_input import SPEC, make_process, within_bounds
+from tests.test_reliability_input import IN_OFFBOARD, SPEC, make_process, within_bounds
 from transport.zenoh_config import client_settings
 
 IDS = list(SPEC.ids)
@@ -33,10 +34,9 @@ def level_state() -> VehicleState:
 class LiveVehicle:
     """Fresh level state on every read; records when each command arrived."""
 
-    publishes_commands = True
+    commands_on_bus = True
     link_ok = True
     mode = "offboard"
-    source_bearing_stamp_s = 0.0
 
     def __init__(self) -> None:
         self.sent: list[tuple[float, object]] = []
@@ -44,12 +44,16 @@ class LiveVehicle:
     def state(self) -> VehicleState:
         return level_state()
 
-    def send(self, command) -> None:
+    def send(self, command, stamp: CommandStamp) -> int:
         self.sent.append((time.monotonic(), command))
+        return 0
 
-    def hold(self) -> None: ...
+    def autopilot_hold(self) -> None: ...
 
     def land(self) -> None: ...
+
+    def status(self) -> VehicleStatus:
+        return IN_OFFBOARD
 
 
 def fly(process, seconds: float, bearings) -> list[tuple[float, object]]:
@@ -269,4 +273,4 @@ def test_router_restart_in_client_mode_sessions_resume(tmp_path: Path) -> None:
     print(f"router restart: router up in {router_s:.2f} s, statuses back after "
           f"{ {i: round(v, 2) for i, v in back.items()} } s")
     assert ok and flying and same
-    assert max(back.values()) < THRESHOLD_DEG
+    assert max(back.values()) < 5.0  # seconds (not the 5 deg threshold)
