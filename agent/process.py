@@ -10,7 +10,8 @@ vehicle is out of offboard the agent brakes (its setpoints reach nothing but kee
 PX4 needs to re-enter offboard) and its status reports the vehicle's true mode, never
 'flying'. After a watchdog trip (its own loop stalled) it resumes offboard once the loop has
 run on time for RESUME_AFTER_S and PX4 is still in the HOLD the watchdog left it in; any
-other mode means a pilot or a failsafe took over, and the agent leaves the vehicle to it.
+other mode means a pilot or a failsafe took over, and the agent leaves the vehicle to it. A
+disarmed vehicle (landed, or crashed: PX4 disarms it) is reported 'landed'.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ VEHICLE_STATUS_MODES = {"hold": "hold", "land": "landing", "takeoff": "takeoff",
 """A vehicle out of offboard: its autopilot mode -> the agent's status mode; any other (a
 pilot's posctl, altctl, manual, ...) is 'manual'. ('offboard' here: the backend stopped
 streaming and PX4 has not reported the switch yet.)"""
+LANDED = "landed"
+"""The status mode of a disarmed vehicle, whatever the agent's own mode."""
 
 
 @dataclass(frozen=True)
@@ -357,8 +360,11 @@ class AgentProcess:
         return normalized_bearing_error(np.array([bearings[j] for j in targets]), desired)
 
     def status_mode(self, now: float, step: ControlStep) -> str:
-        """The status message's mode: never 'flying' unless the controller flies the vehicle."""
+        """The status message's mode: never 'flying' unless the controller flies the vehicle.
+        A disarmed vehicle is 'landed' (PX4 disarms after a landing, and a crashed vehicle)."""
         vehicle = self.vehicle_status
+        if not vehicle.armed:
+            return LANDED
         if not vehicle.offboard and self.modes.wants_offboard():
             return VEHICLE_STATUS_MODES.get(vehicle.mode, "manual")
         mode = self.modes.effective(now)

@@ -186,16 +186,20 @@ class MavlinkEndpoint:
             self._last_pump_s = now_s
             positions, velocities = self.sim.positions_world, self.sim.velocities_world
             yaws = yaw_from_quaternion(self.sim.quaternions)
+            crashed = self.sim.crashed()
             for link in self._links:
                 self._receive(link, now_s)
                 self._control(link, now_s, positions[link.index], velocities[link.index],
-                              float(np.atleast_1d(yaws)[link.index]))
+                              float(np.atleast_1d(yaws)[link.index]), bool(crashed[link.index]))
                 link.battery.drain(dt_s, armed=link.logic.armed, flying=not link.logic.landed)
                 self._telemetry(link, now_s, positions[link.index], velocities[link.index])
 
     def _control(self, link: _Link, now_s: float, position: np.ndarray, velocity: np.ndarray,
-                 yaw_rad: float) -> None:
-        command = link.logic.step(now_s, position, velocity, yaw_rad)
+                 yaw_rad: float, crashed: bool = False) -> None:
+        was_crashed = link.logic.crashed
+        command = link.logic.step(now_s, position, velocity, yaw_rad, crashed=crashed)
+        if link.logic.crashed and not was_crashed:
+            _log.warning("vehicle %d crashed: on the ground, disarmed", link.index)
         if link.logic.changed:
             self._heartbeat(link)
         i = link.index

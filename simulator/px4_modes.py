@@ -5,6 +5,14 @@ is the part of PX4's commander that a companion computer sees: it accepts or ref
 mode requests, checks the offboard setpoint stream, fails over to HOLD when the stream stops
 for COM_OF_LOSS_T, and runs a simple position controller for TAKEOFF, HOLD and LAND.
 
+Landing and crashes, as PX4's land detector and commander report them: a vehicle low and
+still is landed (EXTENDED_SYS_STATE ON_GROUND) and, after a LAND or a failsafe descent, is
+disarmed COM_DISARM_LAND later. A crashed vehicle (simulator/world.py `crashed()`: it hit the
+ground too fast, or its state blew up) is landed at once, whatever its mode, and is disarmed
+at once (PX4's failure detector terminates the flight; the land detector then reports it on
+the ground); it refuses to arm again. So no companion computer sees a crashed vehicle armed
+in the air, still flying offboard.
+
 All positions here are world ENU (the simulator's frame); MAVLink frames are handled by the
 endpoint through formation/frames.py.
 """
@@ -137,6 +145,8 @@ class Px4ModeLogic:
         self.armed = False
         self.failsafe = False
         self.landed = True
+        self.crashed = False
+        """The vehicle has crashed (the simulator says so; it never un-crashes)."""
         self.last_setpoint: RateSetpoint | None = None
         self.changed = False
         """Set on every arm or mode change (the endpoint sends a HEARTBEAT and clears it)."""
@@ -153,7 +163,7 @@ class Px4ModeLogic:
             return Result.ACCEPTED
         if not arm and not self.landed and not force:
             return Result.DENIED
-        if arm and not self.landed and not force:
+        if arm and ((not self.landed and not force) or self.crashed):
             return Result.DENIED
         self.armed = arm
         self.failsafe = False
@@ -195,13 +205,19 @@ class Px4ModeLogic:
 
     # -- the control step ------------------------------------------------------------------
     def step(self, now_s: float, position_world: np.ndarray, velocity_world: np.ndarray,
-             yaw_rad: float) -> RateSetpoint | FailsafeHold | Idle | VelocityWorld:
-        """Update the mode logic with the vehicle's state; return what to command."""
+             yaw_rad: float, *, crashed: bool = False,
+             ) -> RateSetpoint | FailsafeHold | Idle | VelocityWorld:
+        """Update the mode logic with the vehicle's state; return what to command. `crashed`:
+        the simulator's verdict on this vehicle (landed and disarmed at once, see above)."""
         self._position = np.asarray(position_world, float)
         self._yaw_rad = float(yaw_rad)
         height_m = self._position[2] - self.ground_z_m
-        self.landed = bool(height_m < _LANDED_HEIGHT_M
-                           and np.linalg.norm(velocity_world) < _LANDED_SPEED_M_S)
+        self.crashed = self.crashed or bool(crashed)
+        self.landed = self.crashed or bool(height_m < _LANDED_HEIGHT_M
+                                           and np.linalg.norm(velocity_world)
+                                           < _LANDED_SPEED_M_S)
+        if self.crashed and self.armed:
+            self._disarm()
         if not self.armed:
             self._landed_since_s = None
             return Idle()
@@ -268,7 +284,12 @@ class Px4ModeLogic:
         if self._landed_since_s is None:
             self._landed_since_s = now_s
         elif now_s - self._landed_since_s >= self.params["COM_DISARM_LAND"]:
-            self.armed = False
-            self.failsafe = False
-            self.mode = Px4Mode.HOLD
-            self.changed = True
+            self._disarm()
+
+    def _disarm(self) -> None:
+        """The commander's own disarm (after a landing, or a crash): HOLD, disarmed."""
+        self.armed = False
+        self.failsafe = False
+        self.mode = Px4Mode.HOLD
+        self.changed = True
+        self._landed_since_s = None

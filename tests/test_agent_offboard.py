@@ -5,7 +5,8 @@ against the simulator's PX4-compatible MAVLink endpoint; its status goes out on 
 session and is read back by a subscriber. The control loop is stalled (a callback holding the
 agent's lock) long enough to trip the backend's watchdog; then the status must say what the
 vehicle does (PX4 HOLD, not 'flying'), and the agent must resume offboard once its loop runs
-again. A pilot's mode switch, instead, is reported and left alone.
+again. A pilot's mode switch, instead, is reported and left alone. A vehicle that crashes is
+reported landed (PX4 disarms it), never flying.
 """
 
 from __future__ import annotations
@@ -23,9 +24,10 @@ from agent.core import AgentCore, AgentCoreConfig
 from agent.messages_io import reference_from_message
 from agent.process import AgentLoopConfig, AgentProcess
 from formation.spec import load_formation, resolve_formation
+from formation.types import ThrustRates
 from protocol import keys
 from protocol import messages as m
-from simulator.px4_modes import Px4Mode
+from simulator.px4_modes import LandedState, Px4Mode, Result
 from tests.conftest import free_port
 from tests.test_mavlink import PARAMS, Rig, rig, wait_for  # noqa: F401 - rig is a fixture
 from transport.session import open_bus
@@ -133,3 +135,30 @@ def test_a_pilot_taking_over_is_reported_and_left_alone(flight: Flight):
     assert endpoint.mode(0) is Px4Mode.POSCTL
     last = flight.last()
     assert last.mode == "manual" and last.offboard_resumes == 0 and not last.offboard
+
+
+def test_a_crashed_vehicle_is_landed_disarmed_and_never_reported_flying(flight: Flight):
+    """The agent's own send path commands minimum thrust (a controller gone wrong) while its
+    loop is held: the vehicle falls from its take-off height and crashes in the simulator.
+    The simulated PX4 then reports it on the ground and disarmed, as PX4 does, and the agent's
+    status says 'landed' from then on, never 'flying'."""
+    flight.wait_status(flying, 10.0)
+    sim, endpoint, process = flight.rig.sim, flight.rig.endpoint, flight.process
+    with process._lock:  # the loop waits; this thread sends instead, at 50 Hz
+        deadline = time.monotonic() + 5.0
+        while not sim.crashed()[0]:
+            assert time.monotonic() < deadline, "the vehicle did not crash"
+            process._send(ThrustRates(0.0, np.zeros(3)), time.time(), 0.0)
+            time.sleep(0.02)
+        logic = endpoint.logic(0)
+        wait_for(lambda: not process.vehicle.status().armed, 3.0)  # MAVSDK saw the HEARTBEAT
+        assert not logic.armed and logic.landed_state is LandedState.ON_GROUND
+    released = time.time()
+    down = flight.wait_status(lambda s: s.stamp_s >= released, 3.0)
+    assert down.mode == "landed", down
+    time.sleep(1.0)  # it stays down: PX4 refuses to arm it, the agent does not resume it
+    after = flight.statuses_since(released)
+    assert after and all(s.mode == "landed" for s in after), {s.mode for s in after}
+    assert flight.last().offboard_resumes == 0 and not endpoint.logic(0).armed
+    with endpoint._lock:
+        assert endpoint.logic(0).request_arm(True, time.monotonic()) is Result.DENIED

@@ -298,3 +298,25 @@ def test_endpoint_speaks_px4_to_a_raw_client(rig: Rig):
     assert rig.endpoint.mode(0) is Px4Mode.OFFBOARD
     assert rig.endpoint.last_setpoint(0).thrust_normalized == pytest.approx(0.3)
     gcs.sock.close()
+
+
+def test_px4_logic_a_crash_lands_and_disarms_in_any_mode() -> None:
+    """PX4's land detector and commander on a crash: on the ground and disarmed at once, even
+    in offboard with setpoints streaming; arming is refused afterwards."""
+    from simulator.px4_modes import LandedState, Px4ModeLogic, RateSetpoint, Result
+
+    logic = Px4ModeLogic()
+    up, still = np.array([0.0, 0.0, 2.0]), np.zeros(3)
+    assert logic.request_arm(True, 0.0) is Result.ACCEPTED
+    logic.step(0.0, up, still, 0.0)
+    for k in range(60):  # a 1.2 s stream of setpoints, then offboard
+        logic.on_setpoint(RateSetpoint(received_s=k * 0.02, thrust_normalized=0.5,
+                                       rates_frd_rad_s=np.zeros(3)))
+    assert logic.request_mode(Px4Mode.OFFBOARD, 1.19) is Result.ACCEPTED
+    assert isinstance(logic.step(1.19, up, still, 0.0), RateSetpoint)
+    assert logic.landed_state is LandedState.IN_AIR
+    logic.changed = False
+    logic.step(1.2, np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, -5.0]), 0.0, crashed=True)
+    assert logic.landed_state is LandedState.ON_GROUND
+    assert not logic.armed and logic.mode is Px4Mode.HOLD and logic.changed
+    assert logic.request_arm(True, 1.3) is Result.DENIED
