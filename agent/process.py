@@ -388,4 +388,5 @@ class AgentProcess:
             offboard=bool(vehicle.offboard), offboard_exit=str(vehicle.offboard_exit),
             vehicle_sends=vehicle.sends, replaced_nonfinite=self.gate.replaced_nonfinite,
             clamped=self.gate.clamped, watchdog_trips=vehicle.watchdog_trips,
-            link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes)
+            link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes,
+            loop_slipped_s=float(self.loop.slipped_s))

@@ -25,7 +25,8 @@ from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
 SCHEMA_VERSION = 2
-"""2: AgentStatus carries the vehicle's mode, offboard state and counters."""
+"""2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
+loop's slipped time)."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
@@ -189,7 +190,8 @@ class AgentStatus(Message):
     The vehicle (agent.vehicle.VehicleStatus): vehicle_mode is the autopilot's own mode
     ('offboard', 'hold', 'posctl', ...); offboard whether the agent's setpoints fly it, and if
     not, offboard_exit why ('watchdog', 'autopilot_hold', 'land', 'autopilot'); then the
-    backend's counters, and the agent's CommandGate's (replaced_nonfinite, clamped). mode is
+    backend's counters, and the agent's CommandGate's (replaced_nonfinite, clamped); its
+    real-time loop's deadline_misses (overruns) and loop_slipped_s (lag dropped). mode is
     'manual' when a pilot (or anything but the agent) has the vehicle, never 'flying' when the
     agent's setpoints do not fly it.
     """
@@ -216,6 +218,7 @@ class AgentStatus(Message):
     watchdog_trips: int = _f(COUNT, default=0)
     link_losses: int = _f(COUNT, default=0)
     offboard_resumes: int = _f(COUNT, default=0)
+    loop_slipped_s: float = _f(Float(0.0, 1e9), default=0.0)
 
 
 @dataclass(frozen=True, eq=False)

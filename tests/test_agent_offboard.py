@@ -114,6 +114,7 @@ def test_stalled_loop_trips_the_watchdog_is_reported_and_offboard_resumes(flight
     assert held.offboard_exit == "watchdog" and held.watchdog_trips == 1
     back = flight.wait_status(lambda s: flying(s) and s.offboard_resumes == 1, 6.0)
     assert back.watchdog_trips == 1 and back.offboard_exit == ""
+    assert back.deadline_misses >= 1 and back.loop_slipped_s > 0.5  # the 0.8 s stall, dropped
     assert flight.rig.endpoint.mode(0) is Px4Mode.OFFBOARD
     out_of_offboard = [s for s in flight.statuses_since(released) if not s.offboard]
     assert out_of_offboard and all(s.mode != "flying" for s in out_of_offboard)
@@ -156,6 +157,7 @@ def test_a_crashed_vehicle_is_landed_disarmed_and_never_reported_flying(flight: 
     released = time.time()
     down = flight.wait_status(lambda s: s.stamp_s >= released, 3.0)
     assert down.mode == "landed", down
+    assert down.clamped > 0  # the agent's one clamp raised the 0 N to thrust_min_n
     time.sleep(1.0)  # it stays down: PX4 refuses to arm it, the agent does not resume it
     after = flight.statuses_since(released)
     assert after and all(s.mode == "landed" for s in after), {s.mode for s in after}
