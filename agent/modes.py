@@ -46,6 +46,9 @@ class HoldReason(StrEnum):
     """Told to fly, but no formation has arrived."""
     GS_TIMEOUT = "gs_timeout"
     """Told to fly, but the ground station's heartbeat stopped."""
+    NOT_OFFBOARD = "not_offboard"
+    """The vehicle left offboard (a watchdog trip, a pilot, a failsafe): brake, keeping the
+    setpoint stream PX4 needs to re-enter offboard (agent/process.py)."""
     HOVER = "hover"
     HOLD = "hold"
     EMERGENCY = "emergency"

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from agent.vehicle import VehicleInterface
+from agent.vehicle import CommandStamp, OffboardExit, Vehicle, VehicleError
 from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
 from formation.frames import flu_to_frd
 from formation.types import ThrustRates
@@ -66,6 +66,10 @@ def rig() -> Iterator[Rig]:
     assert runner.error is None
 
 
+def stamp() -> CommandStamp:
+    return CommandStamp(0, time.time(), 0.0)
+
+
 def wait_for(predicate: Callable[[], bool], timeout_s: float) -> float:
     """Seconds until predicate() holds; fails after timeout_s."""
     start = time.monotonic()
@@ -89,7 +93,7 @@ def record_modes(vehicle: MavsdkVehicle, stop: threading.Event) -> list[str]:
 
 def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     vehicle = rig.vehicle()
-    assert isinstance(vehicle, VehicleInterface)
+    assert isinstance(vehicle, Vehicle)
     stop = threading.Event()
     modes = record_modes(vehicle, stop)
     vehicle.start(timeout_s=40.0)
@@ -108,7 +112,7 @@ def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     latencies = []
     for _ in range(100):  # 2 s at 50 Hz
         sent = time.monotonic()
-        vehicle.send(command)
+        vehicle.send(command, stamp())
         time.sleep(0.02)
         if received:
             latencies.append(received[-1][0] - sent)
@@ -125,7 +129,7 @@ def test_flight_arm_takeoff_offboard_rates_round_trip_land_disarm(rig: Rig):
     assert np.allclose(state.velocity_world_m_s, rig.sim.velocities_world[0], atol=0.1)
     assert np.median(latencies) < 0.02
 
-    vehicle.hold()
+    vehicle.autopilot_hold()
     wait_for(lambda: vehicle.mode == "hold" and rig.endpoint.mode(0) is Px4Mode.HOLD, 5.0)
     vehicle.land()
     wait_for(lambda: vehicle.mode == "land", 5.0)
@@ -140,21 +144,47 @@ def test_frozen_control_loop_trips_watchdog_to_hold(rig: Rig):
     vehicle = rig.vehicle(watchdog_s=0.3)
     vehicle.start(timeout_s=40.0)
     for _ in range(25):
-        vehicle.send(ThrustRates(PARAMS.weight_n, np.zeros(3)))
+        vehicle.send(ThrustRates(PARAMS.weight_n, np.zeros(3)), stamp())
         time.sleep(0.02)
     frozen_at = time.monotonic()
     wait_for(lambda: rig.endpoint.mode(0) is Px4Mode.HOLD, 3.0)
     assert time.monotonic() - frozen_at < 0.3 + 0.5
     assert not rig.endpoint.in_failsafe(0)  # handed over to HOLD, not an offboard loss
     wait_for(lambda: vehicle.mode == "hold", 2.0)
-    assert vehicle.status().watchdog_trips == 1 and not vehicle.status().offboard
+    status = vehicle.status()
+    assert status.watchdog_trips == 1 and not status.offboard
+    assert status.offboard_exit is OffboardExit.WATCHDOG
     vehicle.shutdown()
+
+
+def test_start_is_cancelled_during_take_off_and_shutdown_lands(rig: Rig):
+    """SIGTERM during start-up: start() ends within a step, shutdown() lands and disarms."""
+    vehicle = rig.vehicle()
+    cancel = threading.Event()
+    errors: list[Exception] = []
+
+    def start() -> None:
+        try:
+            vehicle.start(timeout_s=40.0, cancel=cancel)
+        except VehicleError as exc:
+            errors.append(exc)
+
+    starter = threading.Thread(target=start, daemon=True)
+    starter.start()
+    wait_for(lambda: rig.endpoint.mode(0) is Px4Mode.TAKEOFF, 30.0)
+    cancel.set()
+    cancelled_at = time.monotonic()
+    starter.join(5.0)
+    assert not starter.is_alive() and time.monotonic() - cancelled_at < 1.0
+    assert errors and "stopped" in str(errors[0])
+    vehicle.shutdown()
+    assert not rig.endpoint.armed(0) and rig.sim.positions_world[0, 2] < 0.05
 
 
 def test_vehicle_loss_is_reported_within_3_5_s_and_recovers(rig: Rig):
     vehicle = rig.vehicle()
     vehicle.start(timeout_s=40.0)
-    vehicle.hold()
+    vehicle.autopilot_hold()
     rig.endpoint.close()
     assert wait_for(lambda: not vehicle.link_ok, 3.5) < 3.5
     time.sleep(0.5)
@@ -167,6 +197,7 @@ def test_vehicle_loss_is_reported_within_3_5_s_and_recovers(rig: Rig):
 AGENT_SCRIPT = textwrap.dedent("""
     import sys, time
     import numpy as np
+    from agent.vehicle import CommandStamp
     from agent.vehicle_mavsdk import MavsdkConfig, MavsdkVehicle
     from formation.types import ThrustRates
     from formation.vehicle import VehicleParams
@@ -175,7 +206,7 @@ AGENT_SCRIPT = textwrap.dedent("""
     vehicle.start(timeout_s=40.0)
     print("OFFBOARD", flush=True)
     while True:
-        vehicle.send(ThrustRates(params.weight_n, np.zeros(3)))
+        vehicle.send(ThrustRates(params.weight_n, np.zeros(3)), CommandStamp(0, time.time(), 0.0))
         time.sleep(0.02)
 """)
 
@@ -268,3 +299,25 @@ def test_endpoint_speaks_px4_to_a_raw_client(rig: Rig):
     setpoint = rig.endpoint.last_setpoint(0)
     assert setpoint is not None and setpoint.thrust_normalized == pytest.approx(0.3)
     gcs.sock.close()
+
+
+def test_px4_logic_a_crash_lands_and_disarms_in_any_mode() -> None:
+    """PX4's land detector and commander on a crash: on the ground and disarmed at once, even
+    in offboard with setpoints streaming; arming is refused afterwards."""
+    from simulator.px4_modes import LandedState, Px4ModeLogic, RateSetpoint, Result
+
+    logic = Px4ModeLogic()
+    up, still = np.array([0.0, 0.0, 2.0]), np.zeros(3)
+    assert logic.request_arm(True, 0.0) is Result.ACCEPTED
+    logic.step(0.0, up, still, 0.0)
+    for k in range(60):  # a 1.2 s stream of setpoints, then offboard
+        logic.on_setpoint(RateSetpoint(received_s=k * 0.02, thrust_normalized=0.5,
+                                       rates_frd_rad_s=np.zeros(3)))
+    assert logic.request_mode(Px4Mode.OFFBOARD, 1.19) is Result.ACCEPTED
+    assert isinstance(logic.step(1.19, up, still, 0.0), RateSetpoint)
+    in_air = logic.landed_state
+    logic.changed = False
+    logic.step(1.2, np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, -5.0]), 0.0, crashed=True)
+    assert (in_air, logic.landed_state) == (LandedState.IN_AIR, LandedState.ON_GROUND)
+    assert not logic.armed and logic.mode is Px4Mode.HOLD and logic.changed
+    assert logic.request_arm(True, 1.3) is Result.DENIED
