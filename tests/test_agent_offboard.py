@@ -112,6 +112,7 @@ def test_stalled_loop_trips_the_watchdog_is_reported_and_offboard_resumes(flight
     held = flight.wait_status(lambda s: not s.offboard, 2.0)
     assert held.mode == "hold" and held.vehicle_mode == "hold"
     assert held.offboard_exit == "watchdog" and held.watchdog_trips == 1
+    assert held.solver_status == "not_offboard"  # the step's hold reason (agent/modes.py)
     back = flight.wait_status(lambda s: flying(s) and s.offboard_resumes == 1, 6.0)
     assert back.watchdog_trips == 1 and back.offboard_exit == ""
     assert back.deadline_misses >= 1 and back.loop_slipped_s > 0.5  # the 0.8 s stall, dropped
@@ -131,7 +132,7 @@ def test_a_pilot_taking_over_is_reported_and_left_alone(flight: Flight):
         endpoint.logic(0).request_mode(Px4Mode.POSCTL, time.monotonic())
     taken = flight.wait_status(lambda s: not s.offboard, 3.0)
     assert taken.mode == "manual" and taken.vehicle_mode == "posctl"
-    assert taken.offboard_exit == "autopilot"
+    assert taken.offboard_exit == "autopilot" and taken.solver_status == "not_offboard"
     time.sleep(2.0)  # the agent does not take the vehicle back
     assert endpoint.mode(0) is Px4Mode.POSCTL
     last = flight.last()
