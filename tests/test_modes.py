@@ -131,7 +131,7 @@ def test_flying_without_a_formation_holds_and_says_why() -> None:
 def test_a_ground_station_timeout_holds_and_says_why() -> None:
     process = _process(autostart=True, with_formation=True)
     now = time.time()
-    process._gs_seen_s = now - 2 * process.config.gs_timeout_s
+    process.modes.heartbeat(now - 2 * process.config.gs_timeout_s)
     step = process.tick(now)
     assert step.hold_reason is HoldReason.GS_TIMEOUT
     assert _last_status(process).mode == "hold"

@@ -14,11 +14,18 @@ import pytest
 
 from agent.nmpc import NmpcInputs, NmpcResult
 from agent.process import AgentProcess
+from agent.vehicle import CommandStamp, VehicleStatus
 from formation.metrics import THRESHOLD_DEG
 from formation.types import ThrustRates, VehicleState
 from tests.conftest import free_port
 from tests.swarm_harness import Observer, TestSwarm, wait_for
-from tests.test_reliability_input import SPEC, make_process, sent_statuses, within_bounds
+from tests.test_reliability_input import (
+    IN_OFFBOARD,
+    SPEC,
+    make_process,
+    sent_statuses,
+    within_bounds,
+)
 from transport.zenoh_config import client_settings
 
 IDS = list(SPEC.ids)
@@ -36,10 +43,9 @@ def level_state() -> VehicleState:
 class LiveVehicle:
     """Fresh level state on every read; records when each command arrived."""
 
-    publishes_commands = True
+    commands_on_bus = True
     link_ok = True
     mode = "offboard"
-    source_bearing_stamp_s = 0.0
 
     def __init__(self) -> None:
         self.sent: list[tuple[float, ThrustRates]] = []
@@ -47,14 +53,20 @@ class LiveVehicle:
     def state(self) -> VehicleState:
         return level_state()
 
-    def send(self, command: ThrustRates) -> None:
+    def send(self, command: ThrustRates, stamp: CommandStamp) -> int:
         self.sent.append((time.monotonic(), command))
+        return 0
 
-    def hold(self) -> None: ...
+    def autopilot_hold(self) -> None: ...
 
     def land(self) -> None: ...
 
-    def start(self, timeout_s: float = 0.0) -> None: ...
+    def start(self, timeout_s: float, cancel: threading.Event | None = None) -> None: ...
+
+    def resume_offboard(self, timeout_s: float) -> None: ...
+
+    def status(self) -> VehicleStatus:
+        return IN_OFFBOARD
 
     def shutdown(self) -> None: ...
 
@@ -282,4 +294,4 @@ def test_router_restart_in_client_mode_sessions_resume(tmp_path: Path) -> None:
     print(f"router restart: router up in {router_s:.2f} s, statuses back after "
           f"{ {i: round(v, 2) for i, v in back.items()} } s")
     assert ok and flying and same
-    assert max(back.values()) < THRESHOLD_DEG
+    assert max(back.values()) < 5.0  # seconds (not the 5 deg threshold)

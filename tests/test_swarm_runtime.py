@@ -15,7 +15,7 @@ import pytest
 from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmReport
-from protocol import keys
+from protocol import SCHEMA_VERSION, keys
 from tests.conftest import free_port
 from tests.swarm_observer import SwarmProcess, Watcher, pid_alive
 
@@ -26,10 +26,10 @@ REPORT_KEYS = {"agents", "duration_s", "final_error", "final_error_deg", "time_t
 
 
 def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
-    nan_yaw = {"v": 1, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
+    nan_yaw = {"v": SCHEMA_VERSION, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
                "stamp_s": time.time(), "yaw_rad": float("nan"), "yaw_rate_rad_s": 0.0}
     future = dict(nan_yaw, v=99, yaw_rad=0.1)
-    bad_bearings = {"v": 1, "type": "SimBearings", "sender": "sim", "seq": 10**9,
+    bad_bearings = {"v": SCHEMA_VERSION, "type": "SimBearings", "sender": "sim", "seq": 10**9,
                     "stamp_s": time.time(), "agent_id": 0, "targets": [1],
                     "bearings": {"shape": [1, 3], "data": np.array([3.0, 0, 0]).tobytes()},
                     "frame": "yaw", "measured_stamp_s": time.time(), "missing": []}
@@ -117,11 +117,10 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
         swarm.stop()
 
 
-@pytest.mark.parametrize("controller", ["rigidity"])
-def test_rigidity_swarm_converges_within_15s(tmp_path, controller):
+def test_rigidity_swarm_converges_within_15s(tmp_path):
     port = free_port()
     swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "40",
-                         "--controller", controller, "--seed", "5")
+                         "--controller", "rigidity", "--seed", "5")
     watcher = None
     try:
         swarm.pids()
