@@ -295,6 +295,7 @@ class AgentCore:
         if stamped_state is None or not self._fresh(stamped_state, now_s,
                                                     self.config.max_state_age_s):
             # A stale attitude must not steer: hover thrust and zero rates only.
+            self._forget_plan()
             return ControlStep(level_hover_command(None, self.params), None, StepMode.HOLD,
                                solver_status=None, hold_reason=HoldReason.NO_STATE,
                                data_ages_s=ages)
@@ -302,12 +303,19 @@ class AgentCore:
         observed = self.observed_bearings(now_s) if self._uses_observed_bearings() else []
         reference = self.reference  # None: no bearing is wanted, so none is fresh
         if reference is None or (not bearings and not observed):
+            self._forget_plan()
             return ControlStep(braking_hover_command(self.state, self.params), None,
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(reference, stamped_state.value, bearings, observed, ages)
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
+
+    def _forget_plan(self) -> None:
+        """A hold makes the NMPC's plan stale (its warm start is shifted by one period per
+        solve, not by the hold's length): the next solve is a cold start."""
+        if self.nmpc is not None:
+            self.nmpc.reset()
 
     def _uses_observed_bearings(self) -> bool:
         return self.config.controller == "rigidity" or self.config.mpc_observed_bearings

@@ -147,3 +147,28 @@ def test_every_switch_of_a_shipped_sequence_settles_below_5_deg(sequence: str,
                             pool)
         assert result.converged, result
         assert result.final_error_deg < THRESHOLD_DEG, result
+
+
+def test_a_hold_makes_the_next_nmpc_solve_a_cold_start(cache_dir: Path) -> None:
+    """After stale data the plan is stale too: the NMPC is reset, not warm-started from it."""
+    from agent.core import AgentCore
+    from agent.reference import reference_from_spec
+    from formation.spec import load_formation, resolve_formation
+    from formation.types import VehicleState
+
+    spec = load_formation(resolve_formation("fig4-3"))
+    nmpc = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3))
+    core = AgentCore(0, VehicleParams(), AgentCoreConfig(), nmpc)
+    core.set_reference(reference_from_spec(spec))
+    desired = spec.desired_bearings()
+
+    def fresh(now_s: float) -> None:
+        core.on_state(VehicleState(now_s, np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3)))
+        core.on_own_bearings([1, 2], desired[:2], now_s)
+
+    fresh(0.0)
+    assert core.step(0.0).mode == "flying" and nmpc.plan is not None
+    held = core.step(1.0)  # the state is 1 s old
+    assert held.hold_reason is not None and nmpc.plan is None
+    fresh(1.0)
+    assert core.step(1.0).iterations == nmpc.config.cold_start_iterations
