@@ -23,7 +23,7 @@ from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_
 from formation.bearings import body_to_yaw_frame
 from formation.cascade import velocity_to_thrust_rates
 from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
-from formation.trivial import TrivialMotion
+from formation.trivial import TrivialMotion, agent_velocity_world
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
 
@@ -256,27 +256,18 @@ class AgentCore:
 
     def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(12) for this agent: its yaw-frame velocity, yaw rate, and v_F in its yaw frame."""
-        rz_t = rot_z(self.own_yaw()).T
-        v_formation_yaw = rz_t @ np.asarray(self.motion.velocity_world, float)
-        if self.reference is None:
-            return v_formation_yaw, self.motion.yaw_rate_rad_s, v_formation_yaw
-        offset_yaw = self.reference.offset_from_centroid_yaw(self.agent_id)
-        scale = self.reference.desired_scale()
-        velocity_yaw = (v_formation_yaw
-                        + self.motion.yaw_rate_rad_s * np.cross([0.0, 0.0, 1.0], offset_yaw)
-                        + self.motion.scale_rate_m_s / max(scale, 1e-6) * offset_yaw)
-        return velocity_yaw, self.motion.yaw_rate_rad_s, v_formation_yaw
+        v_formation_yaw = rot_z(self.own_yaw()).T @ np.asarray(self.motion.velocity_world, float)
+        return self.trivial_velocity_yaw(np.zeros(3)), self.motion.yaw_rate_rad_s, v_formation_yaw
 
     def trivial_velocity_yaw(self, relative_position_yaw: np.ndarray) -> np.ndarray:
-        """(12) at a point `relative_position_yaw` from this agent (its yaw frame): the
-        velocity the trivial motion gives a neighbour there, for the prediction (15)."""
-        v_formation_yaw = rot_z(self.own_yaw()).T @ np.asarray(self.motion.velocity_world, float)
+        """(12) at a point `relative_position_yaw` from this agent (its yaw frame): this
+        agent's own velocity at 0, a neighbour's there for the prediction (15)."""
+        rz = rot_z(self.own_yaw())
         if self.reference is None:
-            return v_formation_yaw
-        offset = self.reference.offset_from_centroid_yaw(self.agent_id) + relative_position_yaw
-        return (v_formation_yaw
-                + self.motion.yaw_rate_rad_s * np.cross([0.0, 0.0, 1.0], offset)
-                + self.motion.scale_rate_m_s / max(self.reference.desired_scale(), 1e-6) * offset)
+            return rz.T @ np.asarray(self.motion.velocity_world, float)
+        offset_yaw = self.reference.offset_from_centroid_yaw(self.agent_id) + relative_position_yaw
+        return rz.T @ agent_velocity_world(self.motion, rz @ offset_yaw,
+                                           self.reference.desired_scale())
 
     def data_ages(self, now_s: float) -> dict[str, float]:
         ages = {"state": now_s - self._state.stamp_s if self._state else math.inf}

@@ -172,3 +172,33 @@ def test_a_hold_makes_the_next_nmpc_solve_a_cold_start(cache_dir: Path) -> None:
     assert held.hold_reason is not None and nmpc.plan is None
     fresh(1.0)
     assert core.step(1.0).iterations == nmpc.config.cold_start_iterations
+
+
+def test_a_neighbours_predicted_velocity_is_its_own_trivial_motion_velocity() -> None:
+    """(15) with item 14: at the desired formation, agent i's prediction of j's velocity
+    (its yaw frame) is j's own (12) velocity turned from j's yaw frame into i's."""
+    from agent.core import AgentCore
+    from agent.reference import reference_from_spec
+    from formation.quaternion import quat_from_euler
+    from formation.spec import load_formation, resolve_formation
+    from formation.trivial import TrivialMotion
+    from formation.types import VehicleState
+
+    spec = load_formation(resolve_formation("fig4-4"))
+    reference = reference_from_spec(spec)
+    motion = TrivialMotion(velocity_world=(0.3, -0.2, 0.1), yaw_rate_rad_s=0.4,
+                           scale_rate_m_s=-0.3)
+    cores = {}
+    for index, agent_id in enumerate(spec.ids):
+        core = AgentCore(agent_id, VehicleParams(), AgentCoreConfig(controller="rigidity"))
+        core.set_reference(reference)
+        core.set_motion(motion)
+        core.on_state(VehicleState(0.0, quat_from_euler(0.0, 0.0, spec.yaws_rad[index]),
+                                   np.zeros(3), np.zeros(3)))
+        cores[agent_id] = core
+    for i, j in spec.edge_ids():
+        beta = reference.desired_bearings[(i, j)]
+        predicted = cores[i].trivial_velocity_yaw(beta * reference.desired_distance(i, j))
+        own = cores[j].desired_motion_yaw()[0]
+        turn = rot_z(cores[j].own_yaw() - cores[i].own_yaw())
+        assert np.allclose(predicted, turn @ own, atol=1e-9), (i, j)
