@@ -133,18 +133,13 @@ def test_fig4_4_from_random_starts_settles_below_5_deg(cache_dir: Path) -> None:
 def test_every_switch_of_a_shipped_sequence_settles_below_5_deg(sequence: str,
                                                                  cache_dir: Path) -> None:
     """Lock-step, from each formation's converged poses to the next one's bearings."""
-    import tomllib
-
     from campaign.switches import fly_switch
-    from formation.spec import formations_dir, load_formation, resolve_formation
+    from groundstation.sequence import load_sequence, sequences_dir
 
-    path = formations_dir().parent / "sequences" / f"{sequence}.toml"
-    names = [entry["file"] for entry in tomllib.loads(path.read_text())["formation"]]
+    specs = [entry.spec for entry in load_sequence(sequences_dir() / f"{sequence}.toml").entries]
     pool = NmpcPool(VehicleParams(), replace(lockstep_nmpc_config(50.0), cache_dir=cache_dir))
-    for source, target in zip(names, names[1:]):
-        result = fly_switch(load_formation(resolve_formation(source)),
-                            load_formation(resolve_formation(target)), "mpc", 0, 8.0, 50.0,
-                            pool)
+    for source, target in zip(specs, specs[1:]):
+        result = fly_switch(source, target, "mpc", 0, 8.0, 50.0, pool)
         assert result.converged, result
         assert result.final_error_deg < THRESHOLD_DEG, result
 
