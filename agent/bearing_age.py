@@ -81,3 +81,24 @@ def bearing_brought_to_now(bearing_yaw: np.ndarray, measured_s: float, now_s: fl
     if not np.isfinite(norm) or norm < 1e-6:
         return np.asarray(bearing_yaw, float)
     return rot_z(history.yaw_at(now_s)).T @ relative_now / norm
+
+
+def observed_bearing_brought_to_now(bearing_k_yaw: np.ndarray, relative_yaw_rad: float,
+                                    measured_s: float, now_s: float, d_hat_m: float,
+                                    observer_velocity_world: np.ndarray,
+                                    history: OwnMotionHistory, max_age_s: float) -> np.ndarray:
+    """Observer k's bearing of this agent (k's yaw frame, measured at `measured_s`; relative
+    yaw psi_k - psi_i now) as the direction k -> this agent in this agent's yaw frame now.
+
+    The same correction as bearing_brought_to_now, seen from this agent: k is the neighbour, at
+    -beta_ki * d_hat, moving with `observer_velocity_world` since the measurement; k's yaw is
+    taken as constant over the age (its yaw-rate times the age turns the bearing, not the
+    positions, and is left out)."""
+    direction_now = rot_z(relative_yaw_rad) @ np.asarray(bearing_k_yaw, float)
+    age = float(np.clip(now_s - measured_s, 0.0, max_age_s))
+    if age == 0.0 or len(history) == 0:
+        return direction_now
+    then_s = now_s - age
+    toward_k_then = rot_z(history.yaw_at(now_s) - history.yaw_at(then_s)) @ -direction_now
+    return -bearing_brought_to_now(toward_k_then, then_s, now_s, d_hat_m,
+                                   observer_velocity_world, history, max_age_s)

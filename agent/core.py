@@ -14,7 +14,11 @@ from typing import TYPE_CHECKING, Generic, TypeGuard, TypeVar
 
 import numpy as np
 
-from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
+from agent.bearing_age import (
+    OwnMotionHistory,
+    bearing_brought_to_now,
+    observed_bearing_brought_to_now,
+)
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
 from agent.reference import FormationReference
@@ -47,7 +51,9 @@ class AgentCoreConfig:
     d_hat_m: float = 2.0
     use_mutual_bearings: bool = True
     bring_bearings_to_now: bool = True
-    """NMPC: correct each bearing for the agent's own motion since it was measured."""
+    """NMPC: correct each own bearing for the agent's own motion since it was measured."""
+    bring_observed_bearings_to_now: bool = True
+    """NMPC: the same for the in-neighbours' measurements of this agent (docs/math.md)."""
     mpc_observed_bearings: bool = True
     """NMPC: also steer the bearings in-neighbours measure of this agent, as the rigidity
     baseline does (docs/math.md); False flies the paper's cost, own bearings only."""
@@ -251,7 +257,7 @@ class AgentCore:
             if relative is None or not np.all(np.isfinite(item.value)):
                 continue
             desired = reference.desired_bearings[(observer, self.agent_id)]
-            observed.append(ObservedBearing(item.value, desired, relative, observer))
+            observed.append(ObservedBearing(item.value, desired, relative, observer, item.stamp_s))
         return observed
 
     def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
@@ -340,17 +346,29 @@ class AgentCore:
             np.asarray(self.motion.velocity_world, float), self._motion_history,
             self.config.max_measurement_age_s)
 
+    def _observed_direction_now(self, seen: ObservedBearing, d_hat_m: float,
+                                now_s: float) -> np.ndarray:
+        """Rz(psi_k - psi_i) beta_ki: from observer k to this agent, this agent's yaw frame."""
+        if not self.config.bring_observed_bearings_to_now or seen.measured_s is None:
+            return rot_z(seen.relative_yaw_rad) @ seen.bearing_k_yaw
+        return observed_bearing_brought_to_now(
+            seen.bearing_k_yaw, seen.relative_yaw_rad, seen.measured_s, now_s, d_hat_m,
+            np.asarray(self.motion.velocity_world, float), self._motion_history,
+            self.config.max_measurement_age_s)
+
     def _observed_slots(self, nmpc: BearingNmpc, reference: FormationReference,
-                        observed: list[ObservedBearing]) -> ObservedSlots | None:
-        """In-neighbours' measurements of this agent, turned into its yaw frame."""
+                        observed: list[ObservedBearing], now_s: float) -> ObservedSlots | None:
+        """In-neighbours' measurements of this agent, turned into its yaw frame and brought to
+        now like its own bearings."""
         from agent.nmpc import ObservedSlots
 
         count = min(len(observed), nmpc.config.observed_slots)
         if count == 0:
             return None
         chosen = observed[:count]
-        directions = np.array([rot_z(o.relative_yaw_rad) @ o.bearing_k_yaw for o in chosen])
         d_hat = np.array([self._d_hat(reference, o.observer_id) for o in chosen])
+        directions = np.array([self._observed_direction_now(o, d, now_s)
+                               for o, d in zip(chosen, d_hat)])
         return ObservedSlots(
             directions_yaw=directions,
             desired_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.desired_k_yaw for o in chosen]),
@@ -387,7 +405,7 @@ class AgentCore:
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
             neighbour_velocities_yaw=neighbour_velocities,
-            observed=self._observed_slots(nmpc, reference, observed)))
+            observed=self._observed_slots(nmpc, reference, observed, now_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,

@@ -77,7 +77,7 @@ class NmpcConfig:
     """w of (16)."""
     motion_q: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.1)
     """diag(Q_M) for [v_x, v_y, v_z (m/s, yaw frame), psi (rad)]."""
-    input_weights: tuple[float, float, float, float] = (0.02, 0.05, 0.05, 0.05)
+    input_weights: tuple[float, float, float, float] = (0.02, 0.2, 0.2, 0.2)
     """Regularisation of [f (N), w_x, w_y, w_z (rad/s)] around hover [m g, 0, 0, 0]."""
     compile: bool = True
     """Compile the QP data with a C compiler (falls back to uncompiled if there is none)."""

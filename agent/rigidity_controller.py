@@ -42,6 +42,8 @@ class ObservedBearing:
     desired_k_yaw: np.ndarray
     relative_yaw_rad: float
     observer_id: int = -1
+    measured_s: float | None = None
+    """When k measured it (None: unknown, used as if measured now)."""
 
 
 def projector(beta: np.ndarray) -> np.ndarray:

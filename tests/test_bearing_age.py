@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.bearing_age import OwnMotionHistory, bearing_brought_to_now
+from agent.bearing_age import (
+    OwnMotionHistory,
+    bearing_brought_to_now,
+    observed_bearing_brought_to_now,
+)
 from agent.core import AgentCoreConfig
 from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
@@ -90,3 +94,30 @@ def test_the_correction_keeps_the_nmpc_converging_at_150ms_of_radio_delay(
                         VehicleParams(), pool)
     assert result.failure is None
     assert (result.final_error_deg <= THRESHOLD_DEG) == converges, result.final_error_deg
+
+
+@pytest.mark.parametrize("age_s", [0.05, 0.3])
+def test_an_observed_bearing_is_brought_to_now_exactly_for_constant_motion(age_s: float) -> None:
+    """Observer k at the formation velocity with constant yaw; this agent at constant velocity
+    and yaw rate: k's bearing of this agent, measured `age_s` ago, becomes the true direction
+    k -> agent in the agent's yaw frame now."""
+    v_own, v_formation = np.array([-0.6, 0.5, 0.2]), np.array([0.3, -0.2, 0.1])
+    yaw0, yaw_rate, yaw_k = -0.4, -1.1, 1.2
+    p_own0, p_k0 = np.array([0.5, -1.0, 2.0]), np.array([-1.0, 0.8, 1.2])
+    history = OwnMotionHistory()
+    now = 5.0
+    for t in np.arange(now - 0.6, now + 1e-9, 0.01):
+        history.add(float(t), yaw0 + yaw_rate * (t - now), v_own)
+    then = now - age_s
+    own_then, k_then = p_own0 + v_own * (then - now), p_k0 + v_formation * (then - now)
+    beta_ki = yaw_frame_bearing(k_then, own_then, yaw_k)
+    relative_now = yaw_k - yaw0
+    corrected = observed_bearing_brought_to_now(
+        beta_ki, relative_now, then, now, float(np.linalg.norm(own_then - k_then)),
+        v_formation, history, max_age_s=0.3)
+    truth = yaw_frame_bearing(p_k0, p_own0, yaw0)
+    assert np.linalg.norm(corrected - truth) < 1e-9
+    stale = rot_z(relative_now) @ beta_ki
+    assert np.linalg.norm(stale - truth) > 0.1 * age_s  # there was something to undo
+    assert np.allclose(observed_bearing_brought_to_now(beta_ki, relative_now, now + 1.0, now,
+                                                       2.0, v_formation, history, 0.3), stale)

@@ -36,6 +36,8 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_motion3": ("mpc", {}, {"motion_weight": 3.0}),
     "observed_wb5": ("mpc", {}, {"bearing_weight": 5.0}),
     "observed_rates02": ("mpc", {}, {"input_weights": (0.02, 0.2, 0.2, 0.2)}),
+    "observed_w05": ("mpc", {"mpc_observed_weight": 0.5}, {}),
+    "observed_dhat_des_w05": ("mpc", {"d_hat_mode": "desired", "mpc_observed_weight": 0.5}, {}),
     "observed_yaw1": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 1.0)}),
     "observed_yaw3": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 3.0)}),
 }
