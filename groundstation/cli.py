@@ -81,7 +81,8 @@ def gs(
     zenoh_connect: list[str] = typer.Option([]),
     security_dir: Path | None = typer.Option(None),
     start_when_alive: int = typer.Option(
-        0, help="Send 'start' once this many agents are alive (0: never, wait for a pilot)."),
+        0, help="Send 'start' once this many agents are alive and ready (hovering in "
+                "offboard with their own bearings; 0: never, wait for a pilot)."),
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
     log_level: str = typer.Option("WARNING"),
 ) -> None:

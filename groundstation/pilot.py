@@ -7,7 +7,8 @@ published. In order:
    until 'land';
 3. the other button events: takeoff / start / hold / land become commands,
    next / previous formation move through the sequence or formation list;
-4. 'start' is sent once `start_when_alive` agents are alive (sequence times count from the
+4. 'start' is sent once `start_when_alive` agents are alive and ready (SwarmView.ready_agents:
+   hovering in offboard with their own bearings; sequence times count from the
    'start' the ground station sends, whoever triggered it);
 5. the sequence's timed switches (a switch publishes the formation with a new version);
 6. M_d = pilot + the sequence's steering leg, then the arena autopilot (20 Hz, per axis).
@@ -124,7 +125,7 @@ class FlightDirector:
         s.connected = sample.connected
         s.pilot_motion = sample.motion
         if self.start_when_alive and not self._auto_started \
-                and len(self.station.view.alive) >= self.start_when_alive:
+                and len(self.station.view.ready_agents()) >= self.start_when_alive:
             self._auto_started = True
             if not s.estopped:
                 self.handle("start", now)

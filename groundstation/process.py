@@ -29,6 +29,10 @@ from transport.realtime import RealTimeLoop
 LOG = logging.getLogger("groundstation")
 
 
+READY_MODES = frozenset({"hover", "hold", "flying"})
+"""Agent status modes from which 'start' flies the formation (agent/mode_machine.py)."""
+
+
 @dataclass(frozen=True)
 class GsOptions:
     motion_hz: float = 50.0
@@ -50,6 +54,14 @@ class SwarmView:
     error: float | None = None
     error_series: list[tuple[float, float]] = field(default_factory=list)
     sim_alive: bool = False
+
+    def ready_agents(self) -> set[int]:
+        """Alive agents ready to fly the formation: their last status says the agent is in
+        offboard, hovering or holding (not landing, stopped or in a failsafe), with its own
+        bearings. The ground station's automatic 'start' waits for these, so that no agent
+        flies the formation while a neighbour is still coming up."""
+        return {i for i in self.alive if (s := self.statuses.get(i)) is not None
+                and s.mode in READY_MODES and s.offboard and s.bearing_error >= 0.0}
 
 
 class GroundStation:
