@@ -30,6 +30,8 @@ class ZenohVehicle:
         self._bus = bus
         self._lock = threading.Lock()
         self._state: VehicleState | None = None
+        self._armed = True
+        """False once the simulator reports the vehicle crashed (sim/<id>/state)."""
         self._received_s = 0.0
         self._command = bus.publisher(keys.sim_command(bus.swarm, agent_id), VehicleCommand)
         bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg, self._on_state)
@@ -45,6 +47,7 @@ class ZenohVehicle:
                              accel_body_m_s2=np.asarray(msg.accel_body))
         with self._lock:
             self._state = state
+            self._armed = bool(msg.armed)
             self._received_s = time.time()
 
     def start(self, timeout_s: float = 10.0, cancel: threading.Event | None = None) -> None:
@@ -87,7 +90,9 @@ class ZenohVehicle:
         self._resumes += 1
 
     def status(self) -> VehicleStatus:
-        return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=True,
+        with self._lock:
+            armed = self._armed
+        return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=armed,
                              offboard=self._exit is OffboardExit.NONE,
                              offboard_exit=self._exit, sends=self._sends, watchdog_trips=0,
                              link_losses=0, offboard_resumes=self._resumes)

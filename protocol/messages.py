@@ -260,7 +260,8 @@ class VehicleStateMsg(Message):
     never sees its world position; truth is on sim/mocap, for the monitor only).
 
     quaternion [qw, qx, qy, qz] unit, body->world; rates_body (rad/s, FLU); velocity_world
-    (m/s, ENU); accel_body (specific force, m/s^2, FLU).
+    (m/s, ENU); accel_body (specific force, m/s^2, FLU). armed: False once the vehicle has
+    crashed (the simulator's rotors stay at minimum, as PX4 disarms on a crash).
     """
 
     agent_id: int = _f(ID)
@@ -268,6 +269,7 @@ class VehicleStateMsg(Message):
     rates_body: np.ndarray = _a(Array((3,), limit=RATE))
     velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
     accel_body: np.ndarray = _a(Array((3,), limit=ACCEL))
+    armed: bool = _f(Bool(), default=True)
 
 
 @dataclass(frozen=True, eq=False)

@@ -182,12 +182,13 @@ class SimProcess:
         self._crash_logged |= new
 
     def publish_states(self) -> None:
+        crashed = self.swarm.crashed()
         for index, agent_id in enumerate(self.ids):
             state = apply_yaw_bias(self.swarm.sensed_state(index), float(self._biases[index]))
             self._publishers["state"][index].put(
                 agent_id=agent_id, quaternion=state.quaternion / np.linalg.norm(state.quaternion),
                 rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
-                accel_body=state.accel_body_m_s2)
+                accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]))
 
     def publish_bearings(self, now: float) -> None:
         o = self.options
