@@ -46,7 +46,7 @@ class AgentCoreConfig:
     max_yaw_age_s: float = 0.5
     """Older neighbour yaws are not used for relative yaw."""
     max_state_age_s: float = 0.3
-    d_hat_mode: DHatMode = DHatMode.CONSTANT
+    d_hat_mode: DHatMode = DHatMode.DESIRED
     """Where the NMPC's d_hat comes from (the NMPC's slot count is NmpcConfig.slots)."""
     d_hat_m: float = 2.0
     use_mutual_bearings: bool = True
@@ -130,6 +130,8 @@ class AgentCore:
         self.nmpc = nmpc
         self.reference: FormationReference | None = None
         self.motion = TrivialMotion()
+        self.formation_scale_m: float | None = None
+        """s_F measured by the ground station (set_motion), for DHatMode.DESIRED."""
         self._state: _Stamped[VehicleState] | None = None
         self._motion_history = OwnMotionHistory()
         self._own_bearings: dict[int, _Stamped[np.ndarray]] = {}
@@ -147,8 +149,11 @@ class AgentCore:
                 self.nmpc.reset()
         self.reference = reference
 
-    def set_motion(self, motion: TrivialMotion) -> None:
+    def set_motion(self, motion: TrivialMotion, formation_scale_m: float | None = None) -> None:
+        """The commanded trivial motion and, when the ground station measures it, the
+        formation's current scale s_F (m; None: unknown)."""
         self.motion = motion
+        self.formation_scale_m = formation_scale_m
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
@@ -332,7 +337,10 @@ class AgentCore:
 
     def _d_hat(self, reference: FormationReference, target: int) -> float:
         if self.config.d_hat_mode == DHatMode.DESIRED:
-            return reference.desired_distance(self.agent_id, target)
+            distance = reference.desired_distance(self.agent_id, target)
+            if self.formation_scale_m is None:
+                return distance
+            return distance * self.formation_scale_m / reference.desired_scale()
         if self.config.d_hat_mode == DHatMode.ONE:
             return 1.0
         return self.config.d_hat_m

@@ -39,6 +39,11 @@ def reference_from_message(msg: FormationRef) -> FormationReference:
                               desired_yaws_rad=yaws)
 
 
+def scale_from_message(msg: MotionRef) -> float | None:
+    """The formation's measured scale (m), None when the ground station has none."""
+    return None if msg.scale_m < 0.0 else float(msg.scale_m)
+
+
 def motion_from_message(msg: MotionRef) -> TrivialMotion:
     vx, vy, vz = (float(v) for v in msg.velocity_world)
     return TrivialMotion(velocity_world=(vx, vy, vz),

@@ -84,6 +84,10 @@ class DHatMode(StrEnum):
     CONSTANT = "constant"
     """AgentCoreConfig.d_hat_m for every neighbour (2.0 m, as in the paper's experiments)."""
     DESIRED = "desired"
-    """The desired distance of the edge (from the formation)."""
+    """The edge's desired distance at the formation's current scale: the desired formation's
+    distance times s_F / s_d, with s_F the scale the ground station measures (MotionRef
+    scale_m); the desired distance itself when no scale is known (lock-step campaigns, no
+    mocap). One of the paper's options ("the desired distance corresponding to a desired
+    formation scale"); the shipped default (docs/math.md item 16)."""
     ONE = "one"
     """1.0 for every neighbour."""

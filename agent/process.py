@@ -27,7 +27,7 @@ import numpy as np
 from agent.command import CommandGate
 from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command
-from agent.messages_io import motion_from_message, reference_from_message
+from agent.messages_io import motion_from_message, reference_from_message, scale_from_message
 from agent.mode_machine import ModeMachine, VehicleRequest
 from agent.modes import AgentMode, HoldReason, StepMode
 from agent.reference import FormationReference
@@ -186,7 +186,7 @@ class AgentProcess:
 
     def _on_motion(self, msg: m.MotionRef, _key: str) -> None:
         with self._lock:
-            self.core.set_motion(motion_from_message(msg))
+            self.core.set_motion(motion_from_message(msg), scale_from_message(msg))
             self._motion_s = time.time()
 
     def _on_heartbeat(self, _msg: m.GsHeartbeat, _key: str) -> None:

@@ -21,7 +21,7 @@ from agent.core import AgentCore, AgentCoreConfig, ControlStep
 from agent.reference import reference_from_spec
 from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.spec import FormationSpec
-from formation.trivial import TrivialMotion
+from formation.trivial import TrivialMotion, formation_scale
 from formation.vehicle import VehicleParams
 from simulator.sensors import emulate_bearings
 from simulator.world import SimulatedSwarm
@@ -49,6 +49,9 @@ class FlightSetup:
     radio_delay_s: float = 0.0
     """One-way delay of every message on the radio: own bearings (mocap) arrive this late,
     neighbours' yaws and bearings twice as late; the vehicle's state is onboard (undelayed)."""
+    measured_scale: bool = True
+    """Every agent gets the formation's scale s_F from the true positions, over the radio, as
+    the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
 
 
 @dataclass
@@ -138,6 +141,10 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         radio.send(now, partial(core.on_own_bearings, [desired.ids[m.target] for m in own],
                                 np.array([m.bearing for m in own]).reshape(-1, 3), now,
                                 setup.bearing_frame))
+    if setup.measured_scale:
+        scale = float(formation_scale(swarm.positions_world))
+        for core in cores:
+            radio.send(now, partial(core.set_motion, setup.motion, scale))
     radio.deliver_due(now)
     for index, publisher in enumerate(cores):
         published = publisher.fresh_own_bearings(now)

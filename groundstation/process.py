@@ -20,7 +20,7 @@ import numpy as np
 
 from formation.metrics import frame_error
 from formation.spec import FormationSpec
-from formation.trivial import TrivialMotion
+from formation.trivial import TrivialMotion, formation_scale
 from protocol import keys
 from protocol import messages as m
 from transport.bus import Bus, TypedPublisher
@@ -29,6 +29,8 @@ from transport.realtime import RealTimeLoop
 LOG = logging.getLogger("groundstation")
 
 
+MOCAP_FRESH_S = 0.5
+"""A mocap frame received longer ago than this gives no scale measurement (MotionRef)."""
 READY_MODES = frozenset({"hover", "hold", "flying"})
 """Agent status modes from which 'start' flies the formation (agent/mode_machine.py)."""
 
@@ -51,6 +53,8 @@ class SwarmView:
     joined: dict[int, float] = field(default_factory=dict)
     statuses: dict[int, m.AgentStatus] = field(default_factory=dict)
     mocap: m.MocapFrame | None = None
+    mocap_received_s: float = 0.0
+    """Wall time the newest mocap frame arrived (this computer's clock)."""
     error: float | None = None
     error_series: list[tuple[float, float]] = field(default_factory=list)
     sim_alive: bool = False
@@ -113,6 +117,7 @@ class GroundStation:
 
     def _on_mocap(self, msg: m.MocapFrame, _key: str) -> None:
         self.view.mocap = msg
+        self.view.mocap_received_s = time.time()
         with self._lock:
             spec = self.spec
         error = frame_error(msg.ids, msg.positions, msg.yaws, spec.ids, spec.edges,
@@ -148,7 +153,18 @@ class GroundStation:
         self.motion = motion
         self._pub["motion"].put(velocity_world=np.asarray(motion.velocity_world, float),
                                 yaw_rate_rad_s=float(motion.yaw_rate_rad_s),
-                                scale_rate_m_s=float(motion.scale_rate_m_s))
+                                scale_rate_m_s=float(motion.scale_rate_m_s),
+                                scale_m=self.measured_scale(now))
+
+    def measured_scale(self, now: float) -> float:
+        """s_F of the newest mocap frame (formation.trivial.formation_scale), -1.0 when there
+        is none fresher than MOCAP_FRESH_S."""
+        frame = self.view.mocap
+        if frame is None or now - self.view.mocap_received_s > MOCAP_FRESH_S \
+                or len(frame.positions) < 2:
+            return -1.0
+        scale = float(formation_scale(np.asarray(frame.positions, float)))
+        return scale if np.isfinite(scale) and 1e-3 <= scale <= 1e3 else -1.0
 
     def run(self, stop: threading.Event, on_tick: Callable[[float], None] | None = None
             ) -> None:

@@ -334,11 +334,14 @@ class FormationRef(Message):
 @dataclass(frozen=True, eq=False)
 class MotionRef(Message):
     """gs/motion: the formation's trivial motion: centroid velocity (m/s, ENU), yaw rate
-    (rad/s) and scale rate (m/s)."""
+    (rad/s) and scale rate (m/s); and scale_m, the formation's scale now (mean pairwise
+    distance, formation.trivial.formation_scale) as the ground station measures it from the
+    mocap, -1 when it has no fresh mocap frame (the agents' distance estimate d_hat)."""
 
     velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
     yaw_rate_rad_s: float = _f(YAW_RATE)
     scale_rate_m_s: float = _f(Float(-VELOCITY, VELOCITY))
+    scale_m: float = _f(Float(1e-3, 1e3, unknown=-1.0), default=-1.0)
 
 
 @dataclass(frozen=True, eq=False)
