@@ -82,14 +82,16 @@ def pool() -> NmpcPool:
 
 
 @pytest.mark.parametrize("bring_to_now, converges", [(True, True), (False, False)])
-def test_the_correction_keeps_the_nmpc_converging_at_150ms_of_radio_delay(
+def test_the_correction_keeps_the_nmpc_converging_at_250ms_of_radio_delay(
         pool, bring_to_now: bool, converges: bool) -> None:
-    """Lock-step fig4-3 with every radio message 150 ms late (own bearings 150 ms, neighbours'
-    data 300 ms; the state onboard): measured 1.6-2.4 deg with the correction, 6.7-8.6 deg
-    (oscillating) without."""
+    """Lock-step fig4-3 with every radio message 250 ms late (own bearings 250 ms, neighbours'
+    data 500 ms; the state onboard): measured 1.6-1.8 deg with the corrections (own and
+    observed bearings), 13.3-13.5 deg (oscillating) without (seeds 0, 1). At 150 ms the
+    shipped NMPC converges either way (2.2 deg without)."""
     spec = load_formation(resolve_formation("fig4-3"))
-    setup = FlightSetup(controller="mpc", duration_s=15.0, seed=0, radio_delay_s=0.15,
-                        core=AgentCoreConfig(bring_bearings_to_now=bring_to_now))
+    setup = FlightSetup(controller="mpc", duration_s=15.0, seed=0, radio_delay_s=0.25,
+                        core=AgentCoreConfig(bring_bearings_to_now=bring_to_now,
+                                            bring_observed_bearings_to_now=bring_to_now))
     result = run_flight(spec, *initial_poses(spec, 0, 0.5, 20.0, False), setup,
                         VehicleParams(), pool)
     assert result.failure is None
