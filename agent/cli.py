@@ -213,13 +213,13 @@ def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: P
                 raise
             log.info("stopped during start-up")
             return
-        log.info("vehicle ready (%s); control loop at %.0f Hz with %s", settings.vehicle,
-                 settings.rate_hz, settings.controller)
+        log.info("vehicle ready (%s); control loop on each own bearing, at most %.0f Hz, "
+                 "with %s", settings.vehicle, settings.rate_hz, settings.controller)
         process = AgentProcess(core, bus, backend, AgentLoopConfig(
             rate_hz=settings.rate_hz, gs_timeout_s=gs_timeout_s, autostart=autostart))
         process.run(stop)
-        log.info("control loop: %d ticks, %d deadline misses, %.2f s slipped",
-                 process.loop.ticks, process.loop.overruns, process.loop.slipped_s)
+        log.info("control loop: %d ticks (%d by the timer fallback), %d deadline misses",
+                 process.loop.ticks, process.loop.timer_ticks, process.loop.overruns)
         log.info("stop requested: releasing the vehicle")
     finally:
         if backend is not None:

@@ -1,9 +1,15 @@
 """The agent process: AgentCore plus I/O. One per vehicle.
 
 Inputs (Zenoh): its bearings (sim/<id>/bearings or the mocap bridge), its neighbours' yaws and
-bearings (agent/*/yaw, agent/*/bearings), the ground station's formation, motion, commands
-and heartbeat. Its vehicle's state and commands go through an agent.vehicle.Vehicle backend
-(zenoh, mavsdk). Outputs: agent/<id>/{yaw,bearings,status,trajectory} and a liveliness token.
+bearings (agent/<j>/bearings for each agent j it measures or is measured by: one subscription
+per neighbour, re-declared when the formation changes), the ground station's formation,
+motion, commands and heartbeat. Its vehicle's state and commands go through an
+agent.vehicle.Vehicle backend (zenoh, mavsdk). Outputs: agent/<id>/{bearings,status,trajectory}
+and a liveliness token.
+
+Event-driven: a control step runs when a new own-bearing sample arrives (rate-limited to
+the control rate), and by the timer fallback when bearings stop (transport/realtime.py
+run_on_trigger; the fallback steps are counted in the status's timer_ticks).
 
 Modes: agent/mode_machine.py. Offboard: every step reads the vehicle's status. While the
 vehicle is out of offboard the agent brakes (its setpoints reach nothing but keep the stream
@@ -38,8 +44,8 @@ from formation.trivial import TrivialMotion
 from formation.types import ThrustRates, VehicleState
 from protocol import keys
 from protocol import messages as m
-from transport.bus import Bus, TypedPublisher
-from transport.realtime import RealTimeLoop
+from transport.bus import Bus, Subscription, TypedPublisher
+from transport.realtime import RealTimeLoop, Trigger
 
 LOG = logging.getLogger("agent")
 RESUME_AFTER_S = 0.5
@@ -93,6 +99,13 @@ class AgentProcess:
         self._motion_s = 0.0
         self._alive_agents: set[int] = set()
         self._neighbours: frozenset[int] = frozenset()
+        """The agents this one measures or is measured by (the formation's), set on a
+        formation; the control thread re-declares the subscriptions to match."""
+        self._neighbour_subs: dict[int, Subscription] = {}
+        self.bearing_trigger = Trigger()
+        """Set by each new own-bearing sample: it releases a control step."""
+        self.control_cpu_s = 0.0
+        """Thread CPU time of the control steps (AgentCore.step), for the status."""
         self._publish = self._declare_publishers()
         self._command_record: TypedPublisher[m.VehicleCommand] | None = None
         if not vehicle.commands_on_bus:
@@ -114,7 +127,6 @@ class AgentProcess:
         swarm, i = self.bus.swarm, self.id
         self.bus.declare_token(keys.agent_alive(swarm, i))
         return {
-            "yaw": self.bus.publisher(keys.agent_yaw(swarm, i), m.AgentYaw),
             "bearings": self.bus.publisher(keys.agent_bearings(swarm, i), m.AgentBearings),
             "status": self.bus.publisher(keys.agent_status(swarm, i), m.AgentStatus),
             "trajectory": self.bus.publisher(keys.agent_trajectory(swarm, i),
@@ -125,10 +137,6 @@ class AgentProcess:
         swarm = self.bus.swarm
         sub = self.bus.subscribe
         sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
-        sub(keys.expr(swarm, keys.Kind.AGENT_YAW), m.AgentYaw, self._on_neighbour_yaw,
-            accept_key=self._from_neighbour)
-        sub(keys.expr(swarm, keys.Kind.AGENT_BEARINGS), m.AgentBearings,
-            self._on_neighbour_bearings, accept_key=self._from_neighbour)
         sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
         sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion)
         sub(keys.gs_command(swarm), m.Command, self._on_command)
@@ -136,16 +144,21 @@ class AgentProcess:
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
                                   self._on_leave)
 
-    def _from_neighbour(self, key: str) -> bool:
-        """Only the agents this one measures or is measured by matter (O(degree), not O(n)).
+    def _match_neighbour_subscriptions(self) -> None:
+        """One subscription per neighbour's agent/<j>/bearings (O(degree), not O(n)): the
+        formation's neighbours, declared and undeclared on the control thread (never from a
+        Zenoh callback)."""
+        wanted = self._neighbours
+        for gone in set(self._neighbour_subs) - wanted:
+            self._neighbour_subs.pop(gone).undeclare()
+        for new in sorted(wanted - set(self._neighbour_subs)):
+            self._neighbour_subs[new] = self.bus.subscribe(
+                keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
+                self._on_neighbour)
 
-        Its own id is accepted too: anything on it is somebody else's and is rejected and
-        counted after decoding."""
-        try:
-            source = keys.parse_key(key, self.bus.swarm)[1]
-            return source == self.id or source in self._neighbours
-        except Exception:  # noqa: BLE001 - a malformed key is decoded and rejected as usual
-            return True
+    @property
+    def subscribed_neighbours(self) -> frozenset[int]:
+        return frozenset(self._neighbour_subs)
 
     def _on_own_bearings(self, msg: m.SimBearings, key: str) -> None:
         if msg.agent_id != self.id:
@@ -154,25 +167,20 @@ class AgentProcess:
         with self._lock:
             self.core.on_own_bearings(list(msg.targets), np.asarray(msg.bearings),
                                       msg.measured_stamp_s, msg.frame)
+        self.bearing_trigger.set()
 
-    def _on_neighbour_yaw(self, msg: m.AgentYaw, key: str) -> None:
+    def _on_neighbour(self, msg: m.AgentBearings, key: str) -> None:
+        """A neighbour's yaw and bearings (one message per neighbour per control step)."""
         agent_id = keys.agent_id_in_key(key, self.bus.swarm)
-        if msg.sender != f"agent/{agent_id}":
-            self.bus.rejects.reject(key, f"sender {msg.sender!r} on agent {agent_id}'s key")
-        elif agent_id != self.id:
-            with self._lock:
-                self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
-
-    def _on_neighbour_bearings(self, msg: m.AgentBearings, key: str) -> None:
-        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
-        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id:
+        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
             self.bus.rejects.reject(key, f"agent {msg.agent_id} from {msg.sender!r} on "
                                     f"agent {agent_id}'s key")
-        elif msg.agent_id != self.id:
-            with self._lock:
-                self.core.on_neighbour_bearings(msg.agent_id, list(msg.targets),
-                                                np.asarray(msg.bearings),
-                                                list(msg.measured_stamp_s))
+            return
+        with self._lock:
+            self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
+            self.core.on_neighbour_bearings(agent_id, list(msg.targets),
+                                            np.asarray(msg.bearings),
+                                            list(msg.measured_stamp_s))
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if self.id not in msg.ids:
@@ -225,9 +233,10 @@ class AgentProcess:
 
     # ---- the loop -----------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        """tick() at rate_hz on a transport.realtime loop: a tick that ends after the next
-        one was due is a deadline miss; a lag beyond one period is dropped, not caught up."""
-        self.loop.run(stop, self._tick_now)
+        """tick() on each new own-bearing sample, at most at rate_hz, with the timer
+        fallback at 1.5 periods (transport.realtime run_on_trigger): a tick that ends more
+        than one period after the sample (or the fallback's due time) is a deadline miss."""
+        self.loop.run_on_trigger(stop, self._tick_now, self.bearing_trigger)
         self.wait_for_resume()
 
     def _tick_now(self) -> None:
@@ -298,6 +307,8 @@ class AgentProcess:
     # ---- the control step ---------------------------------------------------------------
     def tick(self, now: float) -> ControlStep:
         self._supervise_offboard(time.monotonic())
+        if self._neighbours != self.subscribed_neighbours:
+            self._match_neighbour_subscriptions()
         state = self.vehicle.state()
         with self._lock:
             if state is not None:
@@ -306,7 +317,9 @@ class AgentProcess:
                 self.core.set_motion(TrivialMotion())
             mode = self._effective_mode(now)
             if mode is AgentMode.FLYING and self.core.reference is not None:
+                cpu_s = time.thread_time()
                 step = self.core.step(now)
+                self.control_cpu_s += time.thread_time() - cpu_s
                 self.fallbacks += step.is_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
@@ -346,16 +359,14 @@ class AgentProcess:
                          bearings: dict[int, np.ndarray],
                          reference: FormationReference | None) -> None:
         if state is not None:
-            yaw = float(yaw_from_quaternion(state.quaternion))
-            self._publish["yaw"].put(yaw_rad=yaw,
-                                     yaw_rate_rad_s=float(state.rates_body_rad_s[2]))
-        targets = tuple(sorted(bearings))
-        with self._lock:
-            stamps = self.core.bearing_stamps(list(targets))
-        self._publish["bearings"].put(
-            agent_id=self.id, targets=targets,
-            bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
-            measured_stamp_s=np.array(stamps, float))
+            targets = tuple(sorted(bearings))
+            with self._lock:
+                stamps = self.core.bearing_stamps(list(targets))
+            self._publish["bearings"].put(
+                agent_id=self.id, yaw_rad=float(yaw_from_quaternion(state.quaternion)),
+                yaw_rate_rad_s=float(state.rates_body_rad_s[2]), targets=targets,
+                bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
+                measured_stamp_s=np.array(stamps, float))
         every_status = max(int(self.config.rate_hz / self.config.status_hz), 1)
         if self.steps % every_status == 0:
             self.publish_status(now, step, bearings, reference)
@@ -408,4 +419,5 @@ class AgentProcess:
             vehicle_sends=vehicle.sends, replaced_nonfinite=self.gate.replaced_nonfinite,
             clamped=self.gate.clamped, watchdog_trips=vehicle.watchdog_trips,
             link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes,
-            loop_slipped_s=float(self.loop.slipped_s))
+            loop_slipped_s=float(self.loop.slipped_s), received_samples=self.bus.received,
+            timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s))

@@ -329,7 +329,7 @@ def doctor(
     agent_id: int | None = typer.Option(None, "--id", help="Check this agent's bearings."),
     swarm: str = typer.Option(DEFAULT_SWARM),
     expect_agents: int = typer.Option(0, help="Fail with fewer live agents than this."),
-    bearing_rate: float = typer.Option(30.0, help="Expected bearing rate (Hz)."),
+    bearing_rate: float = typer.Option(50.0, help="Expected bearing rate (Hz)."),
     max_clock_offset_ms: float = typer.Option(10.0, help="Clock offset limit (ms)."),
     nmpc: bool = typer.Option(True, help="Build the NMPC and time its solves."),
     timeout: float = typer.Option(5.0, help="Give up on any one peer after this long (s)."),

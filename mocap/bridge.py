@@ -1,5 +1,6 @@
 """The bridge: a reader thread takes frames from a PoseSource; a loop publishes at the
-simulator's rates (default 30 Hz) sim/<id>/bearings (SimBearings, (7) or body frame) and
+agents' control rate (default 50 Hz: each bearing sample releases a control step)
+sim/<id>/bearings (SimBearings, (7) or body frame) and
 sim/mocap (MocapFrame), exactly as simulator/process.py does.
 
 A body is `missing` when the newest frame does not hold it (never seen, occluded, unseen) and
@@ -32,8 +33,9 @@ LOG = logging.getLogger("mocap")
 
 @dataclass(frozen=True)
 class BridgeOptions:
-    rate_hz: float = 30.0
-    """sim/<id>/bearings and sim/mocap rate: the simulator's defaults."""
+    rate_hz: float = 50.0
+    """sim/<id>/bearings and sim/mocap rate: the agents' control rate (the simulator's
+    bearing rate)."""
     stale_s: float = 0.2
     frame: str = "yaw"
     status_interval_s: float = 5.0

@@ -83,7 +83,8 @@ def mocap(
     host: str | None = typer.Option(None, help="Mocap server address (px4: udpin host)."),
     bodies: str = typer.Option("", help="id=rigid-body name,... (default cf<id>); "
                                "px4: id=MAVSDK URL."),
-    rate: float = typer.Option(30.0, help="Bearings and sim/mocap rate (Hz), as the sim."),
+    rate: float = typer.Option(50.0, help="Bearings and sim/mocap rate (Hz): the agents' "
+                               "control rate (each bearing sample releases a step)."),
     frame: str = typer.Option("yaw", help="yaw ((7), from each body's orientation) or body."),
     stale_after: float = typer.Option(0.2, help="A pose older than this is stale (s)."),
     swarm: str = typer.Option(DEFAULT_SWARM),

@@ -17,7 +17,6 @@ from protocol.messages import (
     AgentBearings,
     AgentStatus,
     AgentTrajectory,
-    AgentYaw,
     Command,
     FormationRef,
     GsHeartbeat,
@@ -34,7 +33,7 @@ from protocol.receive import RateLimitedLog, RejectCounter, SequenceTracker, rec
 __all__ = [
     "BEARING_FRAMES", "COMMANDS", "KEY_TABLE", "MAX_AGENTS", "MAX_ID", "MAX_PAYLOAD",
     "MESSAGE_TYPES", "MODES", "SCHEMA_VERSION", "UNIT_TOL",
-    "AgentBearings", "AgentStatus", "AgentTrajectory", "AgentYaw", "Command", "Congestion",
+    "AgentBearings", "AgentStatus", "AgentTrajectory", "Command", "Congestion",
     "FormationRef", "GsHeartbeat", "KeySpec", "Kind", "Message", "MocapFrame", "MotionRef",
     "Priority", "ProtocolError", "QoS", "RateLimitedLog", "RejectCounter", "SequenceTracker",
     "SimBearings", "Stamper", "VehicleCommand", "VehicleStateMsg",

@@ -1,6 +1,6 @@
 """The Zenoh key space, one prefix per swarm, and the table of who publishes what.
 
-    formation/<swarm>/agent/<id>/{yaw,bearings,status,trajectory,alive}
+    formation/<swarm>/agent/<id>/{bearings,status,trajectory,alive}
     formation/<swarm>/sim/<id>/{bearings,state,command}
     formation/<swarm>/sim/{mocap,alive}
     formation/<swarm>/gs/{formation,motion,command,heartbeat,alive}
@@ -27,7 +27,6 @@ _ID_RE = re.compile(r"0|[1-9][0-9]{0,3}")
 class Kind(StrEnum):
     """A key's kind: its path below the swarm prefix, with <id> removed."""
 
-    AGENT_YAW = "agent/yaw"
     AGENT_BEARINGS = "agent/bearings"
     AGENT_STATUS = "agent/status"
     AGENT_TRAJECTORY = "agent/trajectory"
@@ -49,7 +48,7 @@ class Kind(StrEnum):
         return self in _PER_AGENT
 
 
-_PER_AGENT = frozenset({Kind.AGENT_YAW, Kind.AGENT_BEARINGS, Kind.AGENT_STATUS,
+_PER_AGENT = frozenset({Kind.AGENT_BEARINGS, Kind.AGENT_STATUS,
                         Kind.AGENT_TRAJECTORY, Kind.AGENT_ALIVE, Kind.SIM_BEARINGS,
                         Kind.SIM_STATE, Kind.SIM_COMMAND})
 
@@ -100,10 +99,9 @@ _BULK = QoS(Congestion.DROP, Priority.DATA_LOW)
 _TOKEN = QoS(Congestion.BLOCK, Priority.INTERACTIVE_HIGH)
 
 KEY_TABLE: dict[Kind, KeySpec] = {s.kind: s for s in (
-    KeySpec(Kind.AGENT_YAW, "agent <id>", ("agents (neighbours)", "gs monitor"), 50.0,
-            m.AgentYaw, _CTRL, "relative yaw of neighbours"),
     KeySpec(Kind.AGENT_BEARINGS, "agent <id>", ("agents (neighbours)", "gs monitor"), 50.0,
-            m.AgentBearings, _CTRL, "rigidity baseline, mutual-bearing relative yaw"),
+            m.AgentBearings, _CTRL, "yaw, yaw rate and bearings, one per control step; "
+            "each agent subscribes to its neighbours' keys only"),
     KeySpec(Kind.AGENT_STATUS, "agent <id>", ("gs monitor", "gs recorder"), 5.0,
             m.AgentStatus, _TELEMETRY),
     KeySpec(Kind.AGENT_TRAJECTORY, "agent <id>", ("gs monitor", "gs recorder"), 10.0,
@@ -111,9 +109,9 @@ KEY_TABLE: dict[Kind, KeySpec] = {s.kind: s for s in (
     KeySpec(Kind.AGENT_ALIVE, "agent <id>", ("gs", "agents", "sim"), None, None, _TOKEN,
             "liveliness token"),
     KeySpec(Kind.SIM_BEARINGS, "sim", ("agent <id>",), 50.0, m.SimBearings, _CTRL,
-            "emulated onboard bearings"),
-    KeySpec(Kind.SIM_STATE, "sim", ("agent <id>",), 100.0, m.VehicleStateMsg, _CTRL,
-            "onboard sensors, 'zenoh' vehicle backend"),
+            "emulated onboard bearings, at the control rate: each one triggers a control step"),
+    KeySpec(Kind.SIM_STATE, "sim", ("agent <id>",), 50.0, m.VehicleStateMsg, _CTRL,
+            "onboard sensors, 'zenoh' vehicle backend; published just before the bearings"),
     KeySpec(Kind.SIM_COMMAND, "agent <id>", ("sim",), 50.0, m.VehicleCommand, _CMD,
             "thrust + rates, 'zenoh' vehicle backend; with 'mavsdk' a record of each "
             "command (latency, monitor, recorder)"),
@@ -166,7 +164,7 @@ def key(swarm: str, kind: Kind, agent_id: int | None = None) -> str:
 
 
 def expr(swarm: str, kind: Kind) -> str:
-    """Key expression for `kind` over every agent id (e.g. formation/s/agent/*/yaw)."""
+    """Key expression for `kind` over every agent id (e.g. formation/s/agent/*/bearings)."""
     kind = _kind(kind)
     group, leaf = kind.value.split("/")
     mid = "/*" if kind.per_agent else ""
@@ -212,10 +210,6 @@ def agent_id_in_key(key_str: str, swarm: str | None = None) -> int:
     if agent_id is None:
         raise ProtocolError(f"key {key_str!r}: {kind} has no agent id")
     return agent_id
-
-
-def agent_yaw(swarm: str, agent_id: int) -> str:
-    return key(swarm, Kind.AGENT_YAW, agent_id)
 
 
 def agent_bearings(swarm: str, agent_id: int) -> str:

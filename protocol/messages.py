@@ -2,8 +2,8 @@
 
 Every message carries a header: `sender` ("agent/3", "sim", "gs"), `seq` (monotonic per sender
 and key, >= 0) and `stamp_s` (sender's wall clock, time.time(), s). Header fields are
-keyword-only: `AgentYaw(0.1, 0.0, sender="agent/3", seq=7, stamp_s=time.time())`, or with a
-Stamper: `AgentYaw(0.1, 0.0, **stamper.header())`. The wire also carries SCHEMA_VERSION.
+keyword-only: `GsHeartbeat(sender="gs", seq=7, stamp_s=time.time())`, or with a
+Stamper: `GsHeartbeat(**stamper.header())`. The wire also carries SCHEMA_VERSION.
 
 Frames and units: world ENU (m, m/s), body FLU (rad/s, m/s^2), yaw frame = world rotated by the
 agent's yaw; quaternions [qw, qx, qy, qz] Hamilton, body -> world; angles in rad.
@@ -24,9 +24,11 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
-loop's slipped time)."""
+loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
+agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
+carries the received-sample count, the timer-fallback ticks and the control step's CPU time."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
@@ -154,22 +156,19 @@ class Stamper:
 # ---------------------------------------------------------------------------- agent/<id>/...
 
 @dataclass(frozen=True, eq=False)
-class AgentYaw(Message):
-    """agent/<id>/yaw: the agent's own yaw (rad, ENU, wrapped; |yaw| <= 2 pi) and rate."""
-
-    yaw_rad: float = _f(YAW)
-    yaw_rate_rad_s: float = _f(YAW_RATE)
-
-
-@dataclass(frozen=True, eq=False)
 class AgentBearings(Message):
-    """agent/<id>/bearings: the bearings agent_id measured, republished for its neighbours.
+    """agent/<id>/bearings: what agent_id's neighbours need from it, once per control step.
 
-    Row k of `bearings` (unit, agent_id's yaw frame) points to targets[k] and was measured at
-    measured_stamp_s[k] (the stamp of the sensor message it came from).
+    yaw_rad (ENU, wrapped; |yaw| <= 2 pi) and yaw_rate_rad_s are the agent's own yaw and yaw
+    rate (relative yaw by exchanged yaws); row k of `bearings` (unit, agent_id's yaw frame)
+    points to targets[k] and was measured at measured_stamp_s[k] (the stamp of the sensor
+    message it came from): relative yaw from mutual bearings, the observed-bearing slots, the
+    rigidity baseline. Published only once the agent has a state (it has no yaw before).
     """
 
     agent_id: int = _f(ID)
+    yaw_rad: float = _f(YAW)
+    yaw_rate_rad_s: float = _f(YAW_RATE)
     targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
     bearings: np.ndarray = _a(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
     measured_stamp_s: np.ndarray = _a(Array((None,), limit=1e10, lo=0.0, max_rows=MAX_AGENTS))
@@ -220,6 +219,13 @@ class AgentStatus(Message):
     link_losses: int = _f(COUNT, default=0)
     offboard_resumes: int = _f(COUNT, default=0)
     loop_slipped_s: float = _f(Float(0.0, 1e9), default=0.0)
+    received_samples: int = _f(COUNT, default=0)
+    """Samples this agent's bus accepted (decoded and valid), since it started."""
+    timer_ticks: int = _f(COUNT, default=0)
+    """Control steps run by the timer fallback (no new own bearing within 1.5 periods)."""
+    control_cpu_s: float = _f(Float(0.0, 1e9), default=0.0)
+    """CPU time (thread time) of the control steps (AgentCore.step: the solver and the
+    Python around it), since the agent started; the process's other CPU is I/O."""
 
 
 @dataclass(frozen=True, eq=False)

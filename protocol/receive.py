@@ -1,7 +1,7 @@
 """Receiver helpers: replay / reordering protection, counted rejections, rate-limited logs.
 
     tracker, rejects = SequenceTracker(), RejectCounter(logger)
-    msg = receive(bytes(sample.payload), AgentYaw, key=str(sample.key_expr),
+    msg = receive(bytes(sample.payload), AgentBearings, key=str(sample.key_expr),
                   tracker=tracker, rejects=rejects)
     if msg is None: ...          # rejected, counted, logged at most once a second per key
 """

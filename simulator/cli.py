@@ -32,7 +32,8 @@ def sim(
     security_dir: Path | None = typer.Option(None),
     speed: float = typer.Option(1.0, help="Simulation speed (x real time)."),
     bearing_frame: str = typer.Option("yaw", help="yaw (mocap-derived, (7)) or body (camera)."),
-    bearing_rate: float = typer.Option(30.0, help="Bearing rate (Hz)."),
+    bearing_rate: float = typer.Option(50.0, help="Bearing rate (Hz); each bearing sample "
+                                       "releases an agent's control step (50 Hz)."),
     bearing_noise: float | None = typer.Option(None, help="Bearing noise (default: vehicle's)."),
     dropout: float = typer.Option(0.0, help="Probability that a bearing is missing."),
     fov_deg: float | None = typer.Option(None, help="Camera field of view (deg), none = 360."),

@@ -1,7 +1,9 @@
 """The `formation sim` process: vehicles in real time, emulated bearings, mocap truth.
 
-Publishes sim/<id>/state (100 Hz, onboard sensors, with the optional yaw-estimate bias),
-sim/<id>/bearings (default 30 Hz, (7) or camera frame, noise, dropout, field of view) and
+Publishes sim/<id>/state (50 Hz, onboard sensors, with the optional yaw-estimate bias),
+sim/<id>/bearings (default 50 Hz, the agents' control rate: each sample releases a control
+step; (7) or camera frame, noise, dropout, field of view; at equal rates a vehicle's state
+goes out just before its bearings, so the step they release has both fresh) and
 sim/mocap (30 Hz truth, for the ground station only). Takes sim/<id>/command (thrust and
 body rates) for the direct `zenoh` backend. A vehicle whose commands stop for
 command_timeout_s holds level and descends slowly, as PX4 would; a fresh command resumes it.
@@ -40,8 +42,8 @@ LOG = logging.getLogger("simulator")
 class SimOptions:
     speed: float = 1.0
     tick_s: float = 0.005
-    state_hz: float = 100.0
-    bearing_hz: float = 30.0
+    state_hz: float = 50.0
+    bearing_hz: float = 50.0
     mocap_hz: float = 30.0
     bearing_frame: str = "yaw"
     bearing_noise: float | None = None

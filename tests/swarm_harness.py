@@ -357,7 +357,7 @@ def flood_keys(swarm: str, ids: list[int]) -> list[str]:
     out = [keys.gs_formation(swarm), keys.gs_motion(swarm), keys.gs_command(swarm),
            keys.gs_heartbeat(swarm), keys.sim_mocap(swarm)]
     for i in ids:
-        out += [keys.agent_yaw(swarm, i), keys.agent_bearings(swarm, i),
+        out += [keys.agent_bearings(swarm, i),
                 keys.sim_bearings(swarm, i), keys.sim_state(swarm, i),
                 keys.sim_command(swarm, i)]
     return out
@@ -368,8 +368,7 @@ def agent_flood_keys(swarm: str, agent_id: int, ids: Sequence[int]) -> list[str]
     out = [keys.gs_formation(swarm), keys.gs_motion(swarm), keys.gs_command(swarm),
            keys.gs_heartbeat(swarm), keys.sim_bearings(swarm, agent_id),
            keys.sim_state(swarm, agent_id)]
-    return out + [k for i in ids for k in (keys.agent_yaw(swarm, i),
-                                           keys.agent_bearings(swarm, i))]
+    return out + [keys.agent_bearings(swarm, i) for i in ids]
 
 
 def _samples() -> dict[type, dict]:

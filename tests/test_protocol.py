@@ -21,7 +21,6 @@ from protocol import (
     AgentBearings,
     AgentStatus,
     AgentTrajectory,
-    AgentYaw,
     Command,
     Congestion,
     FormationRef,
@@ -59,9 +58,8 @@ def unit(*v: float) -> np.ndarray:
 
 
 SAMPLES: list[Message] = [
-    AgentYaw(0.3, -0.1, **hdr()),
-    AgentBearings(3, (1, 2), np.stack([unit(1, 0, 0), unit(0, 1, 1)]), [T0 - 0.02, T0 - 0.01],
-                  **hdr()),
+    AgentBearings(3, 0.3, -0.1, (1, 2), np.stack([unit(1, 0, 0), unit(0, 1, 1)]),
+                  [T0 - 0.02, T0 - 0.01], **hdr()),
     AgentStatus(3, "flying", "nmpc", 4.2, 12, "Solve_Succeeded", 1, 2, 3,
                 {"state": 0.01, "bearings": 0.03}, 0.12, -1.0, True, **hdr()),
     AgentTrajectory(3, np.linspace(0, 1, 30).reshape(10, 3), 0.3, **hdr()),
@@ -103,14 +101,14 @@ def test_every_message_type_has_a_sample_and_a_key():
 
 
 def test_decoded_arrays_are_read_only_float64():
-    msg = decode(encode(SAMPLES[1]), AgentBearings)
+    msg = decode(encode(SAMPLES[0]), AgentBearings)
     assert msg.bearings.dtype == np.float64 and not msg.bearings.flags.writeable
     with pytest.raises(ValueError):
         msg.bearings[0, 0] = 2.0
 
 
 def test_wire_format_is_a_tagged_map_with_binary_arrays():
-    raw = wire(SAMPLES[1])
+    raw = wire(SAMPLES[0])
     assert raw["v"] == SCHEMA_VERSION and raw["type"] == "AgentBearings"
     assert raw["bearings"]["shape"] == [2, 3] and len(raw["bearings"]["data"]) == 48
     assert raw["targets"] == [1, 2]
@@ -121,14 +119,14 @@ def test_stamper_counts_seq_and_stamps_wall_clock():
     first, second = stamper.header(), stamper.header()
     assert (first["seq"], second["seq"]) == (0, 1)
     assert abs(first["stamp_s"] - time.time()) < 1.0
-    assert AgentYaw(0.0, 0.0, **second).seq == 1
+    assert GsHeartbeat(**second).seq == 1
 
 
 # ---------------------------------------------------------------------------- validation
 
 def test_decode_rejects_the_wrong_expected_type():
-    with pytest.raises(ProtocolError, match="expected AgentYaw"):
-        decode(encode(SAMPLES[-1]), AgentYaw)
+    with pytest.raises(ProtocolError, match="expected AgentBearings"):
+        decode(encode(SAMPLES[-1]), AgentBearings)
 
 
 @pytest.mark.parametrize("version", [0, SCHEMA_VERSION + 1, -1, True, "1", None])
@@ -156,7 +154,7 @@ def test_decode_rejects_non_finite_scalars_and_arrays(bad):
     raw["yaw_rate_rad_s"] = bad
     with pytest.raises(ProtocolError, match="finite"):
         decode(repack(raw))
-    raw = wire(SAMPLES[5])
+    raw = wire(SAMPLES[4])
     raw["velocity_world"]["data"] = np.array([0.0, bad, 0.0]).astype("<f8").tobytes()
     with pytest.raises(ProtocolError, match="NaN or inf"):
         decode(repack(raw))
@@ -164,7 +162,7 @@ def test_decode_rejects_non_finite_scalars_and_arrays(bad):
 
 def test_non_unit_bearings_and_quaternions_are_rejected():
     with pytest.raises(ProtocolError, match="not unit"):
-        AgentBearings(3, (1,), [[1.0, 0.1, 0.0]], [T0], **hdr())
+        AgentBearings(3, 0.0, 0.0, (1,), [[1.0, 0.1, 0.0]], [T0], **hdr())
     with pytest.raises(ProtocolError, match="not unit"):
         VehicleStateMsg(3, [1.0, 0.1, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], **hdr("sim"))
     # within 1e-3 is accepted and kept as sent
@@ -173,16 +171,16 @@ def test_non_unit_bearings_and_quaternions_are_rejected():
 
 
 def test_wrong_shapes_and_mismatched_lengths_are_rejected():
-    raw = wire(SAMPLES[1])
+    raw = wire(SAMPLES[0])
     raw["bearings"] = {"shape": [3, 2], "data": raw["bearings"]["data"]}
     with pytest.raises(ProtocolError, match="shape"):
         decode(repack(raw))
-    raw = wire(SAMPLES[1])
+    raw = wire(SAMPLES[0])
     raw["bearings"]["data"] = raw["bearings"]["data"][:-8]
     with pytest.raises(ProtocolError, match="bytes"):
         decode(repack(raw))
     with pytest.raises(ProtocolError, match="lengths differ"):
-        AgentBearings(3, (1, 2), [[1.0, 0, 0]], [T0], **hdr())
+        AgentBearings(3, 0.0, 0.0, (1, 2), [[1.0, 0, 0]], [T0], **hdr())
 
 
 @pytest.mark.parametrize(("field", "value"), [
@@ -192,7 +190,7 @@ def test_wrong_shapes_and_mismatched_lengths_are_rejected():
     ("bearing_error", -0.5), ("battery_fraction", 1.5), ("link_ok", 1),
 ])
 def test_status_field_ranges_and_types_are_enforced(field, value):
-    raw = wire(SAMPLES[2])
+    raw = wire(SAMPLES[1])
     raw[field] = value
     with pytest.raises(ProtocolError, match=field):
         decode(repack(raw))
@@ -201,7 +199,7 @@ def test_status_field_ranges_and_types_are_enforced(field, value):
 def test_bounded_sizes():
     n = 65
     with pytest.raises(ProtocolError, match="at most 64"):
-        AgentBearings(1000, tuple(range(n)), np.tile(unit(1, 0, 0), (n, 1)), [T0] * n, **hdr())
+        AgentBearings(1000, 0.0, 0.0, tuple(range(n)), np.tile(unit(1, 0, 0), (n, 1)), [T0] * n, **hdr())
     with pytest.raises(ProtocolError, match="above"):
         decode(b"\x00" * (MAX_PAYLOAD + 1))
 
@@ -212,7 +210,7 @@ def test_ids_and_edges_are_consistent():
     with pytest.raises(ProtocolError, match="overlap"):
         SimBearings(3, (1,), [[1.0, 0, 0]], "yaw", T0, (1,), **hdr("sim"))
     with pytest.raises(ProtocolError, match="itself"):
-        AgentBearings(3, (3,), [[1.0, 0, 0]], [T0], **hdr())
+        AgentBearings(3, 0.0, 0.0, (3,), [[1.0, 0, 0]], [T0], **hdr())
     with pytest.raises(ProtocolError, match="unknown id"):
         FormationRef(0, "f", (0, 1), ((0, 2),), [[1.0, 0, 0]], [[0, 0, 0], [1, 0, 0]], 1.0,
                      **hdr("gs"))
@@ -243,7 +241,7 @@ def test_header_is_validated():
     for bad in ({"sender": ""}, {"sender": "a b"}, {"seq": -1}, {"stamp_s": math.nan},
                 {"stamp_s": -1.0}):
         with pytest.raises(ProtocolError):
-            AgentYaw(0.0, 0.0, **{**hdr(), **bad})
+            GsHeartbeat(**{**hdr(), **bad})
 
 
 # ---------------------------------------------------------------------------- keys
@@ -258,7 +256,7 @@ def test_keys_are_built_and_parsed_for_every_kind():
 
 
 def test_named_key_builders_follow_the_spec():
-    assert keys.agent_yaw("s", 3) == "formation/s/agent/3/yaw"
+    assert keys.agent_bearings("s", 3) == "formation/s/agent/3/bearings"
     assert keys.agent_alive("s", 3) == "formation/s/agent/3/alive"
     assert keys.sim_command("s", 0) == "formation/s/sim/0/command"
     assert keys.sim_mocap("s") == "formation/s/sim/mocap"
@@ -282,7 +280,7 @@ def test_bad_keys_are_rejected(bad):
 def test_key_builders_reject_bad_swarms_and_ids():
     for swarm, agent_id in (("a/b", 1), ("*", 1), ("", 1), ("s", -1), ("s", 1024), ("s", True)):
         with pytest.raises(ProtocolError):
-            keys.agent_yaw(swarm, agent_id)
+            keys.agent_bearings(swarm, agent_id)
     with pytest.raises(ProtocolError):
         parse_key("formation/s/sim/mocap", swarm="other")
     with pytest.raises(ProtocolError):
@@ -331,8 +329,8 @@ def test_protocol_imports_only_msgpack_numpy_and_the_stdlib():
 
 # ---------------------------------------------------------------------------- receivers
 
-def yaw(seq: int, stamp_s: float, sender: str = "agent/3") -> AgentYaw:
-    return AgentYaw(0.0, 0.0, sender=sender, seq=seq, stamp_s=stamp_s)
+def yaw(seq: int, stamp_s: float, sender: str = "agent/3") -> GsHeartbeat:
+    return GsHeartbeat(sender=sender, seq=seq, stamp_s=stamp_s)
 
 
 def test_sequence_tracker_rejects_replayed_and_out_of_order_seq():
@@ -389,10 +387,10 @@ def test_rate_limited_log_reports_whether_it_logged():
 
 def test_receive_decodes_tracks_and_counts():
     tracker, rejects = SequenceTracker(), RejectCounter()
-    k = keys.agent_yaw("s", 3)
-    assert receive(encode(yaw(0, T0)), AgentYaw, key=k, tracker=tracker, rejects=rejects)
-    assert receive(encode(yaw(0, T0)), AgentYaw, key=k, tracker=tracker, rejects=rejects) is None
-    assert receive(b"junk", AgentYaw, key=k, tracker=tracker, rejects=rejects) is None
-    assert receive(encode(yaw(1, T0, "agent/4")), AgentYaw, key=k, rejects=rejects,
+    k = keys.agent_bearings("s", 3)
+    assert receive(encode(yaw(0, T0)), GsHeartbeat, key=k, tracker=tracker, rejects=rejects)
+    assert receive(encode(yaw(0, T0)), GsHeartbeat, key=k, tracker=tracker, rejects=rejects) is None
+    assert receive(b"junk", GsHeartbeat, key=k, tracker=tracker, rejects=rejects) is None
+    assert receive(encode(yaw(1, T0, "agent/4")), GsHeartbeat, key=k, rejects=rejects,
                    sender="agent/3") is None
     assert rejects.count(k) == 3

@@ -14,7 +14,7 @@ from protocol import (
     MESSAGE_TYPES,
     SCHEMA_VERSION,
     AgentBearings,
-    AgentYaw,
+    GsHeartbeat,
     Message,
     ProtocolError,
     SequenceTracker,
@@ -190,11 +190,9 @@ unit_rows = st.lists(st.tuples(*[st.floats(-1, 1)] * 3).filter(
 def test_generated_valid_messages_round_trip(rows, yaw, rate, seq, stamp):
     header = {"sender": "agent/1000", "seq": seq, "stamp_s": stamp}
     bearings = np.array([np.array(r) / np.linalg.norm(r) for r in rows]).reshape(-1, 3)
-    msg = AgentBearings(1000, tuple(range(len(rows))), bearings, [stamp] * len(rows),
-                        **header)
+    msg = AgentBearings(1000, yaw, rate, tuple(range(len(rows))), bearings,
+                        [stamp] * len(rows), **header)
     assert decode(encode(msg), AgentBearings) == msg
-    y = AgentYaw(yaw, rate, **header)
-    assert decode(encode(y), AgentYaw) == y
 
 
 @FUZZ
@@ -204,7 +202,7 @@ def test_sequence_tracker_never_accepts_a_replay(events):
     tracker = SequenceTracker(restart_after_s=1.0)
     last: dict[tuple[str, str], tuple[int, float]] = {}
     for key, sender, seq, stamp in events:
-        msg = AgentYaw(0.0, 0.0, sender=sender, seq=seq, stamp_s=1e9 + stamp)
+        msg = GsHeartbeat(sender=sender, seq=seq, stamp_s=1e9 + stamp)
         ok = tracker.accept(key, msg)
         prev = last.get((key, sender))
         if ok:

@@ -31,7 +31,7 @@ from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
-from protocol import AgentYaw, FormationRef, RejectCounter, SequenceTracker, encode, receive
+from protocol import FormationRef, GsHeartbeat, RejectCounter, SequenceTracker, encode, receive
 from protocol import messages as m
 from protocol.messages import Stamper
 from tests.conftest import free_port
@@ -229,12 +229,12 @@ def test_what_passes_the_clamp_is_a_valid_px4_setpoint(values) -> None:
 def test_out_of_order_and_replayed_streams_are_rejected_and_counted(order, replays) -> None:
     """receive(): whatever the arrival order, no seq is accepted twice or after a newer one,
     and every message not accepted is counted."""
-    messages = [AgentYaw(0.0, 0.0, sender="agent/1", seq=s, stamp_s=1e9 + 0.01 * s)
+    messages = [GsHeartbeat(sender="agent/1", seq=s, stamp_s=1e9 + 0.01 * s)
                 for s in range(30)]
     tracker, rejects = SequenceTracker(), RejectCounter()
     arrivals = [messages[i] for i in order] + [messages[i] for i in replays]
     accepted = [msg.seq for msg in arrivals
-                if receive(encode(msg), AgentYaw, key="k", tracker=tracker, rejects=rejects)]
+                if receive(encode(msg), GsHeartbeat, key="k", tracker=tracker, rejects=rejects)]
     assert accepted == sorted(set(accepted))  # strictly increasing: nothing old, no replay
     assert len(accepted) + rejects.total == len(arrivals)
     assert rejects.count("k") == rejects.total == tracker.rejected

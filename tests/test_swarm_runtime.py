@@ -26,8 +26,11 @@ REPORT_KEYS = {"agents", "duration_s", "final_error", "final_error_deg", "time_t
 
 
 def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
-    nan_yaw = {"v": SCHEMA_VERSION, "type": "AgentYaw", "sender": "agent/0", "seq": 10**9,
-               "stamp_s": time.time(), "yaw_rad": float("nan"), "yaw_rate_rad_s": 0.0}
+    nan_yaw = {"v": SCHEMA_VERSION, "type": "AgentBearings", "sender": "agent/0",
+               "seq": 10**9, "stamp_s": time.time(), "agent_id": 0, "yaw_rad": float("nan"),
+               "yaw_rate_rad_s": 0.0, "targets": [],
+               "bearings": {"shape": [0, 3], "data": b""},
+               "measured_stamp_s": {"shape": [0], "data": b""}}
     future = dict(nan_yaw, v=99, yaw_rad=0.1)
     bad_bearings = {"v": SCHEMA_VERSION, "type": "SimBearings", "sender": "sim", "seq": 10**9,
                     "stamp_s": time.time(), "agent_id": 0, "targets": [1],
@@ -39,7 +42,7 @@ def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
 
 def subscribed_keys() -> list[str]:
     s = "default"
-    per_agent = [f(s, i) for i in SPEC.ids for f in (keys.agent_yaw, keys.agent_bearings,
+    per_agent = [f(s, i) for i in SPEC.ids for f in (keys.agent_bearings,
                                                      keys.sim_bearings, keys.sim_state,
                                                      keys.sim_command)]
     return per_agent + [keys.gs_formation(s), keys.gs_motion(s), keys.gs_command(s),

@@ -55,6 +55,20 @@ class TypedPublisher(Generic[M]):
         self._publisher.undeclare()
 
 
+class Subscription:
+    """One declared subscriber; `undeclare()` ends it (and removes it from its bus)."""
+
+    def __init__(self, bus: Bus, subscriber: Any, key_expr: str) -> None:
+        self.key_expr = key_expr
+        self._bus = bus
+        self._subscriber = subscriber
+
+    def undeclare(self) -> None:
+        if self._subscriber in self._bus._subscribers:
+            self._bus._subscribers.remove(self._subscriber)
+            self._subscriber.undeclare()
+
+
 class Bus:
     """A process's connection to the swarm: `bus.publisher(...)`, `bus.subscribe(...)`."""
 
@@ -82,8 +96,10 @@ class Bus:
 
     def subscribe(self, key_expr: str, message_type: type[M],
                   callback: Callable[[M, str], None],
-                  accept_key: Callable[[str], bool] | None = None) -> None:
+                  accept_key: Callable[[str], bool] | None = None) -> Subscription:
         """Decode, validate and sequence-check each sample; call back with (msg, key).
+
+        This is the one place a process decodes what it receives (protocol.receive).
 
         A rejected sample is counted (self.rejects) and logged at most once a second per key;
         it never reaches the callback. An exception in the callback is counted and logged.
@@ -107,7 +123,9 @@ class Bus:
                 self.callback_errors += 1
                 LOG.exception("callback for %s failed", key)
 
-        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+        subscriber = self.session.declare_subscriber(key_expr, on_sample)
+        self._subscribers.append(subscriber)
+        return Subscription(self, subscriber, key_expr)
 
     def declare_token(self, key: str) -> None:
         self._tokens.append(self.session.liveliness().declare_token(key))

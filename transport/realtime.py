@@ -12,16 +12,52 @@ loop time = wall time since start - slipped_s.
 - waiting: `wait(timeout_s)` (default: stop.wait) may return early, e.g. when a datagram
   arrives; tick() then runs early too and does not count as a scheduled tick.
 - tick() returning False ends the loop.
+
+`run_on_trigger(stop, tick, trigger)` is the event-driven form (the agent: a control step per
+new own-bearing sample): tick() runs when `trigger` was set, no sooner than min_spacing_s
+(0.75 period) after the previous tick, and by the timer fallback when no trigger came within
+fallback_after_s (1.5 periods) of the previous tick (counted in `timer_ticks`). A tick that
+ends more than one period after what released it (the trigger's first set() since the last
+tick, or the fallback's due time) is an overrun.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
 
 EARLY_TOLERANCE_S = 1e-6
 """A tick this close to its due time is the scheduled one (clocks are not exact)."""
+
+
+class Trigger:
+    """Set by a data callback; remembers when it was first set since the last take()."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self._since: float | None = None
+        self.sets = 0
+
+    def set(self) -> None:
+        with self._lock:
+            self.sets += 1
+            if self._since is None:
+                self._since = self._clock()
+            self._event.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._event.wait(timeout_s)
+
+    def take(self) -> float | None:
+        """When it was first set since the last take() (None: not set); clears it."""
+        with self._lock:
+            since, self._since = self._since, None
+            self._event.clear()
+            return since
 
 
 class RealTimeLoop:
@@ -33,7 +69,9 @@ class RealTimeLoop:
         self.max_lag_s = period_s if max_lag_s is None else max_lag_s
         """Lag tolerated before it is dropped (default: one period)."""
         self.ticks = 0
-        """Scheduled ticks run."""
+        """Scheduled ticks run (run_on_trigger: every tick)."""
+        self.timer_ticks = 0
+        """run_on_trigger: ticks run by the timer fallback (no trigger in time)."""
         self.overruns = 0
         self.slipped_s = 0.0
         self._clock = clock
@@ -70,3 +108,31 @@ class RealTimeLoop:
         if now - due > self.max_lag_s:
             self.slipped_s += now - due
         return due
+
+    def run_on_trigger(self, stop: threading.Event, tick: Callable[[], bool | None],
+                       trigger: Trigger, *, min_spacing_s: float | None = None,
+                       fallback_after_s: float | None = None) -> None:
+        """tick() on each trigger (rate-limited), or by the timer when triggers stop."""
+        spacing = 0.75 * self.period_s if min_spacing_s is None else min_spacing_s
+        fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
+        self._start = self._clock()
+        last = -math.inf
+        while not stop.is_set():
+            now = self._clock()
+            due = now + fallback if math.isinf(last) else last + fallback
+            fired = trigger.wait(max(due - now, 0.0))
+            if fired and self._clock() < last + spacing:
+                stop.wait(last + spacing - self._clock())
+            if stop.is_set():
+                return
+            released = trigger.take() if fired else None
+            last = self._clock()
+            go_on = tick()
+            self.ticks += 1
+            if released is None:
+                self.timer_ticks += 1
+                released = due
+            if self._clock() - released > self.period_s:
+                self.overruns += 1
+            if go_on is False:
+                return
