@@ -1,18 +1,26 @@
 """`formation bench swarm`: headless swarms of growing size on this machine.
 
-For each size it flies a swarm for a fixed time and prints deadline misses (as a share of the
-agents' control ticks during the flight), solve-time and end-to-end latency percentiles, and
-CPU per agent (psutil: user + system time of each agent process during the flight).
+For each size it flies a swarm for a fixed time and prints, from the agents' statuses and
+the simulator's stats over the flight: missed deadlines (as a share of the nominal 50 Hz
+control ticks), timer-fallback steps, the solve time's p50/p95/p99 (the worst agent's, from
+the 5 Hz status samples), the bearing -> command latency p50/p99 (the simulator's: a bearing's
+stamp to the command built on it arriving at the vehicle), CPU per agent (psutil: user +
+system time of each agent process) split into the control step (the solver and the Python
+around it, the status's control_cpu_s) and the rest (I/O), received samples/s per agent, the
+simulator's CPU and slip, the final error, and the load average (other sessions may share the
+machine).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import socket
 import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import psutil
 import typer
 from rich.console import Console
@@ -33,32 +41,58 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+def _process_cpu_s(pid: int) -> float | None:
+    try:
+        times = psutil.Process(pid).cpu_times()
+    except psutil.Error:
+        return None
+    return float(times.user + times.system)
+
+
 class FlightSampler:
-    """Agent CPU times and deadline-miss counters at the start and the end of the flight."""
+    """Agent and simulator CPU times and the agents' status counters at the start and the
+    end of the flight (called by run_swarm while the swarm flies)."""
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         self.start: dict | None = None
         self.end: dict | None = None
+        self.observer: SwarmObserver | None = None
 
     def snapshot(self, observer: SwarmObserver) -> dict:
         pids = json.loads((self.log_dir / "pids.json").read_text())
-        cpu = {}
-        for name, pid in pids.items():
-            if name.startswith("agent-"):
-                try:
-                    times = psutil.Process(pid).cpu_times()
-                    cpu[name] = times.user + times.system
-                except psutil.Error:
-                    pass
-        misses = {i: s.deadline_misses for i, s in observer.statuses.items()}
-        return {"t": time.monotonic(), "cpu": cpu, "misses": misses}
+        cpu = {name: c for name, pid in pids.items()
+               if (name.startswith("agent-") or name == "sim")
+               and (c := _process_cpu_s(pid)) is not None}
+        statuses = dict(observer.statuses)
+        return {"t": time.monotonic(), "cpu": cpu, "load": os.getloadavg()[0],
+                "misses": {i: s.deadline_misses for i, s in statuses.items()},
+                "control_cpu": {i: s.control_cpu_s for i, s in statuses.items()},
+                "received": {i: s.received_samples for i, s in statuses.items()},
+                "timer": {i: s.timer_ticks for i, s in statuses.items()}}
 
     def __call__(self, _t: float, observer: SwarmObserver) -> None:
+        self.observer = observer
         snap = self.snapshot(observer)
         if self.start is None:
             self.start = snap
         self.end = snap
+
+
+def _delta(start: dict, end: dict, name: str) -> dict:
+    """Per-key growth of counter `name` over the flight (keys seen at the end)."""
+    return {k: v - start[name].get(k, v) for k, v in end[name].items()}
+
+
+def _solve_percentiles(observer: SwarmObserver | None) -> tuple[float, float, float]:
+    """The worst agent's solve-time p50, p95, p99 (ms) from its status samples."""
+    if observer is None:
+        return 0.0, 0.0, 0.0
+    per_agent = [np.percentile(v, [50, 95, 99]) for v in observer.solve_ms.values() if v]
+    if not per_agent:
+        return 0.0, 0.0, 0.0
+    worst = np.max(np.array(per_agent), axis=0)
+    return float(worst[0]), float(worst[1]), float(worst[2])
 
 
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
@@ -74,42 +108,67 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
     if start is None or end is None:
         raise RuntimeError(f"the {n}-agent swarm ended before it was sampled (logs: {log_dir})")
     wall = max(end["t"] - start["t"], 1e-6)
-    cpu = [(end["cpu"][k] - start["cpu"].get(k, end["cpu"][k])) / wall for k in end["cpu"]]
-    misses = sum(end["misses"].get(i, 0) - start["misses"].get(i, 0) for i in end["misses"])
+    cpu = _delta(start, end, "cpu")
+    agent_cpu = [v / wall for k, v in cpu.items() if k.startswith("agent-")]
+    control_cpu = [v / wall for v in _delta(start, end, "control_cpu").values()]
+    received = [v / wall for v in _delta(start, end, "received").values()]
+    misses = sum(_delta(start, end, "misses").values())
+    timer = sum(_delta(start, end, "timer").values())
     ticks = RATE_HZ * wall * n
-    solve = [a.solve_ms_p50 for a in report.per_agent.values()]
-    solve95 = [a.solve_ms_p95 for a in report.per_agent.values()]
-    return {"agents": n, "flight_s": wall, "deadline_misses": misses,
-            "missed_share": misses / ticks, "solve_ms_p50": max(solve, default=0.0),
-            "solve_ms_p95": max(solve95, default=0.0),
+    p50, p95, p99 = _solve_percentiles(sampler.observer)
+    cpu_per_agent = sum(agent_cpu) / max(len(agent_cpu), 1)
+    control_per_agent = sum(control_cpu) / max(len(control_cpu), 1)
+    return {"agents": n, "vehicle": vehicle, "flight_s": wall, "deadline_misses": misses,
+            "missed_share": misses / ticks, "timer_ticks": timer,
+            "solve_ms_p50": p50, "solve_ms_p95": p95, "solve_ms_p99": p99,
             "latency_ms_p50": report.latency_ms_p50, "latency_ms_p99": report.latency_ms_p99,
-            "cpu_per_agent": sum(cpu) / max(len(cpu), 1),
-            "final_error_deg": report.final_error_deg}
+            "cpu_per_agent": cpu_per_agent, "cpu_per_agent_solver": control_per_agent,
+            "cpu_per_agent_non_solver": cpu_per_agent - control_per_agent,
+            "received_per_agent_per_s": sum(received) / max(len(received), 1),
+            "sim_cpu": cpu.get("sim", 0.0) / wall, "sim_slip_s": report.sim_slipped_s,
+            "final_error_deg": report.final_error_deg,
+            "load_avg_1min": [start["load"], end["load"]], "cores": psutil.cpu_count()}
+
+
+def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
+    table = Table(title=f"swarm benchmark ({controller}, {vehicle}, {psutil.cpu_count()} cores)")
+    for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
+                   "latency p50/p99 ms", "CPU/agent solver + rest", "recv/s/agent",
+                   "sim CPU, slip", "final error deg", "load avg"):
+        table.add_column(column, justify="right")
+    for r in rows:
+        table.add_row(
+            str(r["agents"]), f"{r['deadline_misses']} ({100 * r['missed_share']:.2f} %)",
+            str(r["timer_ticks"]),
+            f"{r['solve_ms_p50']:.2f} / {r['solve_ms_p95']:.2f} / {r['solve_ms_p99']:.2f}",
+            f"{r['latency_ms_p50'] or 0:.1f} / {r['latency_ms_p99'] or 0:.1f}",
+            f"{100 * r['cpu_per_agent_solver']:.1f} + {100 * r['cpu_per_agent_non_solver']:.1f} %",
+            f"{r['received_per_agent_per_s']:.0f}",
+            f"{100 * r['sim_cpu']:.0f} %, {r['sim_slip_s'] or 0:.2f} s",
+            f"{r['final_error_deg'] if r['final_error_deg'] is not None else float('nan'):.2f}",
+            f"{r['load_avg_1min'][0]:.1f} -> {r['load_avg_1min'][1]:.1f}")
+    return table
 
 
 def bench_swarm(
     agents: str = typer.Option("4,8,16", help="Swarm sizes."),
     duration: float = typer.Option(15.0, help="Flight seconds per size."),
     controller: str = typer.Option("mpc"),
-    vehicle: str = typer.Option("zenoh"),
-    json_file: Path | None = typer.Option(None, "--json"),
+    vehicle: str = typer.Option("zenoh", help="zenoh (the direct path) or mavsdk."),
+    json_file: Path | None = typer.Option(None, "--json", help="Write the rows (a list with "
+                                          "agents, missed_share, solve_ms_p99, "
+                                          "latency_ms_p99, cpu_per_agent(_non_solver), "
+                                          "received_per_agent_per_s, sim_slip_s, "
+                                          "final_error_deg, load_avg_1min, ...) here."),
 ) -> None:
-    """Fly headless swarms of each size; print misses, solve/latency percentiles, CPU/agent."""
-    console = Console()
+    """Fly headless swarms of each size; print misses, timer steps, solve and latency
+    percentiles, CPU per agent (control step + rest), received samples/s, the simulator's
+    CPU and slip, the final error and the load average."""
+    console = Console(width=max(Console().width, 150))
     rows = []
     for n in (int(x) for x in agents.split(",")):
         console.print(f"flying {n} agents for {duration:.0f} s ...")
         rows.append(bench_one(n, duration, controller, vehicle))
-    table = Table(title=f"swarm benchmark ({controller}, {vehicle}, {psutil.cpu_count()} cores)")
-    for column in ("agents", "missed deadlines", "solve p50/p95 ms (worst agent)",
-                   "latency p50/p99 ms", "CPU per agent", "final error deg"):
-        table.add_column(column, justify="right")
-    for r in rows:
-        table.add_row(str(r["agents"]), f"{r['deadline_misses']} ({100 * r['missed_share']:.2f} %)",
-                      f"{r['solve_ms_p50']:.2f} / {r['solve_ms_p95']:.2f}",
-                      f"{r['latency_ms_p50'] or 0:.1f} / {r['latency_ms_p99'] or 0:.1f}",
-                      f"{100 * r['cpu_per_agent']:.0f} %",
-                      f"{r['final_error_deg'] or float('nan'):.2f}")
-    console.print(table)
+    console.print(_table(rows, controller, vehicle))
     if json_file:
         json_file.write_text(json.dumps(rows, indent=1))

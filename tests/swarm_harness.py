@@ -368,7 +368,7 @@ def agent_flood_keys(swarm: str, agent_id: int, ids: Sequence[int]) -> list[str]
     out = [keys.gs_formation(swarm), keys.gs_motion(swarm), keys.gs_command(swarm),
            keys.gs_heartbeat(swarm), keys.sim_bearings(swarm, agent_id),
            keys.sim_state(swarm, agent_id)]
-    return out + [keys.agent_bearings(swarm, i) for i in ids]
+    return out + [keys.agent_bearings(swarm, i) for i in ids if i != agent_id]
 
 
 def _samples() -> dict[type, dict]:

@@ -134,7 +134,7 @@ def test_mock_source_bearings_match_formation_bearings_and_flag_missing(listener
     np.testing.assert_allclose(frame.positions, positions, atol=1e-5)
     np.testing.assert_allclose(frame.yaws, yaws, atol=1e-5)
     rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-    assert 20.0 < rate < 40.0, f"sim/mocap at {rate:.1f} Hz, the simulator's is 30"
+    assert 35.0 < rate < 65.0, f"sim/mocap at {rate:.1f} Hz, the default is 50 (the agents' rate)"
     status = [line for line in log.read_text().splitlines() if line.startswith("mocap: ")]
     assert "'cf2': " in status[-1].split("missing=")[1] and "stale={}" in status[-1]
     assert proc.returncode == 0

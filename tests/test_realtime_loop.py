@@ -9,7 +9,7 @@ import threading
 
 import pytest
 
-from transport.realtime import RealTimeLoop
+from transport.realtime import RealTimeLoop, Trigger
 
 
 class SimulatedTime:
@@ -83,3 +83,62 @@ def test_an_early_wake_runs_the_tick_without_moving_the_schedule() -> None:
     loop.run(threading.Event(), tick, wait=wait)
     assert started == pytest.approx([0.0, 0.005, 0.02, 0.04])
     assert loop.ticks == 3  # the early tick is not a scheduled one
+
+
+class ScriptedTrigger(Trigger):
+    """Samples arriving at scripted loop times, on the simulated clock: wait() advances the
+    clock to the next arrival (True) or by the whole timeout (False)."""
+
+    def __init__(self, clock: SimulatedTime, arrivals: list[float]) -> None:
+        super().__init__(clock)
+        self.sim = clock
+        self.arrivals = [clock.now + t for t in arrivals]
+        self.pending: float | None = None
+
+    def wait(self, timeout_s: float) -> bool:
+        if self.pending is not None:
+            return True
+        if self.arrivals and self.arrivals[0] <= self.sim.now + timeout_s:
+            self.sim.now = max(self.sim.now, self.arrivals[0])
+            self.pending = self.arrivals.pop(0)
+            return True
+        self.sim.now += timeout_s
+        return False
+
+    def take(self) -> float | None:
+        pending, self.pending = self.pending, None
+        return pending
+
+
+def run_triggered(arrivals: list[float], work_s: float, ticks: int,
+                  ) -> tuple[RealTimeLoop, list[float]]:
+    clock = SimulatedTime()
+    start = clock.now
+    loop = RealTimeLoop(0.02, clock=clock)
+    trigger = ScriptedTrigger(clock, arrivals)
+    started: list[float] = []
+
+    def tick() -> bool:
+        started.append(clock.now - start)
+        clock.now += work_s
+        return len(started) < ticks
+
+    loop.run_on_trigger(threading.Event(), tick, trigger, wait=clock.wait)
+    return loop, started
+
+
+def test_each_sample_releases_a_step_at_once_and_the_timer_takes_over_when_they_stop() -> None:
+    # samples every 20 ms for 0.1 s, then none: steps at each sample, then every 30 ms
+    loop, started = run_triggered([0.02 * k for k in range(1, 6)], 0.002, 8)
+    assert started == pytest.approx([0.02, 0.04, 0.06, 0.08, 0.10, 0.13, 0.16, 0.19])
+    assert loop.timer_ticks == 3 and loop.ticks == 8 and loop.overruns == 0
+
+
+def test_samples_faster_than_the_rate_are_spaced_and_a_late_step_is_a_miss() -> None:
+    # two samples 5 ms apart: the second waits for 0.75 period (15 ms) after the first step
+    loop, started = run_triggered([0.02, 0.025], 0.002, 2)
+    assert started == pytest.approx([0.02, 0.035])
+    assert loop.timer_ticks == 0 and loop.overruns == 0
+    # a step that ends more than a period after its sample is a deadline miss
+    loop, _ = run_triggered([0.02, 0.04], 0.025, 2)
+    assert loop.overruns == 2

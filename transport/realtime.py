@@ -111,8 +111,11 @@ class RealTimeLoop:
 
     def run_on_trigger(self, stop: threading.Event, tick: Callable[[], bool | None],
                        trigger: Trigger, *, min_spacing_s: float | None = None,
-                       fallback_after_s: float | None = None) -> None:
-        """tick() on each trigger (rate-limited), or by the timer when triggers stop."""
+                       fallback_after_s: float | None = None,
+                       wait: Callable[[float], object] | None = None) -> None:
+        """tick() on each trigger (rate-limited), or by the timer when triggers stop.
+        `wait(timeout_s)` (default stop.wait) is the rate limit's sleep."""
+        wait = wait or stop.wait
         spacing = 0.75 * self.period_s if min_spacing_s is None else min_spacing_s
         fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
         self._start = self._clock()
@@ -122,7 +125,7 @@ class RealTimeLoop:
             due = now + fallback if math.isinf(last) else last + fallback
             fired = trigger.wait(max(due - now, 0.0))
             if fired and self._clock() < last + spacing:
-                stop.wait(last + spacing - self._clock())
+                wait(last + spacing - self._clock())
             if stop.is_set():
                 return
             released = trigger.take() if fired else None
