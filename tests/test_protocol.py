@@ -199,7 +199,8 @@ def test_status_field_ranges_and_types_are_enforced(field, value):
 def test_bounded_sizes():
     n = 65
     with pytest.raises(ProtocolError, match="at most 64"):
-        AgentBearings(1000, 0.0, 0.0, tuple(range(n)), np.tile(unit(1, 0, 0), (n, 1)), [T0] * n, **hdr())
+        AgentBearings(1000, 0.0, 0.0, tuple(range(n)), np.tile(unit(1, 0, 0), (n, 1)),
+                      [T0] * n, **hdr())
     with pytest.raises(ProtocolError, match="above"):
         decode(b"\x00" * (MAX_PAYLOAD + 1))
 
