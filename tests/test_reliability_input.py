@@ -59,6 +59,14 @@ class FakePublisher:
         return msg
 
 
+class FakeSubscription:
+    def __init__(self, bus: FakeBus, key_expr: str) -> None:
+        self.bus, self.key_expr = bus, key_expr
+
+    def undeclare(self) -> None:
+        self.bus.callbacks.pop(self.key_expr, None)
+
+
 class FakeBus:
     """What AgentProcess needs of a Bus, without Zenoh."""
 
@@ -68,13 +76,16 @@ class FakeBus:
         self.rejects = RejectCounter()
         self.callback_errors = 0
         self.ignored = 0
+        self.received = 0
         self.callbacks: dict[str, object] = {}
 
     def publisher(self, key: str, message_type: type[m.Message]) -> FakePublisher:
         return FakePublisher(message_type)
 
-    def subscribe(self, key_expr: str, _message_type, callback, accept_key=None) -> None:
+    def subscribe(self, key_expr: str, _message_type, callback,
+                  accept_key=None) -> FakeSubscription:
         self.callbacks[key_expr] = callback
+        return FakeSubscription(self, key_expr)
 
     def declare_token(self, _key: str) -> None: ...
 
