@@ -31,6 +31,7 @@ from formation.spec import load_formation
 from launcher.report import SwarmObserver
 from launcher.swarm import SwarmPlan, run_swarm
 from launcher.swarm_cli import resolve_swarm_formation
+from transport.lifecycle import stop_on_signals
 
 RATE_HZ = 50.0
 
@@ -95,7 +96,8 @@ def _solve_percentiles(observer: SwarmObserver | None) -> tuple[float, float, fl
     return float(worst[0]), float(worst[1]), float(worst[2])
 
 
-def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
+def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
+              stop: threading.Event) -> dict:
     log_dir = new_run_dir(f"bench-swarm-{n}")
     path = resolve_swarm_formation(None, n, log_dir)
     plan = SwarmPlan(spec_path=path, spec=load_formation(path), duration_s=duration_s,
@@ -103,7 +105,7 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str) -> dict:
                      listen=f"tcp/127.0.0.1:{free_tcp_port()}",
                      mavlink_base_port=30000 + 64 * (n % 100))
     sampler = FlightSampler(log_dir)
-    report = run_swarm(plan, threading.Event(), sampler)
+    report = run_swarm(plan, stop, sampler)
     start, end = sampler.start, sampler.end
     if start is None or end is None:
         raise RuntimeError(f"the {n}-agent swarm ended before it was sampled (logs: {log_dir})")
@@ -165,10 +167,13 @@ def bench_swarm(
     percentiles, CPU per agent (control step + rest), received samples/s, the simulator's
     CPU and slip, the final error and the load average."""
     console = Console(width=max(Console().width, 150))
+    stop = stop_on_signals()  # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
     rows = []
     for n in (int(x) for x in agents.split(",")):
+        if stop.is_set():
+            break
         console.print(f"flying {n} agents for {duration:.0f} s ...")
-        rows.append(bench_one(n, duration, controller, vehicle))
+        rows.append(bench_one(n, duration, controller, vehicle, stop))
     console.print(_table(rows, controller, vehicle))
     if json_file:
         json_file.write_text(json.dumps(rows, indent=1))
