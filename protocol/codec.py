@@ -35,6 +35,22 @@ def encode(msg: Message) -> bytes:
     return payload
 
 
+def peek_header(payload: Any) -> tuple[str, int, float] | None:
+    """(sender, seq, stamp_s) of a payload whose header is well formed, else None (decode
+    then says what is wrong). Unpacks only: nothing else of the message is checked."""
+    try:
+        if not isinstance(payload, bytes | bytearray | memoryview) or len(payload) > MAX_PAYLOAD:
+            return None
+        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+        sender, seq, stamp = raw["sender"], raw["seq"], raw["stamp_s"]
+    except Exception:  # noqa: BLE001 - anything malformed is decode's to report
+        return None
+    if (not isinstance(sender, str) or type(seq) is not int
+            or not isinstance(stamp, float | int) or isinstance(stamp, bool)):
+        return None
+    return sender, seq, float(stamp)
+
+
 @overload
 def decode(payload: Any, expected_type: type[M]) -> M: ...
 @overload

@@ -14,7 +14,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, TypeVar, overload
 
-from protocol.codec import decode
+from protocol.codec import decode, peek_header
 from protocol.errors import ProtocolError
 from protocol.messages import Message
 
@@ -89,20 +89,29 @@ class SequenceTracker:
         self.rejected = 0
         self.restarts = 0
 
+    def _verdict(self, key: str, sender: str, seq: int, stamp_s: float) -> str:
+        """'new', 'restart' or 'old' (a replay, or out of order), changing nothing."""
+        last = self._last.get((key, sender))
+        if last is None:
+            return "new"
+        last_seq, last_stamp = last
+        if seq <= last_seq:
+            return "old" if stamp_s <= last_stamp + self.restart_after_s else "restart"
+        return "old" if stamp_s < last_stamp - self.restart_after_s else "new"
+
+    def is_old(self, key: str, sender: str, seq: int, stamp_s: float) -> bool:
+        """True if accept() would reject this header (a replay, or out of order): receive()
+        asks before decoding the body, so a flood of replays costs an unpack, not a decode."""
+        return self._verdict(key, sender, seq, stamp_s) == "old"
+
     def accept(self, key: str, msg: Message) -> bool:
         """True (and remembered) if msg is new on its stream; False (and counted) if not."""
         stream = (key, msg.sender)
-        last = self._last.get(stream)
-        if last is not None:
-            last_seq, last_stamp = last
-            if msg.seq <= last_seq:
-                if msg.stamp_s <= last_stamp + self.restart_after_s:
-                    self.rejected += 1
-                    return False
-                self.restarts += 1
-            elif msg.stamp_s < last_stamp - self.restart_after_s:
-                self.rejected += 1
-                return False
+        verdict = self._verdict(key, msg.sender, msg.seq, msg.stamp_s)
+        if verdict == "old":
+            self.rejected += 1
+            return False
+        self.restarts += verdict == "restart"
         self._last[stream] = (msg.seq, msg.stamp_s)
         self._last.move_to_end(stream)
         while len(self._last) > self.max_streams:
@@ -134,9 +143,17 @@ def receive(payload: Any, expected_type: type[Message] | None, *, key: str,
             sender: str | None = None) -> Message | None:
     """Decode and sequence-check one sample; None if it is rejected (counted and logged).
 
-    sender, if given, is the only sender accepted on this key (e.g. "agent/3").
+    sender, if given, is the only sender accepted on this key (e.g. "agent/3"). With a
+    tracker, a header the tracker has already seen (a replay) is rejected before the body
+    is decoded (protocol.codec.peek_header).
     """
     try:
+        if tracker is not None:
+            header = peek_header(payload)
+            if header is not None and tracker.is_old(key, *header):
+                tracker.rejected += 1
+                raise ProtocolError(f"{key}: replayed or out-of-order seq {header[1]} from "
+                                    f"{header[0]!r}")
         msg = decode(payload, expected_type)
         if sender is not None and msg.sender != sender:
             raise ProtocolError(f"sender {msg.sender!r}, expected {sender!r}")

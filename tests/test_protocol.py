@@ -43,6 +43,7 @@ from protocol import (
     parse_key,
     receive,
 )
+from protocol.codec import peek_header
 
 T0 = 1.7e9
 REPO = Path(__file__).resolve().parent.parent
@@ -395,3 +396,21 @@ def test_receive_decodes_tracks_and_counts():
     assert receive(encode(yaw(1, T0, "agent/4")), GsHeartbeat, key=k, rejects=rejects,
                    sender="agent/3") is None
     assert rejects.count(k) == 3
+
+
+def test_a_replayed_header_is_rejected_before_its_body_is_decoded():
+    tracker, rejects = SequenceTracker(), RejectCounter()
+    k = keys.agent_bearings("s", 3)
+    assert receive(encode(yaw(5, T0)), GsHeartbeat, key=k, tracker=tracker, rejects=rejects)
+    # a bad body under a fresh header: decode rejects it, and the tracker does not keep it
+    bad = wire(yaw(6, T0 + 0.02))
+    bad["extra"] = 1
+    assert receive(repack(bad), GsHeartbeat, key=k, tracker=tracker, rejects=rejects) is None
+    assert tracker.accepted == 1 and tracker.rejected == 0
+    # the same bad body under a replayed header: rejected as a replay (peek_header), once
+    bad["seq"] = 5
+    assert receive(repack(bad), GsHeartbeat, key=k, tracker=tracker, rejects=rejects) is None
+    assert tracker.rejected == 1 and rejects.count(k) == 2
+    assert receive(encode(yaw(6, T0 + 0.02)), GsHeartbeat, key=k, tracker=tracker,
+                   rejects=rejects)
+    assert peek_header(b"junk") is None and peek_header(encode(yaw(7, T0))) == ("agent/3", 7, T0)
