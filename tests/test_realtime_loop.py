@@ -106,7 +106,10 @@ class ScriptedTrigger(Trigger):
         return False
 
     def take(self) -> float | None:
+        """As Trigger.take: the newest arrival since the last take (they coalesce)."""
         pending, self.pending = self.pending, None
+        while self.arrivals and self.arrivals[0] <= self.sim.now + 1e-9:
+            pending = self.arrivals.pop(0)
         return pending
 
 
@@ -134,10 +137,16 @@ def test_each_sample_releases_a_step_at_once_and_the_timer_takes_over_when_they_
     assert loop.timer_ticks == 3 and loop.ticks == 8 and loop.overruns == 0
 
 
-def test_samples_faster_than_the_rate_are_spaced_and_a_late_step_is_a_miss() -> None:
-    # two samples 5 ms apart: the second waits for 0.75 period (15 ms) after the first step
+def test_samples_faster_than_the_rate_run_at_the_rate_and_a_late_step_is_a_miss() -> None:
+    # two samples 5 ms apart after a 20 ms pause: the bucket has 1.5 ticks; the second waits
+    # until it holds one again (0.75 tick at 25 ms: 5 ms more)
     loop, started = run_triggered([0.02, 0.025], 0.002, 2)
-    assert started == pytest.approx([0.02, 0.035])
+    assert started == pytest.approx([0.02, 0.03])
+    assert loop.timer_ticks == 0 and loop.overruns == 0
+    # a 100 Hz sensor: after the burst credit, the steps run at 50 Hz
+    loop, started = run_triggered([0.005 + 0.01 * k for k in range(1, 41)], 0.002, 20)
+    assert started[:3] == pytest.approx([0.015, 0.025, 0.045])
+    assert started[-1] - started[2] == pytest.approx(0.02 * 17)
     assert loop.timer_ticks == 0 and loop.overruns == 0
     # a step that ends more than a period after its sample is a deadline miss
     loop, _ = run_triggered([0.02, 0.04], 0.025, 2)

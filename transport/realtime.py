@@ -14,11 +14,12 @@ loop time = wall time since start - slipped_s.
 - tick() returning False ends the loop.
 
 `run_on_trigger(stop, tick, trigger)` is the event-driven form (the agent: a control step per
-new own-bearing sample): tick() runs when `trigger` was set, no sooner than min_spacing_s
-(0.75 period) after the previous tick, and by the timer fallback when no trigger came within
-fallback_after_s (1.5 periods) of the previous tick (counted in `timer_ticks`). A tick that
-ends more than one period after what released it (the trigger's first set() since the last
-tick, or the fallback's due time) is an overrun.
+new own-bearing sample): tick() runs when `trigger` was set, at most at the loop's rate (a
+token bucket with 1.5 ticks of credit absorbs a sample's jitter), and by the timer fallback
+when no trigger came within fallback_after_s (1.5 periods) of the previous tick (counted in
+`timer_ticks`). A tick that
+ends more than one period after what released it (the trigger's newest set() since the last
+tick: the sample the tick uses; or the fallback's due time) is an overrun.
 """
 
 from __future__ import annotations
@@ -29,11 +30,13 @@ import time
 from collections.abc import Callable
 
 EARLY_TOLERANCE_S = 1e-6
+BURST_TICKS = 1.5
+"""run_on_trigger's token bucket: at most this many ticks' worth of credit (jitter)."""
 """A tick this close to its due time is the scheduled one (clocks are not exact)."""
 
 
 class Trigger:
-    """Set by a data callback; remembers when it was first set since the last take()."""
+    """Set by a data callback; remembers when it was last set (the sample a tick will use)."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._clock = clock
@@ -45,15 +48,14 @@ class Trigger:
     def set(self) -> None:
         with self._lock:
             self.sets += 1
-            if self._since is None:
-                self._since = self._clock()
+            self._since = self._clock()
             self._event.set()
 
     def wait(self, timeout_s: float) -> bool:
         return self._event.wait(timeout_s)
 
     def take(self) -> float | None:
-        """When it was first set since the last take() (None: not set); clears it."""
+        """When it was last set since the last take() (None: not set); clears it."""
         with self._lock:
             since, self._since = self._since, None
             self._event.clear()
@@ -110,26 +112,34 @@ class RealTimeLoop:
         return due
 
     def run_on_trigger(self, stop: threading.Event, tick: Callable[[], bool | None],
-                       trigger: Trigger, *, min_spacing_s: float | None = None,
+                       trigger: Trigger, *, burst: float = BURST_TICKS,
                        fallback_after_s: float | None = None,
                        wait: Callable[[float], object] | None = None) -> None:
-        """tick() on each trigger (rate-limited), or by the timer when triggers stop.
-        `wait(timeout_s)` (default stop.wait) is the rate limit's sleep."""
+        """tick() on each trigger, at most at the rate, or by the timer when triggers stop.
+
+        The rate limit is a token bucket: a token per period, at most `burst` (1.5) of them,
+        a tick takes one. A sample a little early (jitter) runs at once; samples faster than
+        the rate run at the rate. `wait(timeout_s)` (default stop.wait) is its sleep."""
         wait = wait or stop.wait
-        spacing = 0.75 * self.period_s if min_spacing_s is None else min_spacing_s
         fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
         self._start = self._clock()
         last = -math.inf
+        tokens, refilled = 1.0, self._start
         while not stop.is_set():
             now = self._clock()
             due = now + fallback if math.isinf(last) else last + fallback
             fired = trigger.wait(max(due - now, 0.0))
-            if fired and self._clock() < last + spacing:
-                wait(last + spacing - self._clock())
+            now = self._clock()
+            tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
+            if fired and tokens < 1.0:
+                wait((1.0 - tokens) * self.period_s)
+                now = self._clock()
+                tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
             if stop.is_set():
                 return
+            tokens = max(tokens - 1.0, 0.0)
             released = trigger.take() if fired else None
-            last = self._clock()
+            last = now
             go_on = tick()
             self.ticks += 1
             if released is None:
