@@ -131,10 +131,16 @@ def run_triggered(arrivals: list[float], work_s: float, ticks: int,
 
 
 def test_each_sample_releases_a_step_at_once_and_the_timer_takes_over_when_they_stop() -> None:
-    # samples every 20 ms for 0.1 s, then none: steps at each sample, then every 30 ms
+    # samples every 20 ms for 0.1 s, then none: steps at each sample, then the timer's after
+    # 1.5 periods and at the rate from there
     loop, started = run_triggered([0.02 * k for k in range(1, 6)], 0.002, 8)
-    assert started == pytest.approx([0.02, 0.04, 0.06, 0.08, 0.10, 0.13, 0.16, 0.19])
+    assert started == pytest.approx([0.02, 0.04, 0.06, 0.08, 0.10, 0.13, 0.15, 0.17])
     assert loop.timer_ticks == 3 and loop.ticks == 8 and loop.overruns == 0
+    # steps that stall 0.2 s: each is a miss and its lateness beyond one period is slipped
+    # time; the timer step after the first is due when it starts, not when it was scheduled
+    loop, started = run_triggered([0.02, 0.5], 0.2, 2)
+    assert started == pytest.approx([0.02, 0.22]) and loop.timer_ticks == 1
+    assert loop.overruns == 2 and loop.slipped_s == pytest.approx(0.36)
 
 
 def test_samples_faster_than_the_rate_run_at_the_rate_and_a_late_step_is_a_miss() -> None:

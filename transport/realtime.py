@@ -16,8 +16,9 @@ loop time = wall time since start - slipped_s.
 `run_on_trigger(stop, tick, trigger)` is the event-driven form (the agent: a control step per
 new own-bearing sample): tick() runs when `trigger` was set, at most at the loop's rate (a
 token bucket with 1.5 ticks of credit absorbs a sample's jitter), and by the timer fallback
-when no trigger came within fallback_after_s (1.5 periods) of the previous tick (counted in
-`timer_ticks`). A tick that
+when no trigger came within fallback_after_s (1.5 periods) of the previous tick, then every
+period while none comes (counted in `timer_ticks`). A tick that ends more than max_lag_s
+after its deadline adds the lateness to `slipped_s` (a stall). A tick that
 ends more than one period after what released it (the trigger's newest set() since the last
 tick: the sample the tick uses; or the fallback's due time) is an overrun.
 """
@@ -124,10 +125,11 @@ class RealTimeLoop:
         fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
         self._start = self._clock()
         last = -math.inf
+        after = fallback  # the timer's wait after the last tick: 1.5 periods, then 1 period
         tokens, refilled = 1.0, self._start
         while not stop.is_set():
             now = self._clock()
-            due = now + fallback if math.isinf(last) else last + fallback
+            due = now + fallback if math.isinf(last) else last + after
             fired = trigger.wait(max(due - now, 0.0))
             now = self._clock()
             tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
@@ -140,12 +142,16 @@ class RealTimeLoop:
             tokens = max(tokens - 1.0, 0.0)
             released = trigger.take() if fired else None
             last = now
+            after = fallback if fired else self.period_s
             go_on = tick()
             self.ticks += 1
-            if released is None:
+            if released is None:  # the timer's: due then, or now if a long tick overran it
                 self.timer_ticks += 1
-                released = due
-            if self._clock() - released > self.period_s:
+                released = max(due, last)
+            late = self._clock() - released - self.period_s
+            if late > 0.0:
                 self.overruns += 1
+            if late > self.max_lag_s:
+                self.slipped_s += late  # a stall: the steps it cost are not caught up
             if go_on is False:
                 return
