@@ -12,16 +12,55 @@ loop time = wall time since start - slipped_s.
 - waiting: `wait(timeout_s)` (default: stop.wait) may return early, e.g. when a datagram
   arrives; tick() then runs early too and does not count as a scheduled tick.
 - tick() returning False ends the loop.
+
+`run_on_trigger(stop, tick, trigger)` is the event-driven form (the agent: a control step per
+new own-bearing sample): tick() runs when `trigger` was set, at most at the loop's rate (a
+token bucket with 1.5 ticks of credit absorbs a sample's jitter), and by the timer fallback
+when no trigger came within fallback_after_s (1.5 periods) of the previous tick, then every
+period while none comes (counted in `timer_ticks`). A tick that ends more than max_lag_s
+after its deadline adds the lateness to `slipped_s` (a stall). A tick that
+ends more than one period after what released it (the trigger's newest set() since the last
+tick: the sample the tick uses; or the fallback's due time) is an overrun.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
 
 EARLY_TOLERANCE_S = 1e-6
+BURST_TICKS = 1.5
+"""run_on_trigger's token bucket: at most this many ticks' worth of credit (jitter)."""
 """A tick this close to its due time is the scheduled one (clocks are not exact)."""
+
+
+class Trigger:
+    """Set by a data callback; remembers when it was last set (the sample a tick will use)."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self._since: float | None = None
+        self.sets = 0
+
+    def set(self) -> None:
+        with self._lock:
+            self.sets += 1
+            self._since = self._clock()
+            self._event.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._event.wait(timeout_s)
+
+    def take(self) -> float | None:
+        """When it was last set since the last take() (None: not set); clears it."""
+        with self._lock:
+            since, self._since = self._since, None
+            self._event.clear()
+            return since
 
 
 class RealTimeLoop:
@@ -33,7 +72,9 @@ class RealTimeLoop:
         self.max_lag_s = period_s if max_lag_s is None else max_lag_s
         """Lag tolerated before it is dropped (default: one period)."""
         self.ticks = 0
-        """Scheduled ticks run."""
+        """Scheduled ticks run (run_on_trigger: every tick)."""
+        self.timer_ticks = 0
+        """run_on_trigger: ticks run by the timer fallback (no trigger in time)."""
         self.overruns = 0
         self.slipped_s = 0.0
         self._clock = clock
@@ -70,3 +111,47 @@ class RealTimeLoop:
         if now - due > self.max_lag_s:
             self.slipped_s += now - due
         return due
+
+    def run_on_trigger(self, stop: threading.Event, tick: Callable[[], bool | None],
+                       trigger: Trigger, *, burst: float = BURST_TICKS,
+                       fallback_after_s: float | None = None,
+                       wait: Callable[[float], object] | None = None) -> None:
+        """tick() on each trigger, at most at the rate, or by the timer when triggers stop.
+
+        The rate limit is a token bucket: a token per period, at most `burst` (1.5) of them,
+        a tick takes one. A sample a little early (jitter) runs at once; samples faster than
+        the rate run at the rate. `wait(timeout_s)` (default stop.wait) is its sleep."""
+        wait = wait or stop.wait
+        fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
+        self._start = self._clock()
+        last = -math.inf
+        after = fallback  # the timer's wait after the last tick: 1.5 periods, then 1 period
+        tokens, refilled = 1.0, self._start
+        while not stop.is_set():
+            now = self._clock()
+            due = now + fallback if math.isinf(last) else last + after
+            fired = trigger.wait(max(due - now, 0.0))
+            now = self._clock()
+            tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
+            if fired and tokens < 1.0:
+                wait((1.0 - tokens) * self.period_s)
+                now = self._clock()
+                tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
+            if stop.is_set():
+                return
+            tokens = max(tokens - 1.0, 0.0)
+            released = trigger.take() if fired else None
+            last = now
+            after = fallback if fired else self.period_s
+            go_on = tick()
+            self.ticks += 1
+            if released is None:  # the timer's: due then, or now if a long tick overran it
+                self.timer_ticks += 1
+                released = max(due, last)
+            late = self._clock() - released - self.period_s
+            if late > 0.0:
+                self.overruns += 1
+            if late > self.max_lag_s:
+                self.slipped_s += late  # a stall: the steps it cost are not caught up
+            if go_on is False:
+                return
