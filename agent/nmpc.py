@@ -6,10 +6,16 @@ Each `BearingNmpc.solve` call:
    the new yaw frame), or on the first call from a hover roll-out;
 3. runs a fixed number of Gauss-Newton SQP iterations: the QP data (residual Jacobians,
    dynamics linearisation) come from a CasADi function compiled with gcc (agent/nmpc_cache),
-   the QP is solved by CasADi's `hpipm` conic; full steps, no line search;
+   the QP is solved by HPIPM; full steps, no line search;
 4. checks the result (solver status, finiteness, time budget) and otherwise falls back to
    the shifted previous plan, then to hover. The inputs are bounded by (20) in the QP;
    the command is clamped once, before the vehicle (agent.command.CommandGate).
+
+With `NmpcConfig.native` (the default) steps 1-4 are one call into C (agent/nmpc_native.py:
+HPIPM's OCP QP solver called directly, memory allocated once); the Python code below is the
+same step through CasADi's `hpipm` conic, used where the native step cannot be built
+(no compiler: uncompiled CasADi, logged once) and as the reference the native step is
+tested against.
 
 `IpoptReference` solves the same problem to convergence with ipopt (benchmark and tests).
 """
@@ -31,6 +37,7 @@ import numpy as np
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
 from agent.nmpc_cache import CompiledFunctions, CompileOptions, compile_cached
+from agent.nmpc_native import STATUS_CODES, NativeStep, StepSettings, build_native_step, fill_raw
 from agent.nmpc_model import (
     INPUT_SIZE,
     STATE_SIZE,
@@ -88,6 +95,8 @@ class NmpcConfig:
     hpipm_mode: str = "speed_abs"
     """HPIPM preset: speed_abs, speed, balance or robust (the others over-iterate here)."""
     hpipm_max_iterations: int = 30
+    native: bool = True
+    """The whole step in one C call (agent/nmpc_native.py); False: through CasADi's conic."""
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -245,30 +254,46 @@ class BearingNmpc:
         self.params = params or VehicleParams()
         self.structure = self.config.structure(self.params)
         self.ocp: OcpFunctions = build_ocp(self.structure)
-        self.build: CompiledFunctions = compile_cached(
-            [self.ocp.qp_data, self.ocp.objective], "nmpc", self.config.compile_options(),
-            self.config.cache_dir)
-        self._qp_data = self.build.functions["nmpc_qp_data"]
-        self._objective = self.build.functions["nmpc_objective"]
-        with _quiet_stdout():  # the hpipm interface prints its stage structure on creation
-            self._qp = self._create_qp()
         self.input_lower, self.input_upper = self.config.input_bounds(self.params)
         self.variable_lower, self.variable_upper = self._variable_bounds()
+        self._weight_parameters = self._cost_weight_parameters()
+        self.native: NativeStep | None = None
+        native = build_native_step(self.ocp, self._step_settings(),
+                                   self.config.compile_options(), self.config.cache_dir) \
+            if self.config.native else None
+        if native is not None:
+            self.native, self.build = native
+        else:
+            self.build = compile_cached(
+                [self.ocp.qp_data, self.ocp.objective], "nmpc", self.config.compile_options(),
+                self.config.cache_dir)
+        self._qp_data = self.build.functions["nmpc_qp_data"]
+        self._objective = self.build.functions["nmpc_objective"]
+        self._qp: ca.Function | None = None
+        if self.native is None:
+            with _quiet_stdout():  # the hpipm interface prints its stage structure on creation
+                self._qp = self._create_qp()
         self._variable_lower_dm = ca.DM(self.variable_lower)
         self._variable_upper_dm = ca.DM(self.variable_upper)
-        self._weight_parameters = self._cost_weight_parameters()
         self._plan: Plan | None = None
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
         """Forget the previous plan: the next step is a cold start."""
         self._plan = None
+        if self.native is not None:
+            self.native.reset()
 
     @property
     def plan(self) -> Plan | None:
-        return self._plan
+        if self.native is None:
+            return self._plan
+        stored = self.native.plan()
+        return None if stored is None else Plan(*stored)
 
     def solve(self, inputs: NmpcInputs) -> NmpcResult:
+        if self.native is not None:
+            return self._solve_native(self.native, inputs)
         start = time.perf_counter()
         try:
             parameters, psi0 = self.parameters_for(inputs)
@@ -361,13 +386,14 @@ class BearingNmpc:
     def initial_guess(self, parameters: np.ndarray, psi0: float) -> np.ndarray:
         """Shifted previous plan, or a hover roll-out from x(0) on a cold start."""
         x0 = parameters[:STATE_SIZE]
-        if self._plan is None:
+        plan = self.plan
+        if plan is None:
             hover = np.tile(self.structure.hover_input[:, None], (1, self.structure.horizon_steps))
             states = np.hstack([x0[:, None], np.asarray(self.ocp.rollout(x0, hover))]).T
             inputs = hover.T
         else:
-            shifted = shift_plan(self._plan, self.config.control_period_s,
-                                 float(wrap_angle(psi0 - self._plan.yaw_world_rad)),
+            shifted = shift_plan(plan, self.config.control_period_s,
+                                 float(wrap_angle(psi0 - plan.yaw_world_rad)),
                                  self.structure.interval_s)
             states, inputs = shifted.states, shifted.inputs
         states = states.copy()
@@ -384,6 +410,62 @@ class BearingNmpc:
         return self.trajectory_cost(merge_variables(states, plan_inputs), parameters)
 
     # ------------------------------------------------------------------ internals
+    def _solve_native(self, native: NativeStep, inputs: NmpcInputs) -> NmpcResult:
+        """The whole step in C; only reading the inputs into its buffer is Python."""
+        try:
+            self._fill_native(native, inputs)
+            invalid = False
+        except (ValueError, TypeError, IndexError):
+            invalid = True
+        native.step(invalid)
+        out = native.out
+        return NmpcResult(ThrustRates(float(out[0]), out[1:4].copy()),
+                          SolverStatus(STATUS_CODES[int(out[4])]), int(out[5]), float(out[6]),
+                          float(out[7]), out[8:].reshape(-1, 3).copy())
+
+    def _fill_native(self, native: NativeStep, inputs: NmpcInputs) -> None:
+        """NmpcInputs into the C step's raw buffer (the checks and masking are in C)."""
+        raw = native.raw
+        sl = fill_raw(raw, native.layout, inputs.quaternion_world, inputs.velocity_world,
+                      inputs.bearings_yaw, inputs.desired_bearings_yaw, inputs.slot_weights,
+                      inputs.d_hat_m, inputs.velocity_desired_yaw, inputs.formation_velocity_yaw,
+                      inputs.neighbour_velocities_yaw, inputs.yaw_rate_desired_rad_s)
+        m, observed = self.config.observed_slots, inputs.observed
+        raw[sl["obs_weights"]] = 0.0
+        raw[sl["obs_velocities"]] = np.tile(raw[sl["v_f"]], m)
+        if observed is None or m == 0:
+            return
+        weights = np.asarray(observed.weights, float).reshape(-1)
+        count = min(weights.size, m)
+        directions = np.asarray(observed.directions_yaw, float).reshape(-1, 3)[:count]
+        desired = np.asarray(observed.desired_yaw, float).reshape(-1, 3)[:count]
+        d_hat = np.asarray(observed.d_hat_m, float).reshape(-1)[:count]
+        if len(directions) < count or len(desired) < count or len(d_hat) < count:
+            raise IndexError("fewer observed bearings than observed weights")
+        start = sl["obs_weights"].start
+        raw[start:start + count] = weights[:count]
+        for name, values in (("obs_directions", directions), ("obs_desired", desired)):
+            begin = sl[name].start
+            raw[begin:begin + 3 * count] = values.reshape(-1)
+        begin = sl["obs_d_hat"].start
+        raw[begin:begin + count] = d_hat
+        if observed.velocities_yaw is not None:
+            velocities = np.asarray(observed.velocities_yaw, float).reshape(-1, 3)[:count]
+            if len(velocities) < count:
+                raise IndexError("fewer observed velocities than observed weights")
+            begin = sl["obs_velocities"].start
+            raw[begin:begin + 3 * count] = velocities.reshape(-1)
+
+    def _step_settings(self) -> StepSettings:
+        c, s = self.config, self.structure
+        return StepSettings(
+            input_lower=self.input_lower, input_upper=self.input_upper,
+            hover_input=s.hover_input, control_period_s=c.control_period_s,
+            interval_s=s.interval_s, horizon_s=s.horizon_s, time_budget_ms=c.time_budget_ms,
+            sqp_iterations=c.sqp_iterations, cold_start_iterations=c.cold_start_iterations,
+            hpipm_mode=c.hpipm_mode, hpipm_max_iterations=c.hpipm_max_iterations,
+            weight_tail=self._weight_parameters)
+
     def _create_qp(self) -> ca.Function:
         sparsity = {"h": self.ocp.qp_data.sparsity_out("H"),
                     "a": self.ocp.qp_data.sparsity_out("A")}
@@ -419,6 +501,9 @@ class BearingNmpc:
         """Gauss-Newton SQP with full steps; returns (w, success, iterations done)."""
         w_dm, p_dm = ca.DM(w), ca.DM(parameters)
         lower, upper = self._variable_lower_dm, self._variable_upper_dm
+        if self._qp is None:
+            with _quiet_stdout():
+                self._qp = self._create_qp()
         for done in range(iterations):
             hessian, gradient, jac_c, c, _ = self._qp_data(w_dm, p_dm)
             step = self._qp(h=hessian, g=gradient, a=jac_c, lba=-c, uba=-c,

@@ -77,20 +77,25 @@ def _find_compiler(options: CompileOptions) -> str | None:
     return shutil.which(os.environ.get("CC", options.compiler))
 
 
-def _compile(source: str, library: Path, compiler: str, flags: tuple[str, ...]) -> None:
+def _compile(source: str, library: Path, compiler: str, flags: tuple[str, ...],
+             link_flags: tuple[str, ...] = ()) -> None:
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent) as tmp:
         c_file = Path(tmp) / f"{library.stem}.c"
         c_file.write_text(source)
         tmp_library = Path(tmp) / library.name
         subprocess.run([compiler, *flags, "-fPIC", "-shared", str(c_file), "-o",
-                        str(tmp_library), "-lm"], check=True, capture_output=True, text=True)
+                        str(tmp_library), *link_flags, "-lm"], check=True, capture_output=True, text=True)
         os.replace(tmp_library, library)  # atomic: concurrent builders never see half a file
 
 
 def compile_cached(functions: list[ca.Function], stem: str, options: CompileOptions,
-                   cache_dir: Path | None = None) -> CompiledFunctions:
-    """Compiled versions of `functions` (same names), from the cache when possible."""
+                   cache_dir: Path | None = None, extra_source: str = "",
+                   link_flags: tuple[str, ...] = ()) -> CompiledFunctions:
+    """Compiled versions of `functions` (same names), from the cache when possible.
+
+    `extra_source` is appended to the generated C (it may call the functions) and
+    `link_flags` go after the source on the compiler's command line; both enter the key."""
     global _warned_no_compiler
     start = time.perf_counter()
     by_name = {f.name(): f for f in functions}
@@ -101,13 +106,13 @@ def compile_cached(functions: list[ca.Function], stem: str, options: CompileOpti
                         options.compiler)
             _warned_no_compiler = True
         return CompiledFunctions(by_name, False, False, time.perf_counter() - start, None, "")
-    source = generate_source(functions, stem)
-    key = cache_key(source, options)
+    source = generate_source(functions, stem) + extra_source
+    key = cache_key(source + "\0".join(link_flags), options)
     library = (cache_dir or default_cache_dir()) / f"{stem}_{key}.so"
     cache_hit = library.exists()
     if not cache_hit:
         try:
-            _compile(source, library, compiler, options.flags)
+            _compile(source, library, compiler, options.flags, link_flags)
         except (subprocess.CalledProcessError, OSError) as exc:
             detail = getattr(exc, "stderr", "") or str(exc)
             LOG.warning("compiling the NMPC failed, using the uncompiled path: %s", detail[-400:])
