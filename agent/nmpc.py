@@ -95,7 +95,13 @@ class NmpcConfig:
     hpipm_mode: str = "speed_abs"
     """HPIPM preset: speed_abs, speed, balance or robust (the others over-iterate here)."""
     hpipm_max_iterations: int = 30
+    hpipm_riccati: int = -1
+    """Native step only: HPIPM's Riccati algorithm, 0 classical, 1 square-root, -1 the
+    mode's default."""
     native: bool = True
+    qp_solver: str = "riccati"
+    """Native step only: "riccati" (the C source's Riccati IPM) or "hpipm" (HPIPM's OCP QP
+    IPM, the casadi wheel's library)."""
     """The whole step in one C call (agent/nmpc_native.py); False: through CasADi's conic."""
 
     def structure(self, params: VehicleParams) -> OcpStructure:
@@ -464,7 +470,7 @@ class BearingNmpc:
             interval_s=s.interval_s, horizon_s=s.horizon_s, time_budget_ms=c.time_budget_ms,
             sqp_iterations=c.sqp_iterations, cold_start_iterations=c.cold_start_iterations,
             hpipm_mode=c.hpipm_mode, hpipm_max_iterations=c.hpipm_max_iterations,
-            weight_tail=self._weight_parameters)
+            hpipm_riccati=c.hpipm_riccati, qp_solver=c.qp_solver, weight_tail=self._weight_parameters)
 
     def _create_qp(self) -> ca.Function:
         sparsity = {"h": self.ocp.qp_data.sparsity_out("H"),

@@ -27,11 +27,13 @@ from agent.nmpc_model import INPUT_SIZE, STATE_SIZE, OcpFunctions
 LOG = logging.getLogger(__name__)
 _warned: set[str] = set()
 SOURCE = Path(__file__).with_name("nmpc_native_step.c")
+QP_SOLVERS = {"hpipm": 0, "riccati": 1}
+"""The native step's QP solvers: HPIPM's OCP QP IPM, or the Riccati IPM of the C source."""
 HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 """enum hpipm_mode of hpipm_common.h."""
 STATUS_CODES = ("ok", "fallback_shifted", "fallback_hover", "invalid_input")
 """The C step's status codes, as agent.modes.SolverStatus values."""
-PROFILE_PARTS = ("pack", "guess", "qp_data", "qp_set", "hpipm", "finish", "total")
+PROFILE_PARTS = ("pack", "guess", "qp_data", "qp_set", "qp_solve", "finish", "total")
 """Accumulated milliseconds per part of the C step (nmpc_native_profile)."""
 
 
@@ -60,17 +62,24 @@ class StepSettings:
     cold_start_iterations: int
     hpipm_mode: str
     hpipm_max_iterations: int
+    hpipm_riccati: int
+    """HPIPM's ric_alg: 0 classical, 1 square-root, -1 the mode's default."""
+    qp_solver: str
+    """A key of QP_SOLVERS."""
     weight_tail: np.ndarray
     """The configured weights: the parameter vector's tail."""
 
     def vector(self) -> np.ndarray:
         if self.hpipm_mode not in HPIPM_MODES:
             raise ValueError(f"hpipm_mode {self.hpipm_mode!r}: one of {sorted(HPIPM_MODES)}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ValueError(f"qp_solver {self.qp_solver!r}: one of {sorted(QP_SOLVERS)}")
         return np.concatenate([
             self.input_lower, self.input_upper, self.hover_input,
             [self.control_period_s, self.interval_s, self.horizon_s, self.time_budget_ms,
              self.sqp_iterations, self.cold_start_iterations, HPIPM_MODES[self.hpipm_mode],
-             self.hpipm_max_iterations], self.weight_tail]).astype(float)
+             self.hpipm_max_iterations, self.hpipm_riccati, QP_SOLVERS[self.qp_solver]],
+            self.weight_tail]).astype(float)
 
 
 @dataclass(frozen=True)
@@ -167,13 +176,14 @@ class NativeStep:
         return p, guess
 
     def profile(self, reset: bool = False) -> dict[str, float]:
-        """Milliseconds per part summed over the calls so far, `calls` and `hpipm_iterations`."""
+        """Milliseconds per part summed over the calls so far, `calls` and `qp_iterations`
+        (IPM iterations; the Riccati solver counts its first, barrier-free, pass as one)."""
         pointer = ctypes.POINTER(ctypes.c_double)
         self._lib.nmpc_native_profile(self._handle, self._profile.ctypes.data_as(pointer),
                                       int(reset))
         out = dict(zip(PROFILE_PARTS, (float(v) for v in self._profile), strict=False))
         out["calls"] = float(self._profile[len(PROFILE_PARTS)])
-        out["hpipm_iterations"] = float(self._profile[len(PROFILE_PARTS) + 1])
+        out["qp_iterations"] = float(self._profile[len(PROFILE_PARTS) + 1])
         return out
 
 

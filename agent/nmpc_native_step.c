@@ -37,9 +37,24 @@
 #define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 
+enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
-enum { PROF_PACK, PROF_GUESS, PROF_QP_DATA, PROF_QP_SET, PROF_HPIPM, PROF_FINISH, PROF_TOTAL,
+enum { PROF_PACK, PROF_GUESS, PROF_QP_DATA, PROF_QP_SET, PROF_HPIPM, /* PROF_HPIPM: the QP solve, either solver */ PROF_FINISH, PROF_TOTAL,
        PROF_CALLS, PROF_HPIPM_ITER, PROF_SIZE };
+
+#define RIC_TOL_MU 1e-10
+#define RIC_TOL_EQ 1e-10
+#define NB (N_ * NU)
+
+typedef struct {
+    double P[(N_ + 1) * NX * NX], p[(N_ + 1) * NX];
+    double K[N_ * NU * NX], G[N_ * NU * NX], L[N_ * NU * NU], kk[N_ * NU];
+    double Rd[NB], rlin[NB];
+    double x[(N_ + 1) * NX], u[NB], xn[(N_ + 1) * NX], un[NB];
+    double sl[NB], su[NB], zl[NB], zu[NB], lb[NB], ub[NB];
+    double dsl[NB], dsu[NB], dzl[NB], dzu[NB];
+    int iterations;
+} ric_ws;
 
 typedef struct {
     double states[(N_ + 1) * NX];
@@ -52,7 +67,8 @@ typedef struct {
     /* configuration */
     double lower[NU], upper[NU], hover[NU], tail[NMPC_TAIL];
     double period, interval, horizon, budget_ms;
-    int sqp_iterations, cold_iterations;
+    int sqp_iterations, cold_iterations, solver, iter_max;
+    ric_ws ric;
     /* state between calls */
     plan_t plan, spare;
     /* per-call data */
@@ -200,7 +216,7 @@ static int alloc_casadi_work(nmpc_native *self) {
     return (self->arg && self->res && self->iw && self->cw) ? 0 : -1;
 }
 
-static int create_hpipm(nmpc_native *self, int mode, int iter_max) {
+static int create_hpipm(nmpc_native *self, int mode, int iter_max, int ric_alg) {
     int nx[N_ + 1], nu[N_ + 1], nbx[N_ + 1], nbu[N_ + 1], ng[N_ + 1], ns[N_ + 1];
     for (int k = 0; k <= N_; k++) {
         nx[k] = NX; nu[k] = k < N_ ? NU : 0; nbx[k] = k == 0 ? NX : 0;
@@ -223,6 +239,7 @@ static int create_hpipm(nmpc_native *self, int mode, int iter_max) {
     d_ocp_qp_ipm_arg_create(&self->dim, &self->ipm_arg, mem + qp_size + sol_size);
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &self->ipm_arg);
     d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &self->ipm_arg);
+    if (ric_alg >= 0) d_ocp_qp_ipm_arg_set_ric_alg(&ric_alg, &self->ipm_arg);
     hpipm_size_t ws_size = d_ocp_qp_ipm_ws_memsize(&self->dim, &self->ipm_arg);
     void *ws_mem = malloc(ws_size);
     if (!ws_mem) return -1;
@@ -366,6 +383,260 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
     return 0;
 }
 
+/* ------------------------------------------------------------------ own Riccati QP solver
+ *
+ * The same stage-wise QP (x_0 fixed, input boxes) solved by a primal-dual interior-point
+ * method (Mehrotra predictor-corrector) whose Newton systems are Riccati recursions, written
+ * for NX = 10, NU = 4 so the compiler unrolls and vectorises them. When the equality-
+ * constrained solution (one Riccati pass, no barrier) already satisfies every input bound it
+ * is the QP's optimum (a convex QP whose bound multipliers are all zero) and is returned
+ * as it is. Per-stage general constraints with slacks would add C^T diag C, D^T diag D and
+ * C^T diag D to Q, R and S in ric_factor, as the input boxes add diag to R. */
+
+/* Cholesky of a NU x NU column-major SPD matrix in place (lower); 0 on success. */
+static int chol4(double *a) {
+    for (int j = 0; j < NU; j++) {
+        double d = a[j + NU * j];
+        for (int k = 0; k < j; k++) d -= a[j + NU * k] * a[j + NU * k];
+        if (!(d > 0)) return -1;
+        d = sqrt(d);
+        a[j + NU * j] = d;
+        for (int i = j + 1; i < NU; i++) {
+            double v = a[i + NU * j];
+            for (int k = 0; k < j; k++) v -= a[i + NU * k] * a[j + NU * k];
+            a[i + NU * j] = v / d;
+        }
+    }
+    return 0;
+}
+
+/* Solve (L L^T) y = b in place. */
+static void chol4_solve(const double *l, double *b) {
+    for (int i = 0; i < NU; i++) {
+        double v = b[i];
+        for (int k = 0; k < i; k++) v -= l[i + NU * k] * b[k];
+        b[i] = v / l[i + NU * i];
+    }
+    for (int i = NU - 1; i >= 0; i--) {
+        double v = b[i];
+        for (int k = i + 1; k < NU; k++) v -= l[k + NU * i] * b[k];
+        b[i] = v / l[i + NU * i];
+    }
+}
+
+/* Backward Riccati factorisation with R_k + diag(Rd_k); 0 on success. */
+static int ric_factor(nmpc_native *self, ric_ws *r) {
+    memcpy(r->P + N_ * NX * NX, Q_AT(N_), sizeof(double) * NX * NX);
+    double PA[NX * NX], PB[NX * NU];
+    for (int k = N_ - 1; k >= 0; k--) {
+        const double *P = r->P + (k + 1) * NX * NX, *A = A_AT(k), *B = B_AT(k);
+        const double *Q = Q_AT(k), *R = R_AT(k), *S = S_AT(k);
+        for (int j = 0; j < NX; j++)
+            for (int i = 0; i < NX; i++) {
+                double v = 0;
+                for (int m = 0; m < NX; m++) v += P[i + NX * m] * A[m + NX * j];
+                PA[i + NX * j] = v;
+            }
+        for (int j = 0; j < NU; j++)
+            for (int i = 0; i < NX; i++) {
+                double v = 0;
+                for (int m = 0; m < NX; m++) v += P[i + NX * m] * B[m + NX * j];
+                PB[i + NX * j] = v;
+            }
+        double *L = r->L + k * NU * NU, *G = r->G + k * NU * NX, *K = r->K + k * NU * NX;
+        for (int j = 0; j < NU; j++)
+            for (int i = 0; i < NU; i++) {
+                double v = R[i + NU * j];
+                for (int m = 0; m < NX; m++) v += B[m + NX * i] * PB[m + NX * j];
+                L[i + NU * j] = v;
+            }
+        for (int i = 0; i < NU; i++) L[i + NU * i] += r->Rd[k * NU + i];
+        for (int j = 0; j < NX; j++)
+            for (int i = 0; i < NU; i++) {
+                double v = S[i + NU * j];
+                for (int m = 0; m < NX; m++) v += B[m + NX * i] * PA[m + NX * j];
+                G[i + NU * j] = v;
+            }
+        if (chol4(L)) return -1;
+        for (int j = 0; j < NX; j++) {
+            double col[NU];
+            for (int i = 0; i < NU; i++) col[i] = -G[i + NU * j];
+            chol4_solve(L, col);
+            for (int i = 0; i < NU; i++) K[i + NU * j] = col[i];
+        }
+        if (k == 0) break; /* x_0 is fixed: P_0 is not needed */
+        double *Pk = r->P + k * NX * NX;
+        for (int j = 0; j < NX; j++)
+            for (int i = 0; i <= j; i++) {
+                double v = Q[i + NX * j];
+                for (int m = 0; m < NX; m++) v += A[m + NX * i] * PA[m + NX * j];
+                for (int m = 0; m < NU; m++) v += G[m + NU * i] * K[m + NU * j];
+                Pk[i + NX * j] = v;
+                Pk[j + NX * i] = v;
+            }
+    }
+    return 0;
+}
+
+/* Backward vector pass and forward roll-out with linear input terms r_k + rlin_k: the
+ * minimiser (xn, un) of the factorised problem, x_0 = x0. */
+static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
+    memcpy(r->p + N_ * NX, self->g + N_ * NSTAGE, sizeof(double) * NX);
+    for (int k = N_ - 1; k >= 0; k--) {
+        const double *P = r->P + (k + 1) * NX * NX, *pn = r->p + (k + 1) * NX;
+        const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
+        const double *q = self->g + k * NSTAGE, *rr = q + NX;
+        double h[NX], rho[NU];
+        for (int i = 0; i < NX; i++) {
+            double v = pn[i];
+            for (int m = 0; m < NX; m++) v += P[i + NX * m] * b[m];
+            h[i] = v;
+        }
+        for (int i = 0; i < NU; i++) {
+            double v = rr[i] + r->rlin[k * NU + i];
+            for (int m = 0; m < NX; m++) v += B[m + NX * i] * h[m];
+            rho[i] = -v;
+        }
+        chol4_solve(r->L + k * NU * NU, rho);
+        memcpy(r->kk + k * NU, rho, sizeof(rho));
+        if (k == 0) break;
+        const double *G = r->G + k * NU * NX;
+        double *pk = r->p + k * NX;
+        for (int i = 0; i < NX; i++) {
+            double v = q[i];
+            for (int m = 0; m < NX; m++) v += A[m + NX * i] * h[m];
+            for (int m = 0; m < NU; m++) v += G[m + NU * i] * rho[m];
+            pk[i] = v;
+        }
+    }
+    memcpy(r->xn, x0, sizeof(double) * NX);
+    for (int k = 0; k < N_; k++) {
+        const double *x = r->xn + k * NX, *K = r->K + k * NU * NX;
+        const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
+        double *u = r->un + k * NU, *xnext = r->xn + (k + 1) * NX;
+        for (int i = 0; i < NU; i++) {
+            double v = r->kk[k * NU + i];
+            for (int m = 0; m < NX; m++) v += K[i + NU * m] * x[m];
+            u[i] = v;
+        }
+        for (int i = 0; i < NX; i++) {
+            double v = b[i];
+            for (int m = 0; m < NX; m++) v += A[i + NX * m] * x[m];
+            for (int m = 0; m < NU; m++) v += B[i + NX * m] * u[m];
+            xnext[i] = v;
+        }
+    }
+}
+
+/* The IPM's linear input terms for complementarity targets rcl, rcu (see ric_qp). */
+static void ric_linear_terms(ric_ws *r, const double *rcl, const double *rcu) {
+    for (int i = 0; i < NB; i++) {
+        double el = r->u[i] - r->lb[i] - r->sl[i], eu = r->ub[i] - r->u[i] - r->su[i];
+        double dl = r->zl[i] / r->sl[i], du = r->zu[i] / r->su[i];
+        r->rlin[i] = -r->zl[i] - rcl[i] / r->sl[i] + dl * el + r->zu[i] + rcu[i] / r->su[i]
+                     - du * eu - r->Rd[i] * r->u[i];
+    }
+}
+
+/* Slack and multiplier steps of the candidate (xn, un) for targets rcl, rcu. */
+static void ric_dual_steps(ric_ws *r, const double *rcl, const double *rcu) {
+    for (int i = 0; i < NB; i++) {
+        double du = r->un[i] - r->u[i];
+        r->dsl[i] = du + (r->u[i] - r->lb[i] - r->sl[i]);
+        r->dsu[i] = -du + (r->ub[i] - r->u[i] - r->su[i]);
+        r->dzl[i] = (rcl[i] - r->zl[i] * r->dsl[i]) / r->sl[i];
+        r->dzu[i] = (rcu[i] - r->zu[i] * r->dsu[i]) / r->su[i];
+    }
+}
+
+static double max_step(const double *v, const double *dv, double alpha) {
+    for (int i = 0; i < NB; i++)
+        if (dv[i] < 0 && -v[i] / dv[i] < alpha) alpha = -v[i] / dv[i];
+    return alpha;
+}
+
+static double ric_alpha(ric_ws *r) {
+    double a = max_step(r->sl, r->dsl, 1.0);
+    a = max_step(r->su, r->dsu, a);
+    a = max_step(r->zl, r->dzl, a);
+    return max_step(r->zu, r->dzu, a);
+}
+
+/* The QP of scatter()'s data: step (dx, du) into r->x, r->u; 0 on success. */
+static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
+    const double *x0 = self->bx0;
+    for (int k = 0; k < N_; k++)
+        for (int i = 0; i < NU; i++) {
+            r->lb[k * NU + i] = self->lower[i] - self->w[k * NSTAGE + NX + i];
+            r->ub[k * NU + i] = self->upper[i] - self->w[k * NSTAGE + NX + i];
+        }
+    memset(r->Rd, 0, sizeof(r->Rd));
+    memset(r->rlin, 0, sizeof(r->rlin));
+    r->iterations = 1;
+    if (ric_factor(self, r)) return -1;
+    ric_solve(self, r, x0);
+    int inside = 1;
+    for (int i = 0; i < NB; i++)
+        if (!(r->un[i] >= r->lb[i] && r->un[i] <= r->ub[i])) inside = 0;
+    memcpy(r->x, r->xn, sizeof(r->x));
+    memcpy(r->u, r->un, sizeof(r->u));
+    if (inside) return 0;
+    const double m = 2.0 * NB;
+    for (int i = 0; i < NB; i++) {
+        double margin = 1e-2 * (r->ub[i] - r->lb[i]) + 1e-8;
+        r->sl[i] = fmax(r->u[i] - r->lb[i], margin);
+        r->su[i] = fmax(r->ub[i] - r->u[i], margin);
+        r->zl[i] = 1.0;
+        r->zu[i] = 1.0;
+    }
+    double rcl[NB], rcu[NB];
+    for (int it = 0; it < iter_max; it++) {
+        r->iterations++;
+        double mu = 0;
+        for (int i = 0; i < NB; i++) {
+            r->Rd[i] = r->zl[i] / r->sl[i] + r->zu[i] / r->su[i];
+            mu += r->sl[i] * r->zl[i] + r->su[i] * r->zu[i];
+            rcl[i] = -r->sl[i] * r->zl[i];
+            rcu[i] = -r->su[i] * r->zu[i];
+        }
+        mu /= m;
+        if (ric_factor(self, r)) return -1;
+        ric_linear_terms(r, rcl, rcu);              /* predictor (affine) */
+        ric_solve(self, r, x0);
+        ric_dual_steps(r, rcl, rcu);
+        double a = ric_alpha(r), mu_aff = 0;
+        for (int i = 0; i < NB; i++)
+            mu_aff += (r->sl[i] + a * r->dsl[i]) * (r->zl[i] + a * r->dzl[i])
+                      + (r->su[i] + a * r->dsu[i]) * (r->zu[i] + a * r->dzu[i]);
+        mu_aff /= m;
+        double sigma = mu_aff / mu;
+        sigma = sigma * sigma * sigma;
+        for (int i = 0; i < NB; i++) {                /* corrector */
+            rcl[i] += sigma * mu - r->dsl[i] * r->dzl[i];
+            rcu[i] += sigma * mu - r->dsu[i] * r->dzu[i];
+        }
+        ric_linear_terms(r, rcl, rcu);
+        ric_solve(self, r, x0);
+        ric_dual_steps(r, rcl, rcu);
+        a = fmin(1.0, 0.995 * ric_alpha(r));
+        for (int i = 0; i < (N_ + 1) * NX; i++) r->x[i] += a * (r->xn[i] - r->x[i]);
+        double gap = 0, infeasible = 0;
+        for (int i = 0; i < NB; i++) {
+            r->u[i] += a * (r->un[i] - r->u[i]);
+            r->sl[i] += a * r->dsl[i];
+            r->su[i] += a * r->dsu[i];
+            r->zl[i] += a * r->dzl[i];
+            r->zu[i] += a * r->dzu[i];
+            gap += r->sl[i] * r->zl[i] + r->su[i] * r->zu[i];
+            infeasible = fmax(infeasible, fabs(r->u[i] - r->lb[i] - r->sl[i]));
+            infeasible = fmax(infeasible, fabs(r->ub[i] - r->u[i] - r->su[i]));
+        }
+        if (gap / m < RIC_TOL_MU && infeasible < RIC_TOL_EQ && a > 0.9) return 0;
+        if (!isfinite(gap)) return -1;
+    }
+    return -1;
+}
+
 /* ------------------------------------------------------------------ the SQP */
 
 static void merge(const plan_t *plan, double *w) {
@@ -409,7 +680,8 @@ static int initial_guess(nmpc_native *self, double psi0) {
     return 0;
 }
 
-static void set_qp(nmpc_native *self) {
+/* The QP data of nmpc_qp_data into the stage matrices. */
+static void scatter(nmpc_native *self) {
     memset(self->cost, 0, sizeof(self->cost));
     memset(self->dyn, 0, sizeof(self->dyn));
     for (casadi_int e = 0; e < self->h_nnz; e++)
@@ -418,6 +690,10 @@ static void set_qp(nmpc_native *self) {
         if (self->a_dest[e] >= 0) self->dyn[self->a_dest[e]] = self->a_nz[e];
     memset(self->g, 0, sizeof(self->g));
     for (casadi_int e = 0; e < self->g_nnz; e++) self->g[self->g_dest[e]] = self->g_nz[e];
+    for (int i = 0; i < NX; i++) self->bx0[i] = -self->c[NX + i]; /* x_0 + dx_0 = x0 */
+}
+
+static void hpipm_set(nmpc_native *self) {
     struct d_ocp_qp *qp = &self->qp;
     for (int k = 0; k <= N_; k++) {
         double *g = self->g + k * NSTAGE;
@@ -439,9 +715,43 @@ static void set_qp(nmpc_native *self) {
         d_ocp_qp_set_lbu(k, self->bu_low, qp);
         d_ocp_qp_set_ubu(k, self->bu_up, qp);
     }
-    for (int i = 0; i < NX; i++) self->bx0[i] = -self->c[NX + i]; /* x_0 + dx_0 = x0 */
     d_ocp_qp_set_lbx(0, self->bx0, qp);
     d_ocp_qp_set_ubx(0, self->bx0, qp);
+}
+
+/* One QP by HPIPM, its step added to self->w; 0 on success. */
+static int hpipm_step(nmpc_native *self) {
+    hpipm_set(self);
+    d_ocp_qp_ipm_solve(&self->qp, &self->sol, &self->ipm_arg, &self->ws);
+    int status, hpipm_iter;
+    d_ocp_qp_ipm_get_status(&self->ws, &status);
+    d_ocp_qp_ipm_get_iter(&self->ws, &hpipm_iter);
+    self->prof[PROF_HPIPM_ITER] += hpipm_iter;
+    if (status != 0) return -1;
+    for (int k = 0; k <= N_; k++) {
+        double *wk = self->w + k * NSTAGE;
+        d_ocp_qp_sol_get_x(k, &self->sol, self->dx);
+        for (int i = 0; i < NX; i++) wk[i] += self->dx[i];
+        if (k == N_) break;
+        d_ocp_qp_sol_get_u(k, &self->sol, self->du);
+        for (int i = 0; i < NU; i++) wk[NX + i] += self->du[i];
+    }
+    return 0;
+}
+
+/* One QP by the Riccati IPM above, its step added to self->w; 0 on success. */
+static int riccati_step(nmpc_native *self) {
+    ric_ws *r = &self->ric;
+    int failed = ric_qp(self, r, self->iter_max);
+    self->prof[PROF_HPIPM_ITER] += r->iterations;
+    if (failed) return -1;
+    for (int k = 0; k <= N_; k++) {
+        double *wk = self->w + k * NSTAGE;
+        for (int i = 0; i < NX; i++) wk[i] += r->x[k * NX + i];
+        if (k == N_) break;
+        for (int i = 0; i < NU; i++) wk[NX + i] += r->u[k * NU + i];
+    }
+    return 0;
 }
 
 /* Gauss-Newton SQP with full steps on self->w; returns iterations done, -1-done on failure. */
@@ -460,27 +770,12 @@ static int iterate(nmpc_native *self, int iterations) {
         if (nmpc_qp_data(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
         double t2 = now_ms();
         self->prof[PROF_QP_DATA] += t2 - t;
-        set_qp(self);
+        scatter(self);
         double t3 = now_ms();
         self->prof[PROF_QP_SET] += t3 - t2;
-        d_ocp_qp_ipm_solve(&self->qp, &self->sol, &self->ipm_arg, &self->ws);
-        int status, hpipm_iter;
-        d_ocp_qp_ipm_get_status(&self->ws, &status);
-        d_ocp_qp_ipm_get_iter(&self->ws, &hpipm_iter);
-        self->prof[PROF_HPIPM_ITER] += hpipm_iter;
-        if (status != 0) {
-            self->prof[PROF_HPIPM] += now_ms() - t3;
-            return -1 - done;
-        }
-        for (int k = 0; k <= N_; k++) {
-            double *wk = self->w + k * NSTAGE;
-            d_ocp_qp_sol_get_x(k, &self->sol, self->dx);
-            for (int i = 0; i < NX; i++) wk[i] += self->dx[i];
-            if (k == N_) break;
-            d_ocp_qp_sol_get_u(k, &self->sol, self->du);
-            for (int i = 0; i < NU; i++) wk[NX + i] += self->du[i];
-        }
+        int failed = self->solver == SOLVER_RICCATI ? riccati_step(self) : hpipm_step(self);
         self->prof[PROF_HPIPM] += now_ms() - t3;
+        if (failed) return -1 - done;
     }
     return all_finite(self->w, NV) ? iterations : -1 - iterations;
 }
@@ -533,7 +828,8 @@ int nmpc_native_sizes(int *out) {
 }
 
 /* config: lower[4], upper[4], hover[4], period, interval, horizon, budget_ms, sqp, cold,
- * hpipm mode, hpipm iter_max, tail[NMPC_TAIL]. NULL when the layout is not stage-wise. */
+ * hpipm mode, QP iter_max, Riccati algorithm (-1: the mode's), QP solver (0 HPIPM,
+ * 1 the Riccati IPM), tail[NMPC_TAIL]. NULL when the layout is not stage-wise. */
 void *nmpc_native_create(const double *config) {
     nmpc_native *self = calloc(1, sizeof(nmpc_native));
     if (!self) return NULL;
@@ -546,10 +842,12 @@ void *nmpc_native_create(const double *config) {
     self->budget_ms = config[15];
     self->sqp_iterations = (int)config[16];
     self->cold_iterations = (int)config[17];
-    int mode = (int)config[18], iter_max = (int)config[19];
-    memcpy(self->tail, config + 20, sizeof(double) * NMPC_TAIL);
+    int mode = (int)config[18], iter_max = (int)config[19], ric_alg = (int)config[20];
+    self->iter_max = iter_max;
+    self->solver = (int)config[21];
+    memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
-        || create_hpipm(self, mode, iter_max)) {
+        || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);
         free(self->arg); free(self->res); free(self->iw); free(self->cw);
         free(self->hpipm_mem); free(self->dim_mem); free(self->ws_mem);
