@@ -6,12 +6,18 @@ and turned pose; the loop then runs the shipped NMPC at 50 Hz on the model itsel
 every measured step is warm-started as in flight. At every step after the first (cold) one,
 ipopt solves the same problem to convergence from the same initial guess. Suboptimality is
 (J(rti) - J*) / J*, J(rti) the cost of the trajectory the RTI inputs produce from x(0).
+The native step's own clock splits its time into parts (agent.nmpc_native.PROFILE_PARTS);
+the start-up time is a fresh interpreter's, from its spawn to the first command, with the
+compiled library taken from the disk cache.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
@@ -37,6 +43,7 @@ MAX_TILT_RAD = math.radians(30.0)
 class BenchReport:
     mpc_step_ms_p50: float
     mpc_step_ms_p95: float
+    mpc_step_ms_p99: float
     ipopt_ms_p50: float
     ipopt_ms_p95: float
     speedup: float
@@ -51,6 +58,15 @@ class BenchReport:
     mpc_not_ok: int
     ipopt_failures: int
     seed: int
+    solver: str
+    """riccati or hpipm (the native step), or casadi (the step through CasADi's conic)."""
+    sqp_iterations: int
+    startup_s: float
+    """Fresh process: spawn, imports, BearingNmpc from the disk cache, first solve."""
+    step_parts_ms: dict[str, float]
+    """Mean per warm-started step of each part of the native step ({} for casadi)."""
+    qp_iterations_mean: float
+    """Per warm-started step, both QPs (native step only; NaN otherwise)."""
 
 
 @dataclass
@@ -103,9 +119,11 @@ class RecordedStep:
     rti_ms: float
 
 
-def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
+def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int,
+                        parts: dict[str, list[float]] | None = None
                         ) -> tuple[list[RecordedStep], int]:
-    """Run the shipped NMPC in seeded closed loops; record every warm-started ok step."""
+    """Run the shipped NMPC in seeded closed loops; record every warm-started ok step (and,
+    for the native step, each part's time of those steps into `parts`)."""
     config = nmpc.config
     simulate = rk4_step_function(nmpc.params.mass_kg, substeps=2)
     rng = np.random.default_rng(seed)
@@ -117,12 +135,19 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
             inputs = scenario_inputs(scenario, config.slots, AgentCoreConfig().d_hat_m)
             parameters, psi0 = nmpc.parameters_for(inputs)
             guess = nmpc.initial_guess(parameters, psi0)
+            if nmpc.native is not None:
+                nmpc.native.profile(reset=True)
             start = time.perf_counter()
             result = nmpc.solve(inputs)
             elapsed_ms = (time.perf_counter() - start) * 1e3
             plan = nmpc.plan  # step 0 is a cold start: not recorded
             if step > 0 and result.status is SolverStatus.OK and plan is not None:
                 records.append(RecordedStep(parameters, guess, plan.inputs.copy(), elapsed_ms))
+                if nmpc.native is not None and parts is not None:
+                    profile = nmpc.native.profile()
+                    profile["python"] = elapsed_ms - profile["total"]
+                    for name, value in profile.items():
+                        parts.setdefault(name, []).append(value)
             not_ok += step > 0 and result.status.is_fallback
             u = np.concatenate([[result.command.thrust_n], result.command.rates_body_rad_s])
             scenario.state = np.asarray(
@@ -133,12 +158,50 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
     return records, not_ok
 
 
+def solver_name(nmpc: BearingNmpc) -> str:
+    return nmpc.config.qp_solver if nmpc.native is not None else "casadi"
+
+
+def startup_child(options_json: str) -> None:
+    """Run in a fresh interpreter by measure_startup: build from the cache, solve once."""
+    import numpy as np  # noqa: F401  (timed like the agent's own imports)
+
+    from agent.nmpc import BearingNmpc, NmpcConfig, NmpcInputs
+    nmpc = BearingNmpc(NmpcConfig(**json.loads(options_json)))
+    k = nmpc.config.slots
+    ahead = np.tile([1.0, 0.0, 0.0], (k, 1))
+    result = nmpc.solve(NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), ahead, ahead,
+                                   np.ones(k), np.full(k, 2.0)))
+    print(f"first-command {result.status.value} {solver_name(nmpc)}", flush=True)
+
+
+def measure_startup(config: NmpcConfig) -> float:
+    """Seconds from spawning a fresh interpreter to its first command (cached library)."""
+    options = {"sqp_iterations": config.sqp_iterations, "native": config.native,
+               "qp_solver": config.qp_solver}
+    env = dict(os.environ)
+    if config.cache_dir is not None:
+        env["FORMATION_CACHE_DIR"] = str(config.cache_dir)
+    code = f"from agent.bench_mpc import startup_child; startup_child({json.dumps(options)!r})"
+    start = time.perf_counter()
+    with subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                          env=env) as child:
+        line = child.stdout.readline() if child.stdout is not None else ""
+        elapsed = time.perf_counter() - start
+        child.wait()
+    if not line.startswith("first-command"):
+        raise RuntimeError(f"start-up child failed (exit {child.returncode})")
+    return elapsed
+
+
 def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
                   config: NmpcConfig | None = None,
                   params: VehicleParams | None = None) -> BenchReport:
-    """Phase 1: the RTI closed loops (timed alone). Phase 2: ipopt on every recorded step."""
+    """Phase 1: the RTI closed loops (timed alone). Phase 2: ipopt on every recorded step.
+    Phase 3: the start-up of a fresh process from the disk cache."""
     nmpc = BearingNmpc(config or NmpcConfig(), params or VehicleParams())
-    records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed)
+    parts: dict[str, list[float]] = {}
+    records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed, parts)
     reference = IpoptReference(nmpc)
     mpc_ms, ipopt_ms, suboptimality, ipopt_failures = [], [], [], 0
     for record in records:
@@ -153,26 +216,55 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
         optimum_cost = nmpc.rollout_cost(optimum_inputs, record.parameters)
         suboptimality.append(max(rti_cost - optimum_cost, 0.0) / max(optimum_cost, 1e-12))
     mpc_p50, ipopt_p50 = float(np.median(mpc_ms)), float(np.median(ipopt_ms))
+    iterations = parts.pop("qp_iterations", [math.nan])
+    parts.pop("calls", None)
     return BenchReport(
         mpc_step_ms_p50=mpc_p50, mpc_step_ms_p95=float(np.percentile(mpc_ms, 95)),
+        mpc_step_ms_p99=float(np.percentile(mpc_ms, 99)),
         ipopt_ms_p50=ipopt_p50, ipopt_ms_p95=float(np.percentile(ipopt_ms, 95)),
         speedup=ipopt_p50 / mpc_p50,
         suboptimality_p50=float(np.median(suboptimality)),
         suboptimality_p95=float(np.percentile(suboptimality, 95)),
         build_s=nmpc.build.build_s, build_cached=nmpc.build.cache_hit,
         compiled=nmpc.build.compiled, samples=len(mpc_ms), scenarios=scenarios,
-        steps_per_scenario=steps, mpc_not_ok=not_ok, ipopt_failures=ipopt_failures, seed=seed)
+        steps_per_scenario=steps, mpc_not_ok=not_ok, ipopt_failures=ipopt_failures, seed=seed,
+        solver=solver_name(nmpc), sqp_iterations=nmpc.config.sqp_iterations,
+        startup_s=measure_startup(nmpc.config),
+        step_parts_ms={name: float(np.mean(values)) for name, values in parts.items()},
+        qp_iterations_mean=float(np.mean(iterations)))
+
+
+PART_LABELS = {
+    "pack": "parameter packing and input checks (C)",
+    "guess": "warm-start shift / cold roll-out (C)",
+    "qp_data": "QP data, CasADi-generated C (both iterations)",
+    "qp_set": "scatter into stage matrices (C)",
+    "qp_solve": "QP solves (both iterations)",
+    "finish": "objective, plan, result (C)",
+    "total": "the native call",
+    "python": "Python around it (reading NmpcInputs, the result)",
+}
 
 
 def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> None:
     table = Table(title=(f"bearing NMPC step: shipped RTI ({config.sqp_iterations} GN-SQP "
-                         f"iterations, hpipm) vs ipopt to convergence"))
+                         f"iterations, {report.solver}) vs ipopt to convergence"))
     table.add_column("solver")
     table.add_column("p50 ms", justify="right")
     table.add_column("p95 ms", justify="right")
-    table.add_row("shipped RTI", f"{report.mpc_step_ms_p50:.3f}", f"{report.mpc_step_ms_p95:.3f}")
-    table.add_row("ipopt", f"{report.ipopt_ms_p50:.3f}", f"{report.ipopt_ms_p95:.3f}")
+    table.add_column("p99 ms", justify="right")
+    table.add_row("shipped RTI", f"{report.mpc_step_ms_p50:.3f}", f"{report.mpc_step_ms_p95:.3f}",
+                  f"{report.mpc_step_ms_p99:.3f}")
+    table.add_row("ipopt", f"{report.ipopt_ms_p50:.3f}", f"{report.ipopt_ms_p95:.3f}", "")
     console.print(table)
+    if report.step_parts_ms:
+        parts = Table(title="where a warm-started step goes (mean per step)")
+        parts.add_column("part")
+        parts.add_column("ms", justify="right")
+        for name, value in report.step_parts_ms.items():
+            parts.add_row(PART_LABELS.get(name, name), f"{value:.4f}")
+        console.print(parts)
+        console.print(f"QP iterations per step (both QPs) {report.qp_iterations_mean:.2f}")
     console.print(
         f"{report.samples} warm-started steps ({report.scenarios} closed loops x "
         f"{report.steps_per_scenario - 1}, seed {report.seed}); speedup "
@@ -181,7 +273,8 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
         f"RTI steps not ok {report.mpc_not_ok}, ipopt failures {report.ipopt_failures}")
     console.print(f"build {report.build_s:.2f} s ("
                   + ("cached library" if report.build_cached else
-                     "compiled" if report.compiled else "uncompiled fallback") + ")")
+                     "compiled" if report.compiled else "uncompiled fallback") + "); "
+                  f"start-up of a fresh process to its first command {report.startup_s:.2f} s")
 
 
 def bench_mpc(
@@ -190,10 +283,16 @@ def bench_mpc(
     steps: int = typer.Option(25, help="50 Hz steps per closed loop (the first is cold)."),
     seed: int = typer.Option(0, help="Seed of the instance set."),
     iterations: int = typer.Option(2, help="Gauss-Newton SQP iterations per RTI step."),
+    solver: str = typer.Option(
+        "riccati", help="riccati or hpipm: the native step with that QP solver; casadi: the "
+        "step through CasADi's hpipm conic (the pre-native baseline)."),
     fresh_build: bool = typer.Option(False, help="Compile into an empty cache (time a build)."),
 ) -> None:
     """Time the shipped NMPC step against ipopt and measure its suboptimality."""
-    config = NmpcConfig(sqp_iterations=iterations)
+    if solver not in ("riccati", "hpipm", "casadi"):
+        raise typer.BadParameter(f"--solver {solver!r}: riccati, hpipm or casadi")
+    config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
+                        qp_solver="riccati" if solver == "casadi" else solver)
     with tempfile.TemporaryDirectory() as tmp:
         if fresh_build:
             config = replace(config, cache_dir=Path(tmp))
