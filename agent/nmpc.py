@@ -36,8 +36,7 @@ import numpy as np
 
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
-from agent.nmpc_cache import CompiledFunctions, CompileOptions, compile_cached
-from agent.nmpc_native import STATUS_CODES, NativeStep, StepSettings, build_native_step, fill_raw
+from agent.nmpc_cache import CompileOptions, compile_cached
 from agent.nmpc_model import (
     INPUT_SIZE,
     STATE_SIZE,
@@ -50,6 +49,7 @@ from agent.nmpc_model import (
     parameter_slices,
     split_variables,
 )
+from agent.nmpc_native import STATUS_CODES, NativeStep, StepSettings, build_native_step, fill_raw
 from formation.quaternion import quat_multiply, wrap_angle, yaw_from_quaternion
 from formation.types import ThrustRates
 from formation.vehicle import VehicleParams
@@ -470,7 +470,8 @@ class BearingNmpc:
             interval_s=s.interval_s, horizon_s=s.horizon_s, time_budget_ms=c.time_budget_ms,
             sqp_iterations=c.sqp_iterations, cold_start_iterations=c.cold_start_iterations,
             hpipm_mode=c.hpipm_mode, hpipm_max_iterations=c.hpipm_max_iterations,
-            hpipm_riccati=c.hpipm_riccati, qp_solver=c.qp_solver, weight_tail=self._weight_parameters)
+            hpipm_riccati=c.hpipm_riccati, qp_solver=c.qp_solver,
+            weight_tail=self._weight_parameters)
 
     def _create_qp(self) -> ca.Function:
         sparsity = {"h": self.ocp.qp_data.sparsity_out("H"),

@@ -85,7 +85,8 @@ def _compile(source: str, library: Path, compiler: str, flags: tuple[str, ...],
         c_file.write_text(source)
         tmp_library = Path(tmp) / library.name
         subprocess.run([compiler, *flags, "-fPIC", "-shared", str(c_file), "-o",
-                        str(tmp_library), *link_flags, "-lm"], check=True, capture_output=True, text=True)
+                        str(tmp_library), *link_flags, "-lm"],
+                       check=True, capture_output=True, text=True)
         os.replace(tmp_library, library)  # atomic: concurrent builders never see half a file
 
 

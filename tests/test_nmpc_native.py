@@ -12,7 +12,14 @@ import pytest
 import agent.nmpc_cache as nmpc_cache
 from agent.bench_mpc import draw_scenario, scenario_inputs
 from agent.modes import SolverStatus
-from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs, NmpcResult, ObservedSlots
+from agent.nmpc import (
+    BearingNmpc,
+    IpoptReference,
+    NmpcConfig,
+    NmpcInputs,
+    NmpcResult,
+    ObservedSlots,
+)
 from agent.nmpc_model import rk4_step_function, split_variables
 from formation.quaternion import quat_from_euler
 
