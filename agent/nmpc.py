@@ -6,16 +6,16 @@ Each `BearingNmpc.solve` call:
    the new yaw frame), or on the first call from a hover roll-out;
 3. runs a fixed number of Gauss-Newton SQP iterations: the QP data (residual Jacobians,
    dynamics linearisation) come from a CasADi function compiled with gcc (agent/nmpc_cache),
-   the QP is solved by HPIPM; full steps, no line search;
+   the stage-wise QP is solved by an interior-point method; full steps, no line search;
 4. checks the result (solver status, finiteness, time budget) and otherwise falls back to
    the shifted previous plan, then to hover. The inputs are bounded by (20) in the QP;
    the command is clamped once, before the vehicle (agent.command.CommandGate).
 
-With `NmpcConfig.native` (the default) steps 1-4 are one call into C (agent/nmpc_native.py:
-HPIPM's OCP QP solver called directly, memory allocated once); the Python code below is the
-same step through CasADi's `hpipm` conic, used where the native step cannot be built
-(no compiler: uncompiled CasADi, logged once) and as the reference the native step is
-tested against.
+With `NmpcConfig.native` (the default) steps 1-4 are one call into C (agent/nmpc_native.py,
+agent/nmpc_native_step.c: a Riccati interior-point QP solver, or HPIPM's OCP QP solver
+called directly; memory allocated once). The Python code below is the same step through
+CasADi's `hpipm` conic, used where the native step cannot be built (no compiler:
+uncompiled CasADi, logged once) and as the reference the native step is tested against.
 
 `IpoptReference` solves the same problem to convergence with ipopt (benchmark and tests).
 """
@@ -99,10 +99,10 @@ class NmpcConfig:
     """Native step only: HPIPM's Riccati algorithm, 0 classical, 1 square-root, -1 the
     mode's default."""
     native: bool = True
+    """The whole step in one C call (agent/nmpc_native.py); False: through CasADi's conic."""
     qp_solver: str = "riccati"
     """Native step only: "riccati" (the C source's Riccati IPM) or "hpipm" (HPIPM's OCP QP
     IPM, the casadi wheel's library)."""
-    """The whole step in one C call (agent/nmpc_native.py); False: through CasADi's conic."""
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
