@@ -1,4 +1,8 @@
-"""The NMPC step as one native call: agent/nmpc_native_step.c, HPIPM called directly.
+"""The NMPC step as one native call: agent/nmpc_native_step.c.
+
+The QP of each SQP iteration is solved in C by the Riccati interior-point method of that
+file (`NmpcConfig.qp_solver = "riccati"`, the default) or by HPIPM's OCP QP IPM called
+directly (`"hpipm"`).
 
 `build_native_step` appends the C step to the CasADi-generated QP-data, objective and
 roll-out functions and compiles them into one shared library (agent/nmpc_cache, the one disk
