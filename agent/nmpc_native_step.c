@@ -562,6 +562,24 @@ static double ric_alpha(ric_ws *r) {
     return max_step(r->zu, r->dzu, a);
 }
 
+/* The converged iterate's inputs into their bounds (they may be outside by the IPM's
+ * tolerance, RIC_TOL_EQ) and its states rolled out again: exactly feasible. */
+static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
+    for (int i = 0; i < NB; i++) r->u[i] = fmin(fmax(r->u[i], r->lb[i]), r->ub[i]);
+    memcpy(r->x, x0, sizeof(double) * NX);
+    for (int k = 0; k < N_; k++) {
+        const double *x = r->x + k * NX, *u = r->u + k * NU;
+        const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
+        double *xnext = r->x + (k + 1) * NX;
+        for (int i = 0; i < NX; i++) {
+            double v = b[i];
+            for (int m = 0; m < NX; m++) v += A[i + NX * m] * x[m];
+            for (int m = 0; m < NU; m++) v += B[i + NX * m] * u[m];
+            xnext[i] = v;
+        }
+    }
+}
+
 /* The QP of scatter()'s data: step (dx, du) into r->x, r->u; 0 on success. */
 static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
     const double *x0 = self->bx0;
@@ -631,7 +649,10 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             infeasible = fmax(infeasible, fabs(r->u[i] - r->lb[i] - r->sl[i]));
             infeasible = fmax(infeasible, fabs(r->ub[i] - r->u[i] - r->su[i]));
         }
-        if (gap / m < RIC_TOL_MU && infeasible < RIC_TOL_EQ && a > 0.9) return 0;
+        if (gap / m < RIC_TOL_MU && infeasible < RIC_TOL_EQ && a > 0.9) {
+            ric_project(self, r, x0);
+            return 0;
+        }
         if (!isfinite(gap)) return -1;
     }
     return -1;

@@ -196,3 +196,22 @@ def test_without_a_compiler_the_nmpc_flies_uncompiled_logged_once(
     result = first.solve(NmpcInputs(np.array([1.0, 0, 0, 0]), np.zeros(3), bearings, bearings,
                                     np.array([1.0, 0, 0, 0]), np.full(SLOTS, 2.0)))
     assert result.status == SolverStatus.OK and result.command.is_finite()
+
+
+def test_saturated_plan_is_inside_the_bounds_exactly(native: BearingNmpc) -> None:
+    """The barrier iterations end within their tolerance of a bound: projected back onto it
+    (a draw of tests/test_nmpc.py's hypothesis test that once ended 1e-11 outside)."""
+    def unit(rows: list[list[float]]) -> np.ndarray:
+        a = np.asarray(rows, float) + np.array([1e-3, 0.0, 0.0])
+        return np.asarray(a / np.linalg.norm(a, axis=1, keepdims=True))
+
+    native.reset()
+    result = native.solve(NmpcInputs(
+        quat_from_euler(0.0, 0.5, 0.0), np.zeros(3),
+        unit([[0, 0, 0], [0, 0, 0], [0, 0, 1], [0, 0.25, 1]]), unit([[0, 0, 0]] * 4),
+        np.array([0.0, 1.0, 4.0, 1.0]), np.full(SLOTS, 2.0)))
+    plan = native.plan
+    assert result.status == SolverStatus.OK and plan is not None
+    assert np.isclose(plan.inputs, native.input_upper, atol=1e-9).any()
+    assert np.all(plan.inputs >= native.input_lower - 1e-12)
+    assert np.all(plan.inputs <= native.input_upper + 1e-12)
