@@ -75,7 +75,8 @@ def gs(
     monitor: bool = typer.Option(False, help="Live dashboard (plain lines when not a tty)."),
     record: Path | None = typer.Option(
         None, help="Record the swarm's key space: FILE.mcap, or a directory for a "
-        "timestamped DIR/YYYYmmdd-HHMMSS/flight.mcap."),
+        "timestamped DIR/YYYYmmdd-HHMMSS/flight.mcap (raw channels and the 3D scene with "
+        "Foxglove schemas, docs/view.md)."),
     swarm: str = typer.Option(DEFAULT_SWARM),
     zenoh_config: Path | None = typer.Option(None),
     zenoh_connect: list[str] = typer.Option([]),
@@ -105,10 +106,13 @@ def gs(
     if files.record is not None:
         from groundstation.recorder_process import SwarmRecorder
 
+        from groundstation.view_scene import arena_box
+
+        box = arena_box(files.arena.box_min_m, files.arena.box_max_m) if files.arena else None
         recorder = SwarmRecorder(bus.session, swarm, files.record, metadata={
             "formations": ",".join(f.name for f in files.formations),
             "sequence": files.sequence.name if files.sequence else "",
-            "input": input_kind})
+            "input": input_kind}, arena=box)
         console.print(f"[gs] recording to {files.record}", highlight=False)
     view = Monitor(station, director, live=monitor).start()
     started_at = time.monotonic()

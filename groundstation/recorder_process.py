@@ -6,6 +6,9 @@ a payload without a readable type tag is still written (schema: the key's docume
 message type, else "unknown") and counted in `undecodable`. Liveliness tokens are written
 on their `.../alive` key as msgpack {"type": "Liveliness", "alive": bool}. Samples are
 queued by the zenoh callback and written by one thread, so a slow disk never stalls zenoh.
+
+Next to the raw channels the same thread writes the swarm's scene with Foxglove schemas
+(groundstation/view_feed.py: /tf, /scene/*, /plot/*), so Foxglove and Rerun open the file.
 """
 
 from __future__ import annotations
@@ -19,9 +22,13 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 import zenoh
 
 from groundstation.recording import McapRecorder
+from groundstation.view_feed import SceneFeed
+from groundstation.view_foxglove import Encoded
+from groundstation.view_scene import SceneState
 from protocol import keys
 from protocol.errors import ProtocolError
 from protocol.messages import MESSAGE_TYPES
@@ -59,10 +66,12 @@ class SwarmRecorder:
     """Records a swarm's key space on an open zenoh session until `close()`."""
 
     def __init__(self, session: zenoh.Session, swarm: str, path: str | Path,
-                 metadata: dict[str, str] | None = None) -> None:
+                 metadata: dict[str, str] | None = None, *, scene: bool = True,
+                 arena: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.recorder = McapRecorder(self.path, metadata={"swarm": swarm, **(metadata or {})})
+        self.scene = SceneFeed(self._write_scene, SceneState(arena=arena)) if scene else None
         self.undecodable = 0
         self.counts: Counter[str] = Counter()
         self._queue: queue.SimpleQueue[tuple[str, bytes, int] | None] = queue.SimpleQueue()
@@ -94,8 +103,13 @@ class SwarmRecorder:
             try:
                 self.recorder.write(key, payload, stamp_ns, message_type=name,
                                     json_schema=json_schema(name))
+                if self.scene is not None:
+                    self.scene.feed(key, payload, stamp_ns)
             except Exception:  # noqa: BLE001 - keep recording the rest
                 LOG.exception("recording %s failed", key)
+
+    def _write_scene(self, item: Encoded, stamp_ns: int) -> None:
+        self.recorder.write_encoded(item.topic, item.data, stamp_ns, item.schema)
 
     @property
     def messages_written(self) -> int:
@@ -116,5 +130,6 @@ class SwarmRecorder:
         self.recorder.add_metadata("recorder", {
             "messages": str(self.recorder.messages_written),
             "undecodable": str(self.undecodable),
+            "scene_messages": str(self.scene.written if self.scene else 0),
             **{f"count.{k}": str(v) for k, v in sorted(self.counts.items())}})
         self.recorder.close()

@@ -11,6 +11,7 @@ from campaign.montecarlo_cli import bench_montecarlo, montecarlo
 from campaign.switches import switches
 from formation.cli import rigidity
 from groundstation.cli import gs
+from groundstation.view_cli import view
 from launcher.bench_swarm import bench_swarm
 from launcher.demo import demo
 from launcher.doctor import doctor
@@ -37,7 +38,7 @@ COMMANDS: dict[str, Callable[..., None]] = {
     # the processes of a swarm, and the swarm
     "sim": sim, "agent": agent, "gs": gs, "router": router, "mocap": mocap, "swarm": swarm,
     # recordings, deployment and preflight
-    "plot": plot, "report": report, "doctor": doctor,
+    "plot": plot, "report": report, "view": view, "doctor": doctor,
 }
 BENCHMARKS: dict[str, Callable[..., None]] = {
     "mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
