@@ -105,7 +105,6 @@ def gs(
     recorder = None
     if files.record is not None:
         from groundstation.recorder_process import SwarmRecorder
-
         from groundstation.view_scene import arena_box
 
         box = arena_box(files.arena.box_min_m, files.arena.box_max_m) if files.arena else None
