@@ -65,7 +65,7 @@ def serve(swarm: str, zenoh_config: Path | None, zenoh_connect: list[str],
         session.close()
         typer.echo(f"error: cannot serve on {host}:{port} ({exc})", err=True)
         raise typer.Exit(2) from None
-    console.print(f"[view] swarm {swarm!r}: Foxglove WebSocket on {view.address}", highlight=False)
+    console.print(f"\\[view] swarm {swarm!r}: Foxglove WebSocket on {view.address}", highlight=False)
     started = time.monotonic()
     try:
         while not stop.wait(1.0):
@@ -74,7 +74,7 @@ def serve(swarm: str, zenoh_config: Path | None, zenoh_connect: list[str],
     finally:
         view.close()
         session.close()
-        console.print(f"[view] {view.received} samples, {view.dropped} dropped (queue full), "
+        console.print(f"\\[view] {view.received} samples, {view.dropped} dropped (queue full), "
                       f"{view.feed.undecodable} undecodable, {view.feed.written} scene "
                       "messages", highlight=False)
 
