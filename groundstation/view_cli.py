@@ -65,7 +65,8 @@ def serve(swarm: str, zenoh_config: Path | None, zenoh_connect: list[str],
         session.close()
         typer.echo(f"error: cannot serve on {host}:{port} ({exc})", err=True)
         raise typer.Exit(2) from None
-    console.print(f"\\[view] swarm {swarm!r}: Foxglove WebSocket on {view.address}", highlight=False)
+    console.print(f"\\[view] swarm {swarm!r}: Foxglove WebSocket on {view.address}",
+                  highlight=False)
     started = time.monotonic()
     try:
         while not stop.wait(1.0):
