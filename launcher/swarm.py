@@ -14,6 +14,7 @@ outlive them, and writes its stats.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -21,7 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -66,6 +67,12 @@ class SwarmPlan:
     secure_dir: Path | None = None
     """TLS + mutual auth + ACL: a secure router on `listen`'s port, one certificate per
     process (generated into the directory if it has none)."""
+    view_args: list[str] | None = None
+    """`formation view` with these arguments alongside the swarm (None: no viewer)."""
+    piloted: bool = False
+    """The ground station runs in the foreground (the pilot's terminal: its input and
+    monitor); the flight ends when it exits, when every agent has landed after flying, or
+    at the duration."""
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -92,11 +99,15 @@ class Swarm:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.stats_path = self.log_dir / "sim-stats.json"
 
-    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+    def _spawn(self, name: str, args: list[str], foreground: bool = False) -> subprocess.Popen:
+        """A child in its own session (the launcher stops its process group). foreground:
+        it keeps the launcher's terminal as stdin and stdout (the pilot's keys, the
+        monitor); its stderr still goes to its log."""
         log = open(self.log_dir / f"{name.replace('/', '-')}.log", "w")  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         args = [*args, *self._secure_args(name)]
-        child = subprocess.Popen(formation_command(*args), stdout=log, stderr=subprocess.STDOUT,
+        child = subprocess.Popen(formation_command(*args), stdout=None if foreground else log,
+                                 stderr=log if foreground else subprocess.STDOUT,
                                  env=env, start_new_session=True)
         self.children[name] = child
         return child
@@ -113,7 +124,8 @@ class Swarm:
         if name.startswith("agent-"):
             role, agent_id = "agent", int(name.split("-", 1)[1])
         else:
-            role, agent_id = {"sim": "simulator", "gs": "groundstation"}[name], None
+            role, agent_id = {"sim": "simulator", "gs": "groundstation",
+                              "view": "groundstation"}[name], None
         path = self.log_dir / f"zenoh-{name}.json5"
         path.write_text(json.dumps(secure_settings(role, agent_id, self.plan.secure_dir,
                                                    port=listen_port(self.plan.listen)),
@@ -132,7 +144,10 @@ class Swarm:
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
-                           "--start-when-alive", str(p.spec.n), *p.gs_args])
+                           "--start-when-alive", str(p.spec.n), *p.gs_args],
+                    foreground=p.piloted)
+        if p.view_args is not None:
+            self._spawn("view", ["view", *self.common(), *p.view_args])
         self.write_pids()
 
     def write_pids(self) -> None:
@@ -222,6 +237,13 @@ def prepare_secure_dir(secure_dir: Path, agent_ids: list[int]) -> None:
                            f"0..{needed - 1} (deploy/security/make-certs.sh DIR {needed})")
 
 
+def pilot_done(swarm: Swarm, observer: SwarmObserver) -> bool:
+    """A piloted flight ends when the ground station exits (the pilot quit) or when every
+    agent reports `landed` (the pilot landed the swarm)."""
+    modes = [observer.modes.get(agent_id) for agent_id in swarm.plan.spec.ids]
+    return not swarm.alive().get("gs", True) or all(mode == "landed" for mode in modes)
+
+
 def open_rendezvous(plan: SwarmPlan) -> tuple[zenoh.Session, Callable[[], Bus]]:
     """The launcher's router and observer sessions (secure: a TLS router with the ACL, the
     observer a TLS client with the ground station's certificate, reading only)."""
@@ -259,6 +281,7 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
     router, observer_bus = open_rendezvous(plan)
     swarm = Swarm(plan)
     observer = None
+    t0 = 0.0
     try:
         observer = SwarmObserver(observer_bus(), plan.spec)
         swarm.start()
@@ -267,6 +290,8 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
         while not stop.is_set() and time.monotonic() - t0 < plan.duration_s:
             if on_progress:
                 on_progress(time.monotonic() - t0, observer)
+            if plan.piloted and pilot_done(swarm, observer):
+                break
             stop.wait(0.2)
     finally:
         if observer is not None:
@@ -277,4 +302,6 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
         router.close()
     sim = SimStats.from_json(swarm.stats_path.read_text()) if swarm.stats_path.exists() \
         else None
+    if math.isinf(plan.duration_s):  # a piloted flight without --duration: what was flown
+        plan = replace(plan, duration_s=round(time.monotonic() - t0, 1) if t0 else 0.0)
     return build_report(observer, plan, sim, codes, str(swarm.log_dir))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -49,6 +50,31 @@ def report_summary(report: SwarmReport) -> str:
             f"simulator slipped {report.sim_slipped_s or 0:.2f} s")
 
 
+PILOT_INPUTS = ("joystick", "keyboard")
+
+
+def pilot_args(input_kind: str, mapping: Path | None) -> list[str] | None:
+    """The ground station's arguments for a pilot in this terminal (None: no pilot);
+    a bad --input or --mapping exits 2 naming it."""
+    if mapping is not None and input_kind != "joystick":
+        typer.echo("error: --mapping: only --input joystick reads a mapping", err=True)
+        raise typer.Exit(2)
+    if input_kind == "none":
+        return None
+    if input_kind not in PILOT_INPUTS:
+        typer.echo(f"error: --input {input_kind!r}: one of none, {', '.join(PILOT_INPUTS)}",
+                   err=True)
+        raise typer.Exit(2)
+    from groundstation.inputs import check_input_files
+
+    try:
+        check_input_files(input_kind, mapping, None)
+    except ConfigError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    return ["--input", input_kind, "--monitor", *(["--mapping", str(mapping)] if mapping else [])]
+
+
 def swarm(
     formation: str | None = typer.Option(None, help="Formation TOML or a shipped name."),
     agents: int | None = typer.Option(None, help="Or: a number of agents (Fig. 4 / generated)."),
@@ -81,6 +107,14 @@ def swarm(
     secure: Path | None = typer.Option(
         None, help="TLS + mutual auth + ACL with the certificates in DIR (made there if it "
         "is empty); --zenoh-listen's port becomes the secure router's tls/127.0.0.1 port."),
+    view: bool = typer.Option(False, help="Also serve the live 3D scene for Foxglove "
+                              "(`formation view`; docs/view.md); prints its address."),
+    view_port: int = typer.Option(8765, help="The viewer's WebSocket port (--view)."),
+    input_kind: str = typer.Option(
+        "none", "--input", help="Pilot it yourself: joystick or keyboard. The ground station "
+        "runs in this terminal (monitor and keys) until Ctrl-C, until every agent has landed "
+        "('l'), or --duration."),
+    mapping: Path | None = typer.Option(None, help="Joystick mapping TOML (--input joystick)."),
 ) -> None:
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
@@ -101,18 +135,33 @@ def swarm(
     except ConfigError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
+    piloted = pilot_args(input_kind, mapping)
+    gs_args += piloted or []
     if record:
         gs_args += ["--record", str(record_to)]
     if arena is not None:
         gs_args += ["--arena", str(arena)]
-    plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or 20.0, controller=controller,
+    view_args = None
+    if view:
+        view_args = ["--port", str(view_port), *(["--arena", str(arena)] if arena else [])]
+    default_s = math.inf if piloted else 20.0
+    plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or default_s,
+                     controller=controller,
                      vehicle=vehicle, swarm=swarm_name, listen=zenoh_listen, seed=seed,
                      perturb_m=perturb, perturb_yaw_deg=perturb_yaw_deg,
                      random_start=random_start_, lift_m=lift, sim_args=list(sim_arg),
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
-                     mavlink_base_port=mavlink_base_port, secure_dir=secure)
+                     mavlink_base_port=mavlink_base_port, secure_dir=secure,
+                     view_args=view_args, piloted=piloted is not None)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
+    if view:
+        console.print(f"view: Foxglove WebSocket on ws://127.0.0.1:{view_port} (Foxglove: Open "
+                      "connection; layout deploy/foxglove/formation-layout.json)",
+                      highlight=False)
+    if piloted:
+        console.print(f"pilot: {input_kind} in this terminal once the swarm flies; Ctrl-C or "
+                      "land ('l') ends the flight", highlight=False)
     last = {"t": -1.0}
 
     def progress(t: float, observer: SwarmObserver) -> None:
@@ -123,7 +172,7 @@ def swarm(
             console.print(f"t={t:5.1f}s alive={sorted(observer.alive)} error={text}",
                           highlight=False)
 
-    result = run_swarm(plan, stop, progress)
+    result = run_swarm(plan, stop, None if piloted else progress)
     console.print(report_table(result))
     console.print(report_summary(result), highlight=False)
     if report:
