@@ -99,10 +99,11 @@ class Swarm:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.stats_path = self.log_dir / "sim-stats.json"
 
-    def _spawn(self, name: str, args: list[str], foreground: bool = False) -> subprocess.Popen:
-        """A child in its own session (the launcher stops its process group). foreground:
-        it keeps the launcher's terminal as stdin and stdout (the pilot's keys, the
-        monitor); its stderr still goes to its log."""
+    def _spawn(self, name: str, args: list[str]) -> subprocess.Popen:
+        """A child in its own session (the launcher stops its process group). The piloted
+        ground station keeps the launcher's terminal as stdin and stdout (the pilot's keys,
+        the monitor); its stderr still goes to its log."""
+        foreground = self.plan.piloted and name == "gs"
         log = open(self.log_dir / f"{name.replace('/', '-')}.log", "w")  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         args = [*args, *self._secure_args(name)]
@@ -144,8 +145,7 @@ class Swarm:
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
-                           "--start-when-alive", str(p.spec.n), *p.gs_args],
-                    foreground=p.piloted)
+                           "--start-when-alive", str(p.spec.n), *p.gs_args])
         if p.view_args is not None:
             self._spawn("view", ["view", *self.common(), *p.view_args])
         self.write_pids()
