@@ -49,6 +49,18 @@ def convert(recording: Path, out: Path | None, arena: tuple[np.ndarray, np.ndarr
                   f"({result.undecodable} undecodable dropped)", highlight=False)
 
 
+def write_rerun(recording: Path, rrd: Path, arena: tuple[np.ndarray, np.ndarray] | None,
+                console: Console) -> None:
+    try:
+        import rerun  # noqa: F401
+    except ImportError:
+        typer.echo("error: --rerun needs rerun-sdk: pip install rerun-sdk", err=True)
+        raise typer.Exit(2) from None
+    from groundstation.view_rerun import write_rrd
+
+    console.print(f"wrote {rrd}: {write_rrd(recording, rrd, arena)} scenes", highlight=False)
+
+
 def serve(swarm: str, zenoh_config: Path | None, zenoh_connect: list[str],
           security_dir: Path | None, host: str, port: int,
           arena: tuple[np.ndarray, np.ndarray] | None, duration: float | None,
@@ -84,6 +96,9 @@ def view(
     recording: Path | None = typer.Argument(
         None, help="A recording (FILE.mcap) to convert; without it, serve the live swarm."),
     out: Path | None = typer.Option(None, help="Converted recording (default FILE-view.mcap)."),
+    rerun: Path | None = typer.Option(
+        None, help="With FILE: also log the scene with rerun-sdk to this .rrd (open it with "
+        "`rerun FILE.rrd`; needs `pip install rerun-sdk`)."),
     port: int = typer.Option(DEFAULT_PORT, help="Live: the Foxglove WebSocket port."),
     host: str = typer.Option("127.0.0.1", help="Live: the address to serve on (0.0.0.0: "
                              "every interface)."),
@@ -105,5 +120,10 @@ def view(
         raise typer.Exit(2) from None
     if recording is not None:
         convert(recording, out, box, console)
+        if rerun is not None:
+            write_rerun(recording, rerun, box, console)
         return
+    if rerun is not None:
+        typer.echo("error: --rerun needs a recording FILE", err=True)
+        raise typer.Exit(2)
     serve(swarm, zenoh_config, zenoh_connect, security_dir, host, port, box, duration, console)

@@ -34,6 +34,7 @@ T0_NS = 1_800_000_000 * 10**9
 FRAMES = 60
 DT_NS = 33_000_000
 REPO = Path(__file__).resolve().parents[1]
+ARENA = REPO / "deploy" / "groundstation" / "arena-demo.toml"
 
 
 def truth(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -118,8 +119,7 @@ def converted(tmp_path_factory) -> tuple[Path, Path]:
     folder = tmp_path_factory.mktemp("scene")
     raw, out = folder / "raw.mcap", folder / "raw-view.mcap"
     write_raw(raw)
-    arena = REPO / "deploy" / "groundstation" / "arena-demo.toml"
-    run = subprocess.run(formation_command("view", str(raw), "--arena", str(arena)), cwd=REPO,
+    run = subprocess.run(formation_command("view", str(raw), "--arena", str(ARENA)), cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     assert out.exists() and "scene messages" in run.stdout, run.stdout
@@ -213,3 +213,26 @@ def test_rerun_imports_the_transforms_and_poses(converted, tmp_path):
 def rows(line: str) -> int:
     """The row count of a `rerun rrd print` chunk line ("... with 60 rows (...)")."""
     return int(line.split(" with ", 1)[1].split(" ", 1)[0])
+
+
+def test_view_rerun_logs_the_scene_as_rerun_archetypes(converted, tmp_path):
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "scene.rrd"
+    run = subprocess.run(formation_command("view", str(converted[0]), "--out",
+                                           str(tmp_path / "v.mcap"), "--rerun", str(rrd),
+                                           "--arena", str(ARENA)),
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    rerun = shutil.which("rerun") or str(REPO / ".venv" / "bin" / "rerun")
+    printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True,
+                             timeout=120)
+    assert printed.returncode == 0, printed.stderr
+    lines = printed.stdout.splitlines()
+    for path, column in (("/world/vehicles", "Points3D:positions"),
+                         ("/world/bearings", "LineStrips3D:strips"),
+                         ("/world/ghost", "Points3D:positions"),
+                         ("/world/arena", "Boxes3D:"),
+                         ("/plots/swarm/bearing_error_deg", "Scalars:scalars"),
+                         ("/plots/agent/0/solve_ms", "Scalars:scalars")):
+        assert any(f" - {path} - " in line and column in line for line in lines), (
+            path, printed.stdout[-3000:])
