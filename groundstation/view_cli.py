@@ -118,12 +118,15 @@ def view(
     except ConfigError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
+    if recording is not None and duration is not None:
+        typer.echo("error: --duration is for the live view, not a recording FILE", err=True)
+        raise typer.Exit(2)
     if recording is not None:
         convert(recording, out, box, console)
         if rerun is not None:
             write_rerun(recording, rerun, box, console)
         return
-    if rerun is not None:
-        typer.echo("error: --rerun needs a recording FILE", err=True)
+    if rerun is not None or out is not None:
+        typer.echo("error: --rerun and --out need a recording FILE", err=True)
         raise typer.Exit(2)
     serve(swarm, zenoh_config, zenoh_connect, security_dir, host, port, box, duration, console)
