@@ -71,7 +71,8 @@ def write_raw(path: Path) -> None:
                 bearings = np.array([rot @ (w / np.linalg.norm(w)) for w in world])
                 msgs: list[tuple[str, m.Message]] = [
                     (keys.agent_bearings(SWARM, agent_id), m.AgentBearings(
-                        agent_id=agent_id, targets=targets, bearings=bearings,
+                        agent_id=agent_id, yaw_rad=float(yaws[i]), yaw_rate_rad_s=0.0,
+                        targets=targets, bearings=bearings,
                         measured_stamp_s=np.full(len(targets), ns * 1e-9),
                         **header(f"agent/{agent_id}", ns))),
                     (keys.agent_trajectory(SWARM, agent_id), m.AgentTrajectory(
