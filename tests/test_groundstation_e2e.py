@@ -227,12 +227,6 @@ def stop_all(children: list[subprocess.Popen]) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "regression, not fixed: since the NMPC follows the arena's scale command (docs/math.md "
-    "item 14) it contracts fig4-3 from 2.2 m to the arena's 1 m, and in 3 of 3 runs here the "
-    "swarm then raised an arena hold (an agent at the margin from the start, 2.2 s in; a swing "
-    "to the margin after the push; a dive after a 0.5 s simulator stall); lock-step, the same "
-    "push at 1 m scale is stable. See the closing note of session 3."))
 def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     swarm = "estop"
