@@ -51,6 +51,15 @@ def _vector(result: NmpcResult) -> np.ndarray:
     return np.concatenate([[result.command.thrust_n], result.command.rates_body_rad_s])
 
 
+def _qp_tolerance(nmpc: BearingNmpc, command: np.ndarray) -> float:
+    """1e-4, or 5e-3 with an input bound active: HPIPM's interior point then stops up to
+    ~2e-3 inside the bound (measured: -1.4978 for a -1.5 rad/s yaw-rate bound, and the
+    other inputs move with it), while the native solver's bound projection lands on it."""
+    on_bound = (np.abs(command - nmpc.input_lower) < 5e-3) | (np.abs(command - nmpc.input_upper)
+                                                             < 5e-3)
+    return 5e-3 if bool(np.any(on_bound)) else 1e-4
+
+
 def _with_observed(inputs: NmpcInputs, rng: np.random.Generator) -> NmpcInputs:
     directions = rng.normal(size=(3, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
@@ -84,7 +93,9 @@ def test_native_step_equals_the_casadi_step_in_closed_loop(native: BearingNmpc,
             np.testing.assert_allclose(used_guess, guess, rtol=0, atol=1e-9)
             assert fast.status == slow.status == SolverStatus.OK
             assert fast.iterations == slow.iterations
-            np.testing.assert_allclose(_vector(fast), _vector(slow), rtol=0, atol=1e-4)
+            gap = np.abs(_vector(fast) - _vector(slow))
+            assert np.all(gap <= _qp_tolerance(native, _vector(fast))), (_vector(fast),
+                                                                         _vector(slow))
             assert fast.cost == pytest.approx(slow.cost, rel=1e-5)
             np.testing.assert_allclose(fast.predicted_positions_yaw,
                                        slow.predicted_positions_yaw, atol=1e-4)
