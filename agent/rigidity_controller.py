@@ -7,6 +7,12 @@
 It is agent i's share of k_c B^T beta_d, so it descends J = sum (1 - beta^T beta_d). The
 observed agent's term is rotated from k's yaw frame into i's by Rz(psi_k - psi_i), not by its
 transpose (see equations.md). Distances are unknown: 1/d is replaced by 1/d_hat.
+
+Two options exist for the Monte Carlo study of the paper's baseline (docs/results.md, section
+3), both off by default: `yaw_rotation = "authors"` rotates the observed term by
+Rz(psi_i - psi_k), as the authors' public model does (GradientBearingController.m:
+`Rzmat(iYj)` with iYj = yaw(observed) - yaw(observer)), the transpose of the correct
+rotation; `limits = False` drops the speed and yaw-rate saturation (their model has none).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ from formation.quaternion import rot_z
 from formation.types import VelocityYawRate
 
 E3 = np.array([0.0, 0.0, 1.0])
+YAW_ROTATIONS = ("correct", "authors")
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,16 @@ class RigidityConfig:
     """The constant replacing every unknown distance; 1 m equals dropping 1/d as the authors do."""
     max_speed_m_s: float = 2.0
     max_yaw_rate_rad_s: float = 1.0
+    yaw_rotation: str = "correct"
+    """'correct': Rz(psi_k - psi_i) on the observed term; 'authors': its transpose, as in the
+    authors' GradientBearingController.m (a study option, never for flying)."""
+    limits: bool = True
+    """Saturate at max_speed_m_s and max_yaw_rate_rad_s (False: the authors' model, none)."""
+
+    def __post_init__(self) -> None:
+        if self.yaw_rotation not in YAW_ROTATIONS:
+            raise ValueError(f"yaw_rotation must be one of {YAW_ROTATIONS}, "
+                             f"got {self.yaw_rotation!r}")
 
 
 @dataclass(frozen=True)
@@ -62,8 +79,9 @@ def rigidity_gradient(
     for beta, beta_d in zip(own_bearings, own_desired):
         velocity -= projector(beta) @ beta_d / config.d_hat_m
         yaw_rate += float(np.cross(beta, E3) @ beta_d)
+    sign = 1.0 if config.yaw_rotation == "correct" else -1.0
     for seen in observed:
-        velocity += (rot_z(seen.relative_yaw_rad) @ projector(seen.bearing_k_yaw)
+        velocity += (rot_z(sign * seen.relative_yaw_rad) @ projector(seen.bearing_k_yaw)
                      @ seen.desired_k_yaw / config.d_hat_m)
     return config.gain * velocity, config.yaw_gain * yaw_rate
 
@@ -76,11 +94,13 @@ def rigidity_command(
     feedforward_velocity_yaw: np.ndarray | None = None,
     feedforward_yaw_rate: float = 0.0,
 ) -> VelocityYawRate:
-    """The gradient plus the trivial-motion feed-forward (12), saturated."""
+    """The gradient plus the trivial-motion feed-forward (12), saturated (config.limits)."""
     velocity, yaw_rate = rigidity_gradient(own_bearings, own_desired, observed, config)
     if feedforward_velocity_yaw is not None:
         velocity = velocity + np.asarray(feedforward_velocity_yaw, float)
     yaw_rate += feedforward_yaw_rate
+    if not config.limits:
+        return VelocityYawRate(velocity_yaw_m_s=velocity, yaw_rate_rad_s=float(yaw_rate))
     speed = float(np.linalg.norm(velocity))
     if speed > config.max_speed_m_s:
         velocity = velocity * (config.max_speed_m_s / speed)

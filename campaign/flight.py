@@ -52,6 +52,10 @@ class FlightSetup:
     measured_scale: bool = True
     """Every agent gets the formation's scale s_F from the true positions, over the radio, as
     the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
+    prephase_s: float = 0.0
+    """Seconds flown towards `run_flight`'s `prephase` formation before the target switches
+    to `desired` (the authors' MultiQuadInit.m: 1 s at the start positions); the error
+    series, its times and duration_s count from the switch."""
 
 
 @dataclass
@@ -68,6 +72,12 @@ class FlightResult:
     final_yaws_rad: np.ndarray | None = None
     lowest_z_m: float = float("nan")
     """Lowest true altitude of any vehicle at any control step."""
+    peak_speed_m_s: float = 0.0
+    """Highest true speed of any vehicle at any control step (pre-phase included)."""
+    peak_tilt_deg: float = 0.0
+    """Highest true tilt (body z from world z) of any vehicle at any control step."""
+    min_pair_distance_m: float = float("inf")
+    """Smallest true distance between any two vehicles at any control step."""
 
     @property
     def final_error(self) -> float:
@@ -176,10 +186,33 @@ def true_error(swarm: SimulatedSwarm, desired: FormationSpec, desired_bearings: 
     return float("nan") if error is None else error
 
 
+class Extremes:
+    """Peak speed, peak tilt and minimum pair distance over a flight's control steps."""
+
+    def __init__(self) -> None:
+        self.speed, self.tilt_cos, self.gap = 0.0, 1.0, float("inf")
+
+    def update(self, swarm: SimulatedSwarm) -> None:
+        self.speed = max(self.speed, float(np.max(np.linalg.norm(swarm.velocities_world,
+                                                                   axis=1))))
+        q = swarm.quaternions  # (w, x, y, z): R33 = 1 - 2 (x^2 + y^2)
+        self.tilt_cos = min(self.tilt_cos, float(np.min(1.0 - 2.0 * (q[:, 1]**2 + q[:, 2]**2))))
+        positions = swarm.positions_world
+        if len(positions) > 1:
+            gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+            self.gap = min(self.gap, float(np.min(gaps[np.triu_indices(len(positions), 1)])))
+
+    @property
+    def tilt_deg(self) -> float:
+        return float(np.degrees(np.arccos(np.clip(self.tilt_cos, -1.0, 1.0))))
+
+
 def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
                setup: FlightSetup, params: VehicleParams | None = None,
-               nmpc_factory: NmpcFactory | None = None) -> FlightResult:
-    """Fly `desired` from the given start; returns the true-state error series."""
+               nmpc_factory: NmpcFactory | None = None,
+               prephase: FormationSpec | None = None) -> FlightResult:
+    """Fly `desired` from the given start; returns the true-state error series. With a
+    `prephase` formation and setup.prephase_s > 0 the agents first fly towards it."""
     params = params or VehicleParams()
     rng = np.random.default_rng(setup.seed + 7919)
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
@@ -187,17 +220,27 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                            noise=setup.noise)
     start_positions = np.asarray(start_positions, float).reshape(desired.n, 3)
     swarm.reset_hover(start_positions, np.asarray(start_yaws, float))
-    cores = make_cores(desired, setup, params, nmpc_factory)
+    pre_steps = int(round(setup.prephase_s * setup.control_rate_hz)) if prephase else 0
+    cores = make_cores(prephase if prephase and pre_steps else desired, setup, params,
+                       nmpc_factory)
     desired_bearings = desired.desired_bearings()
     control_dt = 1.0 / setup.control_rate_hz
     steps = int(round(setup.duration_s * setup.control_rate_hz))
     sample_every = max(int(round(setup.control_rate_hz / setup.sample_rate_hz)), 1)
-    times, errors, solve_ms = [0.0], [true_error(swarm, desired, desired_bearings)], []
+    times, errors, solve_ms = [], [], []
+    if not pre_steps:
+        times, errors = [0.0], [true_error(swarm, desired, desired_bearings)]
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     radio = Radio(setup.radio_delay_s)
     gates = [CommandGate(params) for _ in cores]
-    for k in range(1, steps + 1):
+    extremes = Extremes()
+    extremes.update(swarm)
+    for k in range(1 - pre_steps, steps + 1):
+        if k == 1 and pre_steps:
+            reference = reference_from_spec(desired)
+            for core in cores:
+                core.set_reference(reference)
         deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
         try:
             for index, core in enumerate(cores):
@@ -216,8 +259,14 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             failure = "crash"
             break
         lowest_z = min(lowest_z, float(swarm.positions_world[:, 2].min()))
-        if k % sample_every == 0:
+        extremes.update(swarm)
+        if k == 0:
+            times, errors = [0.0], [true_error(swarm, desired, desired_bearings)]
+        if k > 0 and k % sample_every == 0:
             times.append(k * control_dt)
             errors.append(true_error(swarm, desired, desired_bearings))
+    if not times:  # failed during the pre-phase
+        times, errors = [0.0], [true_error(swarm, desired, desired_bearings)]
     return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
-                        fallbacks, swarm.positions_world.copy(), swarm.yaws_rad.copy(), lowest_z)
+                        fallbacks, swarm.positions_world.copy(), swarm.yaws_rad.copy(), lowest_z,
+                        extremes.speed, extremes.tilt_deg, extremes.gap)

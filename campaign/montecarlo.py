@@ -24,13 +24,31 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from agent.core import AgentCoreConfig
 from agent.nmpc import NmpcConfig
+from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
 from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.vehicle import VehicleParams
-from simulator.starts import initial_poses, random_desired, random_start
+from simulator.starts import (
+    DRAWS,
+    authors_desired,
+    authors_start,
+    initial_poses,
+    random_desired,
+    random_start,
+)
+
+NOISE_MODELS = ("gaussian", "authors-std")
+INNER_LOOPS = ("project",)
+DIVERGED_TILT_DEG = 60.0
+DIVERGED_SPEED_M_S = 8.0
+CONTACT_DISTANCE_M = 0.3
+"""Two vehicles closer than this touch rotors (0.17 m arms)."""
+PREPHASE_S = 1.0
+"""The authors' draws' pre-phase (MultiQuadInit.m: T = [0, 1, ...], 'step')."""
 
 CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 """The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
@@ -60,8 +78,33 @@ class CampaignConfig:
     (each of `formations` with its own desired poses)."""
     formations: tuple[str, ...] = ()
     """Shipped formation names flown when desired is 'shipped'."""
+    # Study factors (docs/results.md section 3); the defaults are the shipped set-up.
+    rigidity_yaw_rotation: str = "correct"
+    """'correct' or 'authors' (RigidityConfig.yaw_rotation)."""
+    rigidity_limits: bool = True
+    """The baseline's 2 m/s and 1 rad/s saturation (the authors' model has none)."""
+    rigidity_gain: float = 2.0
+    """k_c = k_psi of the baseline (the authors' model: 1, or 2.5 'PoorlyTunedGradient')."""
+    draws: str = "project"
+    """'project' (simulator/starts.py) or 'authors' (yaw 0 at the start, no minimum
+    separation, a 1 s pre-phase towards the start positions; scored over duration_s after)."""
+    noise_model: str = "gaussian"
+    """'gaussian' (VehicleParams' sigmas) or 'authors-std' (Gaussian with the standard
+    deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))."""
+    inner_loop: str = "project"
+    """Only 'project' exists (the authors' velocity-mode loop is not implemented)."""
 
     def __post_init__(self) -> None:
+        for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
+                                      YAW_ROTATIONS), ("draws", self.draws, DRAWS),
+                                     ("noise_model", self.noise_model, NOISE_MODELS),
+                                     ("inner_loop", self.inner_loop, INNER_LOOPS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        if not (math.isfinite(self.rigidity_gain) and self.rigidity_gain > 0.0):
+            raise ValueError(f"rigidity_gain must be positive, got {self.rigidity_gain!r}")
+        if self.draws == "authors" and self.desired != "random":
+            raise ValueError("draws 'authors' needs desired 'random'")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -76,6 +119,22 @@ class CampaignConfig:
                     for controller in self.controllers]
         return [RunTask(self.seed + k, n, controller)
                 for k in range(self.runs) for n in self.agents for controller in self.controllers]
+
+    def factors(self) -> dict:
+        """The study factors of this campaign, recorded in every run record."""
+        return {"rigidity_yaw_rotation": self.rigidity_yaw_rotation,
+                "rigidity_limits": self.rigidity_limits, "rigidity_gain": self.rigidity_gain,
+                "draws": self.draws, "noise_model": self.noise_model,
+                "inner_loop": self.inner_loop, "rate_hz": self.rate_hz}
+
+    def rigidity(self) -> RigidityConfig:
+        return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
+                              yaw_rotation=self.rigidity_yaw_rotation,
+                              limits=self.rigidity_limits)
+
+    def vehicle(self) -> VehicleParams:
+        params = VehicleParams()
+        return params.authors_noise_std() if self.noise_model == "authors-std" else params
 
     def group_keys(self) -> list[str]:
         """How the summary groups runs: by formation (shipped) or by agent count."""
@@ -118,16 +177,27 @@ class RunRecord:
     """The shipped formation flown ('' for a random desired formation)."""
     final_error: float | None = None
     """formation.metrics.final_error: the mean normalised error over the run's last second."""
+    peak_speed_m_s: float | None = None
+    peak_tilt_deg: float | None = None
+    min_pair_distance_m: float | None = None
+    failure_class: str | None = None
+    """None (converged), 'diverged' (crash, non-finite, tilt > 60 deg or speed > 8 m/s at
+    some step), 'stuck' (flew the run, stayed tame, ended above 45 deg) or 'error'."""
+    factors: dict = field(default_factory=dict)
+    """CampaignConfig.factors() of the campaign that flew it."""
 
     @property
     def group(self) -> str:
         return self.formation or str(self.agents)
 
 
-def campaign_draw(task: RunTask, lift_m: float = 0.0
+def campaign_draw(task: RunTask, lift_m: float = 0.0, draws: str = "project"
                   ) -> tuple[FormationSpec, np.ndarray, np.ndarray]:
     """The random start and desired formation of a task, controller-independent. A shipped
     formation's start is `formation fly --random-start --seed S`'s (lifted alike)."""
+    if draws == "authors":
+        desired, start_positions, start_yaws, _ = authors_draw(task, lift_m)
+        return desired, start_positions, start_yaws
     if task.formation:
         desired = load_formation(resolve_formation(task.formation))
         start_positions, start_yaws = initial_poses(desired, task.seed, random=True,
@@ -140,6 +210,31 @@ def campaign_draw(task: RunTask, lift_m: float = 0.0
     lift = np.array([0.0, 0.0, lift_m])
     desired = desired.with_poses(desired.positions + lift, desired.yaws_rad)
     return desired, start_positions + lift, start_yaws
+
+
+def authors_draw(task: RunTask, lift_m: float = 0.0
+                 ) -> tuple[FormationSpec, np.ndarray, np.ndarray, FormationSpec]:
+    """The authors' MultiQuadInit.m draw: desired, start positions, start yaws (all 0) and
+    the pre-phase formation (the start positions with random yaws)."""
+    graph = load_formation(resolve_formation(FIG4_FORMATIONS[task.agents]))
+    rng = np.random.default_rng([task.seed, task.agents, 1])
+    start_positions, start_yaws, pre_yaws = authors_start(graph.n, rng)
+    desired = authors_desired(graph, rng)
+    lift = np.array([0.0, 0.0, lift_m])
+    prephase = graph.with_poses(start_positions + lift, pre_yaws)
+    desired = desired.with_poses(desired.positions + lift, desired.yaws_rad)
+    return desired, start_positions + lift, start_yaws, prephase
+
+
+def classify_failure(converged: bool, reason: str | None, peak_speed: float,
+                     peak_tilt_deg: float) -> str | None:
+    """diverged / stuck / error (None when converged); fixed before the study was flown."""
+    if converged:
+        return None
+    if reason in ("crash", "non_finite") or peak_tilt_deg > DIVERGED_TILT_DEG \
+            or peak_speed > DIVERGED_SPEED_M_S:
+        return "diverged"
+    return "stuck" if reason == "local_minimum" else "error"
 
 
 def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
@@ -164,20 +259,28 @@ def _finite_or_none(value: float | None) -> float | None:
 
 def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
     """Fly one task; never raises: failures are recorded with their reason."""
-    params = VehicleParams()
+    params = config.vehicle()
     try:
-        desired, start_positions, start_yaws = campaign_draw(task, config.lift_m)
+        prephase = None
+        if config.draws == "authors":
+            desired, start_positions, start_yaws, prephase = authors_draw(task, config.lift_m)
+        else:
+            desired, start_positions, start_yaws = campaign_draw(task, config.lift_m)
         setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
-                            inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0)
+                            inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
+                            core=AgentCoreConfig(rigidity=config.rigidity()),
+                            prephase_s=PREPHASE_S if prephase else 0.0)
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
-        result = run_flight(desired, start_positions, start_yaws, setup, params, factory)
+        result = run_flight(desired, start_positions, start_yaws, setup, params, factory,
+                            prephase)
     except Exception as exc:  # noqa: BLE001 - the campaign goes on
         return RunRecord(task.seed, task.agents, task.controller, False,
                          f"controller_error: {type(exc).__name__}: {exc}",
-                         [None] * len(ERROR_TIMES_S), None, formation=task.formation)
+                         [None] * len(ERROR_TIMES_S), None, formation=task.formation,
+                         failure_class="error", factors=config.factors())
     error_at = [_finite_or_none(result.error_at(t))
                 if t <= result.times_s[-1] + 1e-9 else None for t in ERROR_TIMES_S]
     converged = result.failure is None \
@@ -188,7 +291,11 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                      _finite_or_none(result.lowest_z_m - config.lift_m),
                      result.fallbacks, [float(t) for t in result.times_s],
                      [float(e) for e in result.errors], task.formation,
-                     _finite_or_none(result.final_error) if result.failure is None else None)
+                     _finite_or_none(result.final_error) if result.failure is None else None,
+                     _finite_or_none(result.peak_speed_m_s), _finite_or_none(result.peak_tilt_deg),
+                     _finite_or_none(result.min_pair_distance_m),
+                     classify_failure(converged, reason, result.peak_speed_m_s,
+                                      result.peak_tilt_deg), config.factors())
 
 
 def _median(values: Iterable[float | None]) -> float | None:
@@ -230,8 +337,33 @@ def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
                 **medians,
                 "median_time_to_5deg": float(np.median(times)) if times else None,
                 **_five_degree_columns(group),
+                **_study_columns(group, failed),
             }
     return summary
+
+
+def wilson_interval(failed: int, runs: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a failure rate (95 % for z = 1.96)."""
+    if runs == 0:
+        return 0.0, 1.0
+    p = failed / runs
+    centre = (p + z * z / (2 * runs)) / (1 + z * z / runs)
+    half = z * math.sqrt(p * (1 - p) / runs + z * z / (4 * runs * runs)) / (1 + z * z / runs)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _study_columns(group: list[RunRecord], failed: int) -> dict:
+    """Wilson 95 % interval, failure classes, rotor contacts and the pair-distance spread."""
+    classes = [r.failure_class for r in group if r.failure_class]
+    gaps = [r.min_pair_distance_m for r in group if r.min_pair_distance_m is not None]
+    peaks = {name: _median(getattr(r, name) for r in group)
+             for name in ("peak_speed_m_s", "peak_tilt_deg")}
+    return {"fail_rate_wilson95": list(wilson_interval(failed, len(group))),
+            "failure_classes": {c: classes.count(c) for c in sorted(set(classes))},
+            "contact_runs": sum(g < CONTACT_DISTANCE_M for g in gaps),
+            "min_pair_distance_m_quantiles": (
+                [float(q) for q in np.quantile(gaps, [0.0, 0.05, 0.25, 0.5])] if gaps else []),
+            **{f"median_{name}": value for name, value in peaks.items()}}
 
 
 def _five_degree_columns(group: list[RunRecord]) -> dict:

@@ -63,9 +63,17 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
             yield future.result()
 
 
+_FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
+    "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
+    "inner_loop")}
+
+
 def _journal_header(config: CampaignConfig) -> str:
-    """The config without the number of runs: a campaign may be extended by more seeds."""
-    return json.dumps({"config": {k: v for k, v in asdict(config).items() if k != "runs"}})
+    """The config without the number of runs: a campaign may be extended by more seeds.
+    Study factors at their defaults are left out, so journals written before they existed
+    still resume."""
+    return json.dumps({"config": {k: v for k, v in asdict(config).items() if k != "runs"
+                                  and not (k in _FACTOR_DEFAULTS and v == _FACTOR_DEFAULTS[k])}})
 
 
 def read_journal(journal: Path, config: CampaignConfig) -> list[RunRecord]:
@@ -147,6 +155,12 @@ def summary_table(summary: dict) -> Table:
     return table
 
 
+def _on_off(text: str, flag: str) -> bool:
+    if text not in ("on", "off"):
+        raise ValueError(f"{flag} must be on or off, got {text!r}")
+    return text == "on"
+
+
 def _seconds(value: float | None) -> str:
     return "never" if value is None else f"{value:.2f}"
 
@@ -173,6 +187,24 @@ def montecarlo(
         "Shipped formations (names or TOML paths) flown with --desired shipped.")),
     report_only: bool = typer.Option(False, "--report-only", help=(
         "Fly nothing: report the runs already in runs.jsonl (a partial campaign).")),
+    rigidity_yaw_rotation: str = typer.Option("correct", help=(
+        "Study factor. correct: the baseline rotates the observed term by Rz(psi_k - psi_i); "
+        "authors: by its transpose, as the authors' GradientBearingController.m.")),
+    rigidity_limits: str = typer.Option("on", help=(
+        "Study factor. on: the baseline saturates at 2 m/s and 1 rad/s; off: no saturation "
+        "(the authors' model).")),
+    rigidity_gain: float = typer.Option(2.0, help=(
+        "Study factor: the baseline's k_c = k_psi (authors: 1, or 2.5 'PoorlyTunedGradient').")),
+    draws: str = typer.Option("project", help=(
+        "Study factor. project: simulator/starts.py; authors: MultiQuadInit.m's (initial yaw "
+        "0, no minimum separation, a 1 s pre-phase at the start positions, then --duration "
+        "scored).")),
+    noise: str = typer.Option("gaussian", help=(
+        "Study factor. gaussian: VehicleParams' sigmas; authors-std: sigma / sqrt(12), the "
+        "standard deviation of the authors' uniform noise of those full widths.")),
+    inner_loop: str = typer.Option("project", help=(
+        "Study factor: only 'project' (formation/cascade.py) exists; the authors' velocity-mode "
+        "loop is not implemented yet.")),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -183,7 +215,10 @@ def montecarlo(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
             lift_m=lift, desired=desired,
-            formations=_parse_list(formations, str) if desired == "shipped" else ())
+            formations=_parse_list(formations, str) if desired == "shipped" else (),
+            rigidity_yaw_rotation=rigidity_yaw_rotation,
+            rigidity_limits=_on_off(rigidity_limits, "--rigidity-limits"),
+            rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

@@ -56,7 +56,12 @@ class VehicleParams:
     """Tilt D gain (unitless), on the measured roll/pitch rate."""
     tilt_max_rad: float = math.radians(35.0)
     """Tilt limit of the cascaded velocity loop."""
-    # Sensor noise (standard deviations)
+    # Sensor noise: standard deviations of Gaussian noise. The authors' public model
+    # (SimSetup/setDefaultDroneParams.m, MultiQuadInit.m camera_noise) has the same numbers,
+    # but, per issue 17's reading of their Simulink model, as full widths of uniform noise
+    # (value * (rand - 0.5)): a standard deviation of value / sqrt(12), 3.46x smaller than
+    # ours. authors_noise_std() gives that standard deviation (the Monte Carlo's
+    # --noise authors-std).
     noise_position_m: float = 0.05
     noise_velocity_m_s: float = 0.1
     noise_attitude_rad: float = 0.05
@@ -81,6 +86,16 @@ class VehicleParams:
     def hover_thrust_normalized(self) -> float:
         """Hover thrust as a fraction of the peak rotor thrust (PX4's MPC_THR_HOVER)."""
         return self.weight_n / self.rotor_thrust_peak_n
+
+    def authors_noise_std(self) -> VehicleParams:
+        """The noise values read as the authors' uniform full widths: sigma / sqrt(12)."""
+        k = 1.0 / math.sqrt(12.0)
+        return replace(self, noise_position_m=self.noise_position_m * k,
+                       noise_velocity_m_s=self.noise_velocity_m_s * k,
+                       noise_attitude_rad=self.noise_attitude_rad * k,
+                       noise_gyro_rad_s=self.noise_gyro_rad_s * k,
+                       noise_accel_m_s2=self.noise_accel_m_s2 * k,
+                       noise_bearing=self.noise_bearing * k)
 
     def without_noise(self) -> VehicleParams:
         return replace(self, noise_position_m=0.0, noise_velocity_m_s=0.0,

@@ -6,6 +6,12 @@ vehicle starts on the ground:
 - desired positions uniform in x, y in [-1.5, 1.5] m and z in [1, 4] m;
 - initial and desired yaws uniform in +-30 deg;
 - every pair of agents at least 0.5 m apart in both sets (rejection sampling).
+
+The authors' draws (`authors_start`, `authors_desired`; the Monte Carlo's `--draws authors`)
+follow their MultiQuadInit.m instead: the same boxes (lifted 1 m alike), every initial yaw 0
+(q0 = identity), no minimum separation, and a 1 s pre-phase whose target is the start
+positions with random yaws (+-30 deg) before the target switches to the random formation
+(T = [0, 1, Tsim - 5] with 'step' interpolation, Tools/trajectory_interpolation.m).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ MIN_SEPARATION_M = 0.5
 INITIAL_BOX = (np.array([-2.0, -2.0, 1.0]), np.array([2.0, 2.0, 5.0]))
 DESIRED_BOX = (np.array([-1.5, -1.5, 1.0]), np.array([1.5, 1.5, 4.0]))
 YAW_RANGE_RAD = np.radians(30.0)
+DRAWS = ("project", "authors")
 
 
 def separated_uniform(n: int, box: tuple[np.ndarray, np.ndarray], rng: np.random.Generator,
@@ -40,6 +47,19 @@ def random_start(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarr
 def random_desired(spec: FormationSpec, rng: np.random.Generator) -> FormationSpec:
     """The same graph with desired poses drawn from the desired distribution."""
     positions = separated_uniform(spec.n, DESIRED_BOX, rng)
+    return spec.with_poses(positions, rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, spec.n))
+
+
+def authors_start(n: int, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The authors' start: positions (no separation), yaws all 0, and the pre-phase's yaws."""
+    positions = separated_uniform(n, INITIAL_BOX, rng, min_separation_m=0.0)
+    return positions, np.zeros(n), rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, n)
+
+
+def authors_desired(spec: FormationSpec, rng: np.random.Generator) -> FormationSpec:
+    """The authors' desired poses: the desired box, no separation, yaws +-30 deg."""
+    positions = separated_uniform(spec.n, DESIRED_BOX, rng, min_separation_m=0.0)
     return spec.with_poses(positions, rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, spec.n))
 
 
