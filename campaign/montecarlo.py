@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -42,7 +42,7 @@ from simulator.starts import (
 )
 
 NOISE_MODELS = ("gaussian", "authors-std")
-INNER_LOOPS = ("project",)
+INNER_LOOPS = ("project", "authors-approx")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
 CONTACT_DISTANCE_M = 0.3
@@ -92,7 +92,8 @@ class CampaignConfig:
     """'gaussian' (VehicleParams' sigmas) or 'authors-std' (Gaussian with the standard
     deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))."""
     inner_loop: str = "project"
-    """Only 'project' exists (the authors' velocity-mode loop is not implemented)."""
+    """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
+    (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -134,6 +135,8 @@ class CampaignConfig:
 
     def vehicle(self) -> VehicleParams:
         params = VehicleParams()
+        if self.inner_loop == "authors-approx":
+            params = authors_inner_loop(params)
         return params.authors_noise_std() if self.noise_model == "authors-std" else params
 
     def group_keys(self) -> list[str]:
@@ -210,6 +213,20 @@ def campaign_draw(task: RunTask, lift_m: float = 0.0, draws: str = "project"
     lift = np.array([0.0, 0.0, lift_m])
     desired = desired.with_poses(desired.positions + lift, desired.yaws_rad)
     return desired, start_positions + lift, start_yaws
+
+
+def authors_inner_loop(params: VehicleParams) -> VehicleParams:
+    """An approximation of the authors' velocity-mode loop (droneControl.m, mode 2) on our
+    loop structure: velocity P 2; their attitude PD (k_a = 2, k_o = 0.1 on I = 3e-3 kg m^2,
+    moments = k_a q_err - k_o omega, q_err ~ angle / 2) written as a tilt P 10 feeding a
+    rate P 33 (k_o / I) without D; no tilt limit (89 deg) and no rate bound (20 rad/s); the
+    thrust bounds as theirs. Not theirs: the tilt loop runs in the agent at the controller
+    rate, thrust saturation clips the vertical part first, and their +-0.1 N m moment limit is
+    not modelled (only the rotors bound the moments)."""
+    inertia = params.inertia_kg_m2[0]
+    return replace(params, velocity_p_gain=2.0, attitude_p_gain=2.0 / 0.1 / 2.0,
+                   attitude_d_gain=0.0, rate_p_gain=0.1 / inertia, rate_d_gain=0.0,
+                   tilt_max_rad=math.radians(89.0), rates_xy_max_rad_s=20.0)
 
 
 def authors_draw(task: RunTask, lift_m: float = 0.0

@@ -203,8 +203,9 @@ def montecarlo(
         "Study factor. gaussian: VehicleParams' sigmas; authors-std: sigma / sqrt(12), the "
         "standard deviation of the authors' uniform noise of those full widths.")),
     inner_loop: str = typer.Option("project", help=(
-        "Study factor: only 'project' (formation/cascade.py) exists; the authors' velocity-mode "
-        "loop is not implemented yet.")),
+        "Study factor. project: formation/cascade.py as shipped; authors-approx: the authors' "
+        "velocity-mode gains, no tilt or rate limit, on our loop structure (an approximation: "
+        "see campaign.montecarlo.authors_inner_loop).")),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()

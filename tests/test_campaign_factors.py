@@ -128,6 +128,17 @@ def test_factors_in_config_and_every_record_defaults_keep_old_journals() -> None
     assert asdict(CampaignConfig().rigidity()) == asdict(RigidityConfig())
 
 
+def test_authors_approx_inner_loop_drops_the_tilt_limit() -> None:
+    config = replace(SHORT, rigidity_gain=2.5, rigidity_limits=False)
+    ours = run_one(TASK, config)
+    theirs = run_one(TASK, replace(config, inner_loop="authors-approx"))
+    assert theirs.factors["inner_loop"] == "authors-approx"
+    assert ours.peak_tilt_deg is not None and theirs.peak_tilt_deg is not None
+    assert ours.peak_tilt_deg < 36.0 < theirs.peak_tilt_deg  # 35 deg limit vs none
+    with pytest.raises(ValueError, match="inner_loop"):
+        CampaignConfig(inner_loop="authors")
+
+
 def test_failure_classes_and_wilson_interval() -> None:
     assert classify_failure(True, None, 9.0, 70.0) is None
     assert classify_failure(False, "crash", 1.0, 10.0) == "diverged"
