@@ -41,6 +41,42 @@ def arm_rows(directory: Path) -> list[dict]:
     return rows
 
 
+def pooled_table(rows: list[dict], controller: str = "rigidity") -> str:
+    """Failures pooled over the arms at each level of each factor that varies (main effects,
+    with Wilson 95 % intervals; the arms share their seeds, so the pools are paired)."""
+    from campaign.montecarlo import wilson_interval
+
+    rows = [r for r in rows if r["controller"] == controller]
+    lines = ["| factor | level | arms | runs | failed | fail % [Wilson 95 %] |",
+             "|---|---|---|---|---|---|"]
+    for key in FACTOR_KEYS:
+        levels = sorted({json.dumps(r["factors"][key]) for r in rows})
+        if len(levels) < 2:
+            continue
+        for level in levels:
+            pool = [r for r in rows if json.dumps(r["factors"][key]) == level]
+            runs, failed = sum(r["runs"] for r in pool), sum(r["failed"] for r in pool)
+            low, high = wilson_interval(failed, runs)
+            lines.append(f"| {key} | {json.loads(level)} | {len(pool)} | {runs} | {failed} "
+                         f"| {_pct(failed / max(runs, 1))} [{_pct(low)}, {_pct(high)}] |")
+    return "\n".join(lines)
+
+
+def failing_draws(directory: Path) -> str:
+    """Which (seed, agents) draws failed in which arms."""
+    failures: dict[tuple[int, int, str], list[str]] = {}
+    for path in sorted(directory.glob("*/results.json")):
+        for run in json.loads(path.read_text())["runs"]:
+            if not run["converged"]:
+                key = (run["seed"], run["agents"], run["controller"])
+                last = run["error_at"][-1]
+                end = "-" if last is None else f"{last:.2f}"
+                failures.setdefault(key, []).append(
+                    f"{path.parent.name} ({run['failure_class']}, e(5 s) {end})")
+    return "\n".join(f"- seed {seed}, {agents} agents, {controller}: " + "; ".join(arms)
+                     for (seed, agents, controller), arms in sorted(failures.items()))
+
+
 def _pct(value: float) -> str:
     return f"{100 * value:.1f}"
 
@@ -75,6 +111,10 @@ def main(directory: Path = typer.Argument(..., help="A directory of campaign dir
     if not rows:
         raise typer.BadParameter(f"no */results.json under {directory}")
     print(markdown_table(rows))
+    print()
+    print(pooled_table(rows))
+    print()
+    print(failing_draws(directory))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "arms.json").write_text(json.dumps(rows, indent=1))

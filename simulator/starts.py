@@ -1,11 +1,11 @@
 """Initial conditions and desired formations for in-process flights and the Monte Carlo.
 
-Random starts follow the first author's public model (equations.md), lifted 1 m so that no
-vehicle starts on the ground:
+Random starts take their boxes from the first author's public model (MultiQuadInit.m,
+equations.md), lifted 1 m so that no vehicle starts on the ground:
 - initial positions uniform in x, y in [-2, 2] m and z in [1, 5] m;
 - desired positions uniform in x, y in [-1.5, 1.5] m and z in [1, 4] m;
-- initial and desired yaws uniform in +-30 deg;
-- every pair of agents at least 0.5 m apart in both sets (rejection sampling).
+- initial and desired yaws uniform in +-30 deg (theirs: desired only, initial yaws 0);
+- every pair of agents at least 0.5 m apart in both sets (rejection sampling; theirs: none).
 
 The authors' draws (`authors_start`, `authors_desired`; the Monte Carlo's `--draws authors`)
 follow their MultiQuadInit.m instead: the same boxes (lifted 1 m alike), every initial yaw 0
