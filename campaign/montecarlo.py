@@ -298,8 +298,9 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                          f"controller_error: {type(exc).__name__}: {exc}",
                          [None] * len(ERROR_TIMES_S), None, formation=task.formation,
                          failure_class="error", factors=config.factors())
+    reach = result.times_s[-1] + 1.0 / config.rate_hz + 1e-9  # 25 Hz samples end at 4.96 s
     error_at = [_finite_or_none(result.error_at(t))
-                if t <= result.times_s[-1] + 1e-9 else None for t in ERROR_TIMES_S]
+                if t <= reach else None for t in ERROR_TIMES_S]
     converged = result.failure is None \
         and result.error_at(config.duration_s) <= CONVERGED_ERROR  # the error at the end
     reason = result.failure or (None if converged else "local_minimum")
