@@ -139,6 +139,12 @@ def test_authors_approx_inner_loop_drops_the_tilt_limit() -> None:
         CampaignConfig(inner_loop="authors")
 
 
+def test_the_last_error_is_kept_at_25_hz() -> None:
+    """25 Hz samples every 2 steps end at 0.96 s of a 1 s run: the 1 s error is still kept."""
+    record = run_one(TASK, replace(SHORT, rate_hz=25.0))
+    assert record.series_t[-1] == pytest.approx(0.96) and record.error_at[0] is not None
+
+
 def test_failure_classes_and_wilson_interval() -> None:
     assert classify_failure(True, None, 9.0, 70.0) is None
     assert classify_failure(False, "crash", 1.0, 10.0) == "diverged"
