@@ -57,10 +57,10 @@ class VehicleParams:
     tilt_max_rad: float = math.radians(35.0)
     """Tilt limit of the cascaded velocity loop."""
     # Sensor noise: standard deviations of Gaussian noise. The authors' public model
-    # (SimSetup/setDefaultDroneParams.m, MultiQuadInit.m camera_noise) has the same numbers,
-    # but, per issue 17's reading of their Simulink model, as full widths of uniform noise
-    # (value * (rand - 0.5)): a standard deviation of value / sqrt(12), 3.46x smaller than
-    # ours. authors_noise_std() gives that standard deviation (the Monte Carlo's
+    # (SimSetup/setDefaultDroneParams.m; MultiQuadInit.m camera_noise.perp) has the same
+    # numbers but, per equations.md's second reading of their Simulink model, as full widths
+    # of uniform noise (value * (rand - 0.5)): a standard deviation of value / sqrt(12), 3.46x
+    # smaller than ours. authors_noise_std() gives that standard deviation (the Monte Carlo's
     # --noise authors-std).
     noise_position_m: float = 0.05
     noise_velocity_m_s: float = 0.1
