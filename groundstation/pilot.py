@@ -30,13 +30,11 @@ from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion
 from groundstation.autopilot import ArenaAutopilot, ArenaConfig
 from groundstation.input_mapping import EMERGENCY_STOP, InputSample
-from groundstation.process import GroundStation
+from groundstation.process import MOCAP_FRESH_S, GroundStation
 from groundstation.sequence import FormationSequence
 
 LOG = logging.getLogger("groundstation")
 MODE_COMMANDS = ("takeoff", "start", "hold", "land")
-MOCAP_STALE_S = 0.5
-"""The autopilot commands zero M_d when the newest mocap frame is older than this."""
 
 
 @dataclass
@@ -218,7 +216,7 @@ class FlightDirector:
         assert self.autopilot is not None
         frame = self.station.view.mocap
         ids = self.formation.ids
-        if frame is None or now - frame.stamp_s > MOCAP_STALE_S or not set(ids) <= set(frame.ids):
+        if frame is None or now - frame.stamp_s > MOCAP_FRESH_S or not set(ids) <= set(frame.ids):
             self.state.note = "arena: no fresh mocap, M_d zero"
             return TrivialMotion()
         rows = [list(frame.ids).index(i) for i in ids]

@@ -30,7 +30,8 @@ LOG = logging.getLogger("groundstation")
 
 
 MOCAP_FRESH_S = 0.5
-"""A mocap frame received longer ago than this gives no scale measurement (MotionRef)."""
+"""A mocap frame older than this gives no scale measurement (MotionRef) and makes the arena
+autopilot command zero M_d (groundstation/pilot.py)."""
 READY_MODES = frozenset({"hover", "hold", "flying"})
 """Agent status modes from which 'start' flies the formation (agent/mode_machine.py)."""
 
