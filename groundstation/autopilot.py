@@ -9,8 +9,10 @@ Per axis, either the pilot or the autopilot commands M_d:
 Push-back: every velocity component toward a wall is scaled by clearance/push_back_distance
 (clipped to [0, 1]), where clearance is the distance from the centroid plus the formation
 radius (max agent distance from the centroid; rotation-invariant) to the wall moved in by
-the safety margin. Expansion (s_F' > 0) is scaled by the smallest clearance the same way.
-Under a steady push the formation so approaches the margin exponentially and stops before it.
+the safety margin and then by a standoff. Expansion (s_F' > 0) is scaled by the smallest
+clearance the same way. Under a steady push the formation so approaches the standoff line
+exponentially and stops there, standoff_m inside the margin: the agents' own settling after
+the push (a few centimetres) must not raise the hold.
 Hold: any agent outside the box shrunk by safety_margin_m on every side (strictly outside)
 returns (zero M_d, hold=True). Only run it while flying: agents on the ground are outside.
 The ground station arms the hold only once the whole formation has been inside the margin
@@ -40,6 +42,7 @@ class ArenaConfig:
     box_max_m: tuple[float, float, float] = (2.0, 3.0, 4.0)
     safety_margin_m: float = 0.3
     push_back_distance_m: float = 1.0
+    standoff_m: float = 0.2
     centre_m: tuple[float, float, float] = (0.0, 0.0, 2.0)
     scale_m: float = 1.0
     position_gain_1_s: float = 0.8
@@ -56,6 +59,15 @@ class ArenaConfig:
     @property
     def inner_max(self) -> np.ndarray:
         return np.asarray(self.box_max_m) - self.safety_margin_m
+
+    @property
+    def stop_min(self) -> np.ndarray:
+        """Where a push toward a low wall stops (the margin moved in by the standoff)."""
+        return self.inner_min + self.standoff_m
+
+    @property
+    def stop_max(self) -> np.ndarray:
+        return self.inner_max - self.standoff_m
 
 
 class ArenaAutopilot:
@@ -92,8 +104,8 @@ class ArenaAutopilot:
             error = c.scale_m - formation_scale(p)
             scale_rate = float(np.clip(c.scale_gain_1_s * error, -c.max_scale_rate_m_s,
                                        c.max_scale_rate_m_s))
-        clear_max = c.inner_max - (centroid + radius)
-        clear_min = (centroid - radius) - c.inner_min
+        clear_max = c.stop_max - (centroid + radius)
+        clear_min = (centroid - radius) - c.stop_min
         d = max(c.push_back_distance_m, 1e-6)
         for k in range(3):
             clearance = clear_max[k] if velocity[k] > 0 else clear_min[k]
@@ -136,16 +148,19 @@ def arena_from_dict(data: dict, path: ConfigPath = None) -> ArenaConfig:
     """Validate a parsed arena table; errors name the file and the field."""
     d = ArenaConfig()
     check_fields(data, {"rate_hz", "drives", "box", "set_point", "gains", "limits"}, "", path)
-    box = _table(data, "box", {"min", "max", "safety_margin_m", "push_back_distance_m"}, path)
+    box = _table(data, "box", {"min", "max", "safety_margin_m", "push_back_distance_m",
+                                 "standoff_m"}, path)
     point = _table(data, "set_point", {"centre", "scale_m"}, path)
     gains = _table(data, "gains", {"position_1_s", "scale_1_s"}, path)
     limits = _table(data, "limits", {"velocity_m_s", "scale_rate_m_s"}, path)
     lo = _vector3(box, "min", "box.", path, d.box_min_m)
     hi = _vector3(box, "max", "box.", path, d.box_max_m)
     margin = _positive(box, "safety_margin_m", "box.", path, d.safety_margin_m, True)
-    if any(h - l <= 2 * margin for l, h in zip(lo, hi)):
+    standoff = _positive(box, "standoff_m", "box.", path, d.standoff_m, True)
+    if any(h - l <= 2 * (margin + standoff) for l, h in zip(lo, hi)):
         raise ConfigError(path, "box.max", f"box {lo}..{hi} is not larger than twice the "
-                          f"safety margin {margin} m on every axis")
+                          f"safety margin plus the standoff ({margin} + {standoff} m) on "
+                          "every axis")
     centre = _vector3(point, "centre", "set_point.", path, d.centre_m)
     if any(not (l + margin < x < h - margin) for l, x, h in zip(lo, centre, hi)):
         raise ConfigError(path, "set_point.centre", f"{centre} is not inside the box minus "
@@ -158,6 +173,7 @@ def arena_from_dict(data: dict, path: ConfigPath = None) -> ArenaConfig:
         box_min_m=lo, box_max_m=hi, safety_margin_m=margin,
         push_back_distance_m=_positive(box, "push_back_distance_m", "box.", path,
                                        d.push_back_distance_m),
+        standoff_m=standoff,
         centre_m=centre,
         scale_m=_positive(point, "scale_m", "set_point.", path, d.scale_m),
         position_gain_1_s=_positive(gains, "position_1_s", "gains.", path, d.position_gain_1_s),

@@ -71,8 +71,8 @@ def test_steady_pilot_push_stays_inside_the_margin(axis, sign):
     config = autopilot.config
     gap_to_wall = config.inner_max[axis] - positions[:, axis].max() if sign > 0 \
         else positions[:, axis].min() - config.inner_min[axis]
-    if axis == 1:   # the pilot's axis: pushed close to the wall, then stopped before it
-        assert 0.0 < gap_to_wall < 0.3
+    if axis == 1:   # the pilot's axis: pushed close to the wall, stopped at the standoff
+        assert config.standoff_m - 0.01 < gap_to_wall < config.standoff_m + 0.3
     else:           # driven axes ignore the pilot: the centroid stays at the set point
         assert positions.mean(axis=0)[axis] == pytest.approx(config.centre_m[axis], abs=0.02)
 

@@ -287,6 +287,13 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
             assert not director.state.arena_hold, f"the push reached the margin: {worst}"
             return True
 
+        def settled(_e: float) -> bool:
+            assert view.mocap is not None
+            worst["max_y_after"] = max(worst.get("max_y_after", -np.inf),
+                                       float(np.asarray(view.mocap.positions)[:, 1].max()))
+            assert not director.state.arena_hold, f"hold after the release: {worst}"
+            return flying(_e) and time.monotonic() - marks["push"] > 12.0
+
         def estop(_e: float) -> bool:
             marks["estop"] = time.time()
             stick.set_button(6, True)
@@ -301,7 +308,7 @@ def test_arena_keeps_a_pushed_swarm_inside_then_emergency_stop_holds_all(tmp_pat
             (0.0, flying), (0.0, lambda _e: marks.setdefault("flying", time.monotonic()) > 0),
             (0.0, lambda _e: time.monotonic() - marks["flying"] > 2.0),
             (0.0, push), (0.0, watch), (0.0, release),
-            (0.0, lambda _e: flying(_e) and time.monotonic() - marks["push"] > 12.0),
+            (0.0, settled),
             (0.0, estop), (0.0, emergency)], timeout_s=120.0)
         hold_note = director.state.note
     finally:

@@ -239,6 +239,7 @@ class RawGcs:
     def __init__(self, rig: Rig, sysid: int = 1):
         self.port = int(rig.url.rsplit(":", 1)[1])
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.bind(("127.0.0.1", self.port))
         self.sock.settimeout(0.2)
         self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=195)
@@ -248,8 +249,21 @@ class RawGcs:
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self.sock.sendto(msg.pack(self.mav), self.remote)
 
+    def drain(self) -> None:
+        """Drop the telemetry queued while this client was not reading: a full receive
+        buffer drops the next datagram, which may be the ACK (a CI run lost one so)."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(65536)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(0.2)
+
     def command(self, cmd: int, *params: float, target: int | None = None) -> int:
         p = list(params) + [0.0] * (7 - len(params))
+        self.drain()   # nothing queued before the command can be its ACK
         self.send(self.mav.command_long_encode(target or self.target, 1, cmd, 0, *p))
         reply = self.wait_for("COMMAND_ACK", lambda m: m.command == cmd, ACK_TIMEOUT_S)
         return -1 if reply is None else reply.result
