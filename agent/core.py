@@ -112,6 +112,20 @@ class _Stamped(Generic[T]):
     stamp_s: float
 
 
+YAW_AGREEMENT_TILTS_DEG = (30.0, 60.0)
+"""The yaw agreement is at full strength below the first tilt and off above the second: a
+strongly tilted vehicle's yaw (and the yaw frame its bearings are in) is ill-defined, and
+chasing a parent's yaw then flipped vehicles in a campaign (docs/math.md item 17)."""
+
+
+def yaw_agreement_gain(quaternion: np.ndarray) -> float:
+    """1 when level, falling linearly in cos(tilt) to 0 at YAW_AGREEMENT_TILTS_DEG[1]."""
+    q = np.asarray(quaternion, float)
+    cos_tilt = (1 - 2 * (q[1] ** 2 + q[2] ** 2)) / max(float(q @ q), 1e-12)
+    full, off = (math.cos(math.radians(a)) for a in YAW_AGREEMENT_TILTS_DEG)
+    return float(np.clip((cos_tilt - off) / (full - off), 0.0, 1.0))
+
+
 class AgentCore:
     """Agent `agent_id`'s decentralised controller with its data bookkeeping."""
 
@@ -364,6 +378,17 @@ class AgentCore:
             np.asarray(self.motion.velocity_world, float), self._motion_history,
             self.config.max_measurement_age_s)
 
+    def _yaw_agreement(self, reference: FormationReference, now_s: float) -> float | None:
+        """The yaw change that gives this agent its desired yaw relative to its yaw-tree
+        parent (formation/yaw_tree.py), or None (the root, a departed parent, no data)."""
+        parent = reference.yaw_parent(self.agent_id)
+        if parent is None or parent in self.departed:
+            return None
+        relative = self.relative_yaw(parent, now_s)
+        if relative is None:
+            return None
+        return float(wrap_angle(relative - reference.desired_relative_yaw(self.agent_id, parent)))
+
     def _observed_slots(self, nmpc: BearingNmpc, reference: FormationReference,
                         observed: list[ObservedBearing], now_s: float) -> ObservedSlots | None:
         """In-neighbours' measurements of this agent, turned into its yaw frame and brought to
@@ -413,7 +438,9 @@ class AgentCore:
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
             neighbour_velocities_yaw=neighbour_velocities,
-            observed=self._observed_slots(nmpc, reference, observed, now_s)))
+            observed=self._observed_slots(nmpc, reference, observed, now_s),
+            yaw_agreement_rad=self._yaw_agreement(reference, now_s),
+            yaw_agreement_gain=yaw_agreement_gain(state.quaternion)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,

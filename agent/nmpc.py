@@ -86,6 +86,9 @@ class NmpcConfig:
     """diag(Q_M) for [v_x, v_y, v_z (m/s, yaw frame), psi (rad)]."""
     input_weights: tuple[float, float, float, float] = (0.02, 0.2, 0.2, 0.2)
     """Regularisation of [f (N), w_x, w_y, w_z (rad/s)] around hover [m g, 0, 0, 0]."""
+    yaw_agreement_weight: float = 30.0
+    """Weight of the yaw-tree agreement residual (docs/math.md item 17) when the inputs carry
+    a yaw_agreement_rad; 0 flies the paper's cost."""
     compile: bool = True
     """Compile the QP data with a C compiler (falls back to uncompiled if there is none)."""
     compiler: str = "gcc"
@@ -149,6 +152,11 @@ class NmpcInputs:
     neighbour_velocities_yaw: np.ndarray | None = None
     """(K, 3) each slot's neighbour velocity for (15), yaw frame; None: formation_velocity_yaw
     for every slot."""
+    yaw_agreement_rad: float | None = None
+    """The yaw change that gives this agent its desired yaw relative to its yaw-tree parent
+    (agent.core); None: no agreement term (the root, or no relative yaw)."""
+    yaw_agreement_gain: float = 1.0
+    """In [0, 1], scales the agreement term (agent.core.yaw_agreement_gain: off when tilted)."""
 
 
 @dataclass(frozen=True)
@@ -245,6 +253,17 @@ def _quiet_stdout() -> Iterator[None]:
     finally:
         os.dup2(saved, 1)
         os.close(saved)
+
+
+def yaw_agreement_parameters(offset_rad: float | None, gain: float = 1.0) -> np.ndarray:
+    """[offset, gain] of the yaw-agreement residual; raises InvalidInputs if not finite."""
+    if offset_rad is None:
+        return np.zeros(2)
+    offset, gain = float(offset_rad), float(gain)
+    if not (math.isfinite(offset) and math.isfinite(gain)):
+        raise InvalidInputs("non-finite yaw agreement")
+    gain = min(max(gain, 0.0), 1.0)
+    return np.array([float(wrap_angle(offset)), gain]) if gain > 0 else np.zeros(2)
 
 
 class InvalidInputs(ValueError):
@@ -356,6 +375,8 @@ class BearingNmpc:
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
                                      d_hat, v_d, [yaw_rate], v_n.ravel(),
                                      self._observed_parameters(inputs.observed, v_f),
+                                     yaw_agreement_parameters(inputs.yaw_agreement_rad,
+                                                              inputs.yaw_agreement_gain),
                                      self._weight_parameters])
         return parameters, psi0
 
@@ -436,6 +457,8 @@ class BearingNmpc:
                       inputs.bearings_yaw, inputs.desired_bearings_yaw, inputs.slot_weights,
                       inputs.d_hat_m, inputs.velocity_desired_yaw, inputs.formation_velocity_yaw,
                       inputs.neighbour_velocities_yaw, inputs.yaw_rate_desired_rad_s)
+        raw[sl["yaw_agreement"]] = yaw_agreement_parameters(inputs.yaw_agreement_rad,
+                                                            inputs.yaw_agreement_gain)
         m, observed = self.config.observed_slots, inputs.observed
         raw[sl["obs_weights"]] = 0.0
         raw[sl["obs_velocities"]] = np.tile(raw[sl["v_f"]], m)
@@ -491,9 +514,11 @@ class BearingNmpc:
             neighbour_velocities_yaw=np.zeros(3 * k), observed_directions_yaw=np.zeros(3 * m),
             observed_desired_yaw=np.zeros(3 * m), observed_sqrt_weights=np.zeros(m),
             observed_d_hat_m=np.zeros(m), observed_velocities_yaw=np.zeros(3 * m),
+            yaw_agreement=np.zeros(2),
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
-            input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)))
+            input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
+            yaw_agreement_sqrt_weight=math.sqrt(c.yaw_agreement_weight))
         return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:

@@ -26,6 +26,9 @@ world attitude and velocity, p(0) = 0).
   yaw rate as k's own yaw frame turns. Agent i's own yaw does not enter (k measures in k's
   frame). With every agent's in- and out-edges in its cost, each agent descends the same
   total bearing cost, and the decentralised problem is a potential game.
+- Yaw agreement (a departure, docs/math.md item 17): sqrt(w_a) (1 - cos(e + psi_F' t -
+  psi(t))), e the yaw change that would give the agent its desired yaw relative to its
+  parent in a spanning tree of the graph; zero at the desired formation.
 
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
 constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
@@ -101,9 +104,11 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "observed_sqrt_weights": observed_slots,
         "observed_d_hat_m": observed_slots,
         "observed_velocities_yaw": 3 * observed_slots,
+        "yaw_agreement": 2,
         "bearing_sqrt_weight": 1,
         "motion_sqrt_weights": MOTION_RESIDUALS,
         "input_sqrt_weights": INPUT_SIZE,
+        "yaw_agreement_sqrt_weight": 1,
     }
 
 
@@ -224,6 +229,25 @@ def observed_bearing_residual_symbolic(x: Symbolic, direction0: Symbolic, desire
     return turned - delta / distance
 
 
+def yaw_agreement_residual_symbolic(x: Symbolic, agreement: Symbolic, sqrt_weight: Symbolic,
+                                    yaw_rate: Symbolic, t: Symbolic) -> Symbolic:
+    """sqrt(w) a (1 - cos(offset + psi_F' t - psi(t))), agreement = [offset, a].
+
+    The yaw (t0 frame) the agent's parent in the formation's yaw tree asks for (docs/math.md
+    item 17), turned by the formation's yaw rate; a = 0 switches it off. Its square,
+    4 w sin^4(e / 2), is flat near e = 0 (measurement noise in the relative yaw barely
+    moves a converged formation) and steep at a ring's twist (e = 2 pi / n per edge).
+    Computed as l (1 - cos e), l = ||(cos-like, sin-like)|| of (8): 1 when level, 0 when
+    the body x axis is vertical, where yaw is undefined; so the gradient stays bounded at
+    any attitude (the normalised form's grows as 1 / l and flipped vehicles in tests).
+    """
+    target = agreement[0] + yaw_rate * t
+    cos_like, sin_like = _yaw_terms(x[0:4])
+    level = ca.sqrt(cos_like**2 + sin_like**2 + 1e-6)
+    return sqrt_weight * agreement[1] * (level - ca.cos(target) * cos_like
+                                         - ca.sin(target) * sin_like)
+
+
 def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
     """CasADi function (x, bearing0, d_hat, v_F, t) -> beta (3,), for tests and tools."""
     x, b0, vf = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("bearing0", 3), ca.SX.sym("v_F", 3)
@@ -298,6 +322,8 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
                 par["observed_desired_yaw"][3 * k: 3 * k + 3], par["observed_d_hat_m"][k],
                 par["observed_velocities_yaw"][3 * k: 3 * k + 3], par["yaw_rate_desired"], t,
                 s.bearing_softening_m))
+        residuals.append(yaw_agreement_residual_symbolic(
+            x, par["yaw_agreement"], par["yaw_agreement_sqrt_weight"], par["yaw_rate_desired"], t))
         motion_desired = ca.vertcat(par["velocity_desired_yaw"], par["yaw_rate_desired"] * t)
         motion = ca.vertcat(x[4:7], yaw_symbolic(x[0:4]))
         residuals.append(par["motion_sqrt_weights"] * (motion_desired - motion))

@@ -32,9 +32,9 @@
 #define M_ NMPC_M
 #define NV ((N_ + 1) * NX + N_ * NU)
 #define NC ((N_ + 1) * NX)
-#define NP_HEAD (NX + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 1 + 3 * K_ + 3 * M_ + 3 * M_ + M_ + M_ + 3 * M_)
+#define NP_HEAD (NX + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 1 + 3 * K_ + 3 * M_ + 3 * M_ + M_ + M_ + 3 * M_ + 2)
 #define NP (NP_HEAD + NMPC_TAIL)
-#define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
+#define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_ + 2)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
@@ -325,11 +325,11 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
     const double *wt = des + 3 * K_, *dh = wt + K_, *vd = dh + K_, *vf = vd + 3;
     const double *vn = vf + 3, *yaw_rate = vn + 3 * K_, *ow = yaw_rate + 1;
     const double *odir = ow + M_, *odes = odir + 3 * M_, *odh = odes + 3 * M_;
-    const double *ovel = odh + M_;
+    const double *ovel = odh + M_, *agree = ovel + 3 * M_;
     double *p = self->p;
     double *pb = p + NX, *pd = pb + 3 * K_, *pw = pd + 3 * K_, *ph = pw + K_, *pvd = ph + K_;
     double *pyr = pvd + 3, *pvn = pyr + 1, *pod = pvn + 3 * K_, *poe = pod + 3 * M_;
-    double *pow = poe + 3 * M_, *poh = pow + M_, *pov = poh + M_;
+    double *pow = poe + 3 * M_, *poh = pow + M_, *pov = poh + M_, *pag = pov + 3 * M_;
     for (int k = 0; k < K_; k++)
         if (!isfinite(wt[k]) || wt[k] < 0) return -1;
     for (int k = 0; k < K_; k++) {
@@ -366,6 +366,10 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
         if (pow[k] < 0 || poh[k] <= 0) return -1;
         pow[k] = sqrt(pow[k]);
     }
+    /* yaw_agreement_parameters: [wrapped offset, gain clipped to [0, 1]] */
+    if (!isfinite(agree[0]) || !isfinite(agree[1])) return -1;
+    pag[1] = agree[1] > 1 ? 1.0 : (agree[1] > 0 ? agree[1] : 0.0);
+    pag[0] = pag[1] > 0 ? wrap(agree[0]) : 0.0;
     /* yaw_frame_state */
     double qu[4] = {q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn};
     double psi = atan2(2 * (qu[0] * qu[3] + qu[1] * qu[2]),

@@ -10,6 +10,7 @@ import numpy as np
 from formation.quaternion import rot_z
 from formation.spec import FormationSpec
 from formation.trivial import formation_scale
+from formation.yaw_tree import yaw_tree_parents
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,18 @@ class FormationReference:
 
     def desired_scale(self) -> float:
         return self._scale
+
+    @cached_property
+    def _yaw_parents(self) -> dict[int, int]:
+        return yaw_tree_parents(sorted(self.desired_positions), self.edges)
+
+    def yaw_parent(self, agent_id: int) -> int | None:
+        """This agent's parent in the formation's yaw tree (formation/yaw_tree.py)."""
+        return self._yaw_parents.get(agent_id)
+
+    def desired_relative_yaw(self, agent_id: int, other: int) -> float:
+        """psi_d_other - psi_d_agent."""
+        return self.desired_yaws_rad[other] - self.desired_yaws_rad[agent_id]
 
 
 def reference_from_spec(spec: FormationSpec, version: int = 1) -> FormationReference:

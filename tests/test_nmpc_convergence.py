@@ -129,6 +129,26 @@ def test_fig4_4_from_random_starts_settles_below_5_deg(cache_dir: Path) -> None:
 
 
 @pytest.mark.slow
+def test_the_yaw_tree_untwists_fig4_5s_ring(cache_dir: Path) -> None:
+    """Seed 21: without the yaw agreement (weight 0) the ring stays twisted at ~32 deg
+    (docs/math.md item 17); with the shipped weight it settles below 5 deg."""
+    params = VehicleParams()
+    desired, positions, yaws = campaign_draw(RunTask(21, 5, "mpc", "fig4-5"),
+                                             CampaignConfig.lift_m)
+    finals = {}
+    for weight in (0.0, NmpcConfig().yaw_agreement_weight):
+        pool = NmpcPool(params, replace(lockstep_nmpc_config(50.0), cache_dir=cache_dir,
+                                        yaw_agreement_weight=weight))
+        setup = FlightSetup(controller="mpc", duration_s=10.0, seed=21, physics_dt_s=5e-3,
+                            core=AgentCoreConfig())
+        result = run_flight(desired, positions, yaws, setup, params, pool)
+        assert result.failure is None, (weight, result.failure)
+        finals[weight] = float(error_to_angle_deg(result.final_error))
+    assert finals[0.0] > 20.0, finals
+    assert finals[NmpcConfig().yaw_agreement_weight] < THRESHOLD_DEG, finals
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sequence", ["e3", "e4"])
 def test_every_switch_of_a_shipped_sequence_settles_below_5_deg(sequence: str,
                                                                  cache_dir: Path) -> None:

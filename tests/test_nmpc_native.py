@@ -68,7 +68,9 @@ def _with_observed(inputs: NmpcInputs, rng: np.random.Generator) -> NmpcInputs:
     observed = ObservedSlots(directions, desired, np.array([1.0, 0.0, 0.5]),
                              np.array([2.0, 2.0, 2.0]), rng.normal(scale=0.2, size=(3, 3)))
     velocities = rng.normal(scale=0.2, size=(SLOTS, 3))
-    return dataclasses.replace(inputs, observed=observed, neighbour_velocities_yaw=velocities)
+    return dataclasses.replace(inputs, observed=observed, neighbour_velocities_yaw=velocities,
+                               yaw_agreement_rad=float(rng.uniform(-3.5, 3.5)),
+                               yaw_agreement_gain=float(rng.uniform(-0.2, 1.2)))
 
 
 def test_native_step_equals_the_casadi_step_in_closed_loop(native: BearingNmpc,
@@ -168,6 +170,9 @@ def test_invalid_inputs_and_fallbacks_match_the_python_step(native: BearingNmpc,
         dataclasses.replace(good, d_hat_m=np.array([2.0, 0.0, 2.0, 2.0])),
         dataclasses.replace(good, observed=ObservedSlots(
             np.zeros((1, 3)), np.zeros((1, 3)), np.array([1.0]), np.array([np.inf]))),
+        dataclasses.replace(good, yaw_agreement_rad=np.nan),
+        dataclasses.replace(good, yaw_agreement_rad=0.4, yaw_agreement_gain=np.inf),
+        dataclasses.replace(good, yaw_agreement_rad=0.4, yaw_agreement_gain=0.5),
         good,
     ] + [dataclasses.replace(good, velocity_world=np.full(3, np.inf))] * 80
     native.reset()

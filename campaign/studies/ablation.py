@@ -40,6 +40,12 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_dhat_des_w05": ("mpc", {"d_hat_mode": "desired", "mpc_observed_weight": 0.5}, {}),
     "observed_yaw1": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 1.0)}),
     "observed_yaw3": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 3.0)}),
+    "observed_no_yaw_tree": ("mpc", {}, {"yaw_agreement_weight": 0.0}),
+    "observed_yaw_tree03": ("mpc", {}, {"yaw_agreement_weight": 0.3}),
+    "observed_yaw_tree3": ("mpc", {}, {"yaw_agreement_weight": 3.0}),
+    "observed_yaw_tree10": ("mpc", {}, {"yaw_agreement_weight": 10.0}),
+    "observed_yaw_tree30": ("mpc", {}, {"yaw_agreement_weight": 30.0}),
+    "observed_yaw_tree100": ("mpc", {}, {"yaw_agreement_weight": 100.0}),
 }
 """name -> (controller, AgentCoreConfig overrides, NmpcConfig overrides)."""
 _POOLS: dict[str, NmpcPool] = {}
@@ -85,15 +91,20 @@ def summary_lines(rows: list[dict]) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--formation", default="fig4-4", help="comma-separated")
-    parser.add_argument("--seeds", default="0:20", help="first:end")
+    parser.add_argument("--seeds", default="0:20",
+                        help="first:end, or a comma-separated list of seeds")
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--duration", type=float, default=10.0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="ablation.json")
     args = parser.parse_args()
-    first, end = map(int, args.seeds.split(":"))
+    if ":" in args.seeds:
+        first, end = map(int, args.seeds.split(":"))
+        seeds = list(range(first, end))
+    else:
+        seeds = [int(s) for s in args.seeds.split(",")]
     tasks = [(f, s, v, args.duration) for f in args.formation.split(",")
-             for v in args.variants.split(",") for s in range(first, end)]
+             for v in args.variants.split(",") for s in seeds]
     with Pool(args.workers) as pool:
         rows = pool.map(fly, tasks, chunksize=1)
     with open(args.out, "w") as handle:

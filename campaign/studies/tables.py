@@ -1,6 +1,9 @@
 """Markdown tables for docs/results.md from a campaign's results.json.
 
-    python -m campaign.studies.tables runs/shipped/results.json
+    python -m campaign.studies.tables runs/shipped/results.json [MORE.json ...]
+
+With several files, each controller's rows come from the first file that has it (a campaign
+that re-flew only the MPC, next to the one whose rigidity runs are unchanged).
 """
 
 from __future__ import annotations
@@ -37,6 +40,17 @@ def markdown(document: dict) -> str:
     return "\n".join(lines)
 
 
+def merged(documents: list[dict]) -> dict:
+    summary: dict = {}
+    for document in documents:
+        for controller, groups in document["summary"].items():
+            summary.setdefault(controller, groups)
+    return {"summary": summary}
+
+
 if __name__ == "__main__":
-    with open(sys.argv[1]) as handle:
-        print(markdown(json.load(handle)))
+    loaded = []
+    for path in sys.argv[1:]:
+        with open(path) as handle:
+            loaded.append(json.load(handle))
+    print(markdown(merged(loaded)))
