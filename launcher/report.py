@@ -22,13 +22,33 @@ if TYPE_CHECKING:
     from launcher.swarm import SwarmPlan
 
 
+@dataclass(frozen=True)
+class FormationTarget:
+    """A formation as the error needs it: ids, edges as index pairs, desired bearings."""
+
+    ids: tuple[int, ...]
+    edges: np.ndarray
+    desired: np.ndarray
+    name: str
+
+    @classmethod
+    def of(cls, msg: m.FormationRef) -> FormationTarget:
+        row = {agent_id: k for k, agent_id in enumerate(msg.ids)}
+        edges = np.array([(row[i], row[j]) for i, j in msg.edges], int).reshape(-1, 2)
+        return cls(tuple(msg.ids), edges, np.asarray(msg.desired_bearings, float), msg.name)
+
+
 class SwarmObserver:
     """Joins the swarm like any other process and records membership, statuses and error."""
 
     def __init__(self, bus: Bus, spec: FormationSpec) -> None:
         self.bus = bus
         self.spec = spec
-        self.desired = spec.desired_bearings()
+        self.target = FormationTarget(tuple(spec.ids), np.asarray(spec.edges, int),
+                                      spec.desired_bearings(), spec.name)
+        """What the error is measured against: the spec until the ground station sends a
+        formation, then the one it flies now (a sequence switches formations)."""
+        self._formation_version: int | None = None
         self.alive: set[int] = set()
         self.leaves: dict[int, float] = {}
         self.statuses: dict[int, m.AgentStatus] = {}
@@ -43,6 +63,15 @@ class SwarmObserver:
         bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._join, self._leave)
         bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus, self._status)
         bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._mocap)
+        bus.subscribe(keys.gs_formation(swarm), m.FormationRef, self._formation)
+
+    def _formation(self, msg: m.FormationRef, _key: str) -> None:
+        """The ground station republishes its formation at 1 Hz; rebuild on a new revision."""
+        if msg.version == self._formation_version:
+            return
+        target = FormationTarget.of(msg)
+        with self._lock:
+            self.target, self._formation_version = target, msg.version
 
     def _join(self, key: str) -> None:
         self.alive.add(keys.agent_id_in_key(key, self.bus.swarm))
@@ -60,8 +89,9 @@ class SwarmObserver:
                 self.solve_ms[msg.agent_id].append(msg.solve_ms)
 
     def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
-        error = frame_error(msg.ids, msg.positions, msg.yaws, self.spec.ids, self.spec.edges,
-                            self.desired)
+        target = self.target
+        error = frame_error(msg.ids, msg.positions, msg.yaws, target.ids, target.edges,
+                            target.desired)
         if error is None:
             return
         with self._lock:

@@ -403,3 +403,44 @@ def test_bad_file_exits_2_with_one_line_naming_the_field(tmp_path, option, text,
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and f"field '{field}'" in lines[0] and str(path) in lines[0], lines
+
+
+def test_swarm_report_measures_the_formation_the_ground_station_flies_now(tmp_path):
+    """A sequence switches formations: the report's error follows gs/formation, not the
+    first formation (it once printed 19 deg against fig4-4 while square flew at 2 deg)."""
+    from launcher.report import SwarmObserver
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    swarm = "report"
+    first, second = (load_formation(resolve_formation(n)) for n in ("fig4-3", "triangle"))
+    router = open_session(swarm_router_config([endpoint]))
+    sim = spawn(tmp_path, "sim", "sim", "--formation", "fig4-3", "--perturb", "0",
+                "--perturb-yaw-deg", "0", "--swarm", swarm, "--zenoh-connect", endpoint)
+    gs_bus = observer_bus = None
+    try:
+        gs_bus = open_bus(swarm, "gs", connect=[endpoint])
+        observer_bus = open_bus(swarm, "observer", connect=[endpoint])
+        observer = SwarmObserver(observer_bus, first)
+        station = GroundStation(gs_bus, first)
+
+        def error_after(seconds: float) -> float:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                time.sleep(0.05)
+            error = observer.latest_error()
+            assert error is not None, "no mocap frame reached the observer"
+            return error
+
+        station.publish_formation()
+        at_first = error_after(1.5)   # the vehicles sit at fig4-3's desired poses
+        station.set_formation(second)
+        against_second = error_after(1.5)
+        assert at_first < 0.02, at_first
+        assert observer.target.name == "triangle"
+        assert against_second > 0.1, against_second   # triangle's bearings differ
+    finally:
+        for bus in (gs_bus, observer_bus):
+            if bus is not None:
+                bus.close()
+        stop_all([sim])
+        router.close()
