@@ -115,7 +115,7 @@ class _Stamped(Generic[T]):
 YAW_AGREEMENT_TILTS_DEG = (30.0, 60.0)
 """The yaw agreement is at full strength below the first tilt and off above the second: a
 strongly tilted vehicle's yaw (and the yaw frame its bearings are in) is ill-defined, and
-chasing a parent's yaw then flipped vehicles in a campaign (docs/math.md item 17)."""
+chasing a parent's yaw then flipped vehicles in a campaign (docs/math.md item 19)."""
 
 
 def yaw_agreement_gain(quaternion: np.ndarray) -> float:

@@ -87,7 +87,7 @@ class NmpcConfig:
     input_weights: tuple[float, float, float, float] = (0.02, 0.2, 0.2, 0.2)
     """Regularisation of [f (N), w_x, w_y, w_z (rad/s)] around hover [m g, 0, 0, 0]."""
     yaw_agreement_weight: float = 30.0
-    """Weight of the yaw-tree agreement residual (docs/math.md item 17) when the inputs carry
+    """Weight of the yaw-tree agreement residual (docs/math.md item 19) when the inputs carry
     a yaw_agreement_rad; 0 flies the paper's cost."""
     compile: bool = True
     """Compile the QP data with a C compiler (falls back to uncompiled if there is none)."""

@@ -26,7 +26,7 @@ world attitude and velocity, p(0) = 0).
   yaw rate as k's own yaw frame turns. Agent i's own yaw does not enter (k measures in k's
   frame). With every agent's in- and out-edges in its cost, each agent descends the same
   total bearing cost, and the decentralised problem is a potential game.
-- Yaw agreement (a departure, docs/math.md item 17): sqrt(w_a) (1 - cos(e + psi_F' t -
+- Yaw agreement (a departure, docs/math.md item 19): sqrt(w_a) (1 - cos(e + psi_F' t -
   psi(t))), e the yaw change that would give the agent its desired yaw relative to its
   parent in a spanning tree of the graph; zero at the desired formation.
 
@@ -234,7 +234,7 @@ def yaw_agreement_residual_symbolic(x: Symbolic, agreement: Symbolic, sqrt_weigh
     """sqrt(w) a (1 - cos(offset + psi_F' t - psi(t))), agreement = [offset, a].
 
     The yaw (t0 frame) the agent's parent in the formation's yaw tree asks for (docs/math.md
-    item 17), turned by the formation's yaw rate; a = 0 switches it off. Its square,
+    item 19), turned by the formation's yaw rate; a = 0 switches it off. Its square,
     4 w sin^4(e / 2), is flat near e = 0 (measurement noise in the relative yaw barely
     moves a converged formation) and steep at a ring's twist (e = 2 pi / n per edge).
     Computed as l (1 - cos e), l = ||(cos-like, sin-like)|| of (8): 1 when level, 0 when

@@ -1,7 +1,7 @@
 """A spanning tree of a formation's graph, along which agents agree on their relative yaws.
 
 A ring of n >= 5 agents can settle in a twisted state: the relative-yaw errors of its edges
-add up to 2 pi, a local minimum of any cost built from the edges alone (docs/math.md item 17).
+add up to 2 pi, a local minimum of any cost built from the edges alone (docs/math.md item 19).
 A tree has no cycle, so agreeing on relative yaws along one cannot twist. Each agent pulls its
 yaw toward parent's yaw minus the desired relative yaw; the root pulls toward nothing.
 

@@ -131,7 +131,7 @@ def test_fig4_4_from_random_starts_settles_below_5_deg(cache_dir: Path) -> None:
 @pytest.mark.slow
 def test_the_yaw_tree_untwists_fig4_5s_ring(cache_dir: Path) -> None:
     """Seed 21: without the yaw agreement (weight 0) the ring stays twisted at ~32 deg
-    (docs/math.md item 17); with the shipped weight it settles below 5 deg."""
+    (docs/math.md item 19); with the shipped weight it settles below 5 deg."""
     params = VehicleParams()
     desired, positions, yaws = campaign_draw(RunTask(21, 5, "mpc", "fig4-5"),
                                              CampaignConfig.lift_m)
