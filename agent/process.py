@@ -106,6 +106,8 @@ class AgentProcess:
         """Set by each new own-bearing sample: it releases a control step."""
         self.control_cpu_s = 0.0
         """Thread CPU time of the control steps (AgentCore.step), for the status."""
+        self.solve_s = 0.0
+        """The solver's own time in those steps (the sum of their solve_ms), for the status."""
         self._publish = self._declare_publishers()
         self._command_record: TypedPublisher[m.VehicleCommand] | None = None
         if not vehicle.commands_on_bus:
@@ -320,6 +322,7 @@ class AgentProcess:
                 cpu_s = time.thread_time()
                 step = self.core.step(now)
                 self.control_cpu_s += time.thread_time() - cpu_s
+                self.solve_s += step.solve_ms * 1e-3
                 self.fallbacks += step.is_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
@@ -420,4 +423,5 @@ class AgentProcess:
             clamped=self.gate.clamped, watchdog_trips=vehicle.watchdog_trips,
             link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes,
             loop_slipped_s=float(self.loop.slipped_s), received_samples=self.bus.received,
-            timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s))
+            timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s),
+            solve_s=float(self.solve_s))

@@ -5,10 +5,11 @@ the simulator's stats over the flight: missed deadlines (as a share of the nomin
 control ticks), timer-fallback steps, the solve time's p50/p95/p99 (the worst agent's, from
 the 5 Hz status samples), the bearing -> command latency p50/p99 (the simulator's: a bearing's
 stamp to the command built on it arriving at the vehicle), CPU per agent (psutil: user +
-system time of each agent process) split into the control step (the solver and the Python
-around it, the status's control_cpu_s) and the rest (I/O), received samples/s per agent, the
-simulator's CPU and slip, the final error, and the load average (other sessions may share the
-machine).
+system time of each agent process) split into the solver (the status's solve_s: the native
+NMPC step's own clock), the Python around it in the control step (control_cpu_s - solve_s)
+and the rest (I/O: receiving, sending, publishing, Zenoh's threads); "non-solver" is the
+whole process minus the solver. Also received samples/s per agent, the simulator's CPU and
+slip, the final error, and the load average (other sessions may share the machine).
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ class FlightSampler:
         return {"t": time.monotonic(), "cpu": cpu, "load": os.getloadavg()[0],
                 "misses": {i: s.deadline_misses for i, s in statuses.items()},
                 "control_cpu": {i: s.control_cpu_s for i, s in statuses.items()},
+                "solve": {i: s.solve_s for i, s in statuses.items()},
                 "received": {i: s.received_samples for i, s in statuses.items()},
                 "timer": {i: s.timer_ticks for i, s in statuses.items()}}
 
@@ -113,6 +115,7 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
     cpu = _delta(start, end, "cpu")
     agent_cpu = [v / wall for k, v in cpu.items() if k.startswith("agent-")]
     control_cpu = [v / wall for v in _delta(start, end, "control_cpu").values()]
+    solve = [v / wall for v in _delta(start, end, "solve").values()]
     received = [v / wall for v in _delta(start, end, "received").values()]
     misses = sum(_delta(start, end, "misses").values())
     timer = sum(_delta(start, end, "timer").values())
@@ -120,12 +123,15 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
     p50, p95, p99 = _solve_percentiles(sampler.observer)
     cpu_per_agent = sum(agent_cpu) / max(len(agent_cpu), 1)
     control_per_agent = sum(control_cpu) / max(len(control_cpu), 1)
+    solver_per_agent = sum(solve) / max(len(solve), 1)
     return {"agents": n, "vehicle": vehicle, "flight_s": wall, "deadline_misses": misses,
             "missed_share": misses / ticks, "timer_ticks": timer,
             "solve_ms_p50": p50, "solve_ms_p95": p95, "solve_ms_p99": p99,
             "latency_ms_p50": report.latency_ms_p50, "latency_ms_p99": report.latency_ms_p99,
-            "cpu_per_agent": cpu_per_agent, "cpu_per_agent_solver": control_per_agent,
-            "cpu_per_agent_non_solver": cpu_per_agent - control_per_agent,
+            "cpu_per_agent": cpu_per_agent, "cpu_per_agent_solver": solver_per_agent,
+            "cpu_per_agent_step_python": control_per_agent - solver_per_agent,
+            "cpu_per_agent_io": cpu_per_agent - control_per_agent,
+            "cpu_per_agent_non_solver": cpu_per_agent - solver_per_agent,
             "received_per_agent_per_s": sum(received) / max(len(received), 1),
             "sim_cpu": cpu.get("sim", 0.0) / wall, "sim_slip_s": report.sim_slipped_s,
             "final_error_deg": report.final_error_deg,
@@ -135,7 +141,8 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
 def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
     table = Table(title=f"swarm benchmark ({controller}, {vehicle}, {psutil.cpu_count()} cores)")
     for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
-                   "latency p50/p99 ms", "CPU/agent solver + rest", "recv/s/agent",
+                   "latency p50/p99 ms",
+                   "CPU/agent solver + step py + I/O = non-solver", "recv/s/agent",
                    "sim CPU, slip", "final error deg", "load avg"):
         table.add_column(column, justify="right")
     for r in rows:
@@ -144,7 +151,8 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
             str(r["timer_ticks"]),
             f"{r['solve_ms_p50']:.2f} / {r['solve_ms_p95']:.2f} / {r['solve_ms_p99']:.2f}",
             f"{r['latency_ms_p50'] or 0:.1f} / {r['latency_ms_p99'] or 0:.1f}",
-            f"{100 * r['cpu_per_agent_solver']:.1f} + {100 * r['cpu_per_agent_non_solver']:.1f} %",
+            f"{100 * r['cpu_per_agent_solver']:.1f} + {100 * r['cpu_per_agent_step_python']:.1f}"
+            f" + {100 * r['cpu_per_agent_io']:.1f} = {100 * r['cpu_per_agent_non_solver']:.1f} %",
             f"{r['received_per_agent_per_s']:.0f}",
             f"{100 * r['sim_cpu']:.0f} %, {r['sim_slip_s'] or 0:.2f} s",
             f"{r['final_error_deg'] if r['final_error_deg'] is not None else float('nan'):.2f}",
@@ -159,13 +167,15 @@ def bench_swarm(
     vehicle: str = typer.Option("zenoh", help="zenoh (the direct path) or mavsdk."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the rows (a list with "
                                           "agents, missed_share, solve_ms_p99, "
-                                          "latency_ms_p99, cpu_per_agent(_non_solver), "
+                                          "latency_ms_p99, cpu_per_agent(_solver, _step_python, _io, "
+                                          "_non_solver), "
                                           "received_per_agent_per_s, sim_slip_s, "
                                           "final_error_deg, load_avg_1min, ...) here."),
 ) -> None:
     """Fly headless swarms of each size; print misses, timer steps, solve and latency
-    percentiles, CPU per agent (control step + rest), received samples/s, the simulator's
-    CPU and slip, the final error and the load average."""
+    percentiles, CPU per agent (solver + the control step's Python + I/O, and the
+    non-solver sum), received samples/s, the simulator's CPU and slip, the final error and
+    the load average."""
     console = Console(width=max(Console().width, 150))
     stop = stop_on_signals()  # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
     rows = []

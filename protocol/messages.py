@@ -24,11 +24,12 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
 loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
 agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
-carries the received-sample count, the timer-fallback ticks and the control step's CPU time."""
+carries the received-sample count, the timer-fallback ticks and the control step's CPU time.
+4: AgentStatus carries the solver's own summed time (solve_s), apart from the control step."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
@@ -226,6 +227,10 @@ class AgentStatus(Message):
     control_cpu_s: float = _f(Float(0.0, 1e9), default=0.0)
     """CPU time (thread time) of the control steps (AgentCore.step: the solver and the
     Python around it), since the agent started; the process's other CPU is I/O."""
+    solve_s: float = _f(Float(0.0, 1e9), default=0.0)
+    """The solver's own time, summed over the control steps since the agent started (each
+    step's solve_ms: the native NMPC step's clock around the C call); control_cpu_s minus
+    this is the Python around the solve."""
 
 
 @dataclass(frozen=True, eq=False)
