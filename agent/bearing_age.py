@@ -11,6 +11,7 @@ while the observer moved by the integral of its own velocity and turned by its o
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from collections import deque
 
 import numpy as np
@@ -24,13 +25,20 @@ class OwnMotionHistory:
     def __init__(self, span_s: float = 1.0) -> None:
         self.span_s = span_s
         self._samples: deque[tuple[float, float, np.ndarray]] = deque()
+        self._stamps: list[float] = []
+        """The samples' stamps, for bisection (kept in step with _samples)."""
 
     def add(self, stamp_s: float, yaw_rad: float, velocity_world: np.ndarray) -> None:
         if self._samples and stamp_s <= self._samples[-1][0]:
             return
         self._samples.append((stamp_s, float(yaw_rad), np.asarray(velocity_world, float)))
+        self._stamps.append(stamp_s)
+        dropped = 0
         while self._samples and self._samples[0][0] < stamp_s - self.span_s:
             self._samples.popleft()
+            dropped += 1
+        if dropped:
+            del self._stamps[:dropped]
 
     def __len__(self) -> int:
         return len(self._samples)
@@ -45,7 +53,8 @@ class OwnMotionHistory:
         held past the last sample, the oldest before the first)."""
         if t_to_s <= t_from_s:
             return np.zeros(3)
-        times = [t_from_s] + [s[0] for s in self._samples if t_from_s < s[0] < t_to_s] + [t_to_s]
+        inside = self._stamps[bisect_left(self._stamps, t_from_s):]
+        times = [t_from_s] + [t for t in inside if t_from_s < t < t_to_s] + [t_to_s]
         velocities = [self._velocity_at(t) for t in times]
         return sum((0.5 * (velocities[k] + velocities[k + 1]) * (times[k + 1] - times[k])
                     for k in range(len(times) - 1)), np.zeros(3))
@@ -57,7 +66,7 @@ class OwnMotionHistory:
     def _bracket(self, t_s: float) -> tuple[tuple, tuple, float]:
         """The samples either side of t and t's fraction between them (the first or the last
         sample twice, fraction 0, outside the recorded span)."""
-        k = int(np.searchsorted([s[0] for s in self._samples], t_s))
+        k = bisect_left(self._stamps, t_s)  # np.searchsorted's default side, 'left'
         if k == 0 or k == len(self._samples):
             edge = self._samples[0] if k == 0 else self._samples[-1]
             return edge, edge, 0.0
@@ -65,12 +74,17 @@ class OwnMotionHistory:
         return before, after, (t_s - before[0]) / (after[0] - before[0])
 
 
+def _clamped_age(age_s: float, max_age_s: float) -> float:
+    """The age clamped to [0, max_age_s] (np.clip's value, on floats)."""
+    return min(max(float(age_s), 0.0), float(max_age_s))
+
+
 def bearing_brought_to_now(bearing_yaw: np.ndarray, measured_s: float, now_s: float,
                            d_hat_m: float, neighbour_velocity_world: np.ndarray,
                            history: OwnMotionHistory, max_age_s: float) -> np.ndarray:
     """The yaw-frame bearing now, from one measured at `measured_s` (ages clamped to
     [0, max_age_s]: a clock offset between the mocap and this computer must not extrapolate)."""
-    age = float(np.clip(now_s - measured_s, 0.0, max_age_s))
+    age = _clamped_age(now_s - measured_s, max_age_s)
     if age == 0.0 or len(history) == 0:
         return np.asarray(bearing_yaw, float)
     then_s = now_s - age
@@ -95,7 +109,7 @@ def observed_bearing_brought_to_now(bearing_k_yaw: np.ndarray, relative_yaw_rad:
     taken as constant over the age (its yaw-rate times the age turns the bearing, not the
     positions, and is left out)."""
     direction_now = rot_z(relative_yaw_rad) @ np.asarray(bearing_k_yaw, float)
-    age = float(np.clip(now_s - measured_s, 0.0, max_age_s))
+    age = _clamped_age(now_s - measured_s, max_age_s)
     if age == 0.0 or len(history) == 0:
         return direction_now
     then_s = now_s - age

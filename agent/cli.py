@@ -147,10 +147,11 @@ def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
 def make_core(settings: AgentSettings) -> AgentCore:
     nmpc = None
     if settings.controller == "mpc":
-        from agent.nmpc import BearingNmpc, NmpcConfig
+        from agent.nmpc import NmpcConfig
+        from agent.solver_clock import CpuTimedNmpc
 
         base = NmpcConfig(control_period_s=1.0 / settings.rate_hz)
-        nmpc = BearingNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
+        nmpc = CpuTimedNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
     return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
 

@@ -133,6 +133,10 @@ class AgentCore:
         self.formation_scale_m: float | None = None
         """s_F measured by the ground station (set_motion), for DHatMode.DESIRED."""
         self._state: _Stamped[VehicleState] | None = None
+        self._own_yaw = 0.0
+        """The state's yaw (8), computed once per state (own_yaw)."""
+        self._own_rz: np.ndarray | None = None
+        """rot_z(own_yaw()), computed once per state when first needed."""
         self._motion_history = OwnMotionHistory()
         self._own_bearings: dict[int, _Stamped[np.ndarray]] = {}
         self._neighbour_yaws: dict[int, _Stamped[float]] = {}
@@ -157,8 +161,9 @@ class AgentCore:
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
-        self._motion_history.add(state.stamp_s, float(yaw_from_quaternion(state.quaternion)),
-                                 state.velocity_world_m_s)
+        self._own_yaw = float(yaw_from_quaternion(state.quaternion))
+        self._own_rz = None
+        self._motion_history.add(state.stamp_s, self._own_yaw, state.velocity_world_m_s)
 
     def on_own_bearings(self, targets: list[int], bearings: np.ndarray, stamp_s: float,
                         frame: str = "yaw") -> None:
@@ -208,7 +213,14 @@ class AgentCore:
         return None if self._state is None else self._state.value
 
     def own_yaw(self) -> float:
-        return float(yaw_from_quaternion(self._state.value.quaternion)) if self._state else 0.0
+        return self._own_yaw if self._state else 0.0
+
+    def _own_rot_z(self) -> np.ndarray:
+        """Rz(own yaw), the same matrix for every use in one step (read-only)."""
+        if self._own_rz is None:  # on_state clears it
+            self._own_rz = rot_z(self.own_yaw())
+            self._own_rz.setflags(write=False)
+        return self._own_rz
 
     def _fresh(self, item: _Stamped[T] | None, now_s: float, max_age_s: float
                ) -> TypeGuard[_Stamped[T]]:
@@ -267,13 +279,13 @@ class AgentCore:
 
     def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(12) for this agent: its yaw-frame velocity, yaw rate, and v_F in its yaw frame."""
-        v_formation_yaw = rot_z(self.own_yaw()).T @ np.asarray(self.motion.velocity_world, float)
+        v_formation_yaw = self._own_rot_z().T @ np.asarray(self.motion.velocity_world, float)
         return self.trivial_velocity_yaw(np.zeros(3)), self.motion.yaw_rate_rad_s, v_formation_yaw
 
     def trivial_velocity_yaw(self, relative_position_yaw: np.ndarray) -> np.ndarray:
         """(12) at a point `relative_position_yaw` from this agent (its yaw frame): this
         agent's own velocity at 0, a neighbour's there for the prediction (15)."""
-        rz = rot_z(self.own_yaw())
+        rz = self._own_rot_z()
         if self.reference is None:
             return rz.T @ np.asarray(self.motion.velocity_world, float)
         offset_yaw = self.reference.offset_from_centroid_yaw(self.agent_id) + relative_position_yaw

@@ -107,7 +107,8 @@ class AgentProcess:
         self.control_cpu_s = 0.0
         """Thread CPU time of the control steps (AgentCore.step), for the status."""
         self.solve_s = 0.0
-        """The solver's own time in those steps (the sum of their solve_ms), for the status."""
+        """The solver's CPU time in those steps (agent/solver_clock.py; without that clock,
+        the sum of their solve_ms, wall time), for the status."""
         self._publish = self._declare_publishers()
         self._command_record: TypedPublisher[m.VehicleCommand] | None = None
         if not vehicle.commands_on_bus:
@@ -322,7 +323,8 @@ class AgentProcess:
                 cpu_s = time.thread_time()
                 step = self.core.step(now)
                 self.control_cpu_s += time.thread_time() - cpu_s
-                self.solve_s += step.solve_ms * 1e-3
+                self.solve_s = getattr(self.core.nmpc, "solve_cpu_s",
+                                       self.solve_s + step.solve_ms * 1e-3)
                 self.fallbacks += step.is_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,

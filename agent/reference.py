@@ -26,6 +26,9 @@ class FormationReference:
     _offsets: dict[int, np.ndarray] = field(default_factory=dict, init=False, repr=False,
                                             compare=False)
     """offset_from_centroid_yaw's cache."""
+    _distances: dict[tuple[int, int], float] = field(default_factory=dict, init=False,
+                                                      repr=False, compare=False)
+    """desired_distance's cache."""
 
     def out_neighbours(self, agent_id: int) -> list[int]:
         return [j for i, j in self.edges if i == agent_id]
@@ -34,7 +37,10 @@ class FormationReference:
         return [i for i, j in self.edges if j == agent_id]
 
     def desired_distance(self, i: int, j: int) -> float:
-        return float(np.linalg.norm(self.desired_positions[j] - self.desired_positions[i]))
+        if (i, j) not in self._distances:
+            self._distances[(i, j)] = float(np.linalg.norm(self.desired_positions[j]
+                                                           - self.desired_positions[i]))
+        return self._distances[(i, j)]
 
     def offset_from_centroid_yaw(self, agent_id: int) -> np.ndarray:
         """The documented estimate of r_i = p_i - c_F for (12), in i's yaw frame.

@@ -51,7 +51,11 @@ def quat_to_rotation(q: np.ndarray) -> np.ndarray:
 
 def yaw_from_quaternion(q: np.ndarray) -> np.ndarray | float:
     """Yaw (8): atan2(2(qw qz + qx qy), 1 - 2(qy^2 + qz^2))."""
-    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    q = np.asarray(q, float)
+    if q.shape == (4,):  # one quaternion: the same arithmetic on floats, without moveaxis
+        w, x, y, z = q.tolist()
+        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    w, x, y, z = np.moveaxis(q, -1, 0)
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
@@ -90,6 +94,9 @@ def quat_derivative_body_rates(q: np.ndarray, rates_body: np.ndarray) -> np.ndar
 def rot_z(psi: np.ndarray | float) -> np.ndarray:
     """Rz(psi), shape (..., 3, 3)."""
     psi = np.asarray(psi, float)
+    if psi.ndim == 0:  # one angle: the same values, without the stacking machinery
+        c0, s0 = float(np.cos(psi)), float(np.sin(psi))
+        return np.array([[c0, -s0, 0.0], [s0, c0, 0.0], [0.0, 0.0, 1.0]])
     c, s = np.cos(psi), np.sin(psi)
     zero, one = np.zeros_like(psi), np.ones_like(psi)
     r = np.stack([c, -s, zero, s, c, zero, zero, zero, one], axis=-1)

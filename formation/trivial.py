@@ -48,9 +48,18 @@ def agent_velocity_world(
     r = np.asarray(offset_from_centroid_world, float)
     return (
         np.asarray(motion.velocity_world, float)
-        + motion.yaw_rate_rad_s * np.cross(E3, r)
+        + motion.yaw_rate_rad_s * _z_cross(r)
         + (motion.scale_rate_m_s / max(scale_m, 1e-6)) * r
     )
+
+
+def _z_cross(r: np.ndarray) -> np.ndarray:
+    """z0 x r: np.cross(E3, r), for one vector with np.cross's own arithmetic, term by term
+    (a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0 with a = (0, 0, 1)), without its overhead."""
+    if r.shape != (3,):
+        return np.cross(E3, r)
+    r0, r1, r2 = r.tolist()
+    return np.array([0.0 * r2 - 1.0 * r1, 1.0 * r0 - 0.0 * r2, 0.0 * r1 - 0.0 * r0])
 
 
 def map_trivial_motion(

@@ -5,11 +5,12 @@ the simulator's stats over the flight: missed deadlines (as a share of the nomin
 control ticks), timer-fallback steps, the solve time's p50/p95/p99 (the worst agent's, from
 the 5 Hz status samples), the bearing -> command latency p50/p99 (the simulator's: a bearing's
 stamp to the command built on it arriving at the vehicle), CPU per agent (psutil: user +
-system time of each agent process) split into the solver (the status's solve_s: the native
-NMPC step's own clock), the Python around it in the control step (control_cpu_s - solve_s)
-and the rest (I/O: receiving, sending, publishing, Zenoh's threads); "non-solver" is the
-whole process minus the solver. Also received samples/s per agent, the simulator's CPU and
-slip, the final error, and the load average (other sessions may share the machine).
+system time of each agent process) split into the solver (the status's solve_s: thread CPU
+time around each NMPC solve, agent/solver_clock.py), the Python around it in the control
+step (control_cpu_s - solve_s) and the rest (I/O: receiving, sending, publishing, Zenoh's
+threads); "non-solver" is the whole process minus the solver. Also received samples/s per
+agent, the simulator's CPU and slip, the final error, and the load average (other sessions
+may share the machine).
 """
 
 from __future__ import annotations
@@ -167,8 +168,8 @@ def bench_swarm(
     vehicle: str = typer.Option("zenoh", help="zenoh (the direct path) or mavsdk."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the rows (a list with "
                                           "agents, missed_share, solve_ms_p99, "
-                                          "latency_ms_p99, cpu_per_agent(_solver, _step_python, _io, "
-                                          "_non_solver), "
+                                          "latency_ms_p99, cpu_per_agent(_solver, "
+                                          "_step_python, _io, _non_solver), "
                                           "received_per_agent_per_s, sim_slip_s, "
                                           "final_error_deg, load_avg_1min, ...) here."),
 ) -> None:

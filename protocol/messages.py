@@ -228,9 +228,9 @@ class AgentStatus(Message):
     """CPU time (thread time) of the control steps (AgentCore.step: the solver and the
     Python around it), since the agent started; the process's other CPU is I/O."""
     solve_s: float = _f(Float(0.0, 1e9), default=0.0)
-    """The solver's own time, summed over the control steps since the agent started (each
-    step's solve_ms: the native NMPC step's clock around the C call); control_cpu_s minus
-    this is the Python around the solve."""
+    """The solver's CPU time (thread time around BearingNmpc.solve), summed over the control
+    steps since the agent started; control_cpu_s minus this is the Python around the
+    solve."""
 
 
 @dataclass(frozen=True, eq=False)
