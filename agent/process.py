@@ -9,7 +9,10 @@ and a liveliness token.
 
 Event-driven: a control step runs when a new own-bearing sample arrives (rate-limited to
 the control rate), and by the timer fallback when bearings stop (transport/realtime.py
-run_on_trigger; the fallback steps are counted in the status's timer_ticks).
+run_on_trigger; the fallback steps are counted in the status's timer_ticks). The high-rate
+streams a step reads (the neighbours' bearings, the motion, the zenoh backend's state) are
+polled subscriptions, handled at the start of each step on the control thread; the own
+bearings (the trigger), the formation, the commands and the heartbeat keep their callbacks.
 
 Modes: agent/mode_machine.py. Offboard: every step reads the vehicle's status. While the
 vehicle is out of offboard the agent brakes (its setpoints reach nothing but keep the stream
@@ -141,7 +144,8 @@ class AgentProcess:
         sub = self.bus.subscribe
         sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
         sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
-        sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion)
+        self._motion_sub = sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion,
+                               polled=True)
         sub(keys.gs_command(swarm), m.Command, self._on_command)
         sub(keys.gs_heartbeat(swarm), m.GsHeartbeat, self._on_heartbeat)
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
@@ -157,7 +161,7 @@ class AgentProcess:
         for new in sorted(wanted - set(self._neighbour_subs)):
             self._neighbour_subs[new] = self.bus.subscribe(
                 keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
-                self._on_neighbour)
+                self._on_neighbour, polled=True)
 
     @property
     def subscribed_neighbours(self) -> frozenset[int]:
@@ -312,6 +316,7 @@ class AgentProcess:
         self._supervise_offboard(time.monotonic())
         if self._neighbours != self.subscribed_neighbours:
             self._match_neighbour_subscriptions()
+        self._drain_streams()
         state = self.vehicle.state()
         with self._lock:
             if state is not None:
@@ -339,6 +344,14 @@ class AgentProcess:
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
+
+    def _drain_streams(self) -> None:
+        """The neighbours' bearings and the motion that arrived since the last step, handled
+        here on the control thread (polled subscriptions: transport.bus); the vehicle's
+        state is drained by its backend's state()."""
+        self._motion_sub.drain()
+        for subscription in self._neighbour_subs.values():
+            subscription.drain()
 
     def _send(self, command: ThrustRates, built_s: float, source_bearing_s: float) -> None:
         """Every command passes the one clamp (agent.command.CommandGate: finite, within

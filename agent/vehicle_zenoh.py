@@ -34,7 +34,9 @@ class ZenohVehicle:
         """False once the simulator reports the vehicle crashed (sim/<id>/state)."""
         self._received_s = 0.0
         self._command = bus.publisher(keys.sim_command(bus.swarm, agent_id), VehicleCommand)
-        bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg, self._on_state)
+        self._state_sub = bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg,
+                                        self._on_state, polled=True)
+        """Polled: state() handles what arrived, on the caller's (the control) thread."""
         self.mode = "offboard"
         self._exit = OffboardExit.NONE
         self._sends = 0
@@ -62,6 +64,8 @@ class ZenohVehicle:
             time.sleep(0.02)
 
     def state(self) -> VehicleState | None:
+        """The newest state (the samples that arrived are handled first)."""
+        self._state_sub.drain()
         with self._lock:
             return self._state
 
@@ -90,6 +94,7 @@ class ZenohVehicle:
         self._resumes += 1
 
     def status(self) -> VehicleStatus:
+        self._state_sub.drain()
         with self._lock:
             armed = self._armed
         return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=armed,

@@ -39,9 +39,15 @@ def peek_header(payload: Any) -> tuple[str, int, float] | None:
     """(sender, seq, stamp_s) of a payload whose header is well formed, else None (decode
     then says what is wrong). Unpacks only: nothing else of the message is checked."""
     try:
-        if not isinstance(payload, bytes | bytearray | memoryview) or len(payload) > MAX_PAYLOAD:
-            return None
-        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+        raw = unpack(payload)
+    except ProtocolError:
+        return None
+    return header_of(raw)
+
+
+def header_of(raw: Any) -> tuple[str, int, float] | None:
+    """peek_header's answer from an already unpacked payload (unpack)."""
+    try:
         sender, seq, stamp = raw["sender"], raw["seq"], raw["stamp_s"]
     except Exception:  # noqa: BLE001 - anything malformed is decode's to report
         return None
@@ -51,29 +57,44 @@ def peek_header(payload: Any) -> tuple[str, int, float] | None:
     return sender, seq, float(stamp)
 
 
+def unpack(payload: Any) -> Any:
+    """The msgpack object in a payload (bytes-like, at most MAX_PAYLOAD), not yet checked to
+    be a message: decode_unpacked does that. Raises ProtocolError."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise ProtocolError(f"decode: payload is {type(payload).__name__}, not bytes")
+    if len(payload) > MAX_PAYLOAD:
+        raise ProtocolError(f"decode: {len(payload)} bytes, above {MAX_PAYLOAD}")
+    try:
+        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+    except Exception as exc:
+        raise ProtocolError(f"decode: not msgpack ({type(exc).__name__})") from None
+
+
 @overload
 def decode(payload: Any, expected_type: type[M]) -> M: ...
 @overload
 def decode(payload: Any, expected_type: None = None) -> Message: ...
 def decode(payload: Any, expected_type: type[Message] | None = None) -> Message:
     """The message in `payload` (bytes-like), checked to be `expected_type` if given."""
+    return decode_unpacked(unpack(payload), expected_type)
+
+
+@overload
+def decode_unpacked(raw: Any, expected_type: type[M]) -> M: ...
+@overload
+def decode_unpacked(raw: Any, expected_type: None = None) -> Message: ...
+def decode_unpacked(raw: Any, expected_type: type[Message] | None = None) -> Message:
+    """decode() from the unpacked payload (unpack): a receiver that peeked at the header
+    unpacks once."""
     try:
-        return _decode(payload, expected_type)
+        return _decode(raw, expected_type)
     except ProtocolError:
         raise
     except Exception as exc:  # defensive: nothing but ProtocolError ever escapes
         raise ProtocolError(f"decode: {type(exc).__name__}: {str(exc)[:100]}") from None
 
 
-def _decode(payload: Any, expected_type: type[Message] | None) -> Message:
-    if not isinstance(payload, bytes | bytearray | memoryview):
-        raise ProtocolError(f"decode: payload is {type(payload).__name__}, not bytes")
-    if len(payload) > MAX_PAYLOAD:
-        raise ProtocolError(f"decode: {len(payload)} bytes, above {MAX_PAYLOAD}")
-    try:
-        raw = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
-    except Exception as exc:
-        raise ProtocolError(f"decode: not msgpack ({type(exc).__name__})") from None
+def _decode(raw: Any, expected_type: type[Message] | None) -> Message:
     if not isinstance(raw, dict):
         raise ProtocolError(f"decode: top level is {type(raw).__name__}, not a map")
     version = raw.get("v")

@@ -14,7 +14,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, TypeVar, overload
 
-from protocol.codec import decode, peek_header
+from protocol.codec import decode_unpacked, header_of, unpack
 from protocol.errors import ProtocolError
 from protocol.messages import Message
 
@@ -145,16 +145,17 @@ def receive(payload: Any, expected_type: type[Message] | None, *, key: str,
 
     sender, if given, is the only sender accepted on this key (e.g. "agent/3"). With a
     tracker, a header the tracker has already seen (a replay) is rejected before the body
-    is decoded (protocol.codec.peek_header).
+    is decoded (protocol.codec.header_of). The payload is unpacked once.
     """
     try:
+        raw = unpack(payload)
         if tracker is not None:
-            header = peek_header(payload)
+            header = header_of(raw)
             if header is not None and tracker.is_old(key, *header):
                 tracker.rejected += 1
                 raise ProtocolError(f"{key}: replayed or out-of-order seq {header[1]} from "
                                     f"{header[0]!r}")
-        msg = decode(payload, expected_type)
+        msg = decode_unpacked(raw, expected_type)
         if sender is not None and msg.sender != sender:
             raise ProtocolError(f"sender {msg.sender!r}, expected {sender!r}")
         if tracker is not None:

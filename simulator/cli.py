@@ -45,6 +45,8 @@ def sim(
     lift: float = typer.Option(0.0, help="Metres added to every start altitude."),
     noise: bool = typer.Option(True),
     command_timeout: float = typer.Option(0.5, help="Failsafe hold after this long (s)."),
+    physics_dt: float = typer.Option(5e-3, help="Physics (RK4) step (s); 1 / 200 Hz (the "
+                                     "rate loop) must be a multiple of it: 5 ms, 2.5 ms, 1 ms."),
     duration: float | None = typer.Option(None, help="Stop after this much simulated time."),
     stats_out: Path | None = typer.Option(None, help="Write command/latency stats JSON here."),
     mavlink: bool = typer.Option(False, help="PX4-compatible MAVLink endpoints (MAVSDK agents);"
@@ -78,11 +80,16 @@ def sim(
                                   local_base_port=mavlink_local_base_port)
         positions = positions.copy()
         positions[:, 2] = 0.0
+    ratio = 1.0 / (200.0 * physics_dt) if physics_dt > 0 else 0.0
+    if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
+        raise typer.BadParameter(f"{physics_dt} s does not divide the 5 ms rate-loop tick",
+                                 param_hint="--physics-dt")
     options = SimOptions(mavlink=endpoint, speed=speed, bearing_hz=bearing_rate,
                          bearing_frame=bearing_frame,
                          bearing_noise=bearing_noise, dropout=dropout, fov_deg=fov_deg,
                          yaw_bias_deg=parse_biases(yaw_bias_deg, spec.n),
-                         command_timeout_s=command_timeout, noise=noise, seed=seed)
+                         command_timeout_s=command_timeout, noise=noise, seed=seed,
+                         physics_dt_s=physics_dt)
     bus = open_bus(swarm, "sim", zenoh_config, zenoh_connect or None, security_dir=security_dir)
     process = SimProcess(spec, positions, yaws, bus, params, options)
     log.info("simulating %d vehicles of %s at %.1fx real time", spec.n, spec.name, speed)

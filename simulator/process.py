@@ -56,7 +56,10 @@ class SimOptions:
     """Most simulated time one tick catches up; a longer lag is dropped (slipped_s)."""
     noise: bool = True
     seed: int = 0
-    physics_dt_s: float = 1e-3
+    physics_dt_s: float = 5e-3
+    """RK4 step (s): 5 ms, the authors' model and the Monte Carlo's, one step per 200 Hz
+    rate-loop tick (1 ms cost the simulator 5 physics steps per tick; tests/test_physics.py
+    holds at both)."""
     mavlink: EndpointConfig | None = None
     """Set: vehicles are reached through PX4-compatible MAVLink endpoints (MAVSDK agents);
     Zenoh commands are then only recorded, for the MAVSDK latency."""

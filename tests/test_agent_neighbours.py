@@ -35,8 +35,9 @@ def formation(version: int, edges: list[tuple[int, int]]) -> m.FormationRef:
 
 def publish_until(process: AgentProcess, neighbours: dict[int, Bus], wanted: set[int],
                   timeout_s: float = 15.0) -> set[int]:
-    """Every neighbour bus publishes its AgentBearings at 50 Hz until the agent holds a yaw
-    from each of `wanted`; returns the agents whose yaw it holds."""
+    """Every neighbour bus publishes its AgentBearings at 50 Hz, and the agent steps (its
+    step handles the polled neighbour subscriptions), until it holds a yaw from each of
+    `wanted`; returns the agents whose yaw it holds."""
     publishers = {j: bus.publisher(keys.agent_bearings(bus.swarm, j), m.AgentBearings)
                   for j, bus in neighbours.items()}
     deadline = time.monotonic() + timeout_s
@@ -46,6 +47,7 @@ def publish_until(process: AgentProcess, neighbours: dict[int, Bus], wanted: set
             publisher.put(agent_id=j, yaw_rad=0.1 * j, yaw_rate_rad_s=0.0, targets=(),
                           bearings=np.zeros((0, 3)), measured_stamp_s=np.zeros(0))
         time.sleep(0.02)
+        process.tick(time.time())
         seen = {int(k.split("/")[1]) for k in process.core.data_ages(time.time())
                 if k.startswith("yaw/")}
     for publisher in publishers.values():

@@ -17,6 +17,8 @@ from protocol.receive import RejectCounter, SequenceTracker, receive
 
 LOG = logging.getLogger("transport")
 M = TypeVar("M", bound=Message)
+POLLED_CAPACITY = 16
+"""Samples a polled subscription keeps between drains (per key expression; the oldest go)."""
 
 _PRIORITY = {
     Priority.REAL_TIME: zenoh.Priority.REAL_TIME,
@@ -56,12 +58,33 @@ class TypedPublisher(Generic[M]):
 
 
 class Subscription:
-    """One declared subscriber; `undeclare()` ends it (and removes it from its bus)."""
+    """One declared subscriber; `undeclare()` ends it (and removes it from its bus).
 
-    def __init__(self, bus: Bus, subscriber: Any, key_expr: str) -> None:
+    A polled one (Bus.subscribe(polled=True)) queues its samples in Zenoh (a ring of
+    `capacity`, the oldest dropped) and handles them only when `drain()` is called, on the
+    caller's thread: no Python thread per subscription, no GIL hand-off per sample."""
+
+    def __init__(self, bus: Bus, subscriber: Any, key_expr: str,
+                 handle: Callable[[zenoh.Sample], None] | None = None) -> None:
         self.key_expr = key_expr
         self._bus = bus
         self._subscriber = subscriber
+        self._handle = handle
+        self._draining = threading.Lock()
+        """One drain at a time: samples are handled in their order (the sequence check)."""
+
+    def drain(self) -> int:
+        """Handle every queued sample (decode, validate, call back) now; how many there were.
+        A callback subscription has nothing queued (0)."""
+        if self._handle is None:
+            return 0
+        count = 0
+        with self._draining:
+            while self._subscriber in self._bus._subscribers \
+                    and (sample := self._subscriber.try_recv()) is not None:
+                self._handle(sample)
+                count += 1
+        return count
 
     def undeclare(self) -> None:
         if self._subscriber in self._bus._subscribers:
@@ -96,7 +119,8 @@ class Bus:
 
     def subscribe(self, key_expr: str, message_type: type[M],
                   callback: Callable[[M, str], None],
-                  accept_key: Callable[[str], bool] | None = None) -> Subscription:
+                  accept_key: Callable[[str], bool] | None = None, *,
+                  polled: bool = False, capacity: int = POLLED_CAPACITY) -> Subscription:
         """Decode, validate and sequence-check each sample; call back with (msg, key).
 
         This is the one place a process decodes what it receives (protocol.receive).
@@ -105,6 +129,11 @@ class Bus:
         it never reaches the callback. An exception in the callback is counted and logged.
         accept_key(key), if given, is asked first: a sample on a key it declines (a
         non-neighbour's, say) is counted in self.ignored and never decoded.
+
+        polled: the samples wait in a ring of `capacity` (the oldest dropped) until the
+        returned Subscription's drain(), which runs all of the above on the caller's thread
+        (a control loop that reads a stream once per step); else each sample is handled on
+        its subscriber's own Python thread as it arrives.
         """
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -123,6 +152,11 @@ class Bus:
                 self.callback_errors += 1
                 LOG.exception("callback for %s failed", key)
 
+        if polled:
+            ring = self.session.declare_subscriber(key_expr,
+                                                   zenoh.handlers.RingChannel(capacity))
+            self._subscribers.append(ring)
+            return Subscription(self, ring, key_expr, on_sample)
         subscriber = self.session.declare_subscriber(key_expr, on_sample)
         self._subscribers.append(subscriber)
         return Subscription(self, subscriber, key_expr)
