@@ -12,6 +12,7 @@ from campaign.switches import switches
 from formation.cli import rigidity
 from groundstation.cli import gs
 from groundstation.view_cli import view
+from launcher.bench_protocol import bench_protocol
 from launcher.bench_swarm import bench_swarm
 from launcher.demo import demo
 from launcher.doctor import doctor
@@ -41,7 +42,8 @@ COMMANDS: dict[str, Callable[..., None]] = {
     "plot": plot, "report": report, "view": view, "doctor": doctor,
 }
 BENCHMARKS: dict[str, Callable[..., None]] = {
-    "mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm}
+    "mpc": bench_mpc, "montecarlo": bench_montecarlo, "swarm": bench_swarm,
+    "protocol": bench_protocol}
 
 for name, command in COMMANDS.items():
     app.command(name)(command)

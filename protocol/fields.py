@@ -21,6 +21,8 @@ MAX_ID = 1023
 """Agent ids are integers in 0..MAX_ID."""
 UNIT_TOL = 1e-3
 """Allowed |norm - 1| of unit vectors (bearings) and quaternions."""
+SMALL_ARRAY = 64
+"""Arrays of at most this many values are checked on Python floats (Array._check_small)."""
 
 
 class Spec:
@@ -194,19 +196,42 @@ class Array(Spec):
         except Exception as exc:  # ragged lists, objects, strings...
             raise ProtocolError(f"{where}: not a float array ({type(exc).__name__})") from None
         self._check_shape(arr.shape, where)
-        if arr.size and not float(np.max(np.abs(arr))) <= self.limit:  # NaN fails too
+        if 0 < arr.size <= SMALL_ARRAY:
+            self._check_small(arr, where)
+        elif arr.size:
+            self._check_large(arr, where)
+        arr.setflags(write=False)
+        return arr
+
+    def _check_large(self, arr: np.ndarray, where: str) -> None:
+        if not float(np.max(np.abs(arr))) <= self.limit:  # NaN fails too
             if not np.all(np.isfinite(arr)):
                 raise ProtocolError(f"{where}: contains NaN or inf")
             raise ProtocolError(f"{where}: magnitude above {self.limit}")
-        if self.lo is not None and arr.size and float(np.min(arr)) < self.lo:
+        if self.lo is not None and float(np.min(arr)) < self.lo:
             raise ProtocolError(f"{where}: value below {self.lo}")
-        if self.unit and arr.size:
+        if self.unit:
             norms = np.linalg.norm(arr, axis=-1)
             worst = float(np.max(np.abs(norms - 1.0)))
             if worst > UNIT_TOL:
                 raise ProtocolError(f"{where}: not unit (|norm - 1| = {worst:.3g})")
-        arr.setflags(write=False)
-        return arr
+
+    def _check_small(self, arr: np.ndarray, where: str) -> None:
+        """_check_large's checks on floats: the per-step messages' arrays are a few values,
+        where numpy's reductions cost more than the arithmetic."""
+        flat = arr.ravel().tolist()
+        if not all(map(math.isfinite, flat)):
+            raise ProtocolError(f"{where}: contains NaN or inf")
+        if max(map(abs, flat)) > self.limit:
+            raise ProtocolError(f"{where}: magnitude above {self.limit}")
+        if self.lo is not None and min(flat) < self.lo:
+            raise ProtocolError(f"{where}: value below {self.lo}")
+        if self.unit:
+            width = arr.shape[-1] if arr.ndim else 1
+            worst = max(abs(math.sqrt(sum(x * x for x in flat[k:k + width])) - 1.0)
+                        for k in range(0, len(flat), width))
+            if worst > UNIT_TOL:
+                raise ProtocolError(f"{where}: not unit (|norm - 1| = {worst:.3g})")
 
     def _check_shape(self, shape: tuple[int, ...], where: str) -> None:
         if len(shape) != len(self.shape) or any(

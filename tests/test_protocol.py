@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import json
 import logging
 import math
 import sys
@@ -414,3 +415,20 @@ def test_a_replayed_header_is_rejected_before_its_body_is_decoded():
     assert receive(encode(yaw(6, T0 + 0.02)), GsHeartbeat, key=k, tracker=tracker,
                    rejects=rejects)
     assert peek_header(b"junk") is None and peek_header(encode(yaw(7, T0))) == ("agent/3", 7, T0)
+
+
+def test_bench_protocol_prints_every_message_and_every_kind_of_rejection(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from launcher.cli import app
+
+    out = tmp_path / "protocol.json"
+    result = CliRunner().invoke(app, ["bench", "protocol", "--count", "20", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    figures = json.loads(out.read_text())
+    assert {r["message"] for r in figures["messages"]} >= {"AgentBearings", "VehicleCommand",
+                                                           "VehicleStateMsg", "SimBearings"}
+    assert all(r["receive_us"] > 0 and r["build_us"] > 0 for r in figures["messages"])
+    kinds = {r["kind"] for r in figures["rejects"]}
+    assert {"not msgpack", "NaN in an array", "replayed header"} <= kinds
+    assert "rejecting a malformed AgentBearings" in result.output
