@@ -80,7 +80,7 @@ class Subscription:
             return 0
         count = 0
         with self._draining:
-            while self._subscriber in self._bus._subscribers \
+            while not self._bus._closed and self._subscriber in self._bus._subscribers \
                     and (sample := self._subscriber.try_recv()) is not None:
                 self._handle(sample)
                 count += 1
