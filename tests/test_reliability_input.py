@@ -63,6 +63,10 @@ class FakeSubscription:
     def __init__(self, bus: FakeBus, key_expr: str) -> None:
         self.bus, self.key_expr = bus, key_expr
 
+    def drain(self) -> int:
+        """The tests call the callbacks themselves: nothing is ever queued here."""
+        return 0
+
     def undeclare(self) -> None:
         self.bus.callbacks.pop(self.key_expr, None)
 
@@ -83,7 +87,8 @@ class FakeBus:
         return FakePublisher(message_type)
 
     def subscribe(self, key_expr: str, _message_type, callback,
-                  accept_key=None) -> FakeSubscription:
+                  accept_key=None, *, polled: bool = False,
+                  capacity: int = 16) -> FakeSubscription:
         self.callbacks[key_expr] = callback
         return FakeSubscription(self, key_expr)
 
