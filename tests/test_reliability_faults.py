@@ -17,6 +17,7 @@ from agent.process import AgentProcess
 from agent.vehicle import CommandStamp, VehicleStatus
 from formation.metrics import THRESHOLD_DEG
 from formation.types import ThrustRates, VehicleState
+from groundstation.process import GsOptions
 from tests.conftest import free_port
 from tests.swarm_harness import Observer, TestSwarm, wait_for
 from tests.test_reliability_input import (
@@ -228,7 +229,10 @@ def test_groundstation_killed_agents_keep_formation_then_hold(tmp_path: Path) ->
         swarm.stop()
     print(f"gs kill: modes at 2 s {flying}, error {error_flying:.2f} deg, hold after "
           f"{hold_s:.1f} s, max drift {drift:.2f} m")
-    assert flying == ["flying"] * 3 and held and 3.0 <= hold_s <= 6.5
+    # the 3 s count from the last heartbeat, which left up to one heartbeat period before
+    # the kill
+    earliest = 3.0 - 1.0 / GsOptions().heartbeat_hz
+    assert flying == ["flying"] * 3 and held and earliest <= hold_s <= 6.5
     assert drift < 0.5
 
 
