@@ -9,7 +9,10 @@ and a liveliness token.
 
 Event-driven: a control step runs when a new own-bearing sample arrives (rate-limited to
 the control rate), and by the timer fallback when bearings stop (transport/realtime.py
-run_on_trigger; the fallback steps are counted in the status's timer_ticks).
+run_on_trigger; the fallback steps are counted in the status's timer_ticks). The high-rate
+streams a step reads (the neighbours' bearings, the motion, the zenoh backend's state) are
+polled subscriptions, handled at the start of each step on the control thread; the own
+bearings (the trigger), the formation, the commands and the heartbeat keep their callbacks.
 
 Modes: agent/mode_machine.py. Offboard: every step reads the vehicle's status. While the
 vehicle is out of offboard the agent brakes (its setpoints reach nothing but keep the stream
@@ -106,6 +109,9 @@ class AgentProcess:
         """Set by each new own-bearing sample: it releases a control step."""
         self.control_cpu_s = 0.0
         """Thread CPU time of the control steps (AgentCore.step), for the status."""
+        self.solve_s = 0.0
+        """The solver's CPU time in those steps (agent/solver_clock.py; without that clock,
+        the sum of their solve_ms, wall time), for the status."""
         self._publish = self._declare_publishers()
         self._command_record: TypedPublisher[m.VehicleCommand] | None = None
         if not vehicle.commands_on_bus:
@@ -138,7 +144,8 @@ class AgentProcess:
         sub = self.bus.subscribe
         sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
         sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
-        sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion)
+        self._motion_sub = sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion,
+                               polled=True)
         sub(keys.gs_command(swarm), m.Command, self._on_command)
         sub(keys.gs_heartbeat(swarm), m.GsHeartbeat, self._on_heartbeat)
         self.bus.watch_liveliness(keys.expr(swarm, keys.Kind.AGENT_ALIVE), self._on_join,
@@ -154,7 +161,7 @@ class AgentProcess:
         for new in sorted(wanted - set(self._neighbour_subs)):
             self._neighbour_subs[new] = self.bus.subscribe(
                 keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
-                self._on_neighbour)
+                self._on_neighbour, polled=True)
 
     @property
     def subscribed_neighbours(self) -> frozenset[int]:
@@ -309,6 +316,7 @@ class AgentProcess:
         self._supervise_offboard(time.monotonic())
         if self._neighbours != self.subscribed_neighbours:
             self._match_neighbour_subscriptions()
+        self._drain_streams()
         state = self.vehicle.state()
         with self._lock:
             if state is not None:
@@ -320,6 +328,8 @@ class AgentProcess:
                 cpu_s = time.thread_time()
                 step = self.core.step(now)
                 self.control_cpu_s += time.thread_time() - cpu_s
+                self.solve_s = getattr(self.core.nmpc, "solve_cpu_s",
+                                       self.solve_s + step.solve_ms * 1e-3)
                 self.fallbacks += step.is_fallback
             else:
                 step = ControlStep(braking_hover_command(state, self.core.params), None,
@@ -334,6 +344,14 @@ class AgentProcess:
         self.steps += 1
         self._publish_outputs(now, state, step, published_bearings, reference)
         return step
+
+    def _drain_streams(self) -> None:
+        """The neighbours' bearings and the motion that arrived since the last step, handled
+        here on the control thread (polled subscriptions: transport.bus); the vehicle's
+        state is drained by its backend's state()."""
+        self._motion_sub.drain()
+        for subscription in self._neighbour_subs.values():
+            subscription.drain()
 
     def _send(self, command: ThrustRates, built_s: float, source_bearing_s: float) -> None:
         """Every command passes the one clamp (agent.command.CommandGate: finite, within
@@ -420,4 +438,5 @@ class AgentProcess:
             clamped=self.gate.clamped, watchdog_trips=vehicle.watchdog_trips,
             link_losses=vehicle.link_losses, offboard_resumes=vehicle.offboard_resumes,
             loop_slipped_s=float(self.loop.slipped_s), received_samples=self.bus.received,
-            timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s))
+            timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s),
+            solve_s=float(self.solve_s))
