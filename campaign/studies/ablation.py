@@ -40,6 +40,8 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_dhat_des_w05": ("mpc", {"d_hat_mode": "desired", "mpc_observed_weight": 0.5}, {}),
     "observed_yaw1": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 1.0)}),
     "observed_yaw3": ("mpc", {}, {"motion_q": (0.3, 0.3, 0.3, 3.0)}),
+    "observed_rates05": ("mpc", {}, {"input_weights": (0.02, 0.5, 0.5, 0.5)}),
+    "observed_rates1": ("mpc", {}, {"input_weights": (0.05, 1.0, 1.0, 1.0)}),
     "observed_no_yaw_tree": ("mpc", {}, {"yaw_agreement_weight": 0.0}),
     "observed_yaw_tree03": ("mpc", {}, {"yaw_agreement_weight": 0.3}),
     "observed_yaw_tree3": ("mpc", {}, {"yaw_agreement_weight": 3.0}),
