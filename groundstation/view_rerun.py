@@ -4,11 +4,15 @@ Rerun's own MCAP importer (`rerun mcap convert`) turns the recording's FrameTran
 PosesInFrame into transforms and poses but keeps SceneUpdate as raw protobuf and JSON as raw
 bytes (docs/view.md); this writes the scene as Rerun archetypes instead: vehicles (Points3D,
 coloured by mode, labelled), bearing rays (LineStrips3D, coloured by error), the ghost, the
-predictions, the arena (Boxes3D) and the plots (Scalars), on a `log_time` timeline.
+predictions, the arena (Boxes3D) and the plots (Scalars), on a `flight_time` timeline (the recording's log times; not Rerun's own `log_time`, which
+is the wall clock of the conversion), with a
+default blueprint (`blueprint()`): the 3D world beside the swarm's bearing error, the agents'
+solve times and deadline misses.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -25,6 +29,15 @@ from protocol.errors import ProtocolError
 
 if TYPE_CHECKING:
     from rerun import RecordingStream
+    from rerun.blueprint import Blueprint
+
+# The recording's log time; Rerun's own `log_time` timeline is the time of logging (here, of
+# the conversion), so a timeline of that name would be overwritten.
+TIMELINE = "flight_time"
+# The 3D view's first eye, from the formation's centroid, in units of its radius (the largest
+# distance of a vehicle from the centroid, at least 1 m): south-east of it and above; the
+# user turns it with the mouse.
+EYE_FROM_CENTROID = np.array([1.5, -2.0, 1.3])
 
 
 def _rgba(colour: RGBA) -> list[int]:
@@ -35,7 +48,7 @@ def log_scene(rec: RecordingStream, scene: Scene) -> None:
     import rerun as rr
 
     log = rec.log
-    rec.set_time("log_time", timestamp=np.datetime64(scene.stamp_ns, "ns"))
+    rec.set_time(TIMELINE, timestamp=np.datetime64(scene.stamp_ns, "ns"))
     if scene.vehicles:
         log("world/vehicles", rr.Points3D(
             [v.position for v in scene.vehicles], radii=0.12,
@@ -60,10 +73,36 @@ def log_scene(rec: RecordingStream, scene: Scene) -> None:
 def log_status(rec: RecordingStream, status: m.AgentStatus, stamp_ns: int) -> None:
     import rerun as rr
 
-    rec.set_time("log_time", timestamp=np.datetime64(stamp_ns, "ns"))
+    rec.set_time(TIMELINE, timestamp=np.datetime64(stamp_ns, "ns"))
     base = f"plots/agent/{status.agent_id}"
     rec.log(f"{base}/solve_ms", rr.Scalars(status.solve_ms))
     rec.log(f"{base}/deadline_misses", rr.Scalars(float(status.deadline_misses)))
+
+
+def blueprint(agent_ids: Sequence[int], positions: Sequence[np.ndarray]) -> Blueprint:
+    """The default layout: the world in 3D (two thirds), looking at the vehicles' `positions`,
+    and to its right the swarm's bearing error and each agent's NMPC solve time and deadline
+    misses; side panels collapsed."""
+    import rerun.blueprint as rrb
+
+    centroid = np.mean(positions, axis=0) if positions else np.zeros(3)
+    radius = max([1.0, *(float(np.linalg.norm(q - centroid)) for q in positions)])
+    world = rrb.Spatial3DView(
+        name="formation (world, ENU)", origin="/world",
+        eye_controls=rrb.EyeControls3D(position=centroid + radius * EYE_FROM_CENTROID,
+                                       look_target=centroid, eye_up=(0.0, 0.0, 1.0)))
+
+    def per_agent(series: str) -> list[str]:
+        return [f"/plots/agent/{i}/{series}" for i in agent_ids]
+
+    plots = rrb.Vertical(
+        rrb.TimeSeriesView(name="swarm bearing error (deg)", origin="/plots/swarm"),
+        rrb.TimeSeriesView(name="NMPC solve time (ms)", contents=per_agent("solve_ms")),
+        rrb.TimeSeriesView(name="deadline misses", contents=per_agent("deadline_misses")))
+    return rrb.Blueprint(rrb.Horizontal(world, plots, column_shares=[2, 1]),
+                         rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE))
 
 
 def write_rrd(path: Path, out: Path, arena: tuple[np.ndarray, np.ndarray] | None = None
@@ -73,7 +112,7 @@ def write_rrd(path: Path, out: Path, arena: tuple[np.ndarray, np.ndarray] | None
 
     rec = rr.RecordingStream("bearing-formations")
     rec.save(str(out))
-    state, last, logged = SceneState(arena=arena), None, 0
+    state, last, logged, scene = SceneState(arena=arena), None, 0, None
     period = int(1e9 / SCENE_HZ)
     for key, stamp_ns, payload in read_recording(path):
         try:
@@ -87,7 +126,11 @@ def write_rrd(path: Path, out: Path, arena: tuple[np.ndarray, np.ndarray] | None
             log_status(rec, msg, stamp_ns)
         elif isinstance(msg, m.MocapFrame) and (last is None or stamp_ns - last >= period):
             last = stamp_ns
-            log_scene(rec, state.scene(stamp_ns))
+            scene = state.scene(stamp_ns)
+            log_scene(rec, scene)
             logged += 1
+    vehicles = scene.vehicles if scene is not None else ()
+    rec.send_blueprint(blueprint(sorted(state.statuses),
+                                 [v.position for v in vehicles]))
     rec.flush()
     return logged
