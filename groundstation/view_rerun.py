@@ -4,10 +4,9 @@ Rerun's own MCAP importer (`rerun mcap convert`) turns the recording's FrameTran
 PosesInFrame into transforms and poses but keeps SceneUpdate as raw protobuf and JSON as raw
 bytes (docs/view.md); this writes the scene as Rerun archetypes instead: vehicles (Points3D,
 coloured by mode, labelled), bearing rays (LineStrips3D, coloured by error), the ghost, the
-predictions, the arena (Boxes3D) and the plots (Scalars), on a `flight_time` timeline (the recording's log times; not Rerun's own `log_time`, which
-is the wall clock of the conversion), with a
-default blueprint (`blueprint()`): the 3D world beside the swarm's bearing error, the agents'
-solve times and deadline misses.
+predictions, the arena (Boxes3D) and the plots (Scalars), on a `flight_time` timeline (the
+recording's log times), with a default blueprint (`blueprint()`): the 3D world beside the
+swarm's bearing error and the agents' solve times and deadline misses.
 """
 
 from __future__ import annotations
