@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 # The recording's log time; Rerun's own `log_time` timeline is the time of logging (here, of
 # the conversion), so a timeline of that name would be overwritten.
 TIMELINE = "flight_time"
+PREDICTION = [220, 110, 255]  # the NMPC's predicted positions, violet
 # The 3D view's first eye, from the formation's centroid, in units of its radius (the largest
 # distance of a vehicle from the centroid, at least 1 m): south-east of it and above; the
 # user turns it with the mouse.
@@ -61,7 +62,7 @@ def log_scene(rec: RecordingStream, scene: Scene) -> None:
                                        colors=[[220, 220, 255, 90]]))
     if scene.trajectories:
         log("world/trajectories", rr.LineStrips3D(list(scene.trajectories.values()),
-                                                  radii=0.008))
+                                                  radii=0.02, colors=[PREDICTION]))
     if scene.arena is not None:
         lo, hi = scene.arena
         log("world/arena", rr.Boxes3D(mins=[lo], sizes=[hi - lo], colors=[[255, 100, 50]]))

@@ -237,3 +237,38 @@ def test_view_rerun_logs_the_scene_as_rerun_archetypes(converted, tmp_path):
                          ("/plots/agent/0/solve_ms", "Scalars:scalars")):
         assert any(f" - {path} - " in line and column in line for line in lines), (
             path, printed.stdout[-3000:])
+
+
+def test_view_rerun_stamps_the_scene_with_the_recordings_log_times(converted, tmp_path):
+    """Rerun's own `log_time` timeline is the wall clock of the conversion; the scene's
+    `flight_time` timeline carries the recording's log times (read back by `rerun rrd print`)."""
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "scene.rrd"
+    run = subprocess.run(formation_command("view", str(converted[0]), "--out",
+                                           str(tmp_path / "v.mcap"), "--rerun", str(rrd)),
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    rerun = shutil.which("rerun") or str(REPO / ".venv" / "bin" / "rerun")
+    printed = subprocess.run([rerun, "rrd", "print", "-vvv", str(rrd)], capture_output=True,
+                             text=True, timeout=120)
+    assert printed.returncode == 0, printed.stderr
+    stamps = column_values(printed.stdout, "/plots/agent/0/solve_ms", "flight_time")
+    expected = [T0_NS + (k + 1) * DT_NS for k in range(0, FRAMES, 6)]
+    assert sorted(int(np.datetime64(s, "ns").astype(np.int64)) for s in stamps) == expected
+
+
+def column_values(printed: str, entity: str, column: str) -> list[str]:
+    """The `column` cells of every row of `entity`'s chunks in `rerun rrd print -vvv`."""
+    values: list[str] = []
+    current, index = None, None
+    for line in printed.splitlines():
+        if line.startswith("Chunk("):
+            current, index = line.split(" - ")[1].strip(), None
+        cells = [c.strip(" │") for c in line.split("┆")]
+        if current != entity or len(cells) < 2:
+            continue
+        if index is None and column in cells:
+            index = cells.index(column)
+        elif index is not None and cells[0].startswith("row_"):
+            values.append(cells[index])
+    return values
