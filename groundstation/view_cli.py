@@ -98,7 +98,8 @@ def view(
     out: Path | None = typer.Option(None, help="Converted recording (default FILE-view.mcap)."),
     rerun: Path | None = typer.Option(
         None, help="With FILE: also log the scene with rerun-sdk to this .rrd (open it with "
-        "`rerun FILE.rrd`; needs `pip install rerun-sdk`)."),
+        "`rerun FILE.rrd`; needs `pip install rerun-sdk`; a picture of it: `python -m "
+        "groundstation.view_screenshot FILE.mcap OUT.png`, docs/view.md)."),
     port: int = typer.Option(DEFAULT_PORT, help="Live: the Foxglove WebSocket port."),
     host: str = typer.Option("127.0.0.1", help="Live: the address to serve on (0.0.0.0: "
                              "every interface)."),
