@@ -105,7 +105,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     rrd = args.recording.with_suffix(".rrd")
     print(f"wrote {rrd}: {write_rrd(args.recording, rrd)} scenes")
-    at = screenshot(rrd, args.out, args.at, args.size, args.port, args.renderer)
+    try:
+        at = screenshot(rrd, args.out, args.at, args.size, args.port, args.renderer)
+    except (ConnectionError, TimeoutError) as exc:
+        print(f"the viewer gave no picture ({exc}); its own output above says why. Without a "
+              f"graphics adapter (`No graphics adapter was found`) install a Vulkan driver: "
+              f"on a machine without a GPU, Mesa's lavapipe (Debian: mesa-vulkan-drivers)",
+              file=sys.stderr)
+        return 1
     reduce_png(args.out, args.colors)
     print(f"wrote {args.out} ({args.out.stat().st_size // 1024} kB), {at / 1e9:.1f} s into "
           f"the flight")
