@@ -78,6 +78,9 @@ class FlightResult:
     """Highest true tilt (body z from world z) of any vehicle at any control step."""
     min_pair_distance_m: float = float("inf")
     """Smallest true distance between any two vehicles at any control step."""
+    collisions: list[tuple[float, int, int]] = field(default_factory=list)
+    """(time s, id, id) of every vehicle-vehicle contact the simulator counted (closer than
+    two arm lengths, simulator/world.py), time from the start of the scored flight."""
 
     @property
     def final_error(self) -> float:
@@ -267,6 +270,9 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             errors.append(true_error(swarm, desired, desired_bearings))
     if not times:  # failed during the pre-phase
         times, errors = [0.0], [true_error(swarm, desired, desired_bearings)]
+    pre_s = pre_steps * control_dt
+    collisions = [(round(c.time_s - pre_s, 3), desired.ids[c.a], desired.ids[c.b])
+                  for c in swarm.contacts()]
     return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
                         fallbacks, swarm.positions_world.copy(), swarm.yaws_rad.copy(), lowest_z,
-                        extremes.speed, extremes.tilt_deg, extremes.gap)
+                        extremes.speed, extremes.tilt_deg, extremes.gap, collisions)

@@ -28,6 +28,9 @@ def flight_summary(result: FlightResult) -> dict:
         "solve_ms_p95": float(np.percentile(solve, 95)),
         "failure": result.failure,
         "fallbacks": result.fallbacks,
+        "collisions": [list(c) for c in result.collisions],
+        "min_pair_distance_m": (result.min_pair_distance_m
+                                if np.isfinite(result.min_pair_distance_m) else None),
         "error_series": [[round(float(t), 3), float(e)]
                          for t, e in zip(result.times_s, result.errors)],
     }
@@ -48,6 +51,10 @@ def print_flight(console: Console, name: str, controller: str, summary: dict) ->
         f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}, solve ms p50 "
         f"{summary['solve_ms_p50']:.2f} p95 {summary['solve_ms_p95']:.2f}"
         + (f", FAILED: {summary['failure']}" if summary["failure"] else ""))
+    gap = summary["min_pair_distance_m"]
+    console.print(f"vehicle collisions {len(summary['collisions'])}"
+                  + "".join(f" (t={t:.2f} s: {a}-{b})" for t, a, b in summary["collisions"])
+                  + ("" if gap is None else f", minimum pair distance {gap:.2f} m"))
 
 
 def plot_error(result: FlightResult, title: str, out: Path) -> None:

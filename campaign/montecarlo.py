@@ -45,8 +45,6 @@ NOISE_MODELS = ("gaussian", "authors-std")
 INNER_LOOPS = ("project", "authors-approx")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
-CONTACT_DISTANCE_M = 0.3
-"""Two vehicles closer than this touch rotors (0.17 m arms)."""
 PREPHASE_S = 1.0
 """The authors' draws' pre-phase (MultiQuadInit.m: T = [0, 1, ...], 'step')."""
 
@@ -188,10 +186,20 @@ class RunRecord:
     some step), 'stuck' (flew the run, stayed tame, ended above 45 deg) or 'error'."""
     factors: dict = field(default_factory=dict)
     """CampaignConfig.factors() of the campaign that flew it."""
+    collisions: list[list] | None = None
+    """[time s, id, id] of every vehicle-vehicle contact (simulator/world.py); None in
+    records written before the simulator counted them."""
 
     @property
     def group(self) -> str:
         return self.formation or str(self.agents)
+
+    def collided(self, contact_distance_m: float) -> bool:
+        """The run had a vehicle-vehicle contact (older records: from the minimum distance)."""
+        if self.collisions is not None:
+            return bool(self.collisions)
+        return self.min_pair_distance_m is not None \
+            and self.min_pair_distance_m < contact_distance_m
 
 
 def campaign_draw(task: RunTask, lift_m: float = 0.0, draws: str = "project"
@@ -313,7 +321,8 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                      _finite_or_none(result.peak_speed_m_s), _finite_or_none(result.peak_tilt_deg),
                      _finite_or_none(result.min_pair_distance_m),
                      classify_failure(converged, reason, result.peak_speed_m_s,
-                                      result.peak_tilt_deg), config.factors())
+                                      result.peak_tilt_deg), config.factors(),
+                     [list(c) for c in result.collisions])
 
 
 def _median(values: Iterable[float | None]) -> float | None:
@@ -355,7 +364,7 @@ def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
                 **medians,
                 "median_time_to_5deg": float(np.median(times)) if times else None,
                 **_five_degree_columns(group),
-                **_study_columns(group, failed),
+                **_study_columns(group, failed, config.vehicle().contact_distance_m),
             }
     return summary
 
@@ -370,15 +379,17 @@ def wilson_interval(failed: int, runs: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _study_columns(group: list[RunRecord], failed: int) -> dict:
-    """Wilson 95 % interval, failure classes, rotor contacts and the pair-distance spread."""
+def _study_columns(group: list[RunRecord], failed: int, contact_distance_m: float) -> dict:
+    """Wilson 95 % interval, failure classes, vehicle contacts and the pair-distance spread."""
     classes = [r.failure_class for r in group if r.failure_class]
     gaps = [r.min_pair_distance_m for r in group if r.min_pair_distance_m is not None]
     peaks = {name: _median(getattr(r, name) for r in group)
              for name in ("peak_speed_m_s", "peak_tilt_deg")}
     return {"fail_rate_wilson95": list(wilson_interval(failed, len(group))),
             "failure_classes": {c: classes.count(c) for c in sorted(set(classes))},
-            "contact_runs": sum(g < CONTACT_DISTANCE_M for g in gaps),
+            "contact_runs": sum(r.collided(contact_distance_m) for r in group),
+            "collisions_per_run": (sum(len(r.collisions or ()) for r in group) / len(group)
+                                   if group else 0.0),
             "min_pair_distance_m_quantiles": (
                 [float(q) for q in np.quantile(gaps, [0.0, 0.05, 0.25, 0.5])] if gaps else []),
             **{f"median_{name}": value for name, value in peaks.items()}}

@@ -23,7 +23,8 @@ class VehicleParams:
     inertia_kg_m2: tuple[float, float, float] = (3e-3, 3e-3, 6e-3)
     """Diagonal of the inertia matrix, body frame (FLU)."""
     arm_length_m: float = 0.17
-    """Centre to rotor distance of the X frame."""
+    """Centre to rotor distance of the X frame; two vehicles closer than two arm lengths
+    touch (contact_distance_m)."""
     thrust_coeff: float = 3.6e-6
     """kt: rotor thrust = kt * Omega^2 (N / (rad/s)^2)."""
     drag_coeff: float = 5.4e-8
@@ -81,6 +82,11 @@ class VehicleParams:
     @property
     def thrust_max_n(self) -> float:
         return self.thrust_max_fraction * self.rotor_thrust_peak_n
+
+    @property
+    def contact_distance_m(self) -> float:
+        """Centre distance below which two vehicles collide: two arm lengths (rotors touch)."""
+        return 2.0 * self.arm_length_m
 
     @property
     def hover_thrust_normalized(self) -> float:

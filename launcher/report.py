@@ -127,6 +127,8 @@ class SwarmReport:
     commands_received: int | None = None
     failsafes: int | None = None
     crashed: tuple[int, ...] | None = None
+    collisions: tuple[tuple[float, int, int], ...] | None = None
+    """(simulated time s, id, id) of every vehicle-vehicle contact the simulator counted."""
     sim_overruns: int | None = None
     """The simulator's real-time loop: ticks that ended late, and simulated time dropped."""
     sim_slipped_s: float | None = None
@@ -138,6 +140,8 @@ class SwarmReport:
     def to_dict(self) -> dict[str, Any]:
         out = asdict(self)
         out["crashed"] = None if self.crashed is None else list(self.crashed)
+        out["collisions"] = None if self.collisions is None else [list(c)
+                                                                   for c in self.collisions]
         out["error_series"] = [list(sample) for sample in self.error_series]
         return out
 
@@ -154,6 +158,9 @@ class SwarmReport:
                                        for t, e in raw.get("error_series", []))
         if values.get("crashed") is not None:
             values["crashed"] = tuple(values["crashed"])
+        if values.get("collisions") is not None:
+            values["collisions"] = tuple((float(t), int(a), int(b))
+                                         for t, a, b in values["collisions"])
         return cls(**values)
 
 
@@ -188,6 +195,7 @@ def build_report(observer: SwarmObserver | None, plan: SwarmPlan, sim: SimStats 
         mavsdk_latency_ms_p99=sim.mavsdk_latency_ms_p99 if sim else None,
         commands_received=sim.commands_received if sim else None,
         failsafes=sim.failsafes if sim else None, crashed=sim.crashed if sim else None,
+        collisions=sim.collisions if sim else None,
         sim_overruns=sim.overruns if sim else None, sim_slipped_s=sim.slipped_s if sim else None,
         error_series=tuple((t, e) for t, e in series),
         exit_codes=dict(exit_codes or {}), logs=logs)

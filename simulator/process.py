@@ -93,6 +93,7 @@ class SimProcess:
         self._last_command_s = np.full(spec.n, -np.inf)
         self._failsafe = np.zeros(spec.n, bool)
         self._crash_logged = np.zeros(spec.n, bool)
+        self._contacts_logged = 0
         self._pending: dict[int, ThrustRates] = {}
         self._setpoint_matcher = SetpointMatcher()
         """mavsdk: the agents' command records (sim/<id>/command) against MAVLink setpoints."""
@@ -182,6 +183,12 @@ class SimProcess:
             LOG.warning("vehicle %d crashed at t=%.2f s at %s", self.ids[index],
                         self.swarm.time_s, np.round(self.swarm.positions_world[index], 2))
         self._crash_logged |= new
+        contacts = self.swarm.contacts()
+        for contact in contacts[self._contacts_logged:]:
+            LOG.warning("vehicles %d and %d collided at t=%.2f s (%.2f m apart)",
+                        self.ids[contact.a], self.ids[contact.b], contact.time_s,
+                        contact.distance_m)
+        self._contacts_logged = len(contacts)
 
     def publish_states(self) -> None:
         crashed = self.swarm.crashed()
@@ -266,6 +273,8 @@ class SimProcess:
             mavsdk_latency_ms_p50=percentile(s.mavsdk_latencies_ms, 50),
             mavsdk_latency_ms_p99=percentile(s.mavsdk_latencies_ms, 99),
             crashed=tuple(int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]),
+            collisions=tuple((c.time_s, int(self.ids[c.a]), int(self.ids[c.b]))
+                             for c in self.swarm.contacts()),
             overruns=loop.overruns, slipped_s=loop.slipped_s * self.options.speed)
 
     def write_stats(self, path: Path) -> None:

@@ -28,13 +28,16 @@ class SimStats:
     mavsdk_latency_ms_p99: float | None = None
     crashed: tuple[int, ...] = ()
     """Ids of the vehicles that crashed."""
+    collisions: tuple[tuple[float, int, int], ...] = ()
+    """(simulated time s, id, id) of every vehicle-vehicle contact (simulator/world.py)."""
     overruns: int = 0
     """Real-time loop ticks that ended after their period (transport.realtime)."""
     slipped_s: float = 0.0
     """Simulated time dropped because the physics fell behind the wall clock."""
 
     def to_json(self) -> str:
-        return json.dumps({**asdict(self), "crashed": list(self.crashed)})
+        return json.dumps({**asdict(self), "crashed": list(self.crashed),
+                           "collisions": [list(c) for c in self.collisions]})
 
     @classmethod
     def from_json(cls, text: str) -> SimStats:
@@ -44,4 +47,7 @@ class SimStats:
         values = {k: v for k, v in raw.items() if k in known}
         if "crashed" in values:
             values["crashed"] = tuple(int(i) for i in values["crashed"])
+        if "collisions" in values:
+            values["collisions"] = tuple((float(t), int(a), int(b))
+                                         for t, a, b in values["collisions"])
         return cls(**values)

@@ -13,9 +13,16 @@ the rotor speed commands held until the next tick. Ground: z cannot go below 0; 
 is clamped and the velocity and body rates are zeroed. crashed() is sticky: a touchdown
 faster than crash_speed_m_s, or a non-finite state (that vehicle is then parked where it was
 at the previous tick with zero velocity; a crashed vehicle's rotors stay at minimum).
+
+Vehicle contact: at every inner-loop tick, two vehicles whose centres are closer than
+VehicleParams.contact_distance_m (two arm lengths) collide; each time a pair comes into
+contact a Contact (time, pair, distance) is recorded (contacts()). The bodies are not
+modelled as rigid: a collision is counted, the vehicles fly on (a ground crash stops them).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,6 +39,16 @@ from simulator.modes import CommandMode
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
 from simulator.rate_control import RateController
 from simulator.sensors import perturb_quaternions, rotate_quaternions_small
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Two vehicles (indices a < b) came closer than the contact distance at time_s."""
+
+    time_s: float
+    a: int
+    b: int
+    distance_m: float
 
 
 class SimulatedSwarm:
@@ -63,6 +80,9 @@ class SimulatedSwarm:
         self._yaw_rate_sp = np.zeros(n)
         self._crashed = np.zeros(n, bool)
         self._on_ground = np.zeros(n, bool)
+        self._pairs = np.triu_indices(n, 1)
+        self._touching = np.zeros(len(self._pairs[0]), bool)
+        self._contacts: list[Contact] = []
         self._step_count = 0
         self._requested_s = 0.0
         self.reset_hover(np.zeros((n, 3)) + [0.0, 0.0, 1.0], np.zeros(n))
@@ -86,6 +106,8 @@ class SimulatedSwarm:
         self._rates_sp[:] = 0.0
         self._crashed[:] = False
         self._on_ground[:] = s[:, 2] <= 0.0
+        self._touching[:] = False
+        self._contacts.clear()
         self._rate.reset(np.zeros((self.n, 3)))
         self._step_count, self._requested_s = 0, 0.0
 
@@ -127,6 +149,8 @@ class SimulatedSwarm:
             s[~finite, 3:6] = 0.0
             s[~finite, 10:13] = 0.0
         self._saved[:] = s
+        if self.n > 1:
+            self._check_contacts()
         noise = self._loop_rng.standard_normal((self.n, 9)) * self._sigma
         gyro = s[:, 10:13] + noise[:, 0:3]
         velocity = s[:, 3:6] + noise[:, 3:6]
@@ -157,6 +181,15 @@ class SimulatedSwarm:
             omega_cmd[idle] = self.params.rotor_speed_min_rad_s
         self._physics.set_rotor_commands(omega_cmd)
         self._on_ground[:] = False
+
+    def _check_contacts(self) -> None:
+        """Record every pair that has come into contact since the last tick."""
+        a, b = self._pairs
+        gaps = np.linalg.norm(self._state[a, 0:3] - self._state[b, 0:3], axis=1)
+        touching = gaps < self.params.contact_distance_m
+        for k in np.flatnonzero(touching & ~self._touching):
+            self._contacts.append(Contact(self.time_s, int(a[k]), int(b[k]), float(gaps[k])))
+        self._touching = touching
 
     def _ground_contact(self) -> None:
         s = self._state
@@ -208,6 +241,10 @@ class SimulatedSwarm:
 
     def crashed(self) -> np.ndarray:
         return self._crashed.copy()
+
+    def contacts(self) -> list[Contact]:
+        """Every vehicle-vehicle collision so far (a pair counts again after it separated)."""
+        return list(self._contacts)
 
     def sensed_state(self, index: int) -> VehicleState:
         """Noisy onboard estimate of vehicle `index` (its own Generator: reading it does not
