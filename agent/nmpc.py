@@ -103,6 +103,34 @@ class NmpcConfig:
     qp_solver: str = "riccati"
     """Native step only: "riccati" (the C source's Riccati IPM) or "hpipm" (HPIPM's OCP QP
     IPM, the casadi wheel's library)."""
+    collision_avoidance: bool = False
+    """Soft separation constraint (docs/math.md): at every node, at least min_distance_m
+    from each neighbour's and observer's predicted position (15), an L1-penalised slack
+    keeping the QP feasible. Off: the paper's problem. Needs the native step with the
+    Riccati QP solver."""
+    min_distance_m: float = 0.6
+    """d_min of the separation constraint (centre to centre)."""
+    collision_penalty: float = 100.0
+    """Cost per metre of separation violation per node: the L1 penalty is exact (the
+    constrained optimum) wherever it exceeds the constraint's multiplier."""
+
+    def __post_init__(self) -> None:
+        if not self.collision_avoidance:
+            return
+        for name in ("min_distance_m", "collision_penalty"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"NmpcConfig.{name} must be finite and > 0, got {value!r}")
+        if not self.native or self.qp_solver != "riccati":
+            raise ValueError("collision_avoidance needs the native step with qp_solver "
+                             "'riccati'")
+
+    @property
+    def separation_parameters(self) -> tuple[float, float]:
+        """(separation_min_m, separation_penalty) of the parameter vector; zeros when off."""
+        if not self.collision_avoidance:
+            return 0.0, 0.0
+        return self.min_distance_m, self.collision_penalty
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -267,6 +295,10 @@ class BearingNmpc:
         native = build_native_step(self.ocp, self._step_settings(),
                                    self.config.compile_options(), self.config.cache_dir) \
             if self.config.native else None
+        if native is None and self.config.collision_avoidance:
+            raise RuntimeError("collision_avoidance needs the native NMPC step, which could "
+                               "not be built here (a C compiler and the casadi wheel's HPIPM "
+                               "headers)")
         if native is not None:
             self.native, self.build = native
         else:
@@ -407,7 +439,18 @@ class BearingNmpc:
         return merge_variables(states, np.clip(inputs, self.input_lower, self.input_upper))
 
     def trajectory_cost(self, w: np.ndarray, parameters: np.ndarray) -> float:
-        return float(self._objective(w, parameters))
+        """The objective plus, with collision avoidance, the separation penalty."""
+        cost = float(self._objective(w, parameters))
+        if self.config.collision_avoidance:
+            h = np.asarray(self.ocp.separation(w, parameters)[0]).ravel()
+            cost += self.config.collision_penalty * float(np.sum(np.maximum(-h, 0.0)))
+        return cost
+
+    def separation_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        """Smallest predicted distance minus d_min over the plan's nodes and used slots
+        (inf when the constraint is off or no slot is used)."""
+        h, _, used = (np.asarray(v).ravel() for v in self.ocp.separation(w, parameters))
+        return float(np.min(h[used > 0])) if np.any(used > 0) else math.inf
 
     def rollout_cost(self, plan_inputs: np.ndarray, parameters: np.ndarray) -> float:
         """Objective of the dynamically feasible trajectory the inputs produce from x(0)."""
@@ -493,7 +536,9 @@ class BearingNmpc:
             observed_d_hat_m=np.zeros(m), observed_velocities_yaw=np.zeros(3 * m),
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
-            input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)))
+            input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
+            separation_min_m=c.separation_parameters[0],
+            separation_penalty=c.separation_parameters[1])
         return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -558,28 +603,49 @@ class ReferenceResult:
 
 
 class IpoptReference:
-    """The same problem solved to convergence by ipopt (nlpsol), warm-started."""
+    """The same problem solved to convergence by ipopt (nlpsol), warm-started. With collision
+    avoidance the slacks are explicit: variables [w; s], s >= 0, cost + penalty * sum(s),
+    constraints h(w) + s >= 0 (the exact-penalty problem the native step linearises)."""
 
     def __init__(self, nmpc: BearingNmpc, tolerance: float = 1e-8, max_iter: int = 300) -> None:
         ocp = nmpc.ocp
         self.nmpc = nmpc
-        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.objective(ocp.w, ocp.p),
-               "g": ocp.constraints(ocp.w, ocp.p)}
+        count = nmpc.structure.constraint_count
+        x, f, g = ocp.w, ocp.objective(ocp.w, ocp.p), ocp.constraints(ocp.w, ocp.p)
+        self._slacks = 0
+        lbg, ubg = np.zeros(count), np.zeros(count)
+        if nmpc.config.collision_avoidance:
+            h = ocp.separation(ocp.w, ocp.p)[0]
+            self._slacks = h.numel()
+            s = ca.SX.sym("s", self._slacks)
+            x = ca.vertcat(ocp.w, s)
+            f = f + nmpc.config.collision_penalty * ca.sum1(s)
+            g = ca.vertcat(g, h + s)
+            lbg = np.concatenate([lbg, np.zeros(self._slacks)])
+            ubg = np.concatenate([ubg, np.full(self._slacks, np.inf)])
+        self._lbg, self._ubg = lbg, ubg
+        self._lbx = np.concatenate([nmpc.variable_lower, np.zeros(self._slacks)])
+        self._ubx = np.concatenate([nmpc.variable_upper, np.full(self._slacks, np.inf)])
+        nlp = {"x": x, "p": ocp.p, "f": f, "g": g}
         self._solver = ca.nlpsol("nmpc_reference", "ipopt", nlp, {
             "print_time": False,
             "ipopt": {"print_level": 0, "tol": tolerance, "max_iter": max_iter,
                       "sb": "yes", "mu_strategy": "adaptive"}})
-        self._zeros = np.zeros(nmpc.structure.constraint_count)
 
     def solve(self, parameters: np.ndarray, initial_guess: np.ndarray) -> ReferenceResult:
+        """w* from the initial guess (slacks started at the guess's violation)."""
         start = time.perf_counter()
-        solution = self._solver(x0=initial_guess, p=parameters, lbg=self._zeros,
-                                ubg=self._zeros, lbx=self.nmpc.variable_lower,
-                                ubx=self.nmpc.variable_upper)
+        x0 = initial_guess
+        if self._slacks:
+            h = np.asarray(self.nmpc.ocp.separation(initial_guess, parameters)[0]).ravel()
+            x0 = np.concatenate([initial_guess, np.maximum(-h, 0.0)])
+        solution = self._solver(x0=x0, p=parameters, lbg=self._lbg, ubg=self._ubg,
+                                lbx=self._lbx, ubx=self._ubx)
         solve_ms = (time.perf_counter() - start) * 1e3
         stats = self._solver.stats()
-        return ReferenceResult(np.asarray(solution["x"]).ravel(), float(solution["f"]),
-                               solve_ms, bool(stats["success"]), int(stats["iter_count"]))
+        w = np.asarray(solution["x"]).ravel()[: self.nmpc.structure.variable_count]
+        return ReferenceResult(w, float(solution["f"]), solve_ms, bool(stats["success"]),
+                               int(stats["iter_count"]))
 
 
 __all__ = [

@@ -27,6 +27,13 @@ world attitude and velocity, p(0) = 0).
   frame). With every agent's in- and out-edges in its cost, each agent descends the same
   total bearing cost, and the decentralised problem is a potential game.
 
+- Separation (issue 19, off by default, docs/math.md): per node n = 1..Np and per used slot
+  (own and observed), h = ||p_j(t_n) - p(t_n)|| - d_min with the same neighbour prediction
+  (15), kept >= -s by a slack s >= 0 that costs separation_penalty * s (an exact L1
+  penalty: always feasible, and exact where the penalty exceeds the constraint's
+  multiplier). `separation` gives h, its gradient with respect to p(t_n) and which entries
+  are in use; the QP solvers take them as soft linear constraints on each stage's position.
+
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
 constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
 stage layout the CasADi HPIPM interface expects (ng = [10, 0, ...]).
@@ -104,6 +111,8 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "bearing_sqrt_weight": 1,
         "motion_sqrt_weights": MOTION_RESIDUALS,
         "input_sqrt_weights": INPUT_SIZE,
+        "separation_min_m": 1,
+        "separation_penalty": 1,
     }
 
 
@@ -224,6 +233,20 @@ def observed_bearing_residual_symbolic(x: Symbolic, direction0: Symbolic, desire
     return turned - delta / distance
 
 
+SEPARATION_UNUSED_M = 1e3
+"""h of a separation entry not in use (its slot is empty, or the constraint is off)."""
+
+
+def separation_symbolic(x: Symbolic, other_position: Symbolic, d_min: Symbolic,
+                        used: Symbolic, softening_m: float) -> tuple[Symbolic, Symbolic]:
+    """(h, dh/dp): h = ||other - p|| - d_min (softened at zero distance) where `used` > 0,
+    else SEPARATION_UNUSED_M with a zero gradient."""
+    delta = x[7:10] - other_position
+    distance = ca.sqrt(ca.sumsqr(delta) + softening_m**2)
+    h = ca.if_else(used > 0, distance - d_min, SEPARATION_UNUSED_M)
+    return h, ca.if_else(used > 0, delta / distance, ca.DM.zeros(3))
+
+
 def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
     """CasADi function (x, bearing0, d_hat, v_F, t) -> beta (3,), for tests and tools."""
     x, b0, vf = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("bearing0", 3), ca.SX.sym("v_F", 3)
@@ -255,6 +278,9 @@ class OcpFunctions:
     """(w, p) -> (H, g, A, c, cost): min 1/2 dw^T H dw + g^T dw, s.t. c + A dw = 0."""
     rollout: ca.Function
     """(x0, U (4, N)) -> X (10, N) after each interval."""
+    separation: ca.Function
+    """(w, p) -> (h (Np S,), G (3, Np S), used (Np S,)), S = slots + observed slots, node-
+    major: h + G^T dp_n >= 0 linearises the separation from each neighbour at node n."""
     w: ca.SX
     p: ca.SX
 
@@ -281,7 +307,16 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
         if k == 0:
             constraints.append(states[0] - par["initial_state"])
 
-    residuals = []
+    residuals, separations, gradients, used = [], [], [], []
+    on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
+    for n in range(1, n_steps + 1):
+        for position, weight in _neighbour_positions(par, slots, observed, n * s.interval_s):
+            slot_used = ca.logic_and(on, weight > 0)
+            h, grad = separation_symbolic(states[n], position, par["separation_min_m"],
+                                          slot_used, s.bearing_softening_m)
+            separations.append(h)
+            gradients.append(grad)
+            used.append(slot_used)
     for n in range(1, n_steps + 1):
         t = n * s.interval_s
         x = states[n]
@@ -320,9 +355,27 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
                             ["w", "p"], ["H", "g", "A", "c", "cost"]),
         rollout=ca.Function("nmpc_rollout", [x0, u_all],
                             [step.mapaccum("F_acc", n_steps)(x0, u_all)], ["x0", "U"], ["X"]),
+        separation=ca.Function("nmpc_separation", [w, p],
+                               [ca.vertcat(*separations), ca.horzcat(*gradients),
+                                ca.vertcat(*used)], ["w", "p"], ["h", "G", "used"]),
         w=w,
         p=p,
     )
+
+
+def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float
+                         ) -> list[tuple[Symbolic, Symbolic]]:
+    """(predicted position (15), slot weight) of every own and observed slot at time t."""
+    out = []
+    for j in range(slots):
+        position = (par["bearings_yaw"][3 * j: 3 * j + 3] * par["d_hat_m"][j]
+                    + par["neighbour_velocities_yaw"][3 * j: 3 * j + 3] * t)
+        out.append((position, par["slot_sqrt_weights"][j]))
+    for k in range(observed):
+        position = (-par["observed_directions_yaw"][3 * k: 3 * k + 3] * par["observed_d_hat_m"][k]
+                    + par["observed_velocities_yaw"][3 * k: 3 * k + 3] * t)
+        out.append((position, par["observed_sqrt_weights"][k]))
+    return out
 
 
 def hpipm_structure(structure: OcpStructure) -> dict:

@@ -211,7 +211,8 @@ def build_native_step(ocp: OcpFunctions, settings: StepSettings, options: Compil
     source = native_source(s.horizon_steps, s.slots, s.observed_slots, settings.weight_tail.size)
     lib_dir = str(casadi_dir())
     link = (f"-I{include}", f"-L{lib_dir}", f"-Wl,-rpath,{lib_dir}", "-lhpipm", "-lblasfeo")
-    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout], "nmpc_native", options,
+    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout, ocp.separation],
+                           "nmpc_native", options,
                            cache_dir, extra_source=source, link_flags=link)
     if not build.compiled or build.library is None:
         return None

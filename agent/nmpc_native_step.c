@@ -10,9 +10,10 @@
  * buffer is allocated in nmpc_native_create.
  *
  * The QP keeps the stage structure: per stage Q, S, R, q, r, the dynamics A, B, b, the input
- * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). Per-stage
- * general constraints with slacks (ng, ns of HPIPM) are where issue 19's soft collision and
- * field-of-view constraints go: NMPC_NG is 0 here.
+ * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). The
+ * Riccati solver also takes the soft separation constraints of issue 19 (nmpc_separation:
+ * h + G^T dp_n + s >= 0, s >= 0, cost penalty * s, per node n >= 1 and neighbour slot); the
+ * HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that combination).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -36,6 +37,7 @@
 #define NP (NP_HEAD + NMPC_TAIL)
 #define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
+#define NSEP (N_ * (K_ + M_))
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
@@ -53,6 +55,11 @@ typedef struct {
     double x[(N_ + 1) * NX], u[NB], xn[(N_ + 1) * NX], un[NB];
     double sl[NB], su[NB], zl[NB], zu[NB], lb[NB], ub[NB];
     double dsl[NB], dsu[NB], dzl[NB], dzu[NB];
+    /* soft separation constraints in use: t = h + G^T dp + s >= 0 (dual z1), s >= 0 (z2) */
+    int act[NSEP], nact;
+    double ct[NSEP], cs[NSEP], cz1[NSEP], cz2[NSEP], rc1[NSEP], rc2[NSEP];
+    double dct[NSEP], dcs[NSEP], dcz1[NSEP], dcz2[NSEP];
+    double Qs[(N_ + 1) * 9], qs[(N_ + 1) * 3];
     int iterations;
 } ric_ws;
 
@@ -73,6 +80,8 @@ typedef struct {
     plan_t plan, spare;
     /* per-call data */
     double p[NP], w[NV], g[NV], c[NC], rollout_u[N_ * NU], rollout_x[N_ * NX];
+    double sep_h[NSEP], sep_g[3 * NSEP], sep_used[NSEP], penalty;
+    int sep_on;
     double *h_nz, *a_nz, g_nz[NV];
     int *h_dest, *a_dest, g_dest[NV];
     casadi_int h_nnz, a_nnz, g_nnz;
@@ -205,6 +214,11 @@ static int alloc_casadi_work(nmpc_native *self) {
     if (i > sz_iw) sz_iw = i;
     if (w > sz_w) sz_w = w;
     nmpc_rollout_work(&a, &r, &i, &w);
+    if (a > sz_arg) sz_arg = a;
+    if (r > sz_res) sz_res = r;
+    if (i > sz_iw) sz_iw = i;
+    if (w > sz_w) sz_w = w;
+    nmpc_separation_work(&a, &r, &i, &w);
     if (a > sz_arg) sz_arg = a;
     if (r > sz_res) sz_res = r;
     if (i > sz_iw) sz_iw = i;
@@ -424,9 +438,17 @@ static void chol4_solve(const double *l, double *b) {
     }
 }
 
-/* Backward Riccati factorisation with R_k + diag(Rd_k); 0 on success. */
+/* The separation constraints' 3 x 3 block (column-major) onto a stage's position rows. */
+static void add_position_block(double *P, const double *block) {
+    for (int j = 0; j < 3; j++)
+        for (int i = 0; i < 3; i++) P[(7 + i) + NX * (7 + j)] += block[i + 3 * j];
+}
+
+/* Backward Riccati factorisation with R_k + diag(Rd_k) and Q_k + the separation block Qs_k
+ * (k >= 1); 0 on success. */
 static int ric_factor(nmpc_native *self, ric_ws *r) {
     memcpy(r->P + N_ * NX * NX, Q_AT(N_), sizeof(double) * NX * NX);
+    if (r->nact) add_position_block(r->P + N_ * NX * NX, r->Qs + N_ * 9);
     double PA[NX * NX], PB[NX * NU];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *A = A_AT(k), *B = B_AT(k);
@@ -474,6 +496,7 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
                 Pk[i + NX * j] = v;
                 Pk[j + NX * i] = v;
             }
+        if (r->nact) add_position_block(Pk, r->Qs + k * 9);
     }
     return 0;
 }
@@ -482,6 +505,8 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
  * minimiser (xn, un) of the factorised problem, x_0 = x0. */
 static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
     memcpy(r->p + N_ * NX, self->g + N_ * NSTAGE, sizeof(double) * NX);
+    if (r->nact)
+        for (int i = 0; i < 3; i++) r->p[N_ * NX + 7 + i] += r->qs[N_ * 3 + i];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *pn = r->p + (k + 1) * NX;
         const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
@@ -508,6 +533,8 @@ static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
             for (int m = 0; m < NU; m++) v += G[m + NU * i] * rho[m];
             pk[i] = v;
         }
+        if (r->nact)
+            for (int i = 0; i < 3; i++) pk[7 + i] += r->qs[k * 3 + i];
     }
     memcpy(r->xn, x0, sizeof(double) * NX);
     for (int k = 0; k < N_; k++) {
@@ -580,7 +607,100 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
     }
 }
 
-/* The QP of scatter()'s data: step (dx, du) into r->x, r->u; 0 on success. */
+/* ------------------------------------------------------------------ soft separation
+ *
+ * Entry i of nmpc_separation (node n = 1 + i / (K + M)): h_i + G_i^T dp_n + s_i = t_i,
+ * t_i >= 0 (dual z1), s_i >= 0 (dual z2), cost penalty * s_i: an exact L1 penalty on the
+ * violation of the linearised separation. Eliminating s, t and the duals from the Newton
+ * system leaves, per entry, De G G^T on Q_n's position block (De = D1 D2 / (D1 + D2),
+ * D1 = z1 / t, D2 = z2 / s) and a linear term on q_n; the duals start at z1 = z2 =
+ * penalty / 2, so the s-stationarity penalty - z1 - z2 = 0, linear, holds at every iterate. */
+
+static int sep_stage(int i) { return 1 + i / (K_ + M_); }
+
+static double sep_value(const nmpc_native *self, const double *x, int i) {
+    const double *g = self->sep_g + 3 * i, *dp = x + sep_stage(i) * NX + 7;
+    return self->sep_h[i] + g[0] * dp[0] + g[1] * dp[1] + g[2] * dp[2];
+}
+
+/* The entries in use this QP (none when the constraint is off). */
+static void sep_select(nmpc_native *self, ric_ws *r) {
+    r->nact = 0;
+    if (!self->sep_on) return;
+    for (int i = 0; i < NSEP; i++)
+        if (self->sep_used[i] > 0) r->act[r->nact++] = i;
+}
+
+/* Interior starting point from the barrier-free pass's x. */
+static void sep_start(nmpc_native *self, ric_ws *r) {
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double c = sep_value(self, r->x, i), margin = 1e-2;
+        r->cs[a] = fmax(-c, 0.0) + margin;
+        r->ct[a] = c + r->cs[a];
+        r->cz1[a] = r->cz2[a] = 0.5 * self->penalty;
+    }
+}
+
+/* Qs = sum De G G^T per stage (depends on the iterate only, before each factorisation). */
+static void sep_matrix(nmpc_native *self, ric_ws *r) {
+    memset(r->Qs, 0, sizeof(r->Qs));
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double d1 = r->cz1[a] / r->ct[a], d2 = r->cz2[a] / r->cs[a], de = d1 * d2 / (d1 + d2);
+        const double *g = self->sep_g + 3 * i;
+        double *block = r->Qs + sep_stage(i) * 9;
+        for (int c = 0; c < 3; c++)
+            for (int b = 0; b < 3; b++) block[b + 3 * c] += de * g[b] * g[c];
+    }
+}
+
+/* The linear terms qs for complementarity targets rc1, rc2. */
+static void sep_linear(nmpc_native *self, ric_ws *r) {
+    memset(r->qs, 0, sizeof(r->qs));
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
+        double d1 = z1 / t, d2 = z2 / s, de = d1 * d2 / (d1 + d2);
+        double b0 = self->penalty - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double coef = z1 + r->rc1[a] / t + d1 * b0 / (d1 + d2)
+                      - de * (self->sep_h[i] + s - t);
+        const double *g = self->sep_g + 3 * i;
+        double *q = r->qs + sep_stage(i) * 3;
+        for (int b = 0; b < 3; b++) q[b] -= g[b] * coef;
+    }
+}
+
+/* Slack and dual steps of the candidate xn for targets rc1, rc2. */
+static void sep_steps(nmpc_native *self, ric_ws *r) {
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
+        double d1 = z1 / t, d2 = z2 / s;
+        double b0 = self->penalty - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double lin = sep_value(self, r->xn, i) + s - t;
+        r->dcs[a] = -(b0 + d1 * lin) / (d1 + d2);
+        r->dct[a] = lin + r->dcs[a];
+        r->dcz1[a] = (r->rc1[a] - z1 * r->dct[a]) / t;
+        r->dcz2[a] = (r->rc2[a] - z2 * r->dcs[a]) / s;
+    }
+}
+
+static double sep_max_step(const double *v, const double *dv, int n, double alpha) {
+    for (int i = 0; i < n; i++)
+        if (dv[i] < 0 && -v[i] / dv[i] < alpha) alpha = -v[i] / dv[i];
+    return alpha;
+}
+
+static double sep_alpha(ric_ws *r, double alpha) {
+    alpha = sep_max_step(r->ct, r->dct, r->nact, alpha);
+    alpha = sep_max_step(r->cs, r->dcs, r->nact, alpha);
+    alpha = sep_max_step(r->cz1, r->dcz1, r->nact, alpha);
+    return sep_max_step(r->cz2, r->dcz2, r->nact, alpha);
+}
+
+/* The QP of scatter()'s data (and the soft separation entries in use): step (dx, du) into
+ * r->x, r->u; 0 on success. */
 static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
     const double *x0 = self->bx0;
     for (int k = 0; k < N_; k++)
@@ -590,16 +710,23 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
         }
     memset(r->Rd, 0, sizeof(r->Rd));
     memset(r->rlin, 0, sizeof(r->rlin));
+    sep_select(self, r);
+    int nact = r->nact;
+    r->nact = 0; /* the barrier-free pass ignores the separation */
     r->iterations = 1;
     if (ric_factor(self, r)) return -1;
     ric_solve(self, r, x0);
     int inside = 1;
     for (int i = 0; i < NB; i++)
         if (!(r->un[i] >= r->lb[i] && r->un[i] <= r->ub[i])) inside = 0;
+    r->nact = nact;
+    for (int a = 0; a < nact && inside; a++)
+        if (!(sep_value(self, r->xn, r->act[a]) >= 0)) inside = 0;
     memcpy(r->x, r->xn, sizeof(r->x));
     memcpy(r->u, r->un, sizeof(r->u));
     if (inside) return 0;
-    const double m = 2.0 * NB;
+    sep_start(self, r);
+    const double m = 2.0 * NB + 2.0 * nact;
     for (int i = 0; i < NB; i++) {
         double margin = 1e-2 * (r->ub[i] - r->lb[i]) + 1e-8;
         r->sl[i] = fmax(r->u[i] - r->lb[i], margin);
@@ -617,15 +744,26 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             rcl[i] = -r->sl[i] * r->zl[i];
             rcu[i] = -r->su[i] * r->zu[i];
         }
+        for (int c = 0; c < nact; c++) {
+            mu += r->ct[c] * r->cz1[c] + r->cs[c] * r->cz2[c];
+            r->rc1[c] = -r->ct[c] * r->cz1[c];
+            r->rc2[c] = -r->cs[c] * r->cz2[c];
+        }
         mu /= m;
+        if (nact) sep_matrix(self, r);
         if (ric_factor(self, r)) return -1;
         ric_linear_terms(r, rcl, rcu);              /* predictor (affine) */
+        if (nact) sep_linear(self, r);
         ric_solve(self, r, x0);
         ric_dual_steps(r, rcl, rcu);
-        double a = ric_alpha(r), mu_aff = 0;
+        if (nact) sep_steps(self, r);
+        double a = sep_alpha(r, ric_alpha(r)), mu_aff = 0;
         for (int i = 0; i < NB; i++)
             mu_aff += (r->sl[i] + a * r->dsl[i]) * (r->zl[i] + a * r->dzl[i])
                       + (r->su[i] + a * r->dsu[i]) * (r->zu[i] + a * r->dzu[i]);
+        for (int c = 0; c < nact; c++)
+            mu_aff += (r->ct[c] + a * r->dct[c]) * (r->cz1[c] + a * r->dcz1[c])
+                      + (r->cs[c] + a * r->dcs[c]) * (r->cz2[c] + a * r->dcz2[c]);
         mu_aff /= m;
         double sigma = mu_aff / mu;
         sigma = sigma * sigma * sigma;
@@ -633,10 +771,16 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             rcl[i] += sigma * mu - r->dsl[i] * r->dzl[i];
             rcu[i] += sigma * mu - r->dsu[i] * r->dzu[i];
         }
+        for (int c = 0; c < nact; c++) {
+            r->rc1[c] += sigma * mu - r->dct[c] * r->dcz1[c];
+            r->rc2[c] += sigma * mu - r->dcs[c] * r->dcz2[c];
+        }
         ric_linear_terms(r, rcl, rcu);
+        if (nact) sep_linear(self, r);
         ric_solve(self, r, x0);
         ric_dual_steps(r, rcl, rcu);
-        a = fmin(1.0, 0.995 * ric_alpha(r));
+        if (nact) sep_steps(self, r);
+        a = fmin(1.0, 0.995 * sep_alpha(r, ric_alpha(r)));
         for (int i = 0; i < (N_ + 1) * NX; i++) r->x[i] += a * (r->xn[i] - r->x[i]);
         double gap = 0, infeasible = 0;
         for (int i = 0; i < NB; i++) {
@@ -648,6 +792,15 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             gap += r->sl[i] * r->zl[i] + r->su[i] * r->zu[i];
             infeasible = fmax(infeasible, fabs(r->u[i] - r->lb[i] - r->sl[i]));
             infeasible = fmax(infeasible, fabs(r->ub[i] - r->u[i] - r->su[i]));
+        }
+        for (int c = 0; c < nact; c++) {
+            r->ct[c] += a * r->dct[c];
+            r->cs[c] += a * r->dcs[c];
+            r->cz1[c] += a * r->dcz1[c];
+            r->cz2[c] += a * r->dcz2[c];
+            gap += r->ct[c] * r->cz1[c] + r->cs[c] * r->cz2[c];
+            infeasible = fmax(infeasible, fabs(sep_value(self, r->x, r->act[c]) + r->cs[c]
+                                               - r->ct[c]));
         }
         if (gap / m < RIC_TOL_MU && infeasible < RIC_TOL_EQ && a > 0.9) {
             ric_project(self, r, x0);
@@ -789,6 +942,12 @@ static int iterate(nmpc_native *self, int iterations) {
         self->res[3] = self->c;
         self->res[4] = &cost_unused;
         if (nmpc_qp_data(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
+        if (self->sep_on) {
+            self->res[0] = self->sep_h;
+            self->res[1] = self->sep_g;
+            self->res[2] = self->sep_used;
+            if (nmpc_separation(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
+        }
         double t2 = now_ms();
         self->prof[PROF_QP_DATA] += t2 - t;
         scatter(self);
@@ -867,6 +1026,9 @@ void *nmpc_native_create(const double *config) {
     self->iter_max = iter_max;
     self->solver = (int)config[21];
     memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
+    /* the tail ends with separation_min_m, separation_penalty (agent/nmpc_model.py) */
+    self->penalty = self->tail[NMPC_TAIL - 1];
+    self->sep_on = self->penalty > 0 && self->tail[NMPC_TAIL - 2] > 0;
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
         || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);
