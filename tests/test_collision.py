@@ -36,3 +36,130 @@ def test_two_vehicles_flown_into_each_other_collide_once_with_time_and_pair() ->
 def test_sim_stats_carry_collisions_through_json() -> None:
     stats = SimStats(crashed=(2,), collisions=((1.25, 1, 3),))
     assert SimStats.from_json(stats.to_json()).collisions == ((1.25, 1, 3),)
+
+
+# ---------------------------------------------------------------------------- the NMPC
+import math  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import pytest  # noqa: E402
+
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs  # noqa: E402
+from agent.nmpc_model import (  # noqa: E402
+    SEPARATION_UNUSED_M,
+    STATE_SIZE,
+    OcpStructure,
+    build_ocp,
+    merge_variables,
+    pack_parameters,
+    parameter_sizes,
+)
+from campaign.flight import FlightSetup, run_flight  # noqa: E402
+from campaign.solvers import NmpcPool, lockstep_nmpc_config  # noqa: E402
+from formation.spec import FormationSpec  # noqa: E402
+from formation.trivial import TrivialMotion  # noqa: E402
+
+
+def test_separation_gradient_matches_finite_differences() -> None:
+    structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
+    ocp = build_ocp(structure)
+    rng = np.random.default_rng(3)
+    sizes = parameter_sizes(2, 1)
+    values = {name: rng.normal(size=size) for name, size in sizes.items()}
+    values["slot_sqrt_weights"] = np.array([1.0, 0.0])  # slot 1 empty: unused
+    values["observed_sqrt_weights"] = np.array([0.7])
+    values["d_hat_m"] = np.array([1.2, 1.0])
+    values["observed_d_hat_m"] = np.array([0.9])
+    values["separation_min_m"], values["separation_penalty"] = 0.6, 100.0
+    p = pack_parameters(2, 1, **values)
+    w = rng.normal(size=structure.variable_count)
+    h, g, used = (np.asarray(v) for v in ocp.separation(w, p))
+    h, used = h.ravel(), used.ravel()
+    assert used.tolist() == [1.0, 0.0, 1.0] * 4
+    assert np.all(h[used == 0] == SEPARATION_UNUSED_M) and np.all(g[:, used == 0] == 0)
+    stage, step = STATE_SIZE + 4, 1e-6
+    for i in np.flatnonzero(used):
+        node = 1 + i // 3
+        for c in range(3):
+            plus, minus = w.copy(), w.copy()
+            plus[node * stage + 7 + c] += step
+            minus[node * stage + 7 + c] -= step
+            difference = (np.asarray(ocp.separation(plus, p)[0]).ravel()[i]
+                          - np.asarray(ocp.separation(minus, p)[0]).ravel()[i]) / (2 * step)
+            assert g[c, i] == pytest.approx(difference, abs=1e-7)
+    values["separation_penalty"] = 0.0  # off: nothing in use
+    off = np.asarray(ocp.separation(w, pack_parameters(2, 1, **values))[2])
+    assert not off.any()
+
+
+def _approach_inputs(slots: int, d_hat_m: float) -> NmpcInputs:
+    """One neighbour ahead, predicted d_hat_m away; the motion term asks for 1 m/s towards
+    it."""
+    ahead = np.tile([1.0, 0.0, 0.0], (slots, 1))
+    weights = np.zeros(slots)
+    weights[0] = 1.0
+    return NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), ahead, ahead, weights,
+                      np.full(slots, d_hat_m), velocity_desired_yaw=np.array([1.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("d_hat_factor", [1.0, 2.0])
+def test_native_constrained_step_agrees_with_ipopt(d_hat_factor: float) -> None:
+    """The neighbour is 0.9 m ahead. Converged native step (Riccati IPM with the soft
+    constraint) = ipopt on the explicit-slack problem. With the right d_hat the plan stops
+    0.6 m from the neighbour; with a 2x d_hat (1.8 m) the constraint guards the wrong point
+    and the plan flies to within 0.15 m of the real neighbour (docs/math.md)."""
+    true_m = 0.9
+    config = NmpcConfig(collision_avoidance=True, cold_start_iterations=30)
+    nmpc = BearingNmpc(config)
+    inputs = _approach_inputs(config.slots, true_m * d_hat_factor)
+    parameters, psi0 = nmpc.parameters_for(inputs)
+    guess = nmpc.initial_guess(parameters, psi0)
+    assert nmpc.solve(inputs).status.value == "ok"
+    plan = nmpc.plan
+    assert plan is not None
+    w = merge_variables(plan.states, plan.inputs)
+    optimum = IpoptReference(nmpc).solve(parameters, guess)
+    assert optimum.success
+    assert np.max(np.abs(w - optimum.w)) < 1e-6
+    assert nmpc.separation_margin(w, parameters) > -1e-8
+    closest_true = float(np.min(np.linalg.norm(plan.states[:, 7:10] - [true_m, 0, 0], axis=1)))
+    if d_hat_factor == 1.0:
+        assert closest_true == pytest.approx(config.min_distance_m, abs=1e-6)
+        free = BearingNmpc(replace(config, collision_avoidance=False))
+        free.solve(inputs)
+        assert free.plan is not None
+        assert nmpc.separation_margin(merge_variables(free.plan.states, free.plan.inputs),
+                                      parameters) < -0.3
+    else:
+        assert closest_true < 0.15
+
+
+def test_collision_avoidance_needs_the_riccati_native_step() -> None:
+    with pytest.raises(ValueError, match="riccati"):
+        NmpcConfig(collision_avoidance=True, qp_solver="hpipm")
+    with pytest.raises(ValueError, match="min_distance_m"):
+        NmpcConfig(collision_avoidance=True, min_distance_m=-1.0)
+    assert NmpcConfig().separation_parameters == (0.0, 0.0)
+
+
+def _pair() -> FormationSpec:
+    return FormationSpec((1, 2), np.array([[0.0, 0.0, 5.0], [2.0, 0.0, 5.0]]), np.zeros(2),
+                         np.array([[0, 1], [1, 0]]), "pair")
+
+
+def test_lockstep_pair_shrinking_collides_without_and_keeps_apart_with_avoidance() -> None:
+    """The formation shrinks at 0.8 m/s: the agents fly into each other unless the NMPC
+    keeps them min_distance_m apart."""
+    spec = _pair()
+    setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
+                        motion=TrivialMotion(scale_rate_m_s=-0.8))
+    results = {}
+    for on in (False, True):
+        config = replace(lockstep_nmpc_config(30.0), collision_avoidance=on)
+        results[on] = run_flight(spec, spec.positions, spec.yaws_rad, setup,
+                                 nmpc_factory=NmpcPool(VehicleParams(), config))
+    assert results[False].failure is None and results[True].failure is None
+    assert results[False].collisions, results[False].min_pair_distance_m
+    assert not results[True].collisions
+    assert results[True].min_pair_distance_m > 0.5, results[True].min_pair_distance_m
+    assert math.isfinite(results[True].final_error)
