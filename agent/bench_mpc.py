@@ -6,6 +6,10 @@ and turned pose; the loop then runs the shipped NMPC at 50 Hz on the model itsel
 every measured step is warm-started as in flight. At every step after the first (cold) one,
 ipopt solves the same problem to convergence from the same initial guess. Suboptimality is
 (J(rti) - J*) / J*, J(rti) the cost of the trajectory the RTI inputs produce from x(0).
+With collision avoidance on (`--collision-avoidance on`) every scenario is a crossing: the
+goal pose lies beyond the first neighbour, 0.8-2 m away, so the unconstrained path runs
+through it and the separation constraint is active on many steps; ipopt then solves the
+same exact-penalty problem (explicit slacks, agent.nmpc.IpoptReference).
 The native step's own clock splits its time into parts (agent.nmpc_native.PROFILE_PARTS);
 the start-up time is a fresh interpreter's, from its spawn to the first command, with the
 compiled library taken from the disk cache.
@@ -28,10 +32,16 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from agent.collision_flags import (
+    COLLISION_AVOIDANCE_HELP,
+    DEFAULT_MIN_DISTANCE_M,
+    MIN_DISTANCE_HELP,
+    parse_collision_flags,
+)
 from agent.core import AgentCoreConfig
 from agent.modes import SolverStatus
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
-from agent.nmpc_model import rk4_step_function, split_variables
+from agent.nmpc_model import merge_variables, rk4_step_function, split_variables
 from formation.bearings import bearing_yaw
 from formation.quaternion import quat_from_euler, rot_z, yaw_from_quaternion
 from formation.vehicle import VehicleParams
@@ -67,6 +77,13 @@ class BenchReport:
     """Mean per warm-started step of each part of the native step ({} for casadi)."""
     qp_iterations_mean: float
     """Per warm-started step, both QPs (native step only; NaN otherwise)."""
+    collision_avoidance: bool = False
+    min_distance_m: float = 0.0
+    active_steps: int = 0
+    """Timed steps whose RTI plan has the separation constraint active or violated (its
+    margin below 1 mm at some node)."""
+    min_margin_m: float = math.inf
+    """Smallest separation margin (distance - d_min) of any timed RTI plan."""
 
 
 @dataclass
@@ -79,7 +96,8 @@ class Scenario:
     yaw_rate_desired_rad_s: float
 
 
-def draw_scenario(rng: np.random.Generator) -> Scenario:
+def draw_scenario(rng: np.random.Generator, crossing: bool = False) -> Scenario:
+    """A random instance; `crossing`: the goal lies beyond the first neighbour (0.8-2 m)."""
     tilt, tilt_heading = rng.uniform(0, MAX_TILT_RAD), rng.uniform(-np.pi, np.pi)
     yaw = rng.uniform(-np.pi, np.pi)
     q = quat_from_euler(tilt * math.cos(tilt_heading), tilt * math.sin(tilt_heading), yaw)
@@ -89,6 +107,9 @@ def draw_scenario(rng: np.random.Generator) -> Scenario:
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     neighbours = directions * rng.uniform(1.0, 3.0, (count, 1))
     goal_position = rng.uniform(-0.8, 0.8, 3) * [1.0, 1.0, 0.5]
+    if crossing:
+        neighbours[0] = directions[0] * rng.uniform(0.8, 2.0)
+        goal_position = neighbours[0] * rng.uniform(1.4, 1.9) + rng.normal(0.0, 0.1, 3)
     goal_yaw = yaw + rng.uniform(-0.5, 0.5)
     desired = np.array([bearing_yaw(goal_position, goal_yaw, n) for n in neighbours])
     formation_velocity = rng.uniform(-0.5, 0.5, 3) * [1.0, 1.0, 0.3]
@@ -117,6 +138,8 @@ class RecordedStep:
     initial_guess: np.ndarray
     rti_inputs: np.ndarray
     rti_ms: float
+    margin_m: float = math.inf
+    """The RTI plan's separation margin (inf with collision avoidance off)."""
 
 
 def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int,
@@ -129,7 +152,7 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
     rng = np.random.default_rng(seed)
     records, not_ok = [], 0
     for _ in range(scenarios):
-        scenario = draw_scenario(rng)
+        scenario = draw_scenario(rng, crossing=config.collision_avoidance)
         nmpc.reset()
         for step in range(steps):
             inputs = scenario_inputs(scenario, config.slots, AgentCoreConfig().d_hat_m)
@@ -142,7 +165,11 @@ def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int
             elapsed_ms = (time.perf_counter() - start) * 1e3
             plan = nmpc.plan  # step 0 is a cold start: not recorded
             if step > 0 and result.status is SolverStatus.OK and plan is not None:
-                records.append(RecordedStep(parameters, guess, plan.inputs.copy(), elapsed_ms))
+                margin = (nmpc.separation_margin(merge_variables(plan.states, plan.inputs),
+                                                 parameters)
+                          if config.collision_avoidance else math.inf)
+                records.append(RecordedStep(parameters, guess, plan.inputs.copy(), elapsed_ms,
+                                            margin))
                 if nmpc.native is not None and parts is not None:
                     profile = nmpc.native.profile()
                     profile["python"] = elapsed_ms - profile["total"]
@@ -204,6 +231,7 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
     records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed, parts)
     reference = IpoptReference(nmpc)
     mpc_ms, ipopt_ms, suboptimality, ipopt_failures = [], [], [], 0
+    margins = []
     for record in records:
         optimum = reference.solve(record.parameters, record.initial_guess)
         if not optimum.success:
@@ -211,6 +239,7 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
             continue
         mpc_ms.append(record.rti_ms)
         ipopt_ms.append(optimum.solve_ms)
+        margins.append(record.margin_m)
         rti_cost = nmpc.rollout_cost(record.rti_inputs, record.parameters)
         optimum_inputs = split_variables(optimum.w, nmpc.structure.horizon_steps)[1]
         optimum_cost = nmpc.rollout_cost(optimum_inputs, record.parameters)
@@ -231,7 +260,11 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
         solver=solver_name(nmpc), sqp_iterations=nmpc.config.sqp_iterations,
         startup_s=measure_startup(nmpc.config),
         step_parts_ms={name: float(np.mean(values)) for name, values in parts.items()},
-        qp_iterations_mean=float(np.mean(iterations)))
+        qp_iterations_mean=float(np.mean(iterations)),
+        collision_avoidance=nmpc.config.collision_avoidance,
+        min_distance_m=nmpc.config.min_distance_m if nmpc.config.collision_avoidance else 0.0,
+        active_steps=sum(m < 1e-3 for m in margins),
+        min_margin_m=float(min(margins, default=math.inf)))
 
 
 PART_LABELS = {
@@ -271,6 +304,11 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
         f"[bold]{report.speedup:.1f}x[/] (ipopt p50 / RTI p50); relative suboptimality p50 "
         f"{report.suboptimality_p50:.2e}, p95 {report.suboptimality_p95:.2e}; "
         f"RTI steps not ok {report.mpc_not_ok}, ipopt failures {report.ipopt_failures}")
+    if report.collision_avoidance:
+        console.print(f"collision avoidance on (d_min {report.min_distance_m:.2f} m, crossing "
+                      f"scenarios): constraint active or violated on {report.active_steps} of "
+                      f"{report.samples} timed steps; smallest RTI plan margin "
+                      f"{report.min_margin_m:+.3f} m; ipopt solves the same L1-penalty problem")
     console.print(f"build {report.build_s:.2f} s ("
                   + ("cached library" if report.build_cached else
                      "compiled" if report.compiled else "uncompiled fallback") + "); "
@@ -287,12 +325,21 @@ def bench_mpc(
         "riccati", help="riccati or hpipm: the native step with that QP solver; casadi: the "
         "step through CasADi's hpipm conic (the pre-native baseline)."),
     fresh_build: bool = typer.Option(False, help="Compile into an empty cache (time a build)."),
+    collision_avoidance: str = typer.Option("off", help=(
+        "on: the constrained problem on crossing scenarios (riccati only); "
+        + COLLISION_AVOIDANCE_HELP)),
+    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
 ) -> None:
     """Time the shipped NMPC step against ipopt and measure its suboptimality."""
     if solver not in ("riccati", "hpipm", "casadi"):
         raise typer.BadParameter(f"--solver {solver!r}: riccati, hpipm or casadi")
-    config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
-                        qp_solver="riccati" if solver == "casadi" else solver)
+    try:
+        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
+        config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
+                            qp_solver="riccati" if solver == "casadi" else solver,
+                            collision_avoidance=avoidance, min_distance_m=d_min)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     with tempfile.TemporaryDirectory() as tmp:
         if fresh_build:
             config = replace(config, cache_dir=Path(tmp))

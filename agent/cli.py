@@ -8,6 +8,12 @@ from typing import Any
 
 import typer
 
+from agent.collision_flags import (
+    COLLISION_AVOIDANCE_HELP,
+    DEFAULT_MIN_DISTANCE_M,
+    MIN_DISTANCE_HELP,
+    parse_collision_flags,
+)
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
@@ -48,6 +54,8 @@ class AgentFlags:
     vehicle_params: Path | None = None
     max_age: float = 0.3
     d_hat: float = 2.0
+    collision_avoidance: str = "off"
+    min_distance: float = DEFAULT_MIN_DISTANCE_M
 
 
 @dataclass(frozen=True)
@@ -65,6 +73,8 @@ class AgentSettings:
     params: VehicleParams
     core: AgentCoreConfig
     nmpc_settings: ControllerSettings
+    collision_avoidance: bool = False
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
 
 
 def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
@@ -117,6 +127,11 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         else VehicleParams()
     params = vehicle_params_with_limits(params, file.limits, file.source)
     controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
+    try:
+        avoidance, min_distance = parse_collision_flags(flags.collision_avoidance,
+                                                        flags.min_distance)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--collision-avoidance") from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
     return AgentSettings(
         agent_id=agent_id, swarm=pick("swarm", file.swarm, "--swarm", DEFAULT_SWARM),
@@ -129,7 +144,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         params=params,
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
                              d_hat_m=flags.d_hat, rigidity=rigidity),
-        nmpc_settings=ctl)
+        nmpc_settings=ctl, collision_avoidance=avoidance, min_distance_m=min_distance)
 
 
 def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
@@ -149,7 +164,9 @@ def make_core(settings: AgentSettings) -> AgentCore:
     if settings.controller == "mpc":
         from agent.nmpc import BearingNmpc, NmpcConfig
 
-        base = NmpcConfig(control_period_s=1.0 / settings.rate_hz)
+        base = NmpcConfig(control_period_s=1.0 / settings.rate_hz,
+                          collision_avoidance=settings.collision_avoidance,
+                          min_distance_m=settings.min_distance_m)
         nmpc = BearingNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
     return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
@@ -182,12 +199,16 @@ def agent(
     vehicle_params: Path | None = typer.Option(None, "--vehicle-params",
                                                help="Vehicle model TOML (a vehicle table)."),
     log_level: str = typer.Option("INFO"),
+    collision_avoidance: str = typer.Option(AgentFlags.collision_avoidance,
+                                            help=COLLISION_AVOIDANCE_HELP),
+    min_distance: float = typer.Option(AgentFlags.min_distance, help=MIN_DISTANCE_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
-                       max_age=max_age, d_hat=d_hat)
+                       max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
+                       min_distance=min_distance)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

@@ -34,6 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from agent.collision_flags import DEFAULT_MIN_DISTANCE_M
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
 from agent.nmpc_cache import CompileOptions, compile_cached
@@ -108,7 +109,7 @@ class NmpcConfig:
     from each neighbour's and observer's predicted position (15), an L1-penalised slack
     keeping the QP feasible. Off: the paper's problem. Needs the native step with the
     Riccati QP solver."""
-    min_distance_m: float = 0.6
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """d_min of the separation constraint (centre to centre)."""
     collision_penalty: float = 100.0
     """Cost per metre of separation violation per node: the L1 penalty is exact (the

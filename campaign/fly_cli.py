@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from agent.collision_flags import (
+    COLLISION_AVOIDANCE_HELP,
+    DEFAULT_MIN_DISTANCE_M,
+    MIN_DISTANCE_HELP,
+    parse_collision_flags,
+)
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.cli import load_inputs_or_exit
 from formation.metrics import error_to_angle_deg
 from simulator.starts import initial_poses
@@ -95,22 +103,28 @@ def fly(
     vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),
     plot: Path | None = typer.Option(None, help="Write the error curve PNG."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the summary JSON."),
+    collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
+    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
     spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
+    try:
+        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    nmpc_config = replace(lockstep_nmpc_config(rate), collision_avoidance=avoidance,
+                          min_distance_m=d_min)
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame)
     factory = None
     if controller == "mpc":
-        from campaign.solvers import NmpcPool, lockstep_nmpc_config
-
         with console.status("building the NMPC solver (cached after the first build)"):
-            factory = NmpcPool(params, lockstep_nmpc_config(rate))
+            factory = NmpcPool(params, nmpc_config)
             factory(0)
     with console.status(f"flying {spec.name} for {duration:.0f} s"):
         result = run_flight(spec, *start, setup, params, factory)

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from agent.collision_flags import DEFAULT_MIN_DISTANCE_M
 from agent.core import AgentCoreConfig
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
@@ -92,6 +93,10 @@ class CampaignConfig:
     inner_loop: str = "project"
     """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
     (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
+    collision_avoidance: bool = False
+    """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    """Its d_min."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -124,7 +129,9 @@ class CampaignConfig:
         return {"rigidity_yaw_rotation": self.rigidity_yaw_rotation,
                 "rigidity_limits": self.rigidity_limits, "rigidity_gain": self.rigidity_gain,
                 "draws": self.draws, "noise_model": self.noise_model,
-                "inner_loop": self.inner_loop, "rate_hz": self.rate_hz}
+                "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
+                "collision_avoidance": self.collision_avoidance,
+                "min_distance_m": self.min_distance_m}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -263,8 +270,11 @@ def classify_failure(converged: bool, reason: str | None, peak_speed: float,
 
 
 def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
-    """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget."""
-    return lockstep_nmpc_config(config.rate_hz)
+    """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget
+    (with the campaign's collision-avoidance switch)."""
+    return replace(lockstep_nmpc_config(config.rate_hz),
+                   collision_avoidance=config.collision_avoidance,
+                   min_distance_m=config.min_distance_m)
 
 
 _POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}

@@ -16,6 +16,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from agent.collision_flags import (
+    COLLISION_AVOIDANCE_HELP,
+    DEFAULT_MIN_DISTANCE_M,
+    MIN_DISTANCE_HELP,
+    parse_collision_flags,
+)
 from campaign.figures import plot_fig5a, plot_fig5b
 from campaign.montecarlo import (
     ERROR_TIMES_S,
@@ -65,7 +71,7 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
-    "inner_loop")}
+    "inner_loop", "collision_avoidance", "min_distance_m")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -139,7 +145,7 @@ def summary_table(summary: dict) -> Table:
     table = Table(title="Monte Carlo: failures and median normalised error (converged runs)")
     for column in ("controller", "group", "runs", "failed", "fail %",
                    *[f"e({int(t)}s)" for t in ERROR_TIMES_S], "t->5deg", "<5deg %",
-                   "t->5deg all", "final deg"):
+                   "t->5deg all", "final deg", "contact runs", "min gap m"):
         table.add_column(column, justify="right", no_wrap=True)
     for controller, groups in summary.items():
         for key, s in groups.items():
@@ -151,7 +157,10 @@ def summary_table(summary: dict) -> Table:
                           _seconds(s["median_time_to_5deg"]),
                           f"{100 * s['below_5deg_rate']:.0f}",
                           _seconds(s["median_time_to_5deg_all"]),
-                          "-" if final is None else f"{float(error_to_angle_deg(final)):.2f}")
+                          "-" if final is None else f"{float(error_to_angle_deg(final)):.2f}",
+                          str(s["contact_runs"]),
+                          f"{s['min_pair_distance_m_quantiles'][0]:.2f}"
+                          if s["min_pair_distance_m_quantiles"] else "-")
     return table
 
 
@@ -206,12 +215,15 @@ def montecarlo(
         "Study factor. project: formation/cascade.py as shipped; authors-approx: the authors' "
         "velocity-mode gains, no tilt or rate limit, on our loop structure (an approximation: "
         "see campaign.montecarlo.authors_inner_loop).")),
+    collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
+    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
     if executor == "dask" and not scheduler:
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     try:
+        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
@@ -219,7 +231,8 @@ def montecarlo(
             formations=_parse_list(formations, str) if desired == "shipped" else (),
             rigidity_yaw_rotation=rigidity_yaw_rotation,
             rigidity_limits=_on_off(rigidity_limits, "--rigidity-limits"),
-            rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop)
+            rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
+            collision_avoidance=avoidance, min_distance_m=d_min)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
-import numpy as np
+import math
+from dataclasses import replace
 
+import numpy as np
+import pytest
+
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
+from agent.nmpc_model import (
+    SEPARATION_UNUSED_M,
+    STATE_SIZE,
+    OcpStructure,
+    build_ocp,
+    merge_variables,
+    pack_parameters,
+    parameter_sizes,
+)
+from campaign.flight import FlightSetup, run_flight
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
+from formation.spec import FormationSpec
+from formation.trivial import TrivialMotion
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator.stats import SimStats
@@ -39,33 +57,14 @@ def test_sim_stats_carry_collisions_through_json() -> None:
 
 
 # ---------------------------------------------------------------------------- the NMPC
-import math  # noqa: E402
-from dataclasses import replace  # noqa: E402
-
-import pytest  # noqa: E402
-
-from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs  # noqa: E402
-from agent.nmpc_model import (  # noqa: E402
-    SEPARATION_UNUSED_M,
-    STATE_SIZE,
-    OcpStructure,
-    build_ocp,
-    merge_variables,
-    pack_parameters,
-    parameter_sizes,
-)
-from campaign.flight import FlightSetup, run_flight  # noqa: E402
-from campaign.solvers import NmpcPool, lockstep_nmpc_config  # noqa: E402
-from formation.spec import FormationSpec  # noqa: E402
-from formation.trivial import TrivialMotion  # noqa: E402
-
 
 def test_separation_gradient_matches_finite_differences() -> None:
     structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
     ocp = build_ocp(structure)
     rng = np.random.default_rng(3)
     sizes = parameter_sizes(2, 1)
-    values = {name: rng.normal(size=size) for name, size in sizes.items()}
+    values: dict[str, np.ndarray | float] = {name: rng.normal(size=size)
+                                             for name, size in sizes.items()}
     values["slot_sqrt_weights"] = np.array([1.0, 0.0])  # slot 1 empty: unused
     values["observed_sqrt_weights"] = np.array([0.7])
     values["d_hat_m"] = np.array([1.2, 1.0])
