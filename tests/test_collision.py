@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -162,3 +165,18 @@ def test_lockstep_pair_shrinking_collides_without_and_keeps_apart_with_avoidance
     assert not results[True].collisions
     assert results[True].min_pair_distance_m > 0.5, results[True].min_pair_distance_m
     assert math.isfinite(results[True].final_error)
+
+
+def test_fly_cli_collision_avoidance_flags(tmp_path) -> None:
+    out = tmp_path / "fly.json"
+    command = [sys.executable, "-m", "launcher", "fly", "--formation", "fig4-3",
+               "--duration", "1", "--rate", "30", "--json", str(out)]
+    bad = subprocess.run(command + ["--collision-avoidance", "maybe"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "on or off" in bad.stdout + bad.stderr
+    good = subprocess.run(command + ["--collision-avoidance", "on", "--min-distance", "0.8"],
+                          capture_output=True, text=True, timeout=120)
+    assert good.returncode == 0, good.stdout + good.stderr
+    summary = json.loads(out.read_text())
+    assert summary["collisions"] == [] and summary["min_pair_distance_m"] > 0.34
+    assert "vehicle collisions 0" in good.stdout
