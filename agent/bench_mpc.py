@@ -84,6 +84,10 @@ class BenchReport:
     margin below 1 mm at some node)."""
     min_margin_m: float = math.inf
     """Smallest separation margin (distance - d_min) of any timed RTI plan."""
+    unconstrained_step_ms_p50: float = math.nan
+    """With collision avoidance: the same closed loops (crossing draws) flown by the NMPC
+    without the constraint, timed in the same process (its loops differ where the
+    constrained plans steer elsewhere)."""
 
 
 @dataclass
@@ -143,16 +147,17 @@ class RecordedStep:
 
 
 def record_closed_loops(nmpc: BearingNmpc, scenarios: int, steps: int, seed: int,
-                        parts: dict[str, list[float]] | None = None
-                        ) -> tuple[list[RecordedStep], int]:
+                        parts: dict[str, list[float]] | None = None,
+                        crossing: bool | None = None) -> tuple[list[RecordedStep], int]:
     """Run the shipped NMPC in seeded closed loops; record every warm-started ok step (and,
     for the native step, each part's time of those steps into `parts`)."""
     config = nmpc.config
     simulate = rk4_step_function(nmpc.params.mass_kg, substeps=2)
     rng = np.random.default_rng(seed)
     records, not_ok = [], 0
+    crossing = config.collision_avoidance if crossing is None else crossing
     for _ in range(scenarios):
-        scenario = draw_scenario(rng, crossing=config.collision_avoidance)
+        scenario = draw_scenario(rng, crossing=crossing)
         nmpc.reset()
         for step in range(steps):
             inputs = scenario_inputs(scenario, config.slots, AgentCoreConfig().d_hat_m)
@@ -229,6 +234,11 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
     nmpc = BearingNmpc(config or NmpcConfig(), params or VehicleParams())
     parts: dict[str, list[float]] = {}
     records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed, parts)
+    unconstrained_p50 = math.nan
+    if nmpc.config.collision_avoidance:
+        free = BearingNmpc(replace(nmpc.config, collision_avoidance=False), nmpc.params)
+        free_records, _ = record_closed_loops(free, scenarios, steps, seed, crossing=True)
+        unconstrained_p50 = float(np.median([r.rti_ms for r in free_records]))
     reference = IpoptReference(nmpc)
     mpc_ms, ipopt_ms, suboptimality, ipopt_failures = [], [], [], 0
     margins = []
@@ -264,7 +274,8 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
         collision_avoidance=nmpc.config.collision_avoidance,
         min_distance_m=nmpc.config.min_distance_m if nmpc.config.collision_avoidance else 0.0,
         active_steps=sum(m < 1e-3 for m in margins),
-        min_margin_m=float(min(margins, default=math.inf)))
+        min_margin_m=float(min(margins, default=math.inf)),
+        unconstrained_step_ms_p50=unconstrained_p50)
 
 
 PART_LABELS = {
@@ -308,7 +319,10 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
         console.print(f"collision avoidance on (d_min {report.min_distance_m:.2f} m, crossing "
                       f"scenarios): constraint active or violated on {report.active_steps} of "
                       f"{report.samples} timed steps; smallest RTI plan margin "
-                      f"{report.min_margin_m:+.3f} m; ipopt solves the same L1-penalty problem")
+                      f"{report.min_margin_m:+.3f} m; ipopt solves the same L1-penalty problem; "
+                      f"the same loops without the constraint: step p50 "
+                      f"{report.unconstrained_step_ms_p50:.3f} ms (constrained / unconstrained "
+                      f"{report.mpc_step_ms_p50 / report.unconstrained_step_ms_p50:.2f}x)")
     console.print(f"build {report.build_s:.2f} s ("
                   + ("cached library" if report.build_cached else
                      "compiled" if report.compiled else "uncompiled fallback") + "); "

@@ -10,9 +10,12 @@ import typer
 
 from agent.collision_flags import (
     COLLISION_AVOIDANCE_HELP,
+    DEFAULT_FOV_DEG,
     DEFAULT_MIN_DISTANCE_M,
+    FOV_CONSTRAINT_HELP,
     MIN_DISTANCE_HELP,
     parse_collision_flags,
+    parse_fov_flags,
 )
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
@@ -56,6 +59,8 @@ class AgentFlags:
     d_hat: float = 2.0
     collision_avoidance: str = "off"
     min_distance: float = DEFAULT_MIN_DISTANCE_M
+    fov_constraint: str = "off"
+    fov_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,8 @@ class AgentSettings:
     nmpc_settings: ControllerSettings
     collision_avoidance: bool = False
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    fov_constraint: bool = False
+    fov_deg: float = DEFAULT_FOV_DEG
 
 
 def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
@@ -130,8 +137,9 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
     try:
         avoidance, min_distance = parse_collision_flags(flags.collision_avoidance,
                                                         flags.min_distance)
+        fov_on, fov = parse_fov_flags(flags.fov_constraint, flags.fov_deg)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--collision-avoidance") from None
+        raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
     return AgentSettings(
         agent_id=agent_id, swarm=pick("swarm", file.swarm, "--swarm", DEFAULT_SWARM),
@@ -144,7 +152,8 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         params=params,
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
                              d_hat_m=flags.d_hat, rigidity=rigidity),
-        nmpc_settings=ctl, collision_avoidance=avoidance, min_distance_m=min_distance)
+        nmpc_settings=ctl, collision_avoidance=avoidance, min_distance_m=min_distance,
+        fov_constraint=fov_on, fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
 
 
 def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
@@ -166,7 +175,8 @@ def make_core(settings: AgentSettings) -> AgentCore:
 
         base = NmpcConfig(control_period_s=1.0 / settings.rate_hz,
                           collision_avoidance=settings.collision_avoidance,
-                          min_distance_m=settings.min_distance_m)
+                          min_distance_m=settings.min_distance_m,
+                          fov_constraint=settings.fov_constraint, fov_deg=settings.fov_deg)
         nmpc = BearingNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
     return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
@@ -202,13 +212,17 @@ def agent(
     collision_avoidance: str = typer.Option(AgentFlags.collision_avoidance,
                                             help=COLLISION_AVOIDANCE_HELP),
     min_distance: float = typer.Option(AgentFlags.min_distance, help=MIN_DISTANCE_HELP),
+    fov_constraint: str = typer.Option(AgentFlags.fov_constraint, help=FOV_CONSTRAINT_HELP),
+    fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
+        "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
                        max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
-                       min_distance=min_distance)
+                       min_distance=min_distance, fov_constraint=fov_constraint,
+                       fov_deg=fov_deg)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

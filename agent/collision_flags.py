@@ -11,6 +11,8 @@ COLLISION_AVOIDANCE_HELP = (
     "on: the NMPC keeps --min-distance from every neighbour's predicted position at each "
     "node (soft constraint, L1-penalised slack; docs/math.md); off (default): the paper's "
     "problem.")
+DEFAULT_FOV_DEG = 90.0
+"""NmpcConfig.fov_deg's default (used only with the field-of-view constraint on)."""
 MIN_DISTANCE_HELP = "Collision avoidance's minimum centre distance d_min (m)."
 
 
@@ -21,3 +23,21 @@ def parse_collision_flags(switch: str, min_distance_m: float) -> tuple[bool, flo
     if not (math.isfinite(min_distance_m) and min_distance_m > 0):
         raise ValueError(f"--min-distance must be > 0, got {min_distance_m!r}")
     return switch == "on", float(min_distance_m)
+
+
+FOV_DEG_HELP = ("Camera field of view (full cone about body +x, deg): a neighbour outside it "
+                "gives no bearing. Default: none (360 deg).")
+FOV_CONSTRAINT_HELP = (
+    "on: the NMPC keeps every measured neighbour's predicted bearing inside the --fov-deg "
+    "cone at each node (soft constraint, L1-penalised slack; docs/math.md); off (default).")
+
+
+def parse_fov_flags(switch: str, fov_deg: float | None) -> tuple[bool, float | None]:
+    """(on, fov) from --fov-constraint on|off and --fov-deg; raises ValueError."""
+    if switch not in ("on", "off"):
+        raise ValueError(f"--fov-constraint must be on or off, got {switch!r}")
+    if fov_deg is not None and not (math.isfinite(fov_deg) and 0 < fov_deg < 360):
+        raise ValueError(f"--fov-deg must be in (0, 360), got {fov_deg!r}")
+    if switch == "on" and fov_deg is None:
+        raise ValueError("--fov-constraint on needs --fov-deg")
+    return switch == "on", fov_deg

@@ -34,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from agent.collision_flags import DEFAULT_MIN_DISTANCE_M
+from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
 from agent.nmpc_cache import CompileOptions, compile_cached
@@ -114,24 +114,43 @@ class NmpcConfig:
     collision_penalty: float = 100.0
     """Cost per metre of separation violation per node: the L1 penalty is exact (the
     constrained optimum) wherever it exceeds the constraint's multiplier."""
+    fov_constraint: bool = False
+    """Soft field-of-view constraint (docs/math.md): at every node each measured neighbour's
+    predicted bearing stays inside the camera cone of fov_deg about body +x. Off: the
+    paper's problem. Needs the native step with the Riccati QP solver."""
+    fov_deg: float = DEFAULT_FOV_DEG
+    """The camera's full cone angle (as `formation sim --fov-deg`)."""
+    fov_penalty: float = 10.0
+    """Cost per unit of cos(angle) outside the cone per node (L1, like collision_penalty)."""
 
     def __post_init__(self) -> None:
-        if not self.collision_avoidance:
-            return
-        for name in ("min_distance_m", "collision_penalty"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"NmpcConfig.{name} must be finite and > 0, got {value!r}")
-        if not self.native or self.qp_solver != "riccati":
-            raise ValueError("collision_avoidance needs the native step with qp_solver "
-                             "'riccati'")
+        checks = {"collision_avoidance": ("min_distance_m", "collision_penalty"),
+                  "fov_constraint": ("fov_deg", "fov_penalty")}
+        for switch, names in checks.items():
+            if not getattr(self, switch):
+                continue
+            for name in names:
+                value = getattr(self, name)
+                if not (math.isfinite(value) and value > 0):
+                    raise ValueError(f"NmpcConfig.{name} must be finite and > 0, got {value!r}")
+            if not self.native or self.qp_solver != "riccati":
+                raise ValueError(f"{switch} needs the native step with qp_solver 'riccati'")
+        if self.fov_constraint and self.fov_deg >= 360.0:
+            raise ValueError(f"NmpcConfig.fov_deg must be below 360, got {self.fov_deg!r}")
 
     @property
-    def separation_parameters(self) -> tuple[float, float]:
-        """(separation_min_m, separation_penalty) of the parameter vector; zeros when off."""
-        if not self.collision_avoidance:
-            return 0.0, 0.0
-        return self.min_distance_m, self.collision_penalty
+    def soft_constraints(self) -> bool:
+        """Collision avoidance or the field-of-view constraint is on."""
+        return self.collision_avoidance or self.fov_constraint
+
+    @property
+    def soft_parameters(self) -> dict[str, float]:
+        """The soft constraints' tail of the parameter vector (zero penalties when off)."""
+        return {"separation_min_m": self.min_distance_m if self.collision_avoidance else 0.0,
+                "separation_penalty": self.collision_penalty if self.collision_avoidance
+                else 0.0,
+                "fov_cos_half": math.cos(math.radians(self.fov_deg) / 2.0),
+                "fov_penalty": self.fov_penalty if self.fov_constraint else 0.0}
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -296,10 +315,10 @@ class BearingNmpc:
         native = build_native_step(self.ocp, self._step_settings(),
                                    self.config.compile_options(), self.config.cache_dir) \
             if self.config.native else None
-        if native is None and self.config.collision_avoidance:
-            raise RuntimeError("collision_avoidance needs the native NMPC step, which could "
-                               "not be built here (a C compiler and the casadi wheel's HPIPM "
-                               "headers)")
+        if native is None and self.config.soft_constraints:
+            raise RuntimeError("collision avoidance and the field-of-view constraint need "
+                               "the native NMPC step, which could not be built here (a C "
+                               "compiler and the casadi wheel's HPIPM headers)")
         if native is not None:
             self.native, self.build = native
         else:
@@ -440,17 +459,26 @@ class BearingNmpc:
         return merge_variables(states, np.clip(inputs, self.input_lower, self.input_upper))
 
     def trajectory_cost(self, w: np.ndarray, parameters: np.ndarray) -> float:
-        """The objective plus, with collision avoidance, the separation penalty."""
+        """The objective plus the soft constraints' L1 penalties (none when they are off)."""
         cost = float(self._objective(w, parameters))
-        if self.config.collision_avoidance:
-            h = np.asarray(self.ocp.separation(w, parameters)[0]).ravel()
-            cost += self.config.collision_penalty * float(np.sum(np.maximum(-h, 0.0)))
+        if self.config.soft_constraints:
+            h, _, _, penalty = (np.asarray(v) for v in self.ocp.soft_constraints(w, parameters))
+            cost += float(penalty.ravel() @ np.maximum(-h.ravel(), 0.0))
         return cost
 
     def separation_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
         """Smallest predicted distance minus d_min over the plan's nodes and used slots
         (inf when the constraint is off or no slot is used)."""
-        h, _, used = (np.asarray(v).ravel() for v in self.ocp.separation(w, parameters))
+        return self._soft_margin(w, parameters, slice(0, self.ocp.separation_count))
+
+    def fov_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        """Smallest cos(angle from body +x) - cos(fov / 2) over the nodes and used own slots
+        (inf when the constraint is off or no slot is used)."""
+        return self._soft_margin(w, parameters, slice(self.ocp.separation_count, None))
+
+    def _soft_margin(self, w: np.ndarray, parameters: np.ndarray, part: slice) -> float:
+        h, _, used, _ = (np.asarray(v).ravel()[part]
+                         for v in self.ocp.soft_constraints(w, parameters))
         return float(np.min(h[used > 0])) if np.any(used > 0) else math.inf
 
     def rollout_cost(self, plan_inputs: np.ndarray, parameters: np.ndarray) -> float:
@@ -538,8 +566,7 @@ class BearingNmpc:
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
-            separation_min_m=c.separation_parameters[0],
-            separation_penalty=c.separation_parameters[1])
+            **c.soft_parameters)
         return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -605,8 +632,9 @@ class ReferenceResult:
 
 class IpoptReference:
     """The same problem solved to convergence by ipopt (nlpsol), warm-started. With collision
-    avoidance the slacks are explicit: variables [w; s], s >= 0, cost + penalty * sum(s),
-    constraints h(w) + s >= 0 (the exact-penalty problem the native step linearises)."""
+    avoidance or the field-of-view constraint the slacks are explicit: variables [w; s],
+    s >= 0, cost + penalty^T s, constraints h(w) + s >= 0 (the exact-penalty problem the
+    native step linearises)."""
 
     def __init__(self, nmpc: BearingNmpc, tolerance: float = 1e-8, max_iter: int = 300) -> None:
         ocp = nmpc.ocp
@@ -615,12 +643,12 @@ class IpoptReference:
         x, f, g = ocp.w, ocp.objective(ocp.w, ocp.p), ocp.constraints(ocp.w, ocp.p)
         self._slacks = 0
         lbg, ubg = np.zeros(count), np.zeros(count)
-        if nmpc.config.collision_avoidance:
-            h = ocp.separation(ocp.w, ocp.p)[0]
+        if nmpc.config.soft_constraints:
+            h, _, _, penalty = ocp.soft_constraints(ocp.w, ocp.p)
             self._slacks = h.numel()
             s = ca.SX.sym("s", self._slacks)
             x = ca.vertcat(ocp.w, s)
-            f = f + nmpc.config.collision_penalty * ca.sum1(s)
+            f = f + ca.dot(penalty, s)
             g = ca.vertcat(g, h + s)
             lbg = np.concatenate([lbg, np.zeros(self._slacks)])
             ubg = np.concatenate([ubg, np.full(self._slacks, np.inf)])
@@ -638,7 +666,7 @@ class IpoptReference:
         start = time.perf_counter()
         x0 = initial_guess
         if self._slacks:
-            h = np.asarray(self.nmpc.ocp.separation(initial_guess, parameters)[0]).ravel()
+            h = np.asarray(self.nmpc.ocp.soft_constraints(initial_guess, parameters)[0]).ravel()
             x0 = np.concatenate([initial_guess, np.maximum(-h, 0.0)])
         solution = self._solver(x0=x0, p=parameters, lbg=self._lbg, ubg=self._ubg,
                                 lbx=self._lbx, ubx=self._ubx)

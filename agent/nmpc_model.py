@@ -31,8 +31,13 @@ world attitude and velocity, p(0) = 0).
   (own and observed), h = ||p_j(t_n) - p(t_n)|| - d_min with the same neighbour prediction
   (15), kept >= -s by a slack s >= 0 that costs separation_penalty * s (an exact L1
   penalty: always feasible, and exact where the penalty exceeds the constraint's
-  multiplier). `separation` gives h, its gradient with respect to p(t_n) and which entries
-  are in use; the QP solvers take them as soft linear constraints on each stage's position.
+  multiplier).
+- Field of view (issue 19, off by default): per node and used own slot, the predicted
+  bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
+  - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
+- `soft_constraints` gives every such h (separation entries first, then field of view,
+  each node-major), its gradient with respect to x_n, which entries are in use and their
+  penalties; the QP solvers take them as soft linear constraints on each stage's state.
 
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
 constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
@@ -113,6 +118,8 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "input_sqrt_weights": INPUT_SIZE,
         "separation_min_m": 1,
         "separation_penalty": 1,
+        "fov_cos_half": 1,
+        "fov_penalty": 1,
     }
 
 
@@ -233,18 +240,33 @@ def observed_bearing_residual_symbolic(x: Symbolic, direction0: Symbolic, desire
     return turned - delta / distance
 
 
-SEPARATION_UNUSED_M = 1e3
-"""h of a separation entry not in use (its slot is empty, or the constraint is off)."""
+SOFT_UNUSED = 1e3
+"""h of a soft-constraint entry not in use (its slot is empty, or the constraint is off)."""
 
 
 def separation_symbolic(x: Symbolic, other_position: Symbolic, d_min: Symbolic,
-                        used: Symbolic, softening_m: float) -> tuple[Symbolic, Symbolic]:
-    """(h, dh/dp): h = ||other - p|| - d_min (softened at zero distance) where `used` > 0,
-    else SEPARATION_UNUSED_M with a zero gradient."""
+                        softening_m: float) -> Symbolic:
+    """||other - p|| - d_min (softened at zero distance)."""
     delta = x[7:10] - other_position
-    distance = ca.sqrt(ca.sumsqr(delta) + softening_m**2)
-    h = ca.if_else(used > 0, distance - d_min, SEPARATION_UNUSED_M)
-    return h, ca.if_else(used > 0, delta / distance, ca.DM.zeros(3))
+    return ca.sqrt(ca.sumsqr(delta) + softening_m**2) - d_min
+
+
+def field_of_view_symbolic(x: Symbolic, other_position: Symbolic, cos_half: Symbolic,
+                           softening_m: float) -> Symbolic:
+    """x_b^T (other - p) / ||other - p|| - cos(fov / 2): >= 0 inside the camera cone."""
+    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+    body_x = ca.vertcat(1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qw * qz),
+                        2 * (qx * qz - qw * qy))
+    delta = other_position - x[7:10]
+    return ca.dot(body_x, delta) / ca.sqrt(ca.sumsqr(delta) + softening_m**2) - cos_half
+
+
+def _soft_entry(h: Symbolic, x: Symbolic, used: Symbolic, penalty: Symbolic
+                ) -> tuple[Symbolic, Symbolic, Symbolic, Symbolic]:
+    """(h, dh/dx, used, penalty) of one entry; an unused one is SOFT_UNUSED, flat, free."""
+    gradient = ca.jacobian(h, x).T
+    return (ca.if_else(used, h, SOFT_UNUSED), ca.if_else(used, gradient, ca.DM.zeros(x.numel())),
+            used, ca.if_else(used, penalty, 0.0))
 
 
 def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
@@ -278,9 +300,12 @@ class OcpFunctions:
     """(w, p) -> (H, g, A, c, cost): min 1/2 dw^T H dw + g^T dw, s.t. c + A dw = 0."""
     rollout: ca.Function
     """(x0, U (4, N)) -> X (10, N) after each interval."""
-    separation: ca.Function
-    """(w, p) -> (h (Np S,), G (3, Np S), used (Np S,)), S = slots + observed slots, node-
-    major: h + G^T dp_n >= 0 linearises the separation from each neighbour at node n."""
+    soft_constraints: ca.Function
+    """(w, p) -> (h, G (10, count), used, penalty), count = Np (K + M) separation entries
+    (node-major, own then observed slots) then Np K field-of-view entries: h + G^T dx_n
+    + s >= 0, s >= 0 at penalty * s linearises each at its node n."""
+    separation_count: int
+    """How many of the entries are separation entries (the rest are field of view)."""
     w: ca.SX
     p: ca.SX
 
@@ -307,16 +332,8 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
         if k == 0:
             constraints.append(states[0] - par["initial_state"])
 
-    residuals, separations, gradients, used = [], [], [], []
-    on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
-    for n in range(1, n_steps + 1):
-        for position, weight in _neighbour_positions(par, slots, observed, n * s.interval_s):
-            slot_used = ca.logic_and(on, weight > 0)
-            h, grad = separation_symbolic(states[n], position, par["separation_min_m"],
-                                          slot_used, s.bearing_softening_m)
-            separations.append(h)
-            gradients.append(grad)
-            used.append(slot_used)
+    soft = _soft_constraints(par, states, s)
+    residuals = []
     for n in range(1, n_steps + 1):
         t = n * s.interval_s
         x = states[n]
@@ -355,12 +372,36 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
                             ["w", "p"], ["H", "g", "A", "c", "cost"]),
         rollout=ca.Function("nmpc_rollout", [x0, u_all],
                             [step.mapaccum("F_acc", n_steps)(x0, u_all)], ["x0", "U"], ["X"]),
-        separation=ca.Function("nmpc_separation", [w, p],
-                               [ca.vertcat(*separations), ca.horzcat(*gradients),
-                                ca.vertcat(*used)], ["w", "p"], ["h", "G", "used"]),
+        soft_constraints=ca.Function(
+            "nmpc_soft", [w, p], [ca.vertcat(*[e[0] for e in soft]),
+                                  ca.horzcat(*[e[1] for e in soft]),
+                                  ca.vertcat(*[e[2] for e in soft]),
+                                  ca.vertcat(*[e[3] for e in soft])],
+            ["w", "p"], ["h", "G", "used", "penalty"]),
+        separation_count=n_steps * (slots + observed),
         w=w,
         p=p,
     )
+
+
+def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpStructure
+                      ) -> list[tuple[Symbolic, Symbolic, Symbolic, Symbolic]]:
+    """Separation entries (every node, own and observed slots), then field-of-view ones."""
+    separation_on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
+    fov_on = par["fov_penalty"] > 0
+    entries, fov_entries = [], []
+    for n in range(1, s.horizon_steps + 1):
+        x = states[n]
+        positions = _neighbour_positions(par, s.slots, s.observed_slots, n * s.interval_s)
+        for position, weight in positions:
+            h = separation_symbolic(x, position, par["separation_min_m"], s.bearing_softening_m)
+            entries.append(_soft_entry(h, x, ca.logic_and(separation_on, weight > 0),
+                                       par["separation_penalty"]))
+        for position, weight in positions[: s.slots]:
+            h = field_of_view_symbolic(x, position, par["fov_cos_half"], s.bearing_softening_m)
+            fov_entries.append(_soft_entry(h, x, ca.logic_and(fov_on, weight > 0),
+                                           par["fov_penalty"]))
+    return entries + fov_entries
 
 
 def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float

@@ -194,7 +194,9 @@ class NativeStep:
 def native_source(horizon_steps: int, slots: int, observed_slots: int, tail_size: int) -> str:
     header = (f"\n/* ---- agent/nmpc_native_step.c ---- */\n#define NMPC_N {horizon_steps}\n"
               f"#define NMPC_K {slots}\n#define NMPC_M {observed_slots}\n"
-              f"#define NMPC_TAIL {tail_size}\n#define NMPC_NG 0\n")
+              f"#define NMPC_TAIL {tail_size}\n#define NMPC_NG 0\n"
+              f"#define NMPC_NSEP {horizon_steps * (slots + observed_slots)}\n"
+              f"#define NMPC_NFOV {horizon_steps * slots}\n")
     return header + SOURCE.read_text()
 
 
@@ -211,7 +213,7 @@ def build_native_step(ocp: OcpFunctions, settings: StepSettings, options: Compil
     source = native_source(s.horizon_steps, s.slots, s.observed_slots, settings.weight_tail.size)
     lib_dir = str(casadi_dir())
     link = (f"-I{include}", f"-L{lib_dir}", f"-Wl,-rpath,{lib_dir}", "-lhpipm", "-lblasfeo")
-    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout, ocp.separation],
+    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout, ocp.soft_constraints],
                            "nmpc_native", options,
                            cache_dir, extra_source=source, link_flags=link)
     if not build.compiled or build.library is None:

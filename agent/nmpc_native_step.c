@@ -11,9 +11,9 @@
  *
  * The QP keeps the stage structure: per stage Q, S, R, q, r, the dynamics A, B, b, the input
  * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). The
- * Riccati solver also takes the soft separation constraints of issue 19 (nmpc_separation:
- * h + G^T dp_n + s >= 0, s >= 0, cost penalty * s, per node n >= 1 and neighbour slot); the
- * HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that combination).
+ * Riccati solver also takes the soft constraints of issue 19 (nmpc_soft: separation and
+ * field of view, h + G^T dx_n + s >= 0, s >= 0, cost penalty * s, per node n >= 1 and
+ * slot); the HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that combination).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -37,7 +37,8 @@
 #define NP (NP_HEAD + NMPC_TAIL)
 #define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
-#define NSEP (N_ * (K_ + M_))
+#define NSEP NMPC_NSEP
+#define NSOFT (NMPC_NSEP + NMPC_NFOV)
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
@@ -55,11 +56,11 @@ typedef struct {
     double x[(N_ + 1) * NX], u[NB], xn[(N_ + 1) * NX], un[NB];
     double sl[NB], su[NB], zl[NB], zu[NB], lb[NB], ub[NB];
     double dsl[NB], dsu[NB], dzl[NB], dzu[NB];
-    /* soft separation constraints in use: t = h + G^T dp + s >= 0 (dual z1), s >= 0 (z2) */
-    int act[NSEP], nact;
-    double ct[NSEP], cs[NSEP], cz1[NSEP], cz2[NSEP], rc1[NSEP], rc2[NSEP];
-    double dct[NSEP], dcs[NSEP], dcz1[NSEP], dcz2[NSEP];
-    double Qs[(N_ + 1) * 9], qs[(N_ + 1) * 3];
+    /* soft constraints in use: t = h + G^T dx + s >= 0 (dual z1), s >= 0 (z2) */
+    int act[NSOFT], nact;
+    double ct[NSOFT], cs[NSOFT], cz1[NSOFT], cz2[NSOFT], rc1[NSOFT], rc2[NSOFT];
+    double dct[NSOFT], dcs[NSOFT], dcz1[NSOFT], dcz2[NSOFT];
+    double Qs[(N_ + 1) * NX * NX], qs[(N_ + 1) * NX];
     int iterations;
 } ric_ws;
 
@@ -80,7 +81,7 @@ typedef struct {
     plan_t plan, spare;
     /* per-call data */
     double p[NP], w[NV], g[NV], c[NC], rollout_u[N_ * NU], rollout_x[N_ * NX];
-    double sep_h[NSEP], sep_g[3 * NSEP], sep_used[NSEP], penalty;
+    double sep_h[NSOFT], sep_g[NX * NSOFT], sep_used[NSOFT], sep_pen[NSOFT];
     int sep_on;
     double *h_nz, *a_nz, g_nz[NV];
     int *h_dest, *a_dest, g_dest[NV];
@@ -218,7 +219,7 @@ static int alloc_casadi_work(nmpc_native *self) {
     if (r > sz_res) sz_res = r;
     if (i > sz_iw) sz_iw = i;
     if (w > sz_w) sz_w = w;
-    nmpc_separation_work(&a, &r, &i, &w);
+    nmpc_soft_work(&a, &r, &i, &w);
     if (a > sz_arg) sz_arg = a;
     if (r > sz_res) sz_res = r;
     if (i > sz_iw) sz_iw = i;
@@ -438,17 +439,16 @@ static void chol4_solve(const double *l, double *b) {
     }
 }
 
-/* The separation constraints' 3 x 3 block (column-major) onto a stage's position rows. */
-static void add_position_block(double *P, const double *block) {
-    for (int j = 0; j < 3; j++)
-        for (int i = 0; i < 3; i++) P[(7 + i) + NX * (7 + j)] += block[i + 3 * j];
+/* The soft constraints' NX x NX term (column-major) onto a stage's Q. */
+static void add_block(double *P, const double *block) {
+    for (int i = 0; i < NX * NX; i++) P[i] += block[i];
 }
 
-/* Backward Riccati factorisation with R_k + diag(Rd_k) and Q_k + the separation block Qs_k
- * (k >= 1); 0 on success. */
+/* Backward Riccati factorisation with R_k + diag(Rd_k) and Q_k + the soft constraints'
+ * Qs_k (k >= 1); 0 on success. */
 static int ric_factor(nmpc_native *self, ric_ws *r) {
     memcpy(r->P + N_ * NX * NX, Q_AT(N_), sizeof(double) * NX * NX);
-    if (r->nact) add_position_block(r->P + N_ * NX * NX, r->Qs + N_ * 9);
+    if (r->nact) add_block(r->P + N_ * NX * NX, r->Qs + N_ * NX * NX);
     double PA[NX * NX], PB[NX * NU];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *A = A_AT(k), *B = B_AT(k);
@@ -496,7 +496,7 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
                 Pk[i + NX * j] = v;
                 Pk[j + NX * i] = v;
             }
-        if (r->nact) add_position_block(Pk, r->Qs + k * 9);
+        if (r->nact) add_block(Pk, r->Qs + k * NX * NX);
     }
     return 0;
 }
@@ -506,7 +506,7 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
 static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
     memcpy(r->p + N_ * NX, self->g + N_ * NSTAGE, sizeof(double) * NX);
     if (r->nact)
-        for (int i = 0; i < 3; i++) r->p[N_ * NX + 7 + i] += r->qs[N_ * 3 + i];
+        for (int i = 0; i < NX; i++) r->p[N_ * NX + i] += r->qs[N_ * NX + i];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *pn = r->p + (k + 1) * NX;
         const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
@@ -534,7 +534,7 @@ static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
             pk[i] = v;
         }
         if (r->nact)
-            for (int i = 0; i < 3; i++) pk[7 + i] += r->qs[k * 3 + i];
+            for (int i = 0; i < NX; i++) pk[i] += r->qs[k * NX + i];
     }
     memcpy(r->xn, x0, sizeof(double) * NX);
     for (int k = 0; k < N_; k++) {
@@ -607,28 +607,31 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
     }
 }
 
-/* ------------------------------------------------------------------ soft separation
+/* ------------------------------------------------------------------ soft constraints
  *
- * Entry i of nmpc_separation (node n = 1 + i / (K + M)): h_i + G_i^T dp_n + s_i = t_i,
- * t_i >= 0 (dual z1), s_i >= 0 (dual z2), cost penalty * s_i: an exact L1 penalty on the
- * violation of the linearised separation. Eliminating s, t and the duals from the Newton
- * system leaves, per entry, De G G^T on Q_n's position block (De = D1 D2 / (D1 + D2),
- * D1 = z1 / t, D2 = z2 / s) and a linear term on q_n; the duals start at z1 = z2 =
- * penalty / 2, so the s-stationarity penalty - z1 - z2 = 0, linear, holds at every iterate. */
+ * Entry i of nmpc_soft (separation entries first, node n = 1 + i / (K + M), then field of
+ * view, n = 1 + (i - NSEP) / K): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
+ * s_i >= 0 (dual z2), cost penalty_i * s_i: an exact L1 penalty on the violation of the
+ * linearised constraint. Eliminating s, t and the duals from the Newton system leaves, per
+ * entry, De G G^T on Q_n (De = D1 D2 / (D1 + D2), D1 = z1 / t, D2 = z2 / s) and a linear
+ * term on q_n; the duals start at z1 = z2 = penalty / 2, so the s-stationarity
+ * penalty - z1 - z2 = 0, linear, holds at every iterate. */
 
-static int sep_stage(int i) { return 1 + i / (K_ + M_); }
+static int sep_stage(int i) { return i < NSEP ? 1 + i / (K_ + M_) : 1 + (i - NSEP) / K_; }
 
 static double sep_value(const nmpc_native *self, const double *x, int i) {
-    const double *g = self->sep_g + 3 * i, *dp = x + sep_stage(i) * NX + 7;
-    return self->sep_h[i] + g[0] * dp[0] + g[1] * dp[1] + g[2] * dp[2];
+    const double *g = self->sep_g + NX * i, *dx = x + sep_stage(i) * NX;
+    double v = self->sep_h[i];
+    for (int j = 0; j < NX; j++) v += g[j] * dx[j];
+    return v;
 }
 
-/* The entries in use this QP (none when the constraint is off). */
+/* The entries in use this QP (none when every soft constraint is off). */
 static void sep_select(nmpc_native *self, ric_ws *r) {
     r->nact = 0;
     if (!self->sep_on) return;
-    for (int i = 0; i < NSEP; i++)
-        if (self->sep_used[i] > 0) r->act[r->nact++] = i;
+    for (int i = 0; i < NSOFT; i++)
+        if (self->sep_used[i] > 0 && self->sep_pen[i] > 0) r->act[r->nact++] = i;
 }
 
 /* Interior starting point from the barrier-free pass's x. */
@@ -638,7 +641,7 @@ static void sep_start(nmpc_native *self, ric_ws *r) {
         double c = sep_value(self, r->x, i), margin = 1e-2;
         r->cs[a] = fmax(-c, 0.0) + margin;
         r->ct[a] = c + r->cs[a];
-        r->cz1[a] = r->cz2[a] = 0.5 * self->penalty;
+        r->cz1[a] = r->cz2[a] = 0.5 * self->sep_pen[i];
     }
 }
 
@@ -648,10 +651,12 @@ static void sep_matrix(nmpc_native *self, ric_ws *r) {
     for (int a = 0; a < r->nact; a++) {
         int i = r->act[a];
         double d1 = r->cz1[a] / r->ct[a], d2 = r->cz2[a] / r->cs[a], de = d1 * d2 / (d1 + d2);
-        const double *g = self->sep_g + 3 * i;
-        double *block = r->Qs + sep_stage(i) * 9;
-        for (int c = 0; c < 3; c++)
-            for (int b = 0; b < 3; b++) block[b + 3 * c] += de * g[b] * g[c];
+        const double *g = self->sep_g + NX * i;
+        double *block = r->Qs + sep_stage(i) * NX * NX;
+        for (int c = 0; c < NX; c++) {
+            if (g[c] == 0.0) continue;
+            for (int b = 0; b < NX; b++) block[b + NX * c] += de * g[b] * g[c];
+        }
     }
 }
 
@@ -662,12 +667,12 @@ static void sep_linear(nmpc_native *self, ric_ws *r) {
         int i = r->act[a];
         double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
         double d1 = z1 / t, d2 = z2 / s, de = d1 * d2 / (d1 + d2);
-        double b0 = self->penalty - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double b0 = self->sep_pen[i] - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
         double coef = z1 + r->rc1[a] / t + d1 * b0 / (d1 + d2)
                       - de * (self->sep_h[i] + s - t);
-        const double *g = self->sep_g + 3 * i;
-        double *q = r->qs + sep_stage(i) * 3;
-        for (int b = 0; b < 3; b++) q[b] -= g[b] * coef;
+        const double *g = self->sep_g + NX * i;
+        double *q = r->qs + sep_stage(i) * NX;
+        for (int b = 0; b < NX; b++) q[b] -= g[b] * coef;
     }
 }
 
@@ -677,7 +682,7 @@ static void sep_steps(nmpc_native *self, ric_ws *r) {
         int i = r->act[a];
         double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
         double d1 = z1 / t, d2 = z2 / s;
-        double b0 = self->penalty - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double b0 = self->sep_pen[i] - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
         double lin = sep_value(self, r->xn, i) + s - t;
         r->dcs[a] = -(b0 + d1 * lin) / (d1 + d2);
         r->dct[a] = lin + r->dcs[a];
@@ -946,7 +951,8 @@ static int iterate(nmpc_native *self, int iterations) {
             self->res[0] = self->sep_h;
             self->res[1] = self->sep_g;
             self->res[2] = self->sep_used;
-            if (nmpc_separation(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
+            self->res[3] = self->sep_pen;
+            if (nmpc_soft(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
         }
         double t2 = now_ms();
         self->prof[PROF_QP_DATA] += t2 - t;
@@ -1026,9 +1032,10 @@ void *nmpc_native_create(const double *config) {
     self->iter_max = iter_max;
     self->solver = (int)config[21];
     memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
-    /* the tail ends with separation_min_m, separation_penalty (agent/nmpc_model.py) */
-    self->penalty = self->tail[NMPC_TAIL - 1];
-    self->sep_on = self->penalty > 0 && self->tail[NMPC_TAIL - 2] > 0;
+    /* the tail ends with separation_min_m, separation_penalty, fov_cos_half, fov_penalty
+     * (agent/nmpc_model.py parameter_sizes) */
+    const double *soft = self->tail + NMPC_TAIL - 4;
+    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0;
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
         || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);

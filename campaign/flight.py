@@ -52,6 +52,9 @@ class FlightSetup:
     measured_scale: bool = True
     """Every agent gets the formation's scale s_F from the true positions, over the radio, as
     the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
+    fov_deg: float | None = None
+    """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
+    it gives no bearing. None: 360 deg."""
     prephase_s: float = 0.0
     """Seconds flown towards `run_flight`'s `prephase` formation before the target switches
     to `desired` (the authors' MultiQuadInit.m: 1 s at the start positions); the error
@@ -78,6 +81,9 @@ class FlightResult:
     """Highest true tilt (body z from world z) of any vehicle at any control step."""
     min_pair_distance_m: float = float("inf")
     """Smallest true distance between any two vehicles at any control step."""
+    out_of_view_share: float = 0.0
+    """Share of the edges' bearings the camera did not see (outside fov_deg), over every
+    control step of the scored flight."""
     collisions: list[tuple[float, int, int]] = field(default_factory=list)
     """(time s, id, id) of every vehicle-vehicle contact the simulator counted (closer than
     two arm lengths, simulator/world.py), time from the start of the scored flight."""
@@ -136,8 +142,9 @@ class Radio:
 
 def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                          setup: FlightSetup, params: VehicleParams,
-                         rng: np.random.Generator, radio: Radio | None = None) -> None:
-    """Feed every core what its process would receive at this instant."""
+                         rng: np.random.Generator, radio: Radio | None = None) -> int:
+    """Feed every core what its process would receive at this instant; returns how many
+    edges' bearings the camera did not see."""
     now = swarm.time_s
     radio = radio or Radio(0.0)
     biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
@@ -145,7 +152,8 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         core.on_state(apply_yaw_bias(swarm.sensed_state(index), float(biases[index])))
     measurements = emulate_bearings(
         swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
-        noise_sigma=params.noise_bearing if setup.noise else 0.0, rng=rng, stamp_s=now)
+        noise_sigma=params.noise_bearing if setup.noise else 0.0, fov_deg=setup.fov_deg,
+        rng=rng, stamp_s=now)
     by_observer: dict[int, list] = {}
     for m in measurements:
         by_observer.setdefault(m.observer, []).append(m)
@@ -173,6 +181,7 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
                                     bearings, stamps))
     if radio.delay_s == 0.0:
         radio.deliver_due(now)
+    return len(desired.edges) - len(measurements)
 
 
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep, gate: CommandGate
@@ -239,12 +248,15 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     gates = [CommandGate(params) for _ in cores]
     extremes = Extremes()
     extremes.update(swarm)
+    view_counts = np.zeros(2)
     for k in range(1 - pre_steps, steps + 1):
         if k == 1 and pre_steps:
             reference = reference_from_spec(desired)
             for core in cores:
                 core.set_reference(reference)
-        deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
+        unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
+        if k > 0:
+            view_counts += (unseen, len(desired.edges))
         try:
             for index, core in enumerate(cores):
                 step = core.step(swarm.time_s)
@@ -275,4 +287,5 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                   for c in swarm.contacts()]
     return FlightResult(np.array(times), np.array(errors), np.array(solve_ms), failure,
                         fallbacks, swarm.positions_world.copy(), swarm.yaws_rad.copy(), lowest_z,
-                        extremes.speed, extremes.tilt_deg, extremes.gap, collisions)
+                        extremes.speed, extremes.tilt_deg, extremes.gap,
+                        float(view_counts[0] / max(view_counts[1], 1.0)), collisions)

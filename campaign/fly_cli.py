@@ -13,9 +13,13 @@ from rich.table import Table
 
 from agent.collision_flags import (
     COLLISION_AVOIDANCE_HELP,
+    DEFAULT_FOV_DEG,
     DEFAULT_MIN_DISTANCE_M,
+    FOV_CONSTRAINT_HELP,
+    FOV_DEG_HELP,
     MIN_DISTANCE_HELP,
     parse_collision_flags,
+    parse_fov_flags,
 )
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
@@ -37,6 +41,7 @@ def flight_summary(result: FlightResult) -> dict:
         "failure": result.failure,
         "fallbacks": result.fallbacks,
         "collisions": [list(c) for c in result.collisions],
+        "out_of_view_share": result.out_of_view_share,
         "min_pair_distance_m": (result.min_pair_distance_m
                                 if np.isfinite(result.min_pair_distance_m) else None),
         "error_series": [[round(float(t), 3), float(e)]
@@ -105,6 +110,9 @@ def fly(
     json_file: Path | None = typer.Option(None, "--json", help="Write the summary JSON."),
     collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
     min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+    fov_deg: float | None = typer.Option(None, help=FOV_DEG_HELP
+                                         + " With a camera, use --bearing-frame body."),
+    fov_constraint: str = typer.Option("off", help=FOV_CONSTRAINT_HELP),
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -113,14 +121,16 @@ def fly(
         raise typer.BadParameter("controller must be mpc or rigidity")
     try:
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
+        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     nmpc_config = replace(lockstep_nmpc_config(rate), collision_avoidance=avoidance,
-                          min_distance_m=d_min)
+                          min_distance_m=d_min, fov_constraint=fov_on,
+                          fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
-                        seed=seed, noise=noise, bearing_frame=bearing_frame)
+                        seed=seed, noise=noise, bearing_frame=bearing_frame, fov_deg=fov)
     factory = None
     if controller == "mpc":
         with console.status("building the NMPC solver (cached after the first build)"):

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from agent.collision_flags import DEFAULT_MIN_DISTANCE_M
+from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.core import AgentCoreConfig
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
@@ -97,6 +97,10 @@ class CampaignConfig:
     """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """Its d_min."""
+    fov_deg: float | None = None
+    """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
+    fov_constraint: bool = False
+    """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -131,7 +135,8 @@ class CampaignConfig:
                 "draws": self.draws, "noise_model": self.noise_model,
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
-                "min_distance_m": self.min_distance_m}
+                "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
+                "fov_constraint": self.fov_constraint}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -196,6 +201,8 @@ class RunRecord:
     collisions: list[list] | None = None
     """[time s, id, id] of every vehicle-vehicle contact (simulator/world.py); None in
     records written before the simulator counted them."""
+    out_of_view_share: float | None = None
+    """Share of the edges' bearings outside the camera's view (FlightResult)."""
 
     @property
     def group(self) -> str:
@@ -274,7 +281,8 @@ def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
     (with the campaign's collision-avoidance switch)."""
     return replace(lockstep_nmpc_config(config.rate_hz),
                    collision_avoidance=config.collision_avoidance,
-                   min_distance_m=config.min_distance_m)
+                   min_distance_m=config.min_distance_m, fov_constraint=config.fov_constraint,
+                   fov_deg=DEFAULT_FOV_DEG if config.fov_deg is None else config.fov_deg)
 
 
 _POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}
@@ -306,7 +314,9 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
                             core=AgentCoreConfig(rigidity=config.rigidity()),
-                            prephase_s=PREPHASE_S if prephase else 0.0)
+                            prephase_s=PREPHASE_S if prephase else 0.0,
+                            fov_deg=config.fov_deg,
+                            bearing_frame="yaw" if config.fov_deg is None else "body")
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory,
@@ -332,7 +342,7 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                      _finite_or_none(result.min_pair_distance_m),
                      classify_failure(converged, reason, result.peak_speed_m_s,
                                       result.peak_tilt_deg), config.factors(),
-                     [list(c) for c in result.collisions])
+                     [list(c) for c in result.collisions], result.out_of_view_share)
 
 
 def _median(values: Iterable[float | None]) -> float | None:
@@ -400,6 +410,7 @@ def _study_columns(group: list[RunRecord], failed: int, contact_distance_m: floa
             "contact_runs": sum(r.collided(contact_distance_m) for r in group),
             "collisions_per_run": (sum(len(r.collisions or ()) for r in group) / len(group)
                                    if group else 0.0),
+            "median_out_of_view_share": _median(r.out_of_view_share for r in group),
             "min_pair_distance_m_quantiles": (
                 [float(q) for q in np.quantile(gaps, [0.0, 0.05, 0.25, 0.5])] if gaps else []),
             **{f"median_{name}": value for name, value in peaks.items()}}

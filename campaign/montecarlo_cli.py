@@ -19,8 +19,11 @@ from rich.table import Table
 from agent.collision_flags import (
     COLLISION_AVOIDANCE_HELP,
     DEFAULT_MIN_DISTANCE_M,
+    FOV_CONSTRAINT_HELP,
+    FOV_DEG_HELP,
     MIN_DISTANCE_HELP,
     parse_collision_flags,
+    parse_fov_flags,
 )
 from campaign.figures import plot_fig5a, plot_fig5b
 from campaign.montecarlo import (
@@ -71,7 +74,7 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
-    "inner_loop", "collision_avoidance", "min_distance_m")}
+    "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -217,6 +220,9 @@ def montecarlo(
         "see campaign.montecarlo.authors_inner_loop).")),
     collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
     min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+    fov_deg: float | None = typer.Option(None, help=FOV_DEG_HELP
+                                         + " With it the bearings are body-frame."),
+    fov_constraint: str = typer.Option("off", help=FOV_CONSTRAINT_HELP),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -224,6 +230,7 @@ def montecarlo(
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     try:
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
+        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
@@ -232,7 +239,8 @@ def montecarlo(
             rigidity_yaw_rotation=rigidity_yaw_rotation,
             rigidity_limits=_on_off(rigidity_limits, "--rigidity-limits"),
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
-            collision_avoidance=avoidance, min_distance_m=d_min)
+            collision_avoidance=avoidance, min_distance_m=d_min, fov_deg=fov,
+            fov_constraint=fov_on)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

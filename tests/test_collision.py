@@ -15,7 +15,7 @@ import pytest
 
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
 from agent.nmpc_model import (
-    SEPARATION_UNUSED_M,
+    SOFT_UNUSED,
     STATE_SIZE,
     OcpStructure,
     build_ocp,
@@ -66,7 +66,9 @@ def test_sim_stats_carry_collisions_through_json() -> None:
 
 # ---------------------------------------------------------------------------- the NMPC
 
-def test_separation_gradient_matches_finite_differences() -> None:
+@pytest.mark.parametrize("family", ["separation", "fov"])
+def test_soft_constraint_gradients_match_finite_differences(family: str) -> None:
+    """nmpc_soft's G against central differences of its h over the node's whole state."""
     structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
     ocp = build_ocp(structure)
     rng = np.random.default_rng(3)
@@ -77,25 +79,31 @@ def test_separation_gradient_matches_finite_differences() -> None:
     values["observed_sqrt_weights"] = np.array([0.7])
     values["d_hat_m"] = np.array([1.2, 1.0])
     values["observed_d_hat_m"] = np.array([0.9])
-    values["separation_min_m"], values["separation_penalty"] = 0.6, 100.0
+    values["separation_min_m"], values["fov_cos_half"] = 0.6, 0.7
+    values["separation_penalty"] = 100.0 if family == "separation" else 0.0
+    values["fov_penalty"] = 10.0 if family == "fov" else 0.0
     p = pack_parameters(2, 1, **values)
     w = rng.normal(size=structure.variable_count)
-    h, g, used = (np.asarray(v) for v in ocp.separation(w, p))
-    h, used = h.ravel(), used.ravel()
-    assert used.tolist() == [1.0, 0.0, 1.0] * 4
-    assert np.all(h[used == 0] == SEPARATION_UNUSED_M) and np.all(g[:, used == 0] == 0)
+    h, g, used, penalty = (np.asarray(v) for v in ocp.soft_constraints(w, p))
+    h, used, penalty = h.ravel(), used.ravel(), penalty.ravel()
+    count = ocp.separation_count
+    expected = [1.0, 0.0, 1.0] * 4 if family == "separation" else [1.0, 0.0] * 4
+    assert used[:count].tolist() + used[count:].tolist() == (
+        expected + [0.0] * 8 if family == "separation" else [0.0] * 12 + expected)
+    assert np.all(h[used == 0] == SOFT_UNUSED) and np.all(g[:, used == 0] == 0)
+    assert np.all(penalty[used > 0] == (100.0 if family == "separation" else 10.0))
     stage, step = STATE_SIZE + 4, 1e-6
     for i in np.flatnonzero(used):
-        node = 1 + i // 3
-        for c in range(3):
+        node = 1 + (i // 3 if i < count else (i - count) // 2)
+        for c in range(STATE_SIZE):
             plus, minus = w.copy(), w.copy()
-            plus[node * stage + 7 + c] += step
-            minus[node * stage + 7 + c] -= step
-            difference = (np.asarray(ocp.separation(plus, p)[0]).ravel()[i]
-                          - np.asarray(ocp.separation(minus, p)[0]).ravel()[i]) / (2 * step)
+            plus[node * stage + c] += step
+            minus[node * stage + c] -= step
+            difference = (np.asarray(ocp.soft_constraints(plus, p)[0]).ravel()[i]
+                          - np.asarray(ocp.soft_constraints(minus, p)[0]).ravel()[i]) / (2 * step)
             assert g[c, i] == pytest.approx(difference, abs=1e-7)
-    values["separation_penalty"] = 0.0  # off: nothing in use
-    off = np.asarray(ocp.separation(w, pack_parameters(2, 1, **values))[2])
+    values["separation_penalty"] = values["fov_penalty"] = 0.0  # off: nothing in use
+    off = np.asarray(ocp.soft_constraints(w, pack_parameters(2, 1, **values))[2])
     assert not off.any()
 
 
@@ -146,7 +154,8 @@ def test_collision_avoidance_needs_the_riccati_native_step() -> None:
         NmpcConfig(collision_avoidance=True, qp_solver="hpipm")
     with pytest.raises(ValueError, match="min_distance_m"):
         NmpcConfig(collision_avoidance=True, min_distance_m=-1.0)
-    assert NmpcConfig().separation_parameters == (0.0, 0.0)
+    soft = NmpcConfig().soft_parameters
+    assert soft["separation_penalty"] == soft["fov_penalty"] == 0.0
 
 
 def _pair() -> FormationSpec:
