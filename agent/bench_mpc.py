@@ -34,9 +34,11 @@ from rich.table import Table
 
 from agent.collision_flags import (
     COLLISION_AVOIDANCE_HELP,
+    DEFAULT_FOV_DEG,
     DEFAULT_MIN_DISTANCE_M,
     MIN_DISTANCE_HELP,
     parse_collision_flags,
+    parse_fov_flags,
 )
 from agent.core import AgentCoreConfig
 from agent.modes import SolverStatus
@@ -84,6 +86,8 @@ class BenchReport:
     margin below 1 mm at some node)."""
     min_margin_m: float = math.inf
     """Smallest separation margin (distance - d_min) of any timed RTI plan."""
+    fov_deg: float | None = None
+    """The field-of-view constraint's cone (None: off)."""
     unconstrained_step_ms_p50: float = math.nan
     """With collision avoidance: the same closed loops (crossing draws) flown by the NMPC
     without the constraint, timed in the same process (its loops differ where the
@@ -235,8 +239,9 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
     parts: dict[str, list[float]] = {}
     records, not_ok = record_closed_loops(nmpc, scenarios, steps, seed, parts)
     unconstrained_p50 = math.nan
-    if nmpc.config.collision_avoidance:
-        free = BearingNmpc(replace(nmpc.config, collision_avoidance=False), nmpc.params)
+    if nmpc.config.soft_constraints:
+        free = BearingNmpc(replace(nmpc.config, collision_avoidance=False,
+                                   fov_constraint=False), nmpc.params)
         free_records, _ = record_closed_loops(free, scenarios, steps, seed, crossing=True)
         unconstrained_p50 = float(np.median([r.rti_ms for r in free_records]))
     reference = IpoptReference(nmpc)
@@ -275,6 +280,7 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
         min_distance_m=nmpc.config.min_distance_m if nmpc.config.collision_avoidance else 0.0,
         active_steps=sum(m < 1e-3 for m in margins),
         min_margin_m=float(min(margins, default=math.inf)),
+        fov_deg=nmpc.config.fov_deg if nmpc.config.fov_constraint else None,
         unconstrained_step_ms_p50=unconstrained_p50)
 
 
@@ -315,6 +321,9 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
         f"[bold]{report.speedup:.1f}x[/] (ipopt p50 / RTI p50); relative suboptimality p50 "
         f"{report.suboptimality_p50:.2e}, p95 {report.suboptimality_p95:.2e}; "
         f"RTI steps not ok {report.mpc_not_ok}, ipopt failures {report.ipopt_failures}")
+    if config.fov_constraint:
+        console.print(f"field-of-view constraint on ({config.fov_deg:.0f} deg cone); "
+                      f"ipopt solves that problem too")
     if report.collision_avoidance:
         console.print(f"collision avoidance on (d_min {report.min_distance_m:.2f} m, crossing "
                       f"scenarios): constraint active or violated on {report.active_steps} of "
@@ -343,15 +352,21 @@ def bench_mpc(
         "on: the constrained problem on crossing scenarios (riccati only); "
         + COLLISION_AVOIDANCE_HELP)),
     min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+    fov_deg: float | None = typer.Option(None, help=(
+        "With it, the field-of-view constraint on for a camera of this cone (riccati only; "
+        "ipopt then solves that problem too).")),
 ) -> None:
     """Time the shipped NMPC step against ipopt and measure its suboptimality."""
     if solver not in ("riccati", "hpipm", "casadi"):
         raise typer.BadParameter(f"--solver {solver!r}: riccati, hpipm or casadi")
     try:
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
+        fov_on, fov = parse_fov_flags("off" if fov_deg is None else "on", fov_deg)
         config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
                             qp_solver="riccati" if solver == "casadi" else solver,
-                            collision_avoidance=avoidance, min_distance_m=d_min)
+                            collision_avoidance=avoidance, min_distance_m=d_min,
+                            fov_constraint=fov_on,
+                            fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     with tempfile.TemporaryDirectory() as tmp:

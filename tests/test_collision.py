@@ -10,6 +10,7 @@ import threading
 import time
 from dataclasses import replace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -25,11 +26,12 @@ from agent.nmpc_model import (
 )
 from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
-from formation.spec import FormationSpec
+from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.trivial import TrivialMotion
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator.process import SimOptions, SimProcess
+from simulator.starts import initial_poses
 from simulator.stats import SimStats
 from simulator.world import SimulatedSwarm
 from tests.conftest import free_port
@@ -220,3 +222,67 @@ def test_realtime_simulator_reports_a_contact_in_its_stats_and_log(tmp_path, cap
     t, a, b = stats.collisions[0]
     assert (a, b) == (4, 7) and 0.0 <= t < 0.1
     assert "vehicles 4 and 7 collided" in caplog.text
+
+
+def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:
+    """One SQP iteration of the native step (Riccati IPM, separation and field-of-view
+    entries) = the same linearised QP with explicit slacks solved by ipopt."""
+    config = NmpcConfig(collision_avoidance=True, fov_constraint=True, fov_deg=90.0,
+                        cold_start_iterations=1)
+    nmpc = BearingNmpc(config)
+    bearings = np.tile([1.0, 0.0, 0.0], (config.slots, 1))
+    weights = np.zeros(config.slots)
+    weights[:2] = 1.0
+    bearings[0] = [math.cos(1.0), math.sin(1.0), 0.0]  # 57 deg left: outside the cone
+    inputs = NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), bearings, bearings.copy(),
+                        weights, np.array([1.5, 0.8, 1.0, 1.0]),
+                        velocity_desired_yaw=np.array([1.0, 0.0, 0.0]))  # into slot 1
+    parameters, psi0 = nmpc.parameters_for(inputs)
+    guess = nmpc.initial_guess(parameters, psi0)
+    assert nmpc.solve(inputs).status.value == "ok"
+    assert nmpc.plan is not None
+    native_step = merge_variables(nmpc.plan.states, nmpc.plan.inputs) - guess
+    hessian, gradient, jac, gap, _ = (np.asarray(ca.DM(v))
+                                      for v in nmpc.ocp.qp_data(guess, parameters))
+    h, g, used, penalty = (np.asarray(v) for v in nmpc.ocp.soft_constraints(guess, parameters))
+    active = np.flatnonzero(used.ravel() > 0)
+    assert len(active) == 15 * 2 + 15 * 2  # two slots: separation and field of view
+    rows = np.zeros((len(active), len(guess)))
+    count, per_node = nmpc.ocp.separation_count, config.slots + config.observed_slots
+    for row, i in enumerate(active):
+        node = 1 + (i // per_node if i < count else (i - count) // config.slots)
+        rows[row, node * 14: node * 14 + STATE_SIZE] = g[:, i]
+    dw, s = ca.SX.sym("dw", len(guess)), ca.SX.sym("s", len(active))
+    qp = {"x": ca.vertcat(dw, s),
+          "f": 0.5 * ca.mtimes([dw.T, hessian, dw]) + ca.dot(gradient, dw)
+          + ca.dot(penalty.ravel()[active], s),
+          "g": ca.vertcat(ca.mtimes(jac, dw) + gap, h.ravel()[active] + ca.mtimes(rows, dw) + s)}
+    solver = ca.nlpsol("explicit_qp", "ipopt", qp, {"print_time": False,
+                                                    "ipopt": {"print_level": 0, "tol": 1e-12,
+                                                              "sb": "yes"}})
+    free = np.full(len(active), np.inf)
+    solution = solver(x0=np.zeros(len(guess) + len(active)),
+                      lbg=np.zeros(len(gap) + len(active)),
+                      ubg=np.concatenate([np.zeros(len(gap)), free]),
+                      lbx=np.concatenate([nmpc.variable_lower - guess, np.zeros(len(active))]),
+                      ubx=np.concatenate([nmpc.variable_upper - guess, free]))
+    explicit = np.asarray(solution["x"]).ravel()[: len(guess)]
+    assert np.max(np.abs(native_step - explicit)) < 1e-5
+    assert np.max(np.abs(explicit)) > 0.5  # a real step
+
+
+def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
+    """fig4-4 from a random start with a 120 deg camera (body-frame bearings): the soft
+    field-of-view constraint loses fewer of the edges' bearings than the paper's NMPC."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    start = initial_poses(spec, 1, random=True, lift_m=20.0)
+    setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
+                        fov_deg=120.0, bearing_frame="body")
+    share = {}
+    for on in (False, True):
+        config = replace(lockstep_nmpc_config(30.0), fov_constraint=on, fov_deg=120.0)
+        result = run_flight(spec, *start, setup,
+                            nmpc_factory=NmpcPool(VehicleParams(), config))
+        assert result.failure is None
+        share[on] = result.out_of_view_share
+    assert share[True] < share[False] - 0.1, share
