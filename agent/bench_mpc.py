@@ -32,14 +32,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from agent.collision_flags import (
-    COLLISION_AVOIDANCE_HELP,
-    DEFAULT_FOV_DEG,
-    DEFAULT_MIN_DISTANCE_M,
-    MIN_DISTANCE_HELP,
-    parse_collision_flags,
-    parse_fov_flags,
-)
+import agent.collision_flags as soft
 from agent.core import AgentCoreConfig
 from agent.modes import SolverStatus
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
@@ -350,8 +343,9 @@ def bench_mpc(
     fresh_build: bool = typer.Option(False, help="Compile into an empty cache (time a build)."),
     collision_avoidance: str = typer.Option("off", help=(
         "on: the constrained problem on crossing scenarios (riccati only); "
-        + COLLISION_AVOIDANCE_HELP)),
-    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+        + soft.COLLISION_AVOIDANCE_HELP)),
+    min_distance: float = typer.Option(soft.DEFAULT_MIN_DISTANCE_M,
+                                       help=soft.MIN_DISTANCE_HELP),
     fov_deg: float | None = typer.Option(None, help=(
         "With it, the field-of-view constraint on for a camera of this cone (riccati only; "
         "ipopt then solves that problem too).")),
@@ -360,13 +354,11 @@ def bench_mpc(
     if solver not in ("riccati", "hpipm", "casadi"):
         raise typer.BadParameter(f"--solver {solver!r}: riccati, hpipm or casadi")
     try:
-        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
-        fov_on, fov = parse_fov_flags("off" if fov_deg is None else "on", fov_deg)
+        flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
+                                               "off" if fov_deg is None else "on", fov_deg)
         config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
                             qp_solver="riccati" if solver == "casadi" else solver,
-                            collision_avoidance=avoidance, min_distance_m=d_min,
-                            fov_constraint=fov_on,
-                            fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
+                            **flags.nmpc_changes())
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     with tempfile.TemporaryDirectory() as tmp:

@@ -8,15 +8,7 @@ from typing import Any
 
 import typer
 
-from agent.collision_flags import (
-    COLLISION_AVOIDANCE_HELP,
-    DEFAULT_FOV_DEG,
-    DEFAULT_MIN_DISTANCE_M,
-    FOV_CONSTRAINT_HELP,
-    MIN_DISTANCE_HELP,
-    parse_collision_flags,
-    parse_fov_flags,
-)
+import agent.collision_flags as soft
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
@@ -58,7 +50,7 @@ class AgentFlags:
     max_age: float = 0.3
     d_hat: float = 2.0
     collision_avoidance: str = "off"
-    min_distance: float = DEFAULT_MIN_DISTANCE_M
+    min_distance: float = soft.DEFAULT_MIN_DISTANCE_M
     fov_constraint: str = "off"
     fov_deg: float | None = None
 
@@ -78,10 +70,7 @@ class AgentSettings:
     params: VehicleParams
     core: AgentCoreConfig
     nmpc_settings: ControllerSettings
-    collision_avoidance: bool = False
-    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
-    fov_constraint: bool = False
-    fov_deg: float = DEFAULT_FOV_DEG
+    soft_constraints: soft.SoftConstraintFlags = soft.SoftConstraintFlags()
 
 
 def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
@@ -135,9 +124,8 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
     params = vehicle_params_with_limits(params, file.limits, file.source)
     controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
     try:
-        avoidance, min_distance = parse_collision_flags(flags.collision_avoidance,
-                                                        flags.min_distance)
-        fov_on, fov = parse_fov_flags(flags.fov_constraint, flags.fov_deg)
+        soft_constraints = soft.SoftConstraintFlags.parse(
+            flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
@@ -152,8 +140,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         params=params,
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
                              d_hat_m=flags.d_hat, rigidity=rigidity),
-        nmpc_settings=ctl, collision_avoidance=avoidance, min_distance_m=min_distance,
-        fov_constraint=fov_on, fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
+        nmpc_settings=ctl, soft_constraints=soft_constraints)
 
 
 def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
@@ -174,9 +161,7 @@ def make_core(settings: AgentSettings) -> AgentCore:
         from agent.nmpc import BearingNmpc, NmpcConfig
 
         base = NmpcConfig(control_period_s=1.0 / settings.rate_hz,
-                          collision_avoidance=settings.collision_avoidance,
-                          min_distance_m=settings.min_distance_m,
-                          fov_constraint=settings.fov_constraint, fov_deg=settings.fov_deg)
+                          **settings.soft_constraints.nmpc_changes())
         nmpc = BearingNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
     return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
@@ -210,9 +195,10 @@ def agent(
                                                help="Vehicle model TOML (a vehicle table)."),
     log_level: str = typer.Option("INFO"),
     collision_avoidance: str = typer.Option(AgentFlags.collision_avoidance,
-                                            help=COLLISION_AVOIDANCE_HELP),
-    min_distance: float = typer.Option(AgentFlags.min_distance, help=MIN_DISTANCE_HELP),
-    fov_constraint: str = typer.Option(AgentFlags.fov_constraint, help=FOV_CONSTRAINT_HELP),
+                                            help=soft.COLLISION_AVOIDANCE_HELP),
+    min_distance: float = typer.Option(AgentFlags.min_distance, help=soft.MIN_DISTANCE_HELP),
+    fov_constraint: str = typer.Option(AgentFlags.fov_constraint,
+                                       help=soft.FOV_CONSTRAINT_HELP),
     fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
         "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
 ) -> None:

@@ -4,6 +4,8 @@ import: the rigidity agent does not load the NMPC)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 DEFAULT_MIN_DISTANCE_M = 0.6
 """NmpcConfig.min_distance_m's default: d_min, centre to centre."""
@@ -41,3 +43,42 @@ def parse_fov_flags(switch: str, fov_deg: float | None) -> tuple[bool, float | N
     if switch == "on" and fov_deg is None:
         raise ValueError("--fov-constraint on needs --fov-deg")
     return switch == "on", fov_deg
+
+
+@dataclass(frozen=True)
+class SoftConstraintFlags:
+    """The four switches of a command line, checked; `nmpc_changes` for NmpcConfig."""
+
+    collision_avoidance: bool = False
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    fov_constraint: bool = False
+    fov_deg: float | None = None
+    """The camera's cone (None: no camera, 360 deg)."""
+
+    @classmethod
+    def parse(cls, collision_avoidance: str, min_distance_m: float, fov_constraint: str,
+              fov_deg: float | None) -> SoftConstraintFlags:
+        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg; raises
+        ValueError."""
+        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance_m)
+        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
+        return cls(avoidance, d_min, fov_on, fov)
+
+    def nmpc_changes(self) -> dict[str, Any]:
+        """NmpcConfig fields (dataclasses.replace keywords)."""
+        return {"collision_avoidance": self.collision_avoidance,
+                "min_distance_m": self.min_distance_m, "fov_constraint": self.fov_constraint,
+                "fov_deg": DEFAULT_FOV_DEG if self.fov_deg is None else self.fov_deg}
+
+
+def typer_options(camera_note: str) -> dict[str, Any]:
+    """The four typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
+    definition for every command that has them; `camera_note` ends --fov-deg's help."""
+    import typer
+
+    return {
+        "collision_avoidance": typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
+        "min_distance": typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+        "fov_deg": typer.Option(None, help=f"{FOV_DEG_HELP} {camera_note}"),
+        "fov_constraint": typer.Option("off", help=FOV_CONSTRAINT_HELP),
+    }

@@ -11,16 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from agent.collision_flags import (
-    COLLISION_AVOIDANCE_HELP,
-    DEFAULT_FOV_DEG,
-    DEFAULT_MIN_DISTANCE_M,
-    FOV_CONSTRAINT_HELP,
-    FOV_DEG_HELP,
-    MIN_DISTANCE_HELP,
-    parse_collision_flags,
-    parse_fov_flags,
-)
+import agent.collision_flags as soft
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
@@ -88,6 +79,9 @@ def plot_error(result: FlightResult, title: str, out: Path) -> None:
     plt.close(fig)
 
 
+_SOFT = soft.typer_options("With a camera, use --bearing-frame body.")
+
+
 def fly(
     formation: str = typer.Option("fig4-4", help="Formation TOML or a shipped name."),
     controller: str = typer.Option("mpc", help="mpc or rigidity."),
@@ -108,11 +102,10 @@ def fly(
     vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),
     plot: Path | None = typer.Option(None, help="Write the error curve PNG."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the summary JSON."),
-    collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
-    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
-    fov_deg: float | None = typer.Option(None, help=FOV_DEG_HELP
-                                         + " With a camera, use --bearing-frame body."),
-    fov_constraint: str = typer.Option("off", help=FOV_CONSTRAINT_HELP),
+    collision_avoidance: str = _SOFT["collision_avoidance"],
+    min_distance: float = _SOFT["min_distance"],
+    fov_deg: float | None = _SOFT["fov_deg"],
+    fov_constraint: str = _SOFT["fov_constraint"],
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -120,17 +113,16 @@ def fly(
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
     try:
-        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
-        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
+        flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
+                                               fov_constraint, fov_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
-    nmpc_config = replace(lockstep_nmpc_config(rate), collision_avoidance=avoidance,
-                          min_distance_m=d_min, fov_constraint=fov_on,
-                          fov_deg=DEFAULT_FOV_DEG if fov is None else fov)
+    nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
-                        seed=seed, noise=noise, bearing_frame=bearing_frame, fov_deg=fov)
+                        seed=seed, noise=noise, bearing_frame=bearing_frame,
+                        fov_deg=flags.fov_deg)
     factory = None
     if controller == "mpc":
         with console.status("building the NMPC solver (cached after the first build)"):

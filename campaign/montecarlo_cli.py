@@ -16,15 +16,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from agent.collision_flags import (
-    COLLISION_AVOIDANCE_HELP,
-    DEFAULT_MIN_DISTANCE_M,
-    FOV_CONSTRAINT_HELP,
-    FOV_DEG_HELP,
-    MIN_DISTANCE_HELP,
-    parse_collision_flags,
-    parse_fov_flags,
-)
+import agent.collision_flags as soft
 from campaign.figures import plot_fig5a, plot_fig5b
 from campaign.montecarlo import (
     ERROR_TIMES_S,
@@ -177,6 +169,9 @@ def _seconds(value: float | None) -> str:
     return "never" if value is None else f"{value:.2f}"
 
 
+_SOFT = soft.typer_options("With it the bearings are body-frame.")
+
+
 def montecarlo(
     agents: str = typer.Option("3,4,5", help="Agent counts (the Fig. 4 graphs)."),
     runs: int = typer.Option(10, help="Seeds per agent count (each flown by every controller)."),
@@ -218,19 +213,18 @@ def montecarlo(
         "Study factor. project: formation/cascade.py as shipped; authors-approx: the authors' "
         "velocity-mode gains, no tilt or rate limit, on our loop structure (an approximation: "
         "see campaign.montecarlo.authors_inner_loop).")),
-    collision_avoidance: str = typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
-    min_distance: float = typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
-    fov_deg: float | None = typer.Option(None, help=FOV_DEG_HELP
-                                         + " With it the bearings are body-frame."),
-    fov_constraint: str = typer.Option("off", help=FOV_CONSTRAINT_HELP),
+    collision_avoidance: str = _SOFT["collision_avoidance"],
+    min_distance: float = _SOFT["min_distance"],
+    fov_deg: float | None = _SOFT["fov_deg"],
+    fov_constraint: str = _SOFT["fov_constraint"],
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
     if executor == "dask" and not scheduler:
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     try:
-        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance)
-        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
+        flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
+                                               fov_constraint, fov_deg)
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
@@ -239,8 +233,9 @@ def montecarlo(
             rigidity_yaw_rotation=rigidity_yaw_rotation,
             rigidity_limits=_on_off(rigidity_limits, "--rigidity-limits"),
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
-            collision_avoidance=avoidance, min_distance_m=d_min, fov_deg=fov,
-            fov_constraint=fov_on)
+            collision_avoidance=flags.collision_avoidance,
+            min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
+            fov_constraint=flags.fov_constraint)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
