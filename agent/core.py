@@ -141,6 +141,8 @@ class AgentCore:
         self.departed: set[int] = set()
         """Agents whose process left (liveliness): their slots get weight 0 until they rejoin."""
         self._departed_at_s: dict[int, float] = {}
+        self._ranges: dict[int, _Stamped[float]] = {}
+        """Measured distances to other agents (DHatMode.MEASURED)."""
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -154,6 +156,13 @@ class AgentCore:
         formation's current scale s_F (m; None: unknown)."""
         self.motion = motion
         self.formation_scale_m = formation_scale_m
+
+    def on_ranges(self, ranges: dict[int, float], stamp_s: float) -> None:
+        """Measured distances (m) to other agents by id, for DHatMode.MEASURED; a non-finite
+        or non-positive one is dropped."""
+        for agent_id, distance in ranges.items():
+            if math.isfinite(distance) and distance > 0:
+                self._ranges[agent_id] = _Stamped(float(distance), stamp_s)
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
@@ -336,7 +345,12 @@ class AgentCore:
                            active_slots=len(targets) + len(observed), data_ages_s=ages)
 
     def _d_hat(self, reference: FormationReference, target: int) -> float:
-        if self.config.d_hat_mode == DHatMode.DESIRED:
+        if self.config.d_hat_mode == DHatMode.MEASURED:
+            measured = self._ranges.get(target)
+            if measured is not None and self._state is not None and self._fresh(
+                    measured, self._state.stamp_s, self.config.max_measurement_age_s):
+                return measured.value
+        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED):
             distance = reference.desired_distance(self.agent_id, target)
             if self.formation_scale_m is None:
                 return distance

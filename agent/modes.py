@@ -91,3 +91,8 @@ class DHatMode(StrEnum):
     formation scale"); the shipped default (docs/math.md item 16)."""
     ONE = "one"
     """1.0 for every neighbour."""
+    MEASURED = "measured"
+    """The neighbour's measured range ("an estimated distance", another of the paper's
+    options), given by AgentCore.on_ranges (lock-step: FlightSetup.ranging, the true
+    distance as a ranging sensor or the mocap would give it; nothing sends ranges to the
+    real-time agents yet); DESIRED's value for a neighbour without a fresh range."""

@@ -26,6 +26,7 @@ import numpy as np
 
 from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.core import AgentCoreConfig
+from agent.modes import DHatMode
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
 from campaign.flight import FlightSetup, run_flight
@@ -53,6 +54,7 @@ CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 """The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
 the reports' 5 deg final error (formation/metrics.py), is at most 45 deg."""
 DESIRED_KINDS = ("random", "shipped")
+D_HAT_SOURCES = ("desired", "measured")
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -97,6 +99,9 @@ class CampaignConfig:
     """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """Its d_min."""
+    d_hat: str = "desired"
+    """The NMPC's d_hat: 'desired' (the shipped DHatMode.DESIRED) or 'measured' (each
+    agent gets its true ranges, FlightSetup.ranging, DHatMode.MEASURED)."""
     fov_deg: float | None = None
     """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
     fov_constraint: bool = False
@@ -113,6 +118,8 @@ class CampaignConfig:
             raise ValueError(f"rigidity_gain must be positive, got {self.rigidity_gain!r}")
         if self.draws == "authors" and self.desired != "random":
             raise ValueError("draws 'authors' needs desired 'random'")
+        if self.d_hat not in D_HAT_SOURCES:
+            raise ValueError(f"d_hat must be one of {D_HAT_SOURCES}, got {self.d_hat!r}")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -136,7 +143,7 @@ class CampaignConfig:
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
-                "fov_constraint": self.fov_constraint}
+                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -313,7 +320,9 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
-                            core=AgentCoreConfig(rigidity=config.rigidity()),
+                            core=AgentCoreConfig(rigidity=config.rigidity(),
+                                                 d_hat_mode=DHatMode(config.d_hat)),
+                            ranging=config.d_hat == "measured",
                             prephase_s=PREPHASE_S if prephase else 0.0,
                             fov_deg=config.fov_deg,
                             bearing_frame="yaw" if config.fov_deg is None else "body")

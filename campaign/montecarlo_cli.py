@@ -66,7 +66,8 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
-    "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint")}
+    "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
+    "d_hat")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -217,6 +218,10 @@ def montecarlo(
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
+    d_hat: str = typer.Option("desired", help=(
+        "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
+        "measured scale (shipped); measured: every agent gets its true ranges (as from a "
+        "ranging sensor or the mocap).")),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -235,7 +240,7 @@ def montecarlo(
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
-            fov_constraint=flags.fov_constraint)
+            fov_constraint=flags.fov_constraint, d_hat=d_hat)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
