@@ -143,6 +143,8 @@ class AgentCore:
         self._departed_at_s: dict[int, float] = {}
         self._ranges: dict[int, _Stamped[float]] = {}
         """Measured distances to other agents (DHatMode.MEASURED)."""
+        self._velocities: dict[int, _Stamped[np.ndarray]] = {}
+        """Measured world velocities of other agents (the separation constraint's prediction)."""
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -157,12 +159,18 @@ class AgentCore:
         self.motion = motion
         self.formation_scale_m = formation_scale_m
 
-    def on_ranges(self, ranges: dict[int, float], stamp_s: float) -> None:
-        """Measured distances (m) to other agents by id, for DHatMode.MEASURED; a non-finite
-        or non-positive one is dropped."""
+    def on_ranges(self, ranges: dict[int, float], stamp_s: float,
+                  velocities_world: dict[int, np.ndarray] | None = None) -> None:
+        """Measured distances (m) to other agents by id, for DHatMode.MEASURED, and their
+        world velocities (m/s), for the NMPC's separation constraint; a non-finite or
+        non-positive distance, a non-finite velocity is dropped."""
         for agent_id, distance in ranges.items():
             if math.isfinite(distance) and distance > 0:
                 self._ranges[agent_id] = _Stamped(float(distance), stamp_s)
+        for agent_id, velocity in (velocities_world or {}).items():
+            velocity = np.asarray(velocity, float).reshape(3)
+            if np.all(np.isfinite(velocity)):
+                self._velocities[agent_id] = _Stamped(velocity, stamp_s)
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
@@ -398,6 +406,29 @@ class AgentCore:
             velocities_yaw=np.array([self.trivial_velocity_yaw(-o * d)
                                      for o, d in zip(directions, d_hat)]))
 
+    def _separation_velocities(self, nmpc: BearingNmpc, targets: list[int],
+                               neighbour_velocities: np.ndarray, observed: list[ObservedBearing],
+                               observed_slots: ObservedSlots | None, now_s: float
+                               ) -> np.ndarray | None:
+        """Own then observed slots' measured velocities in the yaw frame (on_ranges), the
+        (15) velocity where there is none; None when no velocity is measured."""
+        if not self._velocities or not nmpc.config.collision_avoidance:
+            return None
+        m = nmpc.config.observed_slots
+        observers = [o.observer_id for o in observed[: m]]
+        velocities = np.zeros((nmpc.config.slots + m, 3))
+        velocities[: len(targets)] = neighbour_velocities[: len(targets)]
+        if observed_slots is not None and observed_slots.velocities_yaw is not None:
+            given = observed_slots.velocities_yaw
+            velocities[nmpc.config.slots: nmpc.config.slots + len(given)] = given
+        turn = rot_z(self.own_yaw()).T
+        for index, agent_id in [*enumerate(targets),
+                                *((nmpc.config.slots + k, o) for k, o in enumerate(observers))]:
+            measured = self._velocities.get(agent_id)
+            if self._fresh(measured, now_s, self.config.max_measurement_age_s):
+                velocities[index] = turn @ measured.value
+        return velocities
+
     def _mpc_step(self, reference: FormationReference, state: VehicleState,
                   bearings: dict[int, np.ndarray], observed: list[ObservedBearing],
                   ages: dict[str, float], now_s: float) -> ControlStep:
@@ -420,14 +451,16 @@ class AgentCore:
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
                                          for b, d in zip(measured, d_hat)])
+        observed_slots = self._observed_slots(nmpc, reference, observed, now_s)
         result = nmpc.solve(NmpcInputs(
             quaternion_world=np.asarray(state.quaternion, float),
             velocity_world=np.asarray(state.velocity_world_m_s, float),
             bearings_yaw=measured, desired_bearings_yaw=desired, slot_weights=weights,
             d_hat_m=d_hat, velocity_desired_yaw=velocity_yaw,
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
-            neighbour_velocities_yaw=neighbour_velocities,
-            observed=self._observed_slots(nmpc, reference, observed, now_s)))
+            neighbour_velocities_yaw=neighbour_velocities, observed=observed_slots,
+            separation_velocities_yaw=self._separation_velocities(
+                nmpc, targets, neighbour_velocities, observed, observed_slots, state.stamp_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,

@@ -111,7 +111,7 @@ class NmpcConfig:
     Riccati QP solver."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """d_min of the separation constraint (centre to centre)."""
-    collision_penalty: float = 100.0
+    collision_penalty: float = 1000.0
     """Cost per metre of separation violation per node: the L1 penalty is exact (the
     constrained optimum) wherever it exceeds the constraint's multiplier."""
     fov_constraint: bool = False
@@ -197,6 +197,9 @@ class NmpcInputs:
     neighbour_velocities_yaw: np.ndarray | None = None
     """(K, 3) each slot's neighbour velocity for (15), yaw frame; None: formation_velocity_yaw
     for every slot."""
+    separation_velocities_yaw: np.ndarray | None = None
+    """(K + M, 3) own then observed slots' velocities for the separation constraint's
+    prediction only (e.g. measured ones), yaw frame; None: the (15) velocities above."""
 
 
 @dataclass(frozen=True)
@@ -405,10 +408,19 @@ class BearingNmpc:
                 or np.any(d_hat <= 0):
             raise InvalidInputs("non-finite or degenerate measurement")
         x0, psi0 = yaw_frame_state(q, v)
+        observed = self._observed_parameters(inputs.observed, v_f)
+        m = self.config.observed_slots
+        default = np.concatenate([v_n.ravel(), observed[observed.size - 3 * m:]])
+        try:
+            separation = (default if inputs.separation_velocities_yaw is None else np.asarray(
+                inputs.separation_velocities_yaw, float).reshape(default.size))
+        except (ValueError, TypeError) as exc:
+            raise InvalidInputs(str(exc)) from None
+        if not np.all(np.isfinite(separation)):
+            raise InvalidInputs("non-finite separation velocity")
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
-                                     d_hat, v_d, [yaw_rate], v_n.ravel(),
-                                     self._observed_parameters(inputs.observed, v_f),
-                                     self._weight_parameters])
+                                     d_hat, v_d, [yaw_rate], v_n.ravel(), observed,
+                                     self._weight_parameters, separation])
         return parameters, psi0
 
     def _observed_parameters(self, observed: ObservedSlots | None,
@@ -511,8 +523,18 @@ class BearingNmpc:
         m, observed = self.config.observed_slots, inputs.observed
         raw[sl["obs_weights"]] = 0.0
         raw[sl["obs_velocities"]] = np.tile(raw[sl["v_f"]], m)
-        if observed is None or m == 0:
-            return
+        if observed is not None and m > 0:
+            self._fill_native_observed(raw, sl, m, observed)
+        given = inputs.separation_velocities_yaw
+        if given is None:  # the (15) velocities, as the C step packs them
+            observers = raw[sl["obs_velocities"]].reshape(m, 3).copy()
+            observers[raw[sl["obs_weights"]] <= 0] = raw[sl["v_f"]]
+            given = np.concatenate([raw[sl["v_n"]], observers.reshape(-1)])
+        raw[sl["sep_velocities"]] = np.asarray(given, float).reshape(-1)
+
+    @staticmethod
+    def _fill_native_observed(raw: np.ndarray, sl: dict[str, slice], m: int,
+                              observed: ObservedSlots) -> None:
         weights = np.asarray(observed.weights, float).reshape(-1)
         count = min(weights.size, m)
         directions = np.asarray(observed.directions_yaw, float).reshape(-1, 3)[:count]
@@ -566,8 +588,9 @@ class BearingNmpc:
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
-            **c.soft_parameters)
-        return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
+            **c.soft_parameters, separation_velocities_yaw=np.zeros(3 * (k + m)))
+        sl = parameter_slices(k, m)
+        return full[sl["bearing_sqrt_weight"].start: sl["separation_velocities_yaw"].start]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.structure.horizon_steps

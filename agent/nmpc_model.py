@@ -32,6 +32,9 @@ world attitude and velocity, p(0) = 0).
   (15), kept >= -s by a slack s >= 0 that costs separation_penalty * s (an exact L1
   penalty: always feasible, and exact where the penalty exceeds the constraint's
   multiplier).
+  The separation's neighbour prediction takes its own velocities
+  (separation_velocities_yaw, own then observed slots): by default (15)'s, or each
+  neighbour's measured velocity where the agent has one.
 - Field of view (issue 19, off by default): per node and used own slot, the predicted
   bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
   - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
@@ -120,6 +123,7 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "separation_penalty": 1,
         "fov_cos_half": 1,
         "fov_penalty": 1,
+        "separation_velocities_yaw": 3 * (slots + observed_slots),
     }
 
 
@@ -392,8 +396,11 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
     entries, fov_entries = [], []
     for n in range(1, s.horizon_steps + 1):
         x = states[n]
-        positions = _neighbour_positions(par, s.slots, s.observed_slots, n * s.interval_s)
-        for position, weight in positions:
+        t = n * s.interval_s
+        positions = _neighbour_positions(par, s.slots, s.observed_slots, t)
+        moving = _neighbour_positions(par, s.slots, s.observed_slots, t,
+                                      par["separation_velocities_yaw"])
+        for position, weight in moving:
             h = separation_symbolic(x, position, par["separation_min_m"], s.bearing_softening_m)
             entries.append(_soft_entry(h, x, ca.logic_and(separation_on, weight > 0),
                                        par["separation_penalty"]))
@@ -404,18 +411,23 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
     return entries + fov_entries
 
 
-def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float
+def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float,
+                         velocities: Symbolic | None = None
                          ) -> list[tuple[Symbolic, Symbolic]]:
-    """(predicted position (15), slot weight) of every own and observed slot at time t."""
+    """(predicted position (15), slot weight) of every own and observed slot at time t;
+    `velocities` (3 (K + M), own then observed): instead of (15)'s."""
     out = []
     for j in range(slots):
-        position = (par["bearings_yaw"][3 * j: 3 * j + 3] * par["d_hat_m"][j]
-                    + par["neighbour_velocities_yaw"][3 * j: 3 * j + 3] * t)
-        out.append((position, par["slot_sqrt_weights"][j]))
+        velocity = (par["neighbour_velocities_yaw"][3 * j: 3 * j + 3] if velocities is None
+                    else velocities[3 * j: 3 * j + 3])
+        out.append((par["bearings_yaw"][3 * j: 3 * j + 3] * par["d_hat_m"][j] + velocity * t,
+                    par["slot_sqrt_weights"][j]))
     for k in range(observed):
-        position = (-par["observed_directions_yaw"][3 * k: 3 * k + 3] * par["observed_d_hat_m"][k]
-                    + par["observed_velocities_yaw"][3 * k: 3 * k + 3] * t)
-        out.append((position, par["observed_sqrt_weights"][k]))
+        velocity = (par["observed_velocities_yaw"][3 * k: 3 * k + 3] if velocities is None
+                    else velocities[3 * (slots + k): 3 * (slots + k) + 3])
+        out.append((-par["observed_directions_yaw"][3 * k: 3 * k + 3]
+                    * par["observed_d_hat_m"][k] + velocity * t,
+                    par["observed_sqrt_weights"][k]))
     return out
 
 

@@ -98,7 +98,7 @@ class RawLayout:
         sizes = {"q": 4, "v": 3, "bearings": 3 * k, "desired": 3 * k, "weights": k,
                  "d_hat": k, "v_d": 3, "v_f": 3, "v_n": 3 * k, "yaw_rate": 1,
                  "obs_weights": m, "obs_directions": 3 * m, "obs_desired": 3 * m,
-                 "obs_d_hat": m, "obs_velocities": 3 * m}
+                 "obs_d_hat": m, "obs_velocities": 3 * m, "sep_velocities": 3 * (k + m)}
         out, offset = {}, 0
         for name, size in sizes.items():
             out[name] = slice(offset, offset + size)
@@ -107,7 +107,7 @@ class RawLayout:
 
     @property
     def size(self) -> int:
-        return 14 + 11 * self.slots + 11 * self.observed_slots
+        return 14 + 14 * self.slots + 14 * self.observed_slots
 
 
 class NativeStep:

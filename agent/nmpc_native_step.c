@@ -34,8 +34,10 @@
 #define NV ((N_ + 1) * NX + N_ * NU)
 #define NC ((N_ + 1) * NX)
 #define NP_HEAD (NX + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 1 + 3 * K_ + 3 * M_ + 3 * M_ + M_ + M_ + 3 * M_)
-#define NP (NP_HEAD + NMPC_TAIL)
-#define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
+#define NSEPV (3 * (K_ + M_))
+#define NP (NP_HEAD + NMPC_TAIL + NSEPV) /* [head, configured tail, separation velocities] */
+#define RAW_HEAD (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_)
+#define RAW_SIZE (RAW_HEAD + NSEPV)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 #define NSEP NMPC_NSEP
 #define NSOFT (NMPC_NSEP + NMPC_NFOV)
@@ -394,6 +396,8 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
     *pyr = *yaw_rate;
     memcpy(pvn, vn, sizeof(double) * 3 * K_);
     memcpy(p + NP_HEAD, self->tail, sizeof(double) * NMPC_TAIL);
+    if (!all_finite(raw + RAW_HEAD, NSEPV)) return -1;
+    memcpy(p + NP_HEAD + NMPC_TAIL, raw + RAW_HEAD, sizeof(double) * NSEPV);
     *psi0 = psi;
     return 0;
 }

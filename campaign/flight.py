@@ -53,8 +53,9 @@ class FlightSetup:
     """Every agent gets the formation's scale s_F from the true positions, over the radio, as
     the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
     ranging: bool = False
-    """Every agent gets its true distance to every other agent over the radio, as a ranging
-    sensor or the mocap would give it (AgentCore.on_ranges, DHatMode.MEASURED)."""
+    """Every agent gets its true distance to, and the true velocity of, every other agent
+    over the radio, as the mocap would give them (AgentCore.on_ranges: DHatMode.MEASURED's
+    d_hat, the separation constraint's neighbour velocities)."""
     fov_deg: float | None = None
     """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
     it gives no bearing. None: 360 deg."""
@@ -166,11 +167,13 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
                                 np.array([m.bearing for m in own]).reshape(-1, 3), now,
                                 setup.bearing_frame))
     if setup.ranging:
-        positions = swarm.positions_world
+        positions, velocities = swarm.positions_world, swarm.velocities_world
         for index, core in enumerate(cores):
             gaps = np.linalg.norm(positions - positions[index], axis=1)
-            ranges = {desired.ids[j]: float(gaps[j]) for j in range(desired.n) if j != index}
-            radio.send(now, partial(core.on_ranges, ranges, now))
+            others = [j for j in range(desired.n) if j != index]
+            radio.send(now, partial(core.on_ranges,
+                                    {desired.ids[j]: float(gaps[j]) for j in others}, now,
+                                    {desired.ids[j]: velocities[j] for j in others}))
     if setup.measured_scale:
         scale = float(formation_scale(swarm.positions_world))
         for core in cores:

@@ -286,3 +286,25 @@ def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
         assert result.failure is None
         share[on] = result.out_of_view_share
     assert share[True] < share[False] - 0.1, share
+
+
+def test_measured_neighbour_velocity_moves_the_separation_prediction() -> None:
+    """A neighbour 1.2 m ahead coming at 1 m/s (separation_velocities_yaw): the plan backs
+    off; predicted static ((15) with v_F = 0) it holds. The bearing cost is unchanged."""
+    config = NmpcConfig(collision_avoidance=True, cold_start_iterations=20)
+    nmpc = BearingNmpc(config)
+    static = _approach_inputs(config.slots, 1.2)
+    static = replace(static, velocity_desired_yaw=np.zeros(3))
+    approaching = np.zeros((config.slots + config.observed_slots, 3))
+    approaching[0] = (-1.0, 0.0, 0.0)
+    plans = {}
+    for name, inputs in (("static", static),
+                         ("approaching", replace(static, separation_velocities_yaw=approaching))):
+        nmpc.reset()
+        assert nmpc.solve(inputs).status.value == "ok"
+        assert nmpc.plan is not None
+        plans[name] = nmpc.plan.states[:, 7]
+    assert np.min(plans["static"]) > -0.05
+    assert np.min(plans["approaching"]) < -0.2
+    bad = replace(static, separation_velocities_yaw=np.zeros((2, 3)))
+    assert nmpc.solve(bad).status.value != "ok"
