@@ -8,6 +8,7 @@ from typing import Any
 
 import typer
 
+import agent.collision_flags as soft
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
@@ -48,6 +49,10 @@ class AgentFlags:
     vehicle_params: Path | None = None
     max_age: float = 0.3
     d_hat: float = 2.0
+    collision_avoidance: str = "off"
+    min_distance: float = soft.DEFAULT_MIN_DISTANCE_M
+    fov_constraint: str = "off"
+    fov_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,7 @@ class AgentSettings:
     params: VehicleParams
     core: AgentCoreConfig
     nmpc_settings: ControllerSettings
+    soft_constraints: soft.SoftConstraintFlags = soft.SoftConstraintFlags()
 
 
 def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
@@ -117,6 +123,11 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         else VehicleParams()
     params = vehicle_params_with_limits(params, file.limits, file.source)
     controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
+    try:
+        soft_constraints = soft.SoftConstraintFlags.parse(
+            flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
     return AgentSettings(
         agent_id=agent_id, swarm=pick("swarm", file.swarm, "--swarm", DEFAULT_SWARM),
@@ -129,7 +140,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         params=params,
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
                              d_hat_m=flags.d_hat, rigidity=rigidity),
-        nmpc_settings=ctl)
+        nmpc_settings=ctl, soft_constraints=soft_constraints)
 
 
 def make_vehicle(settings: AgentSettings, bus: Bus) -> Vehicle:
@@ -150,7 +161,8 @@ def make_core(settings: AgentSettings) -> AgentCore:
         from agent.nmpc import NmpcConfig
         from agent.solver_clock import CpuTimedNmpc
 
-        base = NmpcConfig(control_period_s=1.0 / settings.rate_hz)
+        base = NmpcConfig(control_period_s=1.0 / settings.rate_hz,
+                          **settings.soft_constraints.nmpc_changes())
         nmpc = CpuTimedNmpc(nmpc_config_with(base, settings.nmpc_settings), settings.params)
     return AgentCore(settings.agent_id, settings.params, settings.core, nmpc)
 
@@ -183,12 +195,21 @@ def agent(
     vehicle_params: Path | None = typer.Option(None, "--vehicle-params",
                                                help="Vehicle model TOML (a vehicle table)."),
     log_level: str = typer.Option("INFO"),
+    collision_avoidance: str = typer.Option(AgentFlags.collision_avoidance,
+                                            help=soft.COLLISION_AVOIDANCE_HELP),
+    min_distance: float = typer.Option(AgentFlags.min_distance, help=soft.MIN_DISTANCE_HELP),
+    fov_constraint: str = typer.Option(AgentFlags.fov_constraint,
+                                       help=soft.FOV_CONSTRAINT_HELP),
+    fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
+        "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
-                       max_age=max_age, d_hat=d_hat)
+                       max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
+                       min_distance=min_distance, fov_constraint=fov_constraint,
+                       fov_deg=fov_deg)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

@@ -34,6 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
 from agent.nmpc_cache import CompileOptions, compile_cached
@@ -106,6 +107,53 @@ class NmpcConfig:
     qp_solver: str = "riccati"
     """Native step only: "riccati" (the C source's Riccati IPM) or "hpipm" (HPIPM's OCP QP
     IPM, the casadi wheel's library)."""
+    collision_avoidance: bool = False
+    """Soft separation constraint (docs/math.md): at every node, at least min_distance_m
+    from each neighbour's and observer's predicted position (15), an L1-penalised slack
+    keeping the QP feasible. Off: the paper's problem. Needs the native step with the
+    Riccati QP solver."""
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    """d_min of the separation constraint (centre to centre)."""
+    collision_penalty: float = 1000.0
+    """Cost per metre of separation violation per node: the L1 penalty is exact (the
+    constrained optimum) wherever it exceeds the constraint's multiplier."""
+    fov_constraint: bool = False
+    """Soft field-of-view constraint (docs/math.md): at every node each measured neighbour's
+    predicted bearing stays inside the camera cone of fov_deg about body +x. Off: the
+    paper's problem. Needs the native step with the Riccati QP solver."""
+    fov_deg: float = DEFAULT_FOV_DEG
+    """The camera's full cone angle (as `formation sim --fov-deg`)."""
+    fov_penalty: float = 10.0
+    """Cost per unit of cos(angle) outside the cone per node (L1, like collision_penalty)."""
+
+    def __post_init__(self) -> None:
+        checks = {"collision_avoidance": ("min_distance_m", "collision_penalty"),
+                  "fov_constraint": ("fov_deg", "fov_penalty")}
+        for switch, names in checks.items():
+            if not getattr(self, switch):
+                continue
+            for name in names:
+                value = getattr(self, name)
+                if not (math.isfinite(value) and value > 0):
+                    raise ValueError(f"NmpcConfig.{name} must be finite and > 0, got {value!r}")
+            if not self.native or self.qp_solver != "riccati":
+                raise ValueError(f"{switch} needs the native step with qp_solver 'riccati'")
+        if self.fov_constraint and self.fov_deg >= 360.0:
+            raise ValueError(f"NmpcConfig.fov_deg must be below 360, got {self.fov_deg!r}")
+
+    @property
+    def soft_constraints(self) -> bool:
+        """Collision avoidance or the field-of-view constraint is on."""
+        return self.collision_avoidance or self.fov_constraint
+
+    @property
+    def soft_parameters(self) -> dict[str, float]:
+        """The soft constraints' tail of the parameter vector (zero penalties when off)."""
+        return {"separation_min_m": self.min_distance_m if self.collision_avoidance else 0.0,
+                "separation_penalty": self.collision_penalty if self.collision_avoidance
+                else 0.0,
+                "fov_cos_half": math.cos(math.radians(self.fov_deg) / 2.0),
+                "fov_penalty": self.fov_penalty if self.fov_constraint else 0.0}
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -157,6 +205,9 @@ class NmpcInputs:
     (agent.core); None: no agreement term (the root, or no relative yaw)."""
     yaw_agreement_gain: float = 1.0
     """In [0, 1], scales the agreement term (agent.core.yaw_agreement_gain: off when tilted)."""
+    separation_velocities_yaw: np.ndarray | None = None
+    """(K + M, 3) own then observed slots' velocities for the separation constraint's
+    prediction only (e.g. measured ones), yaw frame; None: the (15) velocities above."""
 
 
 @dataclass(frozen=True)
@@ -286,6 +337,10 @@ class BearingNmpc:
         native = build_native_step(self.ocp, self._step_settings(),
                                    self.config.compile_options(), self.config.cache_dir) \
             if self.config.native else None
+        if native is None and self.config.soft_constraints:
+            raise RuntimeError("collision avoidance and the field-of-view constraint need "
+                               "the native NMPC step, which could not be built here (a C "
+                               "compiler and the casadi wheel's HPIPM headers)")
         if native is not None:
             self.native, self.build = native
         else:
@@ -372,12 +427,21 @@ class BearingNmpc:
                 or np.any(d_hat <= 0):
             raise InvalidInputs("non-finite or degenerate measurement")
         x0, psi0 = yaw_frame_state(q, v)
+        observed = self._observed_parameters(inputs.observed, v_f)
+        m = self.config.observed_slots
+        default = np.concatenate([v_n.ravel(), observed[observed.size - 3 * m:]])
+        try:
+            separation = (default if inputs.separation_velocities_yaw is None else np.asarray(
+                inputs.separation_velocities_yaw, float).reshape(default.size))
+        except (ValueError, TypeError) as exc:
+            raise InvalidInputs(str(exc)) from None
+        if not np.all(np.isfinite(separation)):
+            raise InvalidInputs("non-finite separation velocity")
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
-                                     d_hat, v_d, [yaw_rate], v_n.ravel(),
-                                     self._observed_parameters(inputs.observed, v_f),
+                                     d_hat, v_d, [yaw_rate], v_n.ravel(), observed,
                                      yaw_agreement_parameters(inputs.yaw_agreement_rad,
                                                               inputs.yaw_agreement_gain),
-                                     self._weight_parameters])
+                                     self._weight_parameters, separation])
         return parameters, psi0
 
     def _observed_parameters(self, observed: ObservedSlots | None,
@@ -428,7 +492,27 @@ class BearingNmpc:
         return merge_variables(states, np.clip(inputs, self.input_lower, self.input_upper))
 
     def trajectory_cost(self, w: np.ndarray, parameters: np.ndarray) -> float:
-        return float(self._objective(w, parameters))
+        """The objective plus the soft constraints' L1 penalties (none when they are off)."""
+        cost = float(self._objective(w, parameters))
+        if self.config.soft_constraints:
+            h, _, _, penalty = (np.asarray(v) for v in self.ocp.soft_constraints(w, parameters))
+            cost += float(penalty.ravel() @ np.maximum(-h.ravel(), 0.0))
+        return cost
+
+    def separation_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        """Smallest predicted distance minus d_min over the plan's nodes and used slots
+        (inf when the constraint is off or no slot is used)."""
+        return self._soft_margin(w, parameters, slice(0, self.ocp.separation_count))
+
+    def fov_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        """Smallest cos(angle from body +x) - cos(fov / 2) over the nodes and used own slots
+        (inf when the constraint is off or no slot is used)."""
+        return self._soft_margin(w, parameters, slice(self.ocp.separation_count, None))
+
+    def _soft_margin(self, w: np.ndarray, parameters: np.ndarray, part: slice) -> float:
+        h, _, used, _ = (np.asarray(v).ravel()[part]
+                         for v in self.ocp.soft_constraints(w, parameters))
+        return float(np.min(h[used > 0])) if np.any(used > 0) else math.inf
 
     def rollout_cost(self, plan_inputs: np.ndarray, parameters: np.ndarray) -> float:
         """Objective of the dynamically feasible trajectory the inputs produce from x(0)."""
@@ -462,8 +546,18 @@ class BearingNmpc:
         m, observed = self.config.observed_slots, inputs.observed
         raw[sl["obs_weights"]] = 0.0
         raw[sl["obs_velocities"]] = np.tile(raw[sl["v_f"]], m)
-        if observed is None or m == 0:
-            return
+        if observed is not None and m > 0:
+            self._fill_native_observed(raw, sl, m, observed)
+        given = inputs.separation_velocities_yaw
+        if given is None:  # the (15) velocities, as the C step packs them
+            observers = raw[sl["obs_velocities"]].reshape(m, 3).copy()
+            observers[raw[sl["obs_weights"]] <= 0] = raw[sl["v_f"]]
+            given = np.concatenate([raw[sl["v_n"]], observers.reshape(-1)])
+        raw[sl["sep_velocities"]] = np.asarray(given, float).reshape(-1)
+
+    @staticmethod
+    def _fill_native_observed(raw: np.ndarray, sl: dict[str, slice], m: int,
+                              observed: ObservedSlots) -> None:
         weights = np.asarray(observed.weights, float).reshape(-1)
         count = min(weights.size, m)
         directions = np.asarray(observed.directions_yaw, float).reshape(-1, 3)[:count]
@@ -518,8 +612,10 @@ class BearingNmpc:
             bearing_sqrt_weight=math.sqrt(c.bearing_weight),
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
-            yaw_agreement_sqrt_weight=math.sqrt(c.yaw_agreement_weight))
-        return full[parameter_slices(k, m)["bearing_sqrt_weight"].start:]
+            yaw_agreement_sqrt_weight=math.sqrt(c.yaw_agreement_weight),
+            **c.soft_parameters, separation_velocities_yaw=np.zeros(3 * (k + m)))
+        sl = parameter_slices(k, m)
+        return full[sl["bearing_sqrt_weight"].start: sl["separation_velocities_yaw"].start]
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         n = self.structure.horizon_steps
@@ -583,28 +679,50 @@ class ReferenceResult:
 
 
 class IpoptReference:
-    """The same problem solved to convergence by ipopt (nlpsol), warm-started."""
+    """The same problem solved to convergence by ipopt (nlpsol), warm-started. With collision
+    avoidance or the field-of-view constraint the slacks are explicit: variables [w; s],
+    s >= 0, cost + penalty^T s, constraints h(w) + s >= 0 (the exact-penalty problem the
+    native step linearises)."""
 
     def __init__(self, nmpc: BearingNmpc, tolerance: float = 1e-8, max_iter: int = 300) -> None:
         ocp = nmpc.ocp
         self.nmpc = nmpc
-        nlp = {"x": ocp.w, "p": ocp.p, "f": ocp.objective(ocp.w, ocp.p),
-               "g": ocp.constraints(ocp.w, ocp.p)}
+        count = nmpc.structure.constraint_count
+        x, f, g = ocp.w, ocp.objective(ocp.w, ocp.p), ocp.constraints(ocp.w, ocp.p)
+        self._slacks = 0
+        lbg, ubg = np.zeros(count), np.zeros(count)
+        if nmpc.config.soft_constraints:
+            h, _, _, penalty = ocp.soft_constraints(ocp.w, ocp.p)
+            self._slacks = h.numel()
+            s = ca.SX.sym("s", self._slacks)
+            x = ca.vertcat(ocp.w, s)
+            f = f + ca.dot(penalty, s)
+            g = ca.vertcat(g, h + s)
+            lbg = np.concatenate([lbg, np.zeros(self._slacks)])
+            ubg = np.concatenate([ubg, np.full(self._slacks, np.inf)])
+        self._lbg, self._ubg = lbg, ubg
+        self._lbx = np.concatenate([nmpc.variable_lower, np.zeros(self._slacks)])
+        self._ubx = np.concatenate([nmpc.variable_upper, np.full(self._slacks, np.inf)])
+        nlp = {"x": x, "p": ocp.p, "f": f, "g": g}
         self._solver = ca.nlpsol("nmpc_reference", "ipopt", nlp, {
             "print_time": False,
             "ipopt": {"print_level": 0, "tol": tolerance, "max_iter": max_iter,
                       "sb": "yes", "mu_strategy": "adaptive"}})
-        self._zeros = np.zeros(nmpc.structure.constraint_count)
 
     def solve(self, parameters: np.ndarray, initial_guess: np.ndarray) -> ReferenceResult:
+        """w* from the initial guess (slacks started at the guess's violation)."""
         start = time.perf_counter()
-        solution = self._solver(x0=initial_guess, p=parameters, lbg=self._zeros,
-                                ubg=self._zeros, lbx=self.nmpc.variable_lower,
-                                ubx=self.nmpc.variable_upper)
+        x0 = initial_guess
+        if self._slacks:
+            h = np.asarray(self.nmpc.ocp.soft_constraints(initial_guess, parameters)[0]).ravel()
+            x0 = np.concatenate([initial_guess, np.maximum(-h, 0.0)])
+        solution = self._solver(x0=x0, p=parameters, lbg=self._lbg, ubg=self._ubg,
+                                lbx=self._lbx, ubx=self._ubx)
         solve_ms = (time.perf_counter() - start) * 1e3
         stats = self._solver.stats()
-        return ReferenceResult(np.asarray(solution["x"]).ravel(), float(solution["f"]),
-                               solve_ms, bool(stats["success"]), int(stats["iter_count"]))
+        w = np.asarray(solution["x"]).ravel()[: self.nmpc.structure.variable_count]
+        return ReferenceResult(w, float(solution["f"]), solve_ms, bool(stats["success"]),
+                               int(stats["iter_count"]))
 
 
 __all__ = [

@@ -30,6 +30,21 @@ world attitude and velocity, p(0) = 0).
   psi(t))), e the yaw change that would give the agent its desired yaw relative to its
   parent in a spanning tree of the graph; zero at the desired formation.
 
+- Separation (issue 19, off by default, docs/math.md): per node n = 1..Np and per used slot
+  (own and observed), h = ||p_j(t_n) - p(t_n)|| - d_min with the same neighbour prediction
+  (15), kept >= -s by a slack s >= 0 that costs separation_penalty * s (an exact L1
+  penalty: always feasible, and exact where the penalty exceeds the constraint's
+  multiplier).
+  The separation's neighbour prediction takes its own velocities
+  (separation_velocities_yaw, own then observed slots): by default (15)'s, or each
+  neighbour's measured velocity where the agent has one.
+- Field of view (issue 19, off by default): per node and used own slot, the predicted
+  bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
+  - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
+- `soft_constraints` gives every such h (separation entries first, then field of view,
+  each node-major), its gradient with respect to x_n, which entries are in use and their
+  penalties; the QP solvers take them as soft linear constraints on each stage's state.
+
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
 constraints [gap_0, x_0 - x0, gap_1, ..., gap_{N-1}] with gap_k = F(x_k, u_k) - x_{k+1}: the
 stage layout the CasADi HPIPM interface expects (ng = [10, 0, ...]).
@@ -109,6 +124,11 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "motion_sqrt_weights": MOTION_RESIDUALS,
         "input_sqrt_weights": INPUT_SIZE,
         "yaw_agreement_sqrt_weight": 1,
+        "separation_min_m": 1,
+        "separation_penalty": 1,
+        "fov_cos_half": 1,
+        "fov_penalty": 1,
+        "separation_velocities_yaw": 3 * (slots + observed_slots),
     }
 
 
@@ -248,6 +268,35 @@ def yaw_agreement_residual_symbolic(x: Symbolic, agreement: Symbolic, sqrt_weigh
                                          - ca.sin(target) * sin_like)
 
 
+SOFT_UNUSED = 1e3
+"""h of a soft-constraint entry not in use (its slot is empty, or the constraint is off)."""
+
+
+def separation_symbolic(x: Symbolic, other_position: Symbolic, d_min: Symbolic,
+                        softening_m: float) -> Symbolic:
+    """||other - p|| - d_min (softened at zero distance)."""
+    delta = x[7:10] - other_position
+    return ca.sqrt(ca.sumsqr(delta) + softening_m**2) - d_min
+
+
+def field_of_view_symbolic(x: Symbolic, other_position: Symbolic, cos_half: Symbolic,
+                           softening_m: float) -> Symbolic:
+    """x_b^T (other - p) / ||other - p|| - cos(fov / 2): >= 0 inside the camera cone."""
+    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
+    body_x = ca.vertcat(1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qw * qz),
+                        2 * (qx * qz - qw * qy))
+    delta = other_position - x[7:10]
+    return ca.dot(body_x, delta) / ca.sqrt(ca.sumsqr(delta) + softening_m**2) - cos_half
+
+
+def _soft_entry(h: Symbolic, x: Symbolic, used: Symbolic, penalty: Symbolic
+                ) -> tuple[Symbolic, Symbolic, Symbolic, Symbolic]:
+    """(h, dh/dx, used, penalty) of one entry; an unused one is SOFT_UNUSED, flat, free."""
+    gradient = ca.jacobian(h, x).T
+    return (ca.if_else(used, h, SOFT_UNUSED), ca.if_else(used, gradient, ca.DM.zeros(x.numel())),
+            used, ca.if_else(used, penalty, 0.0))
+
+
 def predicted_bearing_function(softening_m: float = 1e-3) -> ca.Function:
     """CasADi function (x, bearing0, d_hat, v_F, t) -> beta (3,), for tests and tools."""
     x, b0, vf = ca.SX.sym("x", STATE_SIZE), ca.SX.sym("bearing0", 3), ca.SX.sym("v_F", 3)
@@ -279,6 +328,12 @@ class OcpFunctions:
     """(w, p) -> (H, g, A, c, cost): min 1/2 dw^T H dw + g^T dw, s.t. c + A dw = 0."""
     rollout: ca.Function
     """(x0, U (4, N)) -> X (10, N) after each interval."""
+    soft_constraints: ca.Function
+    """(w, p) -> (h, G (10, count), used, penalty), count = Np (K + M) separation entries
+    (node-major, own then observed slots) then Np K field-of-view entries: h + G^T dx_n
+    + s >= 0, s >= 0 at penalty * s linearises each at its node n."""
+    separation_count: int
+    """How many of the entries are separation entries (the rest are field of view)."""
     w: ca.SX
     p: ca.SX
 
@@ -305,6 +360,7 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
         if k == 0:
             constraints.append(states[0] - par["initial_state"])
 
+    soft = _soft_constraints(par, states, s)
     residuals = []
     for n in range(1, n_steps + 1):
         t = n * s.interval_s
@@ -346,9 +402,59 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
                             ["w", "p"], ["H", "g", "A", "c", "cost"]),
         rollout=ca.Function("nmpc_rollout", [x0, u_all],
                             [step.mapaccum("F_acc", n_steps)(x0, u_all)], ["x0", "U"], ["X"]),
+        soft_constraints=ca.Function(
+            "nmpc_soft", [w, p], [ca.vertcat(*[e[0] for e in soft]),
+                                  ca.horzcat(*[e[1] for e in soft]),
+                                  ca.vertcat(*[e[2] for e in soft]),
+                                  ca.vertcat(*[e[3] for e in soft])],
+            ["w", "p"], ["h", "G", "used", "penalty"]),
+        separation_count=n_steps * (slots + observed),
         w=w,
         p=p,
     )
+
+
+def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpStructure
+                      ) -> list[tuple[Symbolic, Symbolic, Symbolic, Symbolic]]:
+    """Separation entries (every node, own and observed slots), then field-of-view ones."""
+    separation_on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
+    fov_on = par["fov_penalty"] > 0
+    entries, fov_entries = [], []
+    for n in range(1, s.horizon_steps + 1):
+        x = states[n]
+        t = n * s.interval_s
+        positions = _neighbour_positions(par, s.slots, s.observed_slots, t)
+        moving = _neighbour_positions(par, s.slots, s.observed_slots, t,
+                                      par["separation_velocities_yaw"])
+        for position, weight in moving:
+            h = separation_symbolic(x, position, par["separation_min_m"], s.bearing_softening_m)
+            entries.append(_soft_entry(h, x, ca.logic_and(separation_on, weight > 0),
+                                       par["separation_penalty"]))
+        for position, weight in positions[: s.slots]:
+            h = field_of_view_symbolic(x, position, par["fov_cos_half"], s.bearing_softening_m)
+            fov_entries.append(_soft_entry(h, x, ca.logic_and(fov_on, weight > 0),
+                                           par["fov_penalty"]))
+    return entries + fov_entries
+
+
+def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float,
+                         velocities: Symbolic | None = None
+                         ) -> list[tuple[Symbolic, Symbolic]]:
+    """(predicted position (15), slot weight) of every own and observed slot at time t;
+    `velocities` (3 (K + M), own then observed): instead of (15)'s."""
+    out = []
+    for j in range(slots):
+        velocity = (par["neighbour_velocities_yaw"][3 * j: 3 * j + 3] if velocities is None
+                    else velocities[3 * j: 3 * j + 3])
+        out.append((par["bearings_yaw"][3 * j: 3 * j + 3] * par["d_hat_m"][j] + velocity * t,
+                    par["slot_sqrt_weights"][j]))
+    for k in range(observed):
+        velocity = (par["observed_velocities_yaw"][3 * k: 3 * k + 3] if velocities is None
+                    else velocities[3 * (slots + k): 3 * (slots + k) + 3])
+        out.append((-par["observed_directions_yaw"][3 * k: 3 * k + 3]
+                    * par["observed_d_hat_m"][k] + velocity * t,
+                    par["observed_sqrt_weights"][k]))
+    return out
 
 
 def hpipm_structure(structure: OcpStructure) -> dict:

@@ -98,7 +98,8 @@ class RawLayout:
         sizes = {"q": 4, "v": 3, "bearings": 3 * k, "desired": 3 * k, "weights": k,
                  "d_hat": k, "v_d": 3, "v_f": 3, "v_n": 3 * k, "yaw_rate": 1,
                  "obs_weights": m, "obs_directions": 3 * m, "obs_desired": 3 * m,
-                 "obs_d_hat": m, "obs_velocities": 3 * m, "yaw_agreement": 2}
+                 "obs_d_hat": m, "obs_velocities": 3 * m, "yaw_agreement": 2,
+                 "sep_velocities": 3 * (k + m)}
         out, offset = {}, 0
         for name, size in sizes.items():
             out[name] = slice(offset, offset + size)
@@ -107,7 +108,7 @@ class RawLayout:
 
     @property
     def size(self) -> int:
-        return 16 + 11 * self.slots + 11 * self.observed_slots
+        return 16 + 14 * self.slots + 14 * self.observed_slots
 
 
 class NativeStep:
@@ -194,7 +195,9 @@ class NativeStep:
 def native_source(horizon_steps: int, slots: int, observed_slots: int, tail_size: int) -> str:
     header = (f"\n/* ---- agent/nmpc_native_step.c ---- */\n#define NMPC_N {horizon_steps}\n"
               f"#define NMPC_K {slots}\n#define NMPC_M {observed_slots}\n"
-              f"#define NMPC_TAIL {tail_size}\n#define NMPC_NG 0\n")
+              f"#define NMPC_TAIL {tail_size}\n#define NMPC_NG 0\n"
+              f"#define NMPC_NSEP {horizon_steps * (slots + observed_slots)}\n"
+              f"#define NMPC_NFOV {horizon_steps * slots}\n")
     return header + SOURCE.read_text()
 
 
@@ -211,7 +214,8 @@ def build_native_step(ocp: OcpFunctions, settings: StepSettings, options: Compil
     source = native_source(s.horizon_steps, s.slots, s.observed_slots, settings.weight_tail.size)
     lib_dir = str(casadi_dir())
     link = (f"-I{include}", f"-L{lib_dir}", f"-Wl,-rpath,{lib_dir}", "-lhpipm", "-lblasfeo")
-    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout], "nmpc_native", options,
+    build = compile_cached([ocp.qp_data, ocp.objective, ocp.rollout, ocp.soft_constraints],
+                           "nmpc_native", options,
                            cache_dir, extra_source=source, link_flags=link)
     if not build.compiled or build.library is None:
         return None

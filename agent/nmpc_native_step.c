@@ -10,9 +10,10 @@
  * buffer is allocated in nmpc_native_create.
  *
  * The QP keeps the stage structure: per stage Q, S, R, q, r, the dynamics A, B, b, the input
- * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). Per-stage
- * general constraints with slacks (ng, ns of HPIPM) are where issue 19's soft collision and
- * field-of-view constraints go: NMPC_NG is 0 here.
+ * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). The
+ * Riccati solver also takes the soft constraints of issue 19 (nmpc_soft: separation and
+ * field of view, h + G^T dx_n + s >= 0, s >= 0, cost penalty * s, per node n >= 1 and
+ * slot); the HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that combination).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -33,9 +34,13 @@
 #define NV ((N_ + 1) * NX + N_ * NU)
 #define NC ((N_ + 1) * NX)
 #define NP_HEAD (NX + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 1 + 3 * K_ + 3 * M_ + 3 * M_ + M_ + M_ + 3 * M_ + 2)
-#define NP (NP_HEAD + NMPC_TAIL)
-#define RAW_SIZE (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_ + 2)
+#define NSEPV (3 * (K_ + M_))
+#define NP (NP_HEAD + NMPC_TAIL + NSEPV) /* [head, configured tail, separation velocities] */
+#define RAW_HEAD (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_ + 2)
+#define RAW_SIZE (RAW_HEAD + NSEPV)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
+#define NSEP NMPC_NSEP
+#define NSOFT (NMPC_NSEP + NMPC_NFOV)
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
@@ -53,6 +58,11 @@ typedef struct {
     double x[(N_ + 1) * NX], u[NB], xn[(N_ + 1) * NX], un[NB];
     double sl[NB], su[NB], zl[NB], zu[NB], lb[NB], ub[NB];
     double dsl[NB], dsu[NB], dzl[NB], dzu[NB];
+    /* soft constraints in use: t = h + G^T dx + s >= 0 (dual z1), s >= 0 (z2) */
+    int act[NSOFT], nact;
+    double ct[NSOFT], cs[NSOFT], cz1[NSOFT], cz2[NSOFT], rc1[NSOFT], rc2[NSOFT];
+    double dct[NSOFT], dcs[NSOFT], dcz1[NSOFT], dcz2[NSOFT];
+    double Qs[(N_ + 1) * NX * NX], qs[(N_ + 1) * NX];
     int iterations;
 } ric_ws;
 
@@ -73,6 +83,8 @@ typedef struct {
     plan_t plan, spare;
     /* per-call data */
     double p[NP], w[NV], g[NV], c[NC], rollout_u[N_ * NU], rollout_x[N_ * NX];
+    double sep_h[NSOFT], sep_g[NX * NSOFT], sep_used[NSOFT], sep_pen[NSOFT];
+    int sep_on;
     double *h_nz, *a_nz, g_nz[NV];
     int *h_dest, *a_dest, g_dest[NV];
     casadi_int h_nnz, a_nnz, g_nnz;
@@ -205,6 +217,11 @@ static int alloc_casadi_work(nmpc_native *self) {
     if (i > sz_iw) sz_iw = i;
     if (w > sz_w) sz_w = w;
     nmpc_rollout_work(&a, &r, &i, &w);
+    if (a > sz_arg) sz_arg = a;
+    if (r > sz_res) sz_res = r;
+    if (i > sz_iw) sz_iw = i;
+    if (w > sz_w) sz_w = w;
+    nmpc_soft_work(&a, &r, &i, &w);
     if (a > sz_arg) sz_arg = a;
     if (r > sz_res) sz_res = r;
     if (i > sz_iw) sz_iw = i;
@@ -383,6 +400,8 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
     *pyr = *yaw_rate;
     memcpy(pvn, vn, sizeof(double) * 3 * K_);
     memcpy(p + NP_HEAD, self->tail, sizeof(double) * NMPC_TAIL);
+    if (!all_finite(raw + RAW_HEAD, NSEPV)) return -1;
+    memcpy(p + NP_HEAD + NMPC_TAIL, raw + RAW_HEAD, sizeof(double) * NSEPV);
     *psi0 = psi;
     return 0;
 }
@@ -428,9 +447,16 @@ static void chol4_solve(const double *l, double *b) {
     }
 }
 
-/* Backward Riccati factorisation with R_k + diag(Rd_k); 0 on success. */
+/* The soft constraints' NX x NX term (column-major) onto a stage's Q. */
+static void add_block(double *P, const double *block) {
+    for (int i = 0; i < NX * NX; i++) P[i] += block[i];
+}
+
+/* Backward Riccati factorisation with R_k + diag(Rd_k) and Q_k + the soft constraints'
+ * Qs_k (k >= 1); 0 on success. */
 static int ric_factor(nmpc_native *self, ric_ws *r) {
     memcpy(r->P + N_ * NX * NX, Q_AT(N_), sizeof(double) * NX * NX);
+    if (r->nact) add_block(r->P + N_ * NX * NX, r->Qs + N_ * NX * NX);
     double PA[NX * NX], PB[NX * NU];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *A = A_AT(k), *B = B_AT(k);
@@ -478,6 +504,7 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
                 Pk[i + NX * j] = v;
                 Pk[j + NX * i] = v;
             }
+        if (r->nact) add_block(Pk, r->Qs + k * NX * NX);
     }
     return 0;
 }
@@ -486,6 +513,8 @@ static int ric_factor(nmpc_native *self, ric_ws *r) {
  * minimiser (xn, un) of the factorised problem, x_0 = x0. */
 static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
     memcpy(r->p + N_ * NX, self->g + N_ * NSTAGE, sizeof(double) * NX);
+    if (r->nact)
+        for (int i = 0; i < NX; i++) r->p[N_ * NX + i] += r->qs[N_ * NX + i];
     for (int k = N_ - 1; k >= 0; k--) {
         const double *P = r->P + (k + 1) * NX * NX, *pn = r->p + (k + 1) * NX;
         const double *A = A_AT(k), *B = B_AT(k), *b = self->c + (k == 0 ? 0 : (k + 1) * NX);
@@ -512,6 +541,8 @@ static void ric_solve(nmpc_native *self, ric_ws *r, const double *x0) {
             for (int m = 0; m < NU; m++) v += G[m + NU * i] * rho[m];
             pk[i] = v;
         }
+        if (r->nact)
+            for (int i = 0; i < NX; i++) pk[i] += r->qs[k * NX + i];
     }
     memcpy(r->xn, x0, sizeof(double) * NX);
     for (int k = 0; k < N_; k++) {
@@ -584,7 +615,105 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
     }
 }
 
-/* The QP of scatter()'s data: step (dx, du) into r->x, r->u; 0 on success. */
+/* ------------------------------------------------------------------ soft constraints
+ *
+ * Entry i of nmpc_soft (separation entries first, node n = 1 + i / (K + M), then field of
+ * view, n = 1 + (i - NSEP) / K): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
+ * s_i >= 0 (dual z2), cost penalty_i * s_i: an exact L1 penalty on the violation of the
+ * linearised constraint. Eliminating s, t and the duals from the Newton system leaves, per
+ * entry, De G G^T on Q_n (De = D1 D2 / (D1 + D2), D1 = z1 / t, D2 = z2 / s) and a linear
+ * term on q_n; the duals start at z1 = z2 = penalty / 2, so the s-stationarity
+ * penalty - z1 - z2 = 0, linear, holds at every iterate. */
+
+static int sep_stage(int i) { return i < NSEP ? 1 + i / (K_ + M_) : 1 + (i - NSEP) / K_; }
+
+static double sep_value(const nmpc_native *self, const double *x, int i) {
+    const double *g = self->sep_g + NX * i, *dx = x + sep_stage(i) * NX;
+    double v = self->sep_h[i];
+    for (int j = 0; j < NX; j++) v += g[j] * dx[j];
+    return v;
+}
+
+/* The entries in use this QP (none when every soft constraint is off). */
+static void sep_select(nmpc_native *self, ric_ws *r) {
+    r->nact = 0;
+    if (!self->sep_on) return;
+    for (int i = 0; i < NSOFT; i++)
+        if (self->sep_used[i] > 0 && self->sep_pen[i] > 0) r->act[r->nact++] = i;
+}
+
+/* Interior starting point from the barrier-free pass's x. */
+static void sep_start(nmpc_native *self, ric_ws *r) {
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double c = sep_value(self, r->x, i), margin = 1e-2;
+        r->cs[a] = fmax(-c, 0.0) + margin;
+        r->ct[a] = c + r->cs[a];
+        r->cz1[a] = r->cz2[a] = 0.5 * self->sep_pen[i];
+    }
+}
+
+/* Qs = sum De G G^T per stage (depends on the iterate only, before each factorisation). */
+static void sep_matrix(nmpc_native *self, ric_ws *r) {
+    memset(r->Qs, 0, sizeof(r->Qs));
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double d1 = r->cz1[a] / r->ct[a], d2 = r->cz2[a] / r->cs[a], de = d1 * d2 / (d1 + d2);
+        const double *g = self->sep_g + NX * i;
+        double *block = r->Qs + sep_stage(i) * NX * NX;
+        for (int c = 0; c < NX; c++) {
+            if (g[c] == 0.0) continue;
+            for (int b = 0; b < NX; b++) block[b + NX * c] += de * g[b] * g[c];
+        }
+    }
+}
+
+/* The linear terms qs for complementarity targets rc1, rc2. */
+static void sep_linear(nmpc_native *self, ric_ws *r) {
+    memset(r->qs, 0, sizeof(r->qs));
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
+        double d1 = z1 / t, d2 = z2 / s, de = d1 * d2 / (d1 + d2);
+        double b0 = self->sep_pen[i] - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double coef = z1 + r->rc1[a] / t + d1 * b0 / (d1 + d2)
+                      - de * (self->sep_h[i] + s - t);
+        const double *g = self->sep_g + NX * i;
+        double *q = r->qs + sep_stage(i) * NX;
+        for (int b = 0; b < NX; b++) q[b] -= g[b] * coef;
+    }
+}
+
+/* Slack and dual steps of the candidate xn for targets rc1, rc2. */
+static void sep_steps(nmpc_native *self, ric_ws *r) {
+    for (int a = 0; a < r->nact; a++) {
+        int i = r->act[a];
+        double t = r->ct[a], s = r->cs[a], z1 = r->cz1[a], z2 = r->cz2[a];
+        double d1 = z1 / t, d2 = z2 / s;
+        double b0 = self->sep_pen[i] - z1 - z2 - r->rc1[a] / t - r->rc2[a] / s;
+        double lin = sep_value(self, r->xn, i) + s - t;
+        r->dcs[a] = -(b0 + d1 * lin) / (d1 + d2);
+        r->dct[a] = lin + r->dcs[a];
+        r->dcz1[a] = (r->rc1[a] - z1 * r->dct[a]) / t;
+        r->dcz2[a] = (r->rc2[a] - z2 * r->dcs[a]) / s;
+    }
+}
+
+static double sep_max_step(const double *v, const double *dv, int n, double alpha) {
+    for (int i = 0; i < n; i++)
+        if (dv[i] < 0 && -v[i] / dv[i] < alpha) alpha = -v[i] / dv[i];
+    return alpha;
+}
+
+static double sep_alpha(ric_ws *r, double alpha) {
+    alpha = sep_max_step(r->ct, r->dct, r->nact, alpha);
+    alpha = sep_max_step(r->cs, r->dcs, r->nact, alpha);
+    alpha = sep_max_step(r->cz1, r->dcz1, r->nact, alpha);
+    return sep_max_step(r->cz2, r->dcz2, r->nact, alpha);
+}
+
+/* The QP of scatter()'s data (and the soft separation entries in use): step (dx, du) into
+ * r->x, r->u; 0 on success. */
 static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
     const double *x0 = self->bx0;
     for (int k = 0; k < N_; k++)
@@ -594,16 +723,23 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
         }
     memset(r->Rd, 0, sizeof(r->Rd));
     memset(r->rlin, 0, sizeof(r->rlin));
+    sep_select(self, r);
+    int nact = r->nact;
+    r->nact = 0; /* the barrier-free pass ignores the separation */
     r->iterations = 1;
     if (ric_factor(self, r)) return -1;
     ric_solve(self, r, x0);
     int inside = 1;
     for (int i = 0; i < NB; i++)
         if (!(r->un[i] >= r->lb[i] && r->un[i] <= r->ub[i])) inside = 0;
+    r->nact = nact;
+    for (int a = 0; a < nact && inside; a++)
+        if (!(sep_value(self, r->xn, r->act[a]) >= 0)) inside = 0;
     memcpy(r->x, r->xn, sizeof(r->x));
     memcpy(r->u, r->un, sizeof(r->u));
     if (inside) return 0;
-    const double m = 2.0 * NB;
+    sep_start(self, r);
+    const double m = 2.0 * NB + 2.0 * nact;
     for (int i = 0; i < NB; i++) {
         double margin = 1e-2 * (r->ub[i] - r->lb[i]) + 1e-8;
         r->sl[i] = fmax(r->u[i] - r->lb[i], margin);
@@ -621,15 +757,26 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             rcl[i] = -r->sl[i] * r->zl[i];
             rcu[i] = -r->su[i] * r->zu[i];
         }
+        for (int c = 0; c < nact; c++) {
+            mu += r->ct[c] * r->cz1[c] + r->cs[c] * r->cz2[c];
+            r->rc1[c] = -r->ct[c] * r->cz1[c];
+            r->rc2[c] = -r->cs[c] * r->cz2[c];
+        }
         mu /= m;
+        if (nact) sep_matrix(self, r);
         if (ric_factor(self, r)) return -1;
         ric_linear_terms(r, rcl, rcu);              /* predictor (affine) */
+        if (nact) sep_linear(self, r);
         ric_solve(self, r, x0);
         ric_dual_steps(r, rcl, rcu);
-        double a = ric_alpha(r), mu_aff = 0;
+        if (nact) sep_steps(self, r);
+        double a = sep_alpha(r, ric_alpha(r)), mu_aff = 0;
         for (int i = 0; i < NB; i++)
             mu_aff += (r->sl[i] + a * r->dsl[i]) * (r->zl[i] + a * r->dzl[i])
                       + (r->su[i] + a * r->dsu[i]) * (r->zu[i] + a * r->dzu[i]);
+        for (int c = 0; c < nact; c++)
+            mu_aff += (r->ct[c] + a * r->dct[c]) * (r->cz1[c] + a * r->dcz1[c])
+                      + (r->cs[c] + a * r->dcs[c]) * (r->cz2[c] + a * r->dcz2[c]);
         mu_aff /= m;
         double sigma = mu_aff / mu;
         sigma = sigma * sigma * sigma;
@@ -637,10 +784,16 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             rcl[i] += sigma * mu - r->dsl[i] * r->dzl[i];
             rcu[i] += sigma * mu - r->dsu[i] * r->dzu[i];
         }
+        for (int c = 0; c < nact; c++) {
+            r->rc1[c] += sigma * mu - r->dct[c] * r->dcz1[c];
+            r->rc2[c] += sigma * mu - r->dcs[c] * r->dcz2[c];
+        }
         ric_linear_terms(r, rcl, rcu);
+        if (nact) sep_linear(self, r);
         ric_solve(self, r, x0);
         ric_dual_steps(r, rcl, rcu);
-        a = fmin(1.0, 0.995 * ric_alpha(r));
+        if (nact) sep_steps(self, r);
+        a = fmin(1.0, 0.995 * sep_alpha(r, ric_alpha(r)));
         for (int i = 0; i < (N_ + 1) * NX; i++) r->x[i] += a * (r->xn[i] - r->x[i]);
         double gap = 0, infeasible = 0;
         for (int i = 0; i < NB; i++) {
@@ -652,6 +805,15 @@ static int ric_qp(nmpc_native *self, ric_ws *r, int iter_max) {
             gap += r->sl[i] * r->zl[i] + r->su[i] * r->zu[i];
             infeasible = fmax(infeasible, fabs(r->u[i] - r->lb[i] - r->sl[i]));
             infeasible = fmax(infeasible, fabs(r->ub[i] - r->u[i] - r->su[i]));
+        }
+        for (int c = 0; c < nact; c++) {
+            r->ct[c] += a * r->dct[c];
+            r->cs[c] += a * r->dcs[c];
+            r->cz1[c] += a * r->dcz1[c];
+            r->cz2[c] += a * r->dcz2[c];
+            gap += r->ct[c] * r->cz1[c] + r->cs[c] * r->cz2[c];
+            infeasible = fmax(infeasible, fabs(sep_value(self, r->x, r->act[c]) + r->cs[c]
+                                               - r->ct[c]));
         }
         if (gap / m < RIC_TOL_MU && infeasible < RIC_TOL_EQ && a > 0.9) {
             ric_project(self, r, x0);
@@ -793,6 +955,13 @@ static int iterate(nmpc_native *self, int iterations) {
         self->res[3] = self->c;
         self->res[4] = &cost_unused;
         if (nmpc_qp_data(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
+        if (self->sep_on) {
+            self->res[0] = self->sep_h;
+            self->res[1] = self->sep_g;
+            self->res[2] = self->sep_used;
+            self->res[3] = self->sep_pen;
+            if (nmpc_soft(self->arg, self->res, self->iw, self->cw, 0)) return -1 - done;
+        }
         double t2 = now_ms();
         self->prof[PROF_QP_DATA] += t2 - t;
         scatter(self);
@@ -871,6 +1040,10 @@ void *nmpc_native_create(const double *config) {
     self->iter_max = iter_max;
     self->solver = (int)config[21];
     memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
+    /* the tail ends with separation_min_m, separation_penalty, fov_cos_half, fov_penalty
+     * (agent/nmpc_model.py parameter_sizes) */
+    const double *soft = self->tail + NMPC_TAIL - 4;
+    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0;
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
         || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);

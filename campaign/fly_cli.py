@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,10 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+import agent.collision_flags as soft
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.cli import load_inputs_or_exit
 from formation.metrics import error_to_angle_deg
 from simulator.starts import initial_poses
@@ -28,6 +31,10 @@ def flight_summary(result: FlightResult) -> dict:
         "solve_ms_p95": float(np.percentile(solve, 95)),
         "failure": result.failure,
         "fallbacks": result.fallbacks,
+        "collisions": [list(c) for c in result.collisions],
+        "out_of_view_share": result.out_of_view_share,
+        "min_pair_distance_m": (result.min_pair_distance_m
+                                if np.isfinite(result.min_pair_distance_m) else None),
         "error_series": [[round(float(t), 3), float(e)]
                          for t, e in zip(result.times_s, result.errors)],
     }
@@ -48,6 +55,10 @@ def print_flight(console: Console, name: str, controller: str, summary: dict) ->
         f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}, solve ms p50 "
         f"{summary['solve_ms_p50']:.2f} p95 {summary['solve_ms_p95']:.2f}"
         + (f", FAILED: {summary['failure']}" if summary["failure"] else ""))
+    gap = summary["min_pair_distance_m"]
+    console.print(f"vehicle collisions {len(summary['collisions'])}"
+                  + "".join(f" (t={t:.2f} s: {a}-{b})" for t, a, b in summary["collisions"])
+                  + ("" if gap is None else f", minimum pair distance {gap:.2f} m"))
 
 
 def plot_error(result: FlightResult, title: str, out: Path) -> None:
@@ -66,6 +77,9 @@ def plot_error(result: FlightResult, title: str, out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
+
+
+_SOFT = soft.typer_options("With a camera, use --bearing-frame body.")
 
 
 def fly(
@@ -88,22 +102,31 @@ def fly(
     vehicle: Path | None = typer.Option(None, help="Vehicle parameter TOML."),
     plot: Path | None = typer.Option(None, help="Write the error curve PNG."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the summary JSON."),
+    collision_avoidance: str = _SOFT["collision_avoidance"],
+    min_distance: float = _SOFT["min_distance"],
+    fov_deg: float | None = _SOFT["fov_deg"],
+    fov_constraint: str = _SOFT["fov_constraint"],
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
     spec, params = load_inputs_or_exit(formation, vehicle)
     if controller not in ("mpc", "rigidity"):
         raise typer.BadParameter("controller must be mpc or rigidity")
+    try:
+        flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
+                                               fov_constraint, fov_deg)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())
     lift_m = (CampaignConfig.lift_m if random_start_ else 0.0) if lift is None else lift
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
-                        seed=seed, noise=noise, bearing_frame=bearing_frame)
+                        seed=seed, noise=noise, bearing_frame=bearing_frame,
+                        fov_deg=flags.fov_deg)
     factory = None
     if controller == "mpc":
-        from campaign.solvers import NmpcPool, lockstep_nmpc_config
-
         with console.status("building the NMPC solver (cached after the first build)"):
-            factory = NmpcPool(params, lockstep_nmpc_config(rate))
+            factory = NmpcPool(params, nmpc_config)
             factory(0)
     with console.status(f"flying {spec.name} for {duration:.0f} s"):
         result = run_flight(spec, *start, setup, params, factory)

@@ -24,7 +24,9 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.core import AgentCoreConfig
+from agent.modes import DHatMode
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
 from campaign.flight import FlightSetup, run_flight
@@ -45,8 +47,6 @@ NOISE_MODELS = ("gaussian", "authors-std")
 INNER_LOOPS = ("project", "authors-approx")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
-CONTACT_DISTANCE_M = 0.3
-"""Two vehicles closer than this touch rotors (0.17 m arms)."""
 PREPHASE_S = 1.0
 """The authors' draws' pre-phase (MultiQuadInit.m: T = [0, 1, ...], 'step')."""
 
@@ -54,6 +54,7 @@ CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 """The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
 the reports' 5 deg final error (formation/metrics.py), is at most 45 deg."""
 DESIRED_KINDS = ("random", "shipped")
+D_HAT_SOURCES = ("desired", "measured")
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -94,6 +95,17 @@ class CampaignConfig:
     inner_loop: str = "project"
     """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
     (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
+    collision_avoidance: bool = False
+    """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    """Its d_min."""
+    d_hat: str = "desired"
+    """The NMPC's d_hat: 'desired' (the shipped DHatMode.DESIRED) or 'measured' (each
+    agent gets its true ranges, FlightSetup.ranging, DHatMode.MEASURED)."""
+    fov_deg: float | None = None
+    """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
+    fov_constraint: bool = False
+    """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -106,6 +118,8 @@ class CampaignConfig:
             raise ValueError(f"rigidity_gain must be positive, got {self.rigidity_gain!r}")
         if self.draws == "authors" and self.desired != "random":
             raise ValueError("draws 'authors' needs desired 'random'")
+        if self.d_hat not in D_HAT_SOURCES:
+            raise ValueError(f"d_hat must be one of {D_HAT_SOURCES}, got {self.d_hat!r}")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -126,7 +140,10 @@ class CampaignConfig:
         return {"rigidity_yaw_rotation": self.rigidity_yaw_rotation,
                 "rigidity_limits": self.rigidity_limits, "rigidity_gain": self.rigidity_gain,
                 "draws": self.draws, "noise_model": self.noise_model,
-                "inner_loop": self.inner_loop, "rate_hz": self.rate_hz}
+                "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
+                "collision_avoidance": self.collision_avoidance,
+                "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
+                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -188,10 +205,22 @@ class RunRecord:
     some step), 'stuck' (flew the run, stayed tame, ended above 45 deg) or 'error'."""
     factors: dict = field(default_factory=dict)
     """CampaignConfig.factors() of the campaign that flew it."""
+    collisions: list[list] | None = None
+    """[time s, id, id] of every vehicle-vehicle contact (simulator/world.py); None in
+    records written before the simulator counted them."""
+    out_of_view_share: float | None = None
+    """Share of the edges' bearings outside the camera's view (FlightResult)."""
 
     @property
     def group(self) -> str:
         return self.formation or str(self.agents)
+
+    def collided(self, contact_distance_m: float) -> bool:
+        """The run had a vehicle-vehicle contact (older records: from the minimum distance)."""
+        if self.collisions is not None:
+            return bool(self.collisions)
+        return self.min_pair_distance_m is not None \
+            and self.min_pair_distance_m < contact_distance_m
 
 
 def campaign_draw(task: RunTask, lift_m: float = 0.0, draws: str = "project"
@@ -255,8 +284,12 @@ def classify_failure(converged: bool, reason: str | None, peak_speed: float,
 
 
 def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
-    """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget."""
-    return lockstep_nmpc_config(config.rate_hz)
+    """The NMPC as shipped, shifted by the campaign's period, without a wall-clock budget
+    (with the campaign's collision-avoidance switch)."""
+    return replace(lockstep_nmpc_config(config.rate_hz),
+                   collision_avoidance=config.collision_avoidance,
+                   min_distance_m=config.min_distance_m, fov_constraint=config.fov_constraint,
+                   fov_deg=DEFAULT_FOV_DEG if config.fov_deg is None else config.fov_deg)
 
 
 _POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}
@@ -287,8 +320,12 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
-                            core=AgentCoreConfig(rigidity=config.rigidity()),
-                            prephase_s=PREPHASE_S if prephase else 0.0)
+                            core=AgentCoreConfig(rigidity=config.rigidity(),
+                                                 d_hat_mode=DHatMode(config.d_hat)),
+                            ranging=config.d_hat == "measured",
+                            prephase_s=PREPHASE_S if prephase else 0.0,
+                            fov_deg=config.fov_deg,
+                            bearing_frame="yaw" if config.fov_deg is None else "body")
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory,
@@ -313,7 +350,8 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                      _finite_or_none(result.peak_speed_m_s), _finite_or_none(result.peak_tilt_deg),
                      _finite_or_none(result.min_pair_distance_m),
                      classify_failure(converged, reason, result.peak_speed_m_s,
-                                      result.peak_tilt_deg), config.factors())
+                                      result.peak_tilt_deg), config.factors(),
+                     [list(c) for c in result.collisions], result.out_of_view_share)
 
 
 def _median(values: Iterable[float | None]) -> float | None:
@@ -355,7 +393,7 @@ def summarise(records: list[RunRecord], config: CampaignConfig) -> dict:
                 **medians,
                 "median_time_to_5deg": float(np.median(times)) if times else None,
                 **_five_degree_columns(group),
-                **_study_columns(group, failed),
+                **_study_columns(group, failed, config.vehicle().contact_distance_m),
             }
     return summary
 
@@ -370,15 +408,18 @@ def wilson_interval(failed: int, runs: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def _study_columns(group: list[RunRecord], failed: int) -> dict:
-    """Wilson 95 % interval, failure classes, rotor contacts and the pair-distance spread."""
+def _study_columns(group: list[RunRecord], failed: int, contact_distance_m: float) -> dict:
+    """Wilson 95 % interval, failure classes, vehicle contacts and the pair-distance spread."""
     classes = [r.failure_class for r in group if r.failure_class]
     gaps = [r.min_pair_distance_m for r in group if r.min_pair_distance_m is not None]
     peaks = {name: _median(getattr(r, name) for r in group)
              for name in ("peak_speed_m_s", "peak_tilt_deg")}
     return {"fail_rate_wilson95": list(wilson_interval(failed, len(group))),
             "failure_classes": {c: classes.count(c) for c in sorted(set(classes))},
-            "contact_runs": sum(g < CONTACT_DISTANCE_M for g in gaps),
+            "contact_runs": sum(r.collided(contact_distance_m) for r in group),
+            "collisions_per_run": (sum(len(r.collisions or ()) for r in group) / len(group)
+                                   if group else 0.0),
+            "median_out_of_view_share": _median(r.out_of_view_share for r in group),
             "min_pair_distance_m_quantiles": (
                 [float(q) for q in np.quantile(gaps, [0.0, 0.05, 0.25, 0.5])] if gaps else []),
             **{f"median_{name}": value for name, value in peaks.items()}}

@@ -1,0 +1,84 @@
+"""The collision-avoidance switches shared by `formation fly / montecarlo / agent` (no CasADi
+import: the rigidity agent does not load the NMPC)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+DEFAULT_MIN_DISTANCE_M = 0.6
+"""NmpcConfig.min_distance_m's default: d_min, centre to centre."""
+COLLISION_AVOIDANCE_HELP = (
+    "on: the NMPC keeps --min-distance from every neighbour's predicted position at each "
+    "node (soft constraint, L1-penalised slack; docs/math.md); off (default): the paper's "
+    "problem.")
+DEFAULT_FOV_DEG = 90.0
+"""NmpcConfig.fov_deg's default (used only with the field-of-view constraint on)."""
+MIN_DISTANCE_HELP = "Collision avoidance's minimum centre distance d_min (m)."
+
+
+def parse_collision_flags(switch: str, min_distance_m: float) -> tuple[bool, float]:
+    """(on, d_min) from --collision-avoidance on|off and --min-distance; raises ValueError."""
+    if switch not in ("on", "off"):
+        raise ValueError(f"--collision-avoidance must be on or off, got {switch!r}")
+    if not (math.isfinite(min_distance_m) and min_distance_m > 0):
+        raise ValueError(f"--min-distance must be > 0, got {min_distance_m!r}")
+    return switch == "on", float(min_distance_m)
+
+
+FOV_DEG_HELP = ("Camera field of view (full cone about body +x, deg): a neighbour outside it "
+                "gives no bearing. Default: none (360 deg).")
+FOV_CONSTRAINT_HELP = (
+    "on: the NMPC keeps every measured neighbour's predicted bearing inside the --fov-deg "
+    "cone at each node (soft constraint, L1-penalised slack; docs/math.md); off (default).")
+
+
+def parse_fov_flags(switch: str, fov_deg: float | None) -> tuple[bool, float | None]:
+    """(on, fov) from --fov-constraint on|off and --fov-deg; raises ValueError."""
+    if switch not in ("on", "off"):
+        raise ValueError(f"--fov-constraint must be on or off, got {switch!r}")
+    if fov_deg is not None and not (math.isfinite(fov_deg) and 0 < fov_deg < 360):
+        raise ValueError(f"--fov-deg must be in (0, 360), got {fov_deg!r}")
+    if switch == "on" and fov_deg is None:
+        raise ValueError("--fov-constraint on needs --fov-deg")
+    return switch == "on", fov_deg
+
+
+@dataclass(frozen=True)
+class SoftConstraintFlags:
+    """The four switches of a command line, checked; `nmpc_changes` for NmpcConfig."""
+
+    collision_avoidance: bool = False
+    min_distance_m: float = DEFAULT_MIN_DISTANCE_M
+    fov_constraint: bool = False
+    fov_deg: float | None = None
+    """The camera's cone (None: no camera, 360 deg)."""
+
+    @classmethod
+    def parse(cls, collision_avoidance: str, min_distance_m: float, fov_constraint: str,
+              fov_deg: float | None) -> SoftConstraintFlags:
+        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg; raises
+        ValueError."""
+        avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance_m)
+        fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
+        return cls(avoidance, d_min, fov_on, fov)
+
+    def nmpc_changes(self) -> dict[str, Any]:
+        """NmpcConfig fields (dataclasses.replace keywords)."""
+        return {"collision_avoidance": self.collision_avoidance,
+                "min_distance_m": self.min_distance_m, "fov_constraint": self.fov_constraint,
+                "fov_deg": DEFAULT_FOV_DEG if self.fov_deg is None else self.fov_deg}
+
+
+def typer_options(camera_note: str) -> dict[str, Any]:
+    """The four typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
+    definition for every command that has them; `camera_note` ends --fov-deg's help."""
+    import typer
+
+    return {
+        "collision_avoidance": typer.Option("off", help=COLLISION_AVOIDANCE_HELP),
+        "min_distance": typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
+        "fov_deg": typer.Option(None, help=f"{FOV_DEG_HELP} {camera_note}"),
+        "fov_constraint": typer.Option("off", help=FOV_CONSTRAINT_HELP),
+    }

@@ -1,0 +1,310 @@
+"""Vehicle-vehicle contact (simulator/world.py) and the NMPC's soft separation constraint."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
+from agent.nmpc_model import (
+    SOFT_UNUSED,
+    STATE_SIZE,
+    OcpStructure,
+    build_ocp,
+    merge_variables,
+    pack_parameters,
+    parameter_sizes,
+)
+from campaign.flight import FlightSetup, run_flight
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
+from formation.spec import FormationSpec, load_formation, resolve_formation
+from formation.trivial import TrivialMotion
+from formation.types import VelocityYawRate
+from formation.vehicle import VehicleParams
+from simulator.process import SimOptions, SimProcess
+from simulator.starts import initial_poses
+from simulator.stats import SimStats
+from simulator.world import SimulatedSwarm
+from tests.conftest import free_port
+from transport.session import open_bus
+
+
+def test_two_vehicles_flown_into_each_other_collide_once_with_time_and_pair() -> None:
+    params = VehicleParams()
+    swarm = SimulatedSwarm(params, 3, physics_dt_s=5e-3, noise=False)
+    swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 5.0, 5.0]]),
+                      np.zeros(3))
+    swarm.command_velocity_yaw_rate(0, VelocityYawRate(np.array([0.5, 0.0, 0.0]), 0.0))
+    swarm.command_velocity_yaw_rate(1, VelocityYawRate(np.array([-0.5, 0.0, 0.0]), 0.0))
+    swarm.advance(0.5)
+    assert swarm.contacts() == []
+    swarm.advance(2.5)
+    contacts = swarm.contacts()
+    assert len(contacts) == 1, contacts
+    contact = contacts[0]
+    assert (contact.a, contact.b) == (0, 1)
+    assert contact.distance_m < params.contact_distance_m == 2 * params.arm_length_m
+    assert 0.5 < contact.time_s < 3.0
+    gap = np.linalg.norm(swarm.positions_world[0] - swarm.positions_world[1])
+    assert gap > 1.0  # flown through each other (no rigid bodies), counted once
+    swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 5.0, 5.0]]),
+                      np.zeros(3))
+    assert swarm.contacts() == []
+
+
+def test_sim_stats_carry_collisions_through_json() -> None:
+    stats = SimStats(crashed=(2,), collisions=((1.25, 1, 3),))
+    assert SimStats.from_json(stats.to_json()).collisions == ((1.25, 1, 3),)
+
+
+# ---------------------------------------------------------------------------- the NMPC
+
+@pytest.mark.parametrize("family", ["separation", "fov"])
+def test_soft_constraint_gradients_match_finite_differences(family: str) -> None:
+    """nmpc_soft's G against central differences of its h over the node's whole state."""
+    structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
+    ocp = build_ocp(structure)
+    rng = np.random.default_rng(3)
+    sizes = parameter_sizes(2, 1)
+    values: dict[str, np.ndarray | float] = {name: rng.normal(size=size)
+                                             for name, size in sizes.items()}
+    values["slot_sqrt_weights"] = np.array([1.0, 0.0])  # slot 1 empty: unused
+    values["observed_sqrt_weights"] = np.array([0.7])
+    values["d_hat_m"] = np.array([1.2, 1.0])
+    values["observed_d_hat_m"] = np.array([0.9])
+    values["separation_min_m"], values["fov_cos_half"] = 0.6, 0.7
+    values["separation_penalty"] = 100.0 if family == "separation" else 0.0
+    values["fov_penalty"] = 10.0 if family == "fov" else 0.0
+    p = pack_parameters(2, 1, **values)
+    w = rng.normal(size=structure.variable_count)
+    h, g, used, penalty = (np.asarray(v) for v in ocp.soft_constraints(w, p))
+    h, used, penalty = h.ravel(), used.ravel(), penalty.ravel()
+    count = ocp.separation_count
+    expected = [1.0, 0.0, 1.0] * 4 if family == "separation" else [1.0, 0.0] * 4
+    assert used[:count].tolist() + used[count:].tolist() == (
+        expected + [0.0] * 8 if family == "separation" else [0.0] * 12 + expected)
+    assert np.all(h[used == 0] == SOFT_UNUSED) and np.all(g[:, used == 0] == 0)
+    assert np.all(penalty[used > 0] == (100.0 if family == "separation" else 10.0))
+    stage, step = STATE_SIZE + 4, 1e-6
+    for i in np.flatnonzero(used):
+        node = 1 + (i // 3 if i < count else (i - count) // 2)
+        for c in range(STATE_SIZE):
+            plus, minus = w.copy(), w.copy()
+            plus[node * stage + c] += step
+            minus[node * stage + c] -= step
+            difference = (np.asarray(ocp.soft_constraints(plus, p)[0]).ravel()[i]
+                          - np.asarray(ocp.soft_constraints(minus, p)[0]).ravel()[i]) / (2 * step)
+            assert g[c, i] == pytest.approx(difference, abs=1e-7)
+    values["separation_penalty"] = values["fov_penalty"] = 0.0  # off: nothing in use
+    off = np.asarray(ocp.soft_constraints(w, pack_parameters(2, 1, **values))[2])
+    assert not off.any()
+
+
+def _approach_inputs(slots: int, d_hat_m: float) -> NmpcInputs:
+    """One neighbour ahead, predicted d_hat_m away; the motion term asks for 1 m/s towards
+    it."""
+    ahead = np.tile([1.0, 0.0, 0.0], (slots, 1))
+    weights = np.zeros(slots)
+    weights[0] = 1.0
+    return NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), ahead, ahead, weights,
+                      np.full(slots, d_hat_m), velocity_desired_yaw=np.array([1.0, 0.0, 0.0]))
+
+
+@pytest.mark.parametrize("d_hat_factor", [1.0, 2.0])
+def test_native_constrained_step_agrees_with_ipopt(d_hat_factor: float) -> None:
+    """The neighbour is 0.9 m ahead. Converged native step (Riccati IPM with the soft
+    constraint) = ipopt on the explicit-slack problem. With the right d_hat the plan stops
+    0.6 m from the neighbour; with a 2x d_hat (1.8 m) the constraint guards the wrong point
+    and the plan flies to within 0.15 m of the real neighbour (docs/math.md)."""
+    true_m = 0.9
+    config = NmpcConfig(collision_avoidance=True, cold_start_iterations=30)
+    nmpc = BearingNmpc(config)
+    inputs = _approach_inputs(config.slots, true_m * d_hat_factor)
+    parameters, psi0 = nmpc.parameters_for(inputs)
+    guess = nmpc.initial_guess(parameters, psi0)
+    assert nmpc.solve(inputs).status.value == "ok"
+    plan = nmpc.plan
+    assert plan is not None
+    w = merge_variables(plan.states, plan.inputs)
+    optimum = IpoptReference(nmpc).solve(parameters, guess)
+    assert optimum.success
+    assert np.max(np.abs(w - optimum.w)) < 1e-6
+    assert nmpc.separation_margin(w, parameters) > -1e-8
+    closest_true = float(np.min(np.linalg.norm(plan.states[:, 7:10] - [true_m, 0, 0], axis=1)))
+    if d_hat_factor == 1.0:
+        assert closest_true == pytest.approx(config.min_distance_m, abs=1e-6)
+        free = BearingNmpc(replace(config, collision_avoidance=False))
+        free.solve(inputs)
+        assert free.plan is not None
+        assert nmpc.separation_margin(merge_variables(free.plan.states, free.plan.inputs),
+                                      parameters) < -0.3
+    else:
+        assert closest_true < 0.15
+
+
+def test_collision_avoidance_needs_the_riccati_native_step() -> None:
+    with pytest.raises(ValueError, match="riccati"):
+        NmpcConfig(collision_avoidance=True, qp_solver="hpipm")
+    with pytest.raises(ValueError, match="min_distance_m"):
+        NmpcConfig(collision_avoidance=True, min_distance_m=-1.0)
+    soft = NmpcConfig().soft_parameters
+    assert soft["separation_penalty"] == soft["fov_penalty"] == 0.0
+
+
+def _pair() -> FormationSpec:
+    return FormationSpec((1, 2), np.array([[0.0, 0.0, 5.0], [2.0, 0.0, 5.0]]), np.zeros(2),
+                         np.array([[0, 1], [1, 0]]), "pair")
+
+
+def test_lockstep_pair_shrinking_collides_without_and_keeps_apart_with_avoidance() -> None:
+    """The formation shrinks at 0.8 m/s: the agents fly into each other unless the NMPC
+    keeps them min_distance_m apart."""
+    spec = _pair()
+    setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
+                        motion=TrivialMotion(scale_rate_m_s=-0.8))
+    results = {}
+    for on in (False, True):
+        config = replace(lockstep_nmpc_config(30.0), collision_avoidance=on)
+        results[on] = run_flight(spec, spec.positions, spec.yaws_rad, setup,
+                                 nmpc_factory=NmpcPool(VehicleParams(), config))
+    assert results[False].failure is None and results[True].failure is None
+    assert results[False].collisions, results[False].min_pair_distance_m
+    assert not results[True].collisions
+    assert results[True].min_pair_distance_m > 0.5, results[True].min_pair_distance_m
+    assert math.isfinite(results[True].final_error)
+
+
+def test_fly_cli_collision_avoidance_flags(tmp_path) -> None:
+    out = tmp_path / "fly.json"
+    command = [sys.executable, "-m", "launcher", "fly", "--formation", "fig4-3",
+               "--duration", "1", "--rate", "30", "--json", str(out)]
+    bad = subprocess.run(command + ["--collision-avoidance", "maybe"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "on or off" in bad.stdout + bad.stderr
+    good = subprocess.run(command + ["--collision-avoidance", "on", "--min-distance", "0.8"],
+                          capture_output=True, text=True, timeout=120)
+    assert good.returncode == 0, good.stdout + good.stderr
+    summary = json.loads(out.read_text())
+    assert summary["collisions"] == [] and summary["min_pair_distance_m"] > 0.34
+    assert "vehicle collisions 0" in good.stdout
+
+
+def test_realtime_simulator_reports_a_contact_in_its_stats_and_log(tmp_path, caplog) -> None:
+    """`formation sim`: two vehicles started 0.2 m apart touch at once; the stats file and
+    the log say when and which."""
+    spec = FormationSpec((4, 7), np.array([[0.0, 0.0, 2.0], [0.2, 0.0, 2.0]]), np.zeros(2),
+                         np.array([[0, 1], [1, 0]]), "touching")
+    bus = open_bus(f"ct{free_port()}", "sim", listen=[f"tcp/127.0.0.1:{free_port()}"])
+    try:
+        sim = SimProcess(spec, spec.positions, spec.yaws_rad, bus, VehicleParams(),
+                         SimOptions(noise=False))
+        stop = threading.Event()
+        runner = threading.Thread(target=sim.run, args=(stop,))
+        with caplog.at_level("WARNING"):
+            runner.start()
+            time.sleep(0.5)
+            stop.set()
+            runner.join(10.0)
+        sim.write_stats(tmp_path / "stats.json")
+    finally:
+        bus.close()
+    stats = SimStats.from_json((tmp_path / "stats.json").read_text())
+    assert len(stats.collisions) == 1
+    t, a, b = stats.collisions[0]
+    assert (a, b) == (4, 7) and 0.0 <= t < 0.1
+    assert "vehicles 4 and 7 collided" in caplog.text
+
+
+def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:
+    """One SQP iteration of the native step (Riccati IPM, separation and field-of-view
+    entries) = the same linearised QP with explicit slacks solved by ipopt."""
+    config = NmpcConfig(collision_avoidance=True, fov_constraint=True, fov_deg=90.0,
+                        cold_start_iterations=1)
+    nmpc = BearingNmpc(config)
+    bearings = np.tile([1.0, 0.0, 0.0], (config.slots, 1))
+    weights = np.zeros(config.slots)
+    weights[:2] = 1.0
+    bearings[0] = [math.cos(1.0), math.sin(1.0), 0.0]  # 57 deg left: outside the cone
+    inputs = NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), bearings, bearings.copy(),
+                        weights, np.array([1.5, 0.8, 1.0, 1.0]),
+                        velocity_desired_yaw=np.array([1.0, 0.0, 0.0]))  # into slot 1
+    parameters, psi0 = nmpc.parameters_for(inputs)
+    guess = nmpc.initial_guess(parameters, psi0)
+    assert nmpc.solve(inputs).status.value == "ok"
+    assert nmpc.plan is not None
+    native_step = merge_variables(nmpc.plan.states, nmpc.plan.inputs) - guess
+    hessian, gradient, jac, gap, _ = (np.asarray(ca.DM(v))
+                                      for v in nmpc.ocp.qp_data(guess, parameters))
+    h, g, used, penalty = (np.asarray(v) for v in nmpc.ocp.soft_constraints(guess, parameters))
+    active = np.flatnonzero(used.ravel() > 0)
+    assert len(active) == 15 * 2 + 15 * 2  # two slots: separation and field of view
+    rows = np.zeros((len(active), len(guess)))
+    count, per_node = nmpc.ocp.separation_count, config.slots + config.observed_slots
+    for row, i in enumerate(active):
+        node = 1 + (i // per_node if i < count else (i - count) // config.slots)
+        rows[row, node * 14: node * 14 + STATE_SIZE] = g[:, i]
+    dw, s = ca.SX.sym("dw", len(guess)), ca.SX.sym("s", len(active))
+    qp = {"x": ca.vertcat(dw, s),
+          "f": 0.5 * ca.mtimes([dw.T, hessian, dw]) + ca.dot(gradient, dw)
+          + ca.dot(penalty.ravel()[active], s),
+          "g": ca.vertcat(ca.mtimes(jac, dw) + gap, h.ravel()[active] + ca.mtimes(rows, dw) + s)}
+    solver = ca.nlpsol("explicit_qp", "ipopt", qp, {"print_time": False,
+                                                    "ipopt": {"print_level": 0, "tol": 1e-12,
+                                                              "sb": "yes"}})
+    free = np.full(len(active), np.inf)
+    solution = solver(x0=np.zeros(len(guess) + len(active)),
+                      lbg=np.zeros(len(gap) + len(active)),
+                      ubg=np.concatenate([np.zeros(len(gap)), free]),
+                      lbx=np.concatenate([nmpc.variable_lower - guess, np.zeros(len(active))]),
+                      ubx=np.concatenate([nmpc.variable_upper - guess, free]))
+    explicit = np.asarray(solution["x"]).ravel()[: len(guess)]
+    assert np.max(np.abs(native_step - explicit)) < 1e-5
+    assert np.max(np.abs(explicit)) > 0.5  # a real step
+
+
+def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
+    """fig4-4 from a random start with a 120 deg camera (body-frame bearings): the soft
+    field-of-view constraint loses fewer of the edges' bearings than the paper's NMPC."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    start = initial_poses(spec, 1, random=True, lift_m=20.0)
+    setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
+                        fov_deg=120.0, bearing_frame="body")
+    share = {}
+    for on in (False, True):
+        config = replace(lockstep_nmpc_config(30.0), fov_constraint=on, fov_deg=120.0)
+        result = run_flight(spec, *start, setup,
+                            nmpc_factory=NmpcPool(VehicleParams(), config))
+        assert result.failure is None
+        share[on] = result.out_of_view_share
+    assert share[True] < share[False] - 0.1, share
+
+
+def test_measured_neighbour_velocity_moves_the_separation_prediction() -> None:
+    """A neighbour 1.2 m ahead coming at 1 m/s (separation_velocities_yaw): the plan backs
+    off; predicted static ((15) with v_F = 0) it holds. The bearing cost is unchanged."""
+    config = NmpcConfig(collision_avoidance=True, cold_start_iterations=20)
+    nmpc = BearingNmpc(config)
+    static = _approach_inputs(config.slots, 1.2)
+    static = replace(static, velocity_desired_yaw=np.zeros(3))
+    approaching = np.zeros((config.slots + config.observed_slots, 3))
+    approaching[0] = (-1.0, 0.0, 0.0)
+    plans = {}
+    for name, inputs in (("static", static),
+                         ("approaching", replace(static, separation_velocities_yaw=approaching))):
+        nmpc.reset()
+        assert nmpc.solve(inputs).status.value == "ok"
+        assert nmpc.plan is not None
+        plans[name] = nmpc.plan.states[:, 7]
+    assert np.min(plans["static"]) > -0.05
+    assert np.min(plans["approaching"]) < -0.2
+    bad = replace(static, separation_velocities_yaw=np.zeros((2, 3)))
+    assert nmpc.solve(bad).status.value != "ok"
