@@ -273,14 +273,18 @@ def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:
 
 def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
     """fig4-4 from a random start with a 120 deg camera (body-frame bearings): the soft
-    field-of-view constraint loses fewer of the edges' bearings than the paper's NMPC."""
+    field-of-view constraint loses fewer of the edges' bearings than the paper's NMPC. The
+    yaw tree is off in both arms: it turns the agents too (out of view 0.69 instead of 0.81
+    on this seed, with the constraint 0.66; docs/results.md section 5), and this test
+    isolates the constraint."""
     spec = load_formation(resolve_formation("fig4-4"))
     start = initial_poses(spec, 1, random=True, lift_m=20.0)
     setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
                         fov_deg=120.0, bearing_frame="body")
     share = {}
     for on in (False, True):
-        config = replace(lockstep_nmpc_config(30.0), fov_constraint=on, fov_deg=120.0)
+        config = replace(lockstep_nmpc_config(30.0), fov_constraint=on, fov_deg=120.0,
+                         yaw_agreement_weight=0.0)
         result = run_flight(spec, *start, setup,
                             nmpc_factory=NmpcPool(VehicleParams(), config))
         assert result.failure is None
