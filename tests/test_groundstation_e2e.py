@@ -408,36 +408,51 @@ def test_bad_file_exits_2_with_one_line_naming_the_field(tmp_path, option, text,
 def test_swarm_report_measures_the_formation_the_ground_station_flies_now(tmp_path):
     """A sequence switches formations: the report's error follows gs/formation, not the
     first formation (it once printed 19 deg against fig4-4 while square flew at 2 deg)."""
+    from formation.metrics import frame_error
     from launcher.report import SwarmObserver
+    from protocol import keys as protocol_keys
+    from protocol import messages as protocol_messages
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     swarm = "report"
     first, second = (load_formation(resolve_formation(n)) for n in ("fig4-3", "triangle"))
     router = open_session(swarm_router_config([endpoint]))
-    sim = spawn(tmp_path, "sim", "sim", "--formation", "fig4-3", "--perturb", "0",
-                "--perturb-yaw-deg", "0", "--swarm", swarm, "--zenoh-connect", endpoint)
+    sim = spawn(tmp_path, "sim", "sim", "--formation", "fig4-3", "--perturb", "0.3",
+                "--swarm", swarm, "--zenoh-connect", endpoint)
     gs_bus = observer_bus = None
+    frames: list[protocol_messages.MocapFrame] = []
     try:
         gs_bus = open_bus(swarm, "gs", connect=[endpoint])
         observer_bus = open_bus(swarm, "observer", connect=[endpoint])
         observer = SwarmObserver(observer_bus, first)
+        observer_bus.subscribe(protocol_keys.sim_mocap(swarm), protocol_messages.MocapFrame,
+                               lambda msg, _key: frames.append(msg))
         station = GroundStation(gs_bus, first)
 
-        def error_after(seconds: float) -> float:
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                time.sleep(0.05)
-            error = observer.latest_error()
-            assert error is not None, "no mocap frame reached the observer"
+        def against(spec) -> float:
+            frame = frames[-1]
+            error = frame_error(frame.ids, frame.positions, frame.yaws, spec.ids, spec.edges,
+                                spec.desired_bearings())
+            assert error is not None
             return error
 
+        def settled_error() -> float:
+            """The observer's latest error, once the (unarmed) vehicles lie on the ground."""
+            time.sleep(2.5)
+            observed = observer.latest_error()
+            assert observed is not None and frames, "no mocap frame reached the observer"
+            return observed
+
+        # the mocap is noisy (sub-millimetre): the observer's frame and the test's last one
+        # agree to ~1e-3 in error, the two formations differ by far more
         station.publish_formation()
-        at_first = error_after(1.5)   # the vehicles sit at fig4-3's desired poses
+        observed = settled_error()
+        assert abs(observed - against(first)) < 0.01, (observed, against(first))
+        assert abs(against(second) - against(first)) > 0.05, (against(first), against(second))
         station.set_formation(second)
-        against_second = error_after(1.5)
-        assert at_first < 0.02, at_first
+        observed = settled_error()
         assert observer.target.name == "triangle"
-        assert against_second > 0.1, against_second   # triangle's bearings differ
+        assert abs(observed - against(second)) < 0.01, (observed, against(second))
     finally:
         for bus in (gs_bus, observer_bus):
             if bus is not None:
