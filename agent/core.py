@@ -26,7 +26,7 @@ from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
 from formation.bearings import body_to_yaw_frame
 from formation.cascade import velocity_to_thrust_rates
-from formation.quaternion import rot_z, wrap_angle, yaw_from_quaternion
+from formation.quaternion import cos_tilt, rot_z, wrap_angle, yaw_from_quaternion
 from formation.trivial import TrivialMotion, agent_velocity_world
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import VehicleParams
@@ -121,9 +121,9 @@ chasing a parent's yaw then flipped vehicles in a campaign (docs/math.md item 19
 def yaw_agreement_gain(quaternion: np.ndarray) -> float:
     """1 when level, falling linearly in cos(tilt) to 0 at YAW_AGREEMENT_TILTS_DEG[1]."""
     q = np.asarray(quaternion, float)
-    cos_tilt = (1 - 2 * (q[1] ** 2 + q[2] ** 2)) / max(float(q @ q), 1e-12)
+    level = float(cos_tilt(q)) / max(float(q @ q), 1e-12)
     full, off = (math.cos(math.radians(a)) for a in YAW_AGREEMENT_TILTS_DEG)
-    return float(np.clip((cos_tilt - off) / (full - off), 0.0, 1.0))
+    return float(np.clip((level - off) / (full - off), 0.0, 1.0))
 
 
 class AgentCore:

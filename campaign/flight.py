@@ -20,6 +20,7 @@ from agent.command import CommandGate
 from agent.core import AgentCore, AgentCoreConfig, ControlStep
 from agent.reference import reference_from_spec
 from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
+from formation.quaternion import cos_tilt
 from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion, formation_scale
 from formation.vehicle import VehicleParams
@@ -219,8 +220,7 @@ class Extremes:
     def update(self, swarm: SimulatedSwarm) -> None:
         self.speed = max(self.speed, float(np.max(np.linalg.norm(swarm.velocities_world,
                                                                    axis=1))))
-        q = swarm.quaternions  # (w, x, y, z): R33 = 1 - 2 (x^2 + y^2)
-        self.tilt_cos = min(self.tilt_cos, float(np.min(1.0 - 2.0 * (q[:, 1]**2 + q[:, 2]**2))))
+        self.tilt_cos = min(self.tilt_cos, float(np.min(cos_tilt(swarm.quaternions))))
         positions = swarm.positions_world
         if len(positions) > 1:
             gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)

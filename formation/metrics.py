@@ -87,6 +87,15 @@ def frame_error(frame_ids: Sequence[int], positions: np.ndarray, yaws: np.ndarra
     return normalized_bearing_error(bearings, desired)
 
 
+def frame_error_by_ids(frame_ids: Sequence[int], positions: np.ndarray, yaws: np.ndarray,
+                       formation_ids: Sequence[int], edges_by_id: Sequence[tuple[int, int]],
+                       desired: np.ndarray) -> float | None:
+    """frame_error with the formation's edges as (i, j) agent ids, as the wire carries them."""
+    row = {agent_id: k for k, agent_id in enumerate(formation_ids)}
+    edges = np.array([(row[i], row[j]) for i, j in edges_by_id], int).reshape(-1, 2)
+    return frame_error(frame_ids, positions, yaws, formation_ids, edges, desired)
+
+
 def time_to_threshold(times: np.ndarray, errors: np.ndarray,
                       threshold: float = THRESHOLD_ERROR) -> float | None:
     """First time after which the error stays at or below threshold (default 5 deg), in the

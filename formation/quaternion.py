@@ -59,6 +59,12 @@ def yaw_from_quaternion(q: np.ndarray) -> np.ndarray | float:
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+def cos_tilt(q: np.ndarray) -> np.ndarray | float:
+    """cos of the angle between body z and world z, R33 = 1 - 2(qx^2 + qy^2), unit q (..., 4)."""
+    q = np.asarray(q, float)
+    return 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
+
+
 def quat_from_euler(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
     """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) (ZYX Euler angles, rad)."""
     cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)

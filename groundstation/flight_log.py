@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
+from formation.metrics import error_to_angle_deg, final_error, frame_error_by_ids, time_to_threshold
 from groundstation.recording import read_recording, recording_metadata
 from protocol import messages as m
 from protocol.codec import decode
@@ -83,10 +83,8 @@ class FlightLog:
             ref = self.formation_at(t) or (self.formations[0][1] if self.formations else None)
             if ref is None:
                 continue
-            index = {agent_id: k for k, agent_id in enumerate(ref.ids)}
-            edges = np.array([[index[i], index[j]] for i, j in ref.edges], int)
-            error = frame_error(frame.ids, frame.positions, frame.yaws, ref.ids, edges,
-                                np.asarray(ref.desired_bearings))
+            error = frame_error_by_ids(frame.ids, frame.positions, frame.yaws, ref.ids,
+                                       ref.edges, np.asarray(ref.desired_bearings))
             if error is not None:
                 times.append(t)
                 errors.append(error)

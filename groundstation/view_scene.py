@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from formation.metrics import edge_bearing_errors, error_to_angle_deg, frame_error
+from formation.metrics import edge_bearing_errors, error_to_angle_deg, frame_error_by_ids
 from formation.quaternion import rot_z
 from formation.trivial import formation_scale
 from protocol import keys
@@ -174,10 +174,8 @@ class SceneState:
         ref, frame = self.formation, self.mocap
         if ref is None or frame is None or not ref.edges:
             return None
-        index = {agent_id: k for k, agent_id in enumerate(ref.ids)}
-        edges = np.array([[index[i], index[j]] for i, j in ref.edges], int)
-        return frame_error(frame.ids, frame.positions, frame.yaws, ref.ids, edges,
-                           np.asarray(ref.desired_bearings))
+        return frame_error_by_ids(frame.ids, frame.positions, frame.yaws, ref.ids, ref.edges,
+                                  np.asarray(ref.desired_bearings))
 
     def scene(self, stamp_ns: int) -> Scene:
         return Scene(stamp_ns, self.vehicles(), self.rays(), self.ghost(),

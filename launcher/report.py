@@ -11,7 +11,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
+from formation.metrics import (
+    error_to_angle_deg,
+    final_error,
+    frame_error_by_ids,
+    time_to_threshold,
+)
 from formation.spec import FormationSpec
 from protocol import keys
 from protocol import messages as m
@@ -24,18 +29,17 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class FormationTarget:
-    """A formation as the error needs it: ids, edges as index pairs, desired bearings."""
+    """A formation as the error needs it: ids, edges as (i, j) ids, desired bearings."""
 
     ids: tuple[int, ...]
-    edges: np.ndarray
+    edges: tuple[tuple[int, int], ...]
     desired: np.ndarray
     name: str
 
     @classmethod
     def of(cls, msg: m.FormationRef) -> FormationTarget:
-        row = {agent_id: k for k, agent_id in enumerate(msg.ids)}
-        edges = np.array([(row[i], row[j]) for i, j in msg.edges], int).reshape(-1, 2)
-        return cls(tuple(msg.ids), edges, np.asarray(msg.desired_bearings, float), msg.name)
+        return cls(tuple(msg.ids), tuple(msg.edges), np.asarray(msg.desired_bearings, float),
+                   msg.name)
 
 
 class SwarmObserver:
@@ -44,7 +48,7 @@ class SwarmObserver:
     def __init__(self, bus: Bus, spec: FormationSpec) -> None:
         self.bus = bus
         self.spec = spec
-        self.target = FormationTarget(tuple(spec.ids), np.asarray(spec.edges, int),
+        self.target = FormationTarget(tuple(spec.ids), tuple(spec.edge_ids()),
                                       spec.desired_bearings(), spec.name)
         """What the error is measured against: the spec until the ground station sends a
         formation, then the one it flies now (a sequence switches formations)."""
@@ -90,8 +94,8 @@ class SwarmObserver:
 
     def _mocap(self, msg: m.MocapFrame, _key: str) -> None:
         target = self.target
-        error = frame_error(msg.ids, msg.positions, msg.yaws, target.ids, target.edges,
-                            target.desired)
+        error = frame_error_by_ids(msg.ids, msg.positions, msg.yaws, target.ids, target.edges,
+                                   target.desired)
         if error is None:
             return
         with self._lock:
