@@ -234,7 +234,7 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
     unconstrained_p50 = math.nan
     if nmpc.config.soft_constraints:
         free = BearingNmpc(replace(nmpc.config, collision_avoidance=False,
-                                   fov_constraint=False), nmpc.params)
+                                   fov_constraint=False, tilt_limit_deg=None), nmpc.params)
         free_records, _ = record_closed_loops(free, scenarios, steps, seed, crossing=True)
         unconstrained_p50 = float(np.median([r.rti_ms for r in free_records]))
     reference = IpoptReference(nmpc)
@@ -317,6 +317,10 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
     if config.fov_constraint:
         console.print(f"field-of-view constraint on ({config.fov_deg:.0f} deg cone); "
                       f"ipopt solves that problem too")
+    if config.tilt_limit_deg is not None:
+        console.print(f"tilt bound on ({config.tilt_limit_deg:.0f} deg); ipopt solves that "
+                      f"problem too; the same loops without the soft constraints: step p50 "
+                      f"{report.unconstrained_step_ms_p50:.3f} ms")
     if report.collision_avoidance:
         console.print(f"collision avoidance on (d_min {report.min_distance_m:.2f} m, crossing "
                       f"scenarios): constraint active or violated on {report.active_steps} of "
@@ -349,13 +353,17 @@ def bench_mpc(
     fov_deg: float | None = typer.Option(None, help=(
         "With it, the field-of-view constraint on for a camera of this cone (riccati only; "
         "ipopt then solves that problem too).")),
+    tilt_limit_deg: float | None = typer.Option(None, help=(
+        "With it, the tilt bound on (riccati only; ipopt then solves that problem too). "
+        + soft.TILT_LIMIT_HELP)),
 ) -> None:
     """Time the shipped NMPC step against ipopt and measure its suboptimality."""
     if solver not in ("riccati", "hpipm", "casadi"):
         raise typer.BadParameter(f"--solver {solver!r}: riccati, hpipm or casadi")
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
-                                               "off" if fov_deg is None else "on", fov_deg)
+                                               "off" if fov_deg is None else "on", fov_deg,
+                                               tilt_limit_deg)
         config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
                             qp_solver="riccati" if solver == "casadi" else solver,
                             **flags.nmpc_changes())

@@ -53,6 +53,7 @@ class AgentFlags:
     min_distance: float = soft.DEFAULT_MIN_DISTANCE_M
     fov_constraint: str = "off"
     fov_deg: float | None = None
+    tilt_limit_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,8 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
     controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
     try:
         soft_constraints = soft.SoftConstraintFlags.parse(
-            flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg)
+            flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
+            flags.tilt_limit_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
@@ -202,6 +204,8 @@ def agent(
                                        help=soft.FOV_CONSTRAINT_HELP),
     fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
         "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
+    tilt_limit_deg: float | None = typer.Option(AgentFlags.tilt_limit_deg,
+                                                help=soft.TILT_LIMIT_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
@@ -209,7 +213,7 @@ def agent(
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
                        max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
                        min_distance=min_distance, fov_constraint=fov_constraint,
-                       fov_deg=fov_deg)
+                       fov_deg=fov_deg, tilt_limit_deg=tilt_limit_deg)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

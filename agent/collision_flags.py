@@ -45,34 +45,53 @@ def parse_fov_flags(switch: str, fov_deg: float | None) -> tuple[bool, float | N
     return switch == "on", fov_deg
 
 
+TILT_LIMIT_HELP = (
+    "The NMPC keeps the predicted tilt (body z from vertical) below this many degrees at each "
+    "node (soft constraint, L1-penalised slack; docs/math.md). Default: none, the paper's "
+    "problem (the NMPC then banks to 65 deg median from random starts; docs/results.md).")
+
+
+def parse_tilt_limit(tilt_limit_deg: float | None) -> float | None:
+    """--tilt-limit-deg, checked; raises ValueError."""
+    if tilt_limit_deg is not None and not (math.isfinite(tilt_limit_deg)
+                                           and 0 < tilt_limit_deg < 90):
+        raise ValueError(f"--tilt-limit-deg must be in (0, 90), got {tilt_limit_deg!r}")
+    return tilt_limit_deg
+
+
 @dataclass(frozen=True)
 class SoftConstraintFlags:
-    """The four switches of a command line, checked; `nmpc_changes` for NmpcConfig."""
+    """The soft-constraint switches of a command line, checked; `nmpc_changes` for
+    NmpcConfig."""
 
     collision_avoidance: bool = False
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     fov_constraint: bool = False
     fov_deg: float | None = None
     """The camera's cone (None: no camera, 360 deg)."""
+    tilt_limit_deg: float | None = None
+    """The NMPC's soft tilt bound (None: none)."""
 
     @classmethod
     def parse(cls, collision_avoidance: str, min_distance_m: float, fov_constraint: str,
-              fov_deg: float | None) -> SoftConstraintFlags:
-        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg; raises
-        ValueError."""
+              fov_deg: float | None, tilt_limit_deg: float | None = None
+              ) -> SoftConstraintFlags:
+        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg,
+        --tilt-limit-deg; raises ValueError."""
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance_m)
         fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
-        return cls(avoidance, d_min, fov_on, fov)
+        return cls(avoidance, d_min, fov_on, fov, parse_tilt_limit(tilt_limit_deg))
 
     def nmpc_changes(self) -> dict[str, Any]:
         """NmpcConfig fields (dataclasses.replace keywords)."""
         return {"collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_constraint": self.fov_constraint,
-                "fov_deg": DEFAULT_FOV_DEG if self.fov_deg is None else self.fov_deg}
+                "fov_deg": DEFAULT_FOV_DEG if self.fov_deg is None else self.fov_deg,
+                "tilt_limit_deg": self.tilt_limit_deg}
 
 
 def typer_options(camera_note: str) -> dict[str, Any]:
-    """The four typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
+    """The five typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
     definition for every command that has them; `camera_note` ends --fov-deg's help."""
     import typer
 
@@ -81,4 +100,5 @@ def typer_options(camera_note: str) -> dict[str, Any]:
         "min_distance": typer.Option(DEFAULT_MIN_DISTANCE_M, help=MIN_DISTANCE_HELP),
         "fov_deg": typer.Option(None, help=f"{FOV_DEG_HELP} {camera_note}"),
         "fov_constraint": typer.Option("off", help=FOV_CONSTRAINT_HELP),
+        "tilt_limit_deg": typer.Option(None, help=TILT_LIMIT_HELP),
     }

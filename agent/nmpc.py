@@ -125,6 +125,14 @@ class NmpcConfig:
     """The camera's full cone angle (as `formation sim --fov-deg`)."""
     fov_penalty: float = 10.0
     """Cost per unit of cos(angle) outside the cone per node (L1, like collision_penalty)."""
+    tilt_limit_deg: float | None = None
+    """Soft tilt bound (docs/math.md): at every node the angle between the body z axis and
+    the vertical stays below this (an octagon about the bound: up to 8 % more towards its
+    corners), an L1-penalised slack keeping the QP feasible. None: the paper's problem (no
+    attitude bound). Needs the native step with the Riccati QP solver."""
+    tilt_penalty: float = 100.0
+    """Cost per unit of the quaternion's (q_x, q_y) beyond each face of the bound's octagon
+    per node (L1, like collision_penalty; sin(tilt / 2) is about tilt / 2 in rad)."""
 
     def __post_init__(self) -> None:
         checks = {"collision_avoidance": ("min_distance_m", "collision_penalty"),
@@ -140,11 +148,23 @@ class NmpcConfig:
                 raise ValueError(f"{switch} needs the native step with qp_solver 'riccati'")
         if self.fov_constraint and self.fov_deg >= 360.0:
             raise ValueError(f"NmpcConfig.fov_deg must be below 360, got {self.fov_deg!r}")
+        if self.tilt_limit_deg is not None:
+            self._check_tilt_limit()
+
+    def _check_tilt_limit(self) -> None:
+        limit = self.tilt_limit_deg
+        if limit is None or not (math.isfinite(limit) and 0 < limit < 90):
+            raise ValueError(f"NmpcConfig.tilt_limit_deg must be in (0, 90), got {limit!r}")
+        if not (math.isfinite(self.tilt_penalty) and self.tilt_penalty > 0):
+            raise ValueError(f"NmpcConfig.tilt_penalty must be finite and > 0, "
+                             f"got {self.tilt_penalty!r}")
+        if not self.native or self.qp_solver != "riccati":
+            raise ValueError("tilt_limit_deg needs the native step with qp_solver 'riccati'")
 
     @property
     def soft_constraints(self) -> bool:
-        """Collision avoidance or the field-of-view constraint is on."""
-        return self.collision_avoidance or self.fov_constraint
+        """Collision avoidance, the field-of-view constraint or the tilt bound is on."""
+        return self.collision_avoidance or self.fov_constraint or self.tilt_limit_deg is not None
 
     @property
     def soft_parameters(self) -> dict[str, float]:
@@ -153,7 +173,9 @@ class NmpcConfig:
                 "separation_penalty": self.collision_penalty if self.collision_avoidance
                 else 0.0,
                 "fov_cos_half": math.cos(math.radians(self.fov_deg) / 2.0),
-                "fov_penalty": self.fov_penalty if self.fov_constraint else 0.0}
+                "fov_penalty": self.fov_penalty if self.fov_constraint else 0.0,
+                "tilt_sin_half": math.sin(math.radians(self.tilt_limit_deg or 90.0) / 2.0),
+                "tilt_penalty": 0.0 if self.tilt_limit_deg is None else self.tilt_penalty}
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -507,7 +529,14 @@ class BearingNmpc:
     def fov_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
         """Smallest cos(angle from body +x) - cos(fov / 2) over the nodes and used own slots
         (inf when the constraint is off or no slot is used)."""
-        return self._soft_margin(w, parameters, slice(self.ocp.separation_count, None))
+        fov_end = self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
+        return self._soft_margin(w, parameters, slice(self.ocp.separation_count, fov_end))
+
+    def tilt_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
+        """Smallest sin(tilt_max / 2) - n^T (q_x, q_y) over the nodes and the bound's octagon
+        faces (inf when the bound is off)."""
+        fov_end = self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
+        return self._soft_margin(w, parameters, slice(fov_end, None))
 
     def _soft_margin(self, w: np.ndarray, parameters: np.ndarray, part: slice) -> float:
         h, _, used, _ = (np.asarray(v).ravel()[part]

@@ -41,8 +41,12 @@ world attitude and velocity, p(0) = 0).
 - Field of view (issue 19, off by default): per node and used own slot, the predicted
   bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
   - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
+- Tilt (off by default, docs/math.md): per node, the quaternion's (q_x, q_y) inside a
+  regular octagon about the disc of radius sin(tilt_max / 2) (tilt: the angle between the
+  body z axis and the vertical), each face h = sin(tilt_max / 2) - n^T (q_x, q_y) >= -s,
+  s >= 0 at tilt_penalty * s.
 - `soft_constraints` gives every such h (separation entries first, then field of view,
-  each node-major), its gradient with respect to x_n, which entries are in use and their
+  then tilt, each node-major), its gradient with respect to x_n, which entries are in use and their
   penalties; the QP solvers take them as soft linear constraints on each stage's state.
 
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
@@ -52,6 +56,7 @@ stage layout the CasADi HPIPM interface expects (ng = [10, 0, ...]).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, TypeAlias
 
@@ -128,6 +133,8 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "separation_penalty": 1,
         "fov_cos_half": 1,
         "fov_penalty": 1,
+        "tilt_sin_half": 1,
+        "tilt_penalty": 1,
         "separation_velocities_yaw": 3 * (slots + observed_slots),
     }
 
@@ -289,6 +296,20 @@ def field_of_view_symbolic(x: Symbolic, other_position: Symbolic, cos_half: Symb
     return ca.dot(body_x, delta) / ca.sqrt(ca.sumsqr(delta) + softening_m**2) - cos_half
 
 
+TILT_FACES = 8
+"""Faces of the tilt bound's polygon in the quaternion's (q_x, q_y) plane."""
+
+
+def tilt_faces_symbolic(x: Symbolic, sin_half: Symbolic) -> list[Symbolic]:
+    """sin(tilt_max / 2) - n_k^T (q_x, q_y) for the TILT_FACES outward normals n_k: all >= 0
+    inside a regular polygon about the disc q_x^2 + q_y^2 <= sin^2(tilt_max / 2), the unit
+    quaternions tilted (body z from vertical) by at most tilt_max whatever their yaw. Linear
+    in q, unlike 1 - 2 (q_x^2 + q_y^2) - cos(tilt_max), whose gradient vanishes at hover
+    and whose curvature the Gauss-Newton Hessian lacks (the SQP drifted, docs/math.md)."""
+    angles = 2 * np.pi * np.arange(TILT_FACES) / TILT_FACES
+    return [sin_half - (math.cos(a) * x[1] + math.sin(a) * x[2]) for a in angles]
+
+
 def _soft_entry(h: Symbolic, x: Symbolic, used: Symbolic, penalty: Symbolic
                 ) -> tuple[Symbolic, Symbolic, Symbolic, Symbolic]:
     """(h, dh/dx, used, penalty) of one entry; an unused one is SOFT_UNUSED, flat, free."""
@@ -330,10 +351,11 @@ class OcpFunctions:
     """(x0, U (4, N)) -> X (10, N) after each interval."""
     soft_constraints: ca.Function
     """(w, p) -> (h, G (10, count), used, penalty), count = Np (K + M) separation entries
-    (node-major, own then observed slots) then Np K field-of-view entries: h + G^T dx_n
-    + s >= 0, s >= 0 at penalty * s linearises each at its node n."""
+    (node-major, own then observed slots), then Np K field-of-view entries, then Np
+    TILT_FACES tilt entries: h + G^T dx_n + s >= 0, s >= 0 at penalty * s linearises each
+    at its node n."""
     separation_count: int
-    """How many of the entries are separation entries (the rest are field of view)."""
+    """How many of the entries are separation entries (then field of view, then tilt)."""
     w: ca.SX
     p: ca.SX
 
@@ -416,10 +438,12 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
 
 def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpStructure
                       ) -> list[tuple[Symbolic, Symbolic, Symbolic, Symbolic]]:
-    """Separation entries (every node, own and observed slots), then field-of-view ones."""
+    """Separation entries (every node, own and observed slots), then field-of-view ones, then
+    TILT_FACES tilt entries per node."""
     separation_on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
     fov_on = par["fov_penalty"] > 0
-    entries, fov_entries = [], []
+    tilt_on = par["tilt_penalty"] > 0
+    entries, fov_entries, tilt_entries = [], [], []
     for n in range(1, s.horizon_steps + 1):
         x = states[n]
         t = n * s.interval_s
@@ -434,7 +458,9 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
             h = field_of_view_symbolic(x, position, par["fov_cos_half"], s.bearing_softening_m)
             fov_entries.append(_soft_entry(h, x, ca.logic_and(fov_on, weight > 0),
                                            par["fov_penalty"]))
-    return entries + fov_entries
+        tilt_entries += [_soft_entry(h, x, tilt_on, par["tilt_penalty"])
+                         for h in tilt_faces_symbolic(x, par["tilt_sin_half"])]
+    return entries + fov_entries + tilt_entries
 
 
 def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float,

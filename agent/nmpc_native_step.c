@@ -11,9 +11,10 @@
  *
  * The QP keeps the stage structure: per stage Q, S, R, q, r, the dynamics A, B, b, the input
  * boxes (nbu = 4), x_0 fixed by an equality box at stage 0 (no other state bounds). The
- * Riccati solver also takes the soft constraints of issue 19 (nmpc_soft: separation and
- * field of view, h + G^T dx_n + s >= 0, s >= 0, cost penalty * s, per node n >= 1 and
- * slot); the HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that combination).
+ * Riccati solver also takes the soft constraints of issue 19 and the tilt bound (nmpc_soft:
+ * separation, field of view and tilt, h + G^T dx_n + s >= 0, s >= 0, cost penalty * s, per
+ * node n >= 1 and slot); the HPIPM path does not (NMPC_NG is 0; agent/nmpc.py refuses that
+ * combination).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -40,7 +41,9 @@
 #define RAW_SIZE (RAW_HEAD + NSEPV)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 #define NSEP NMPC_NSEP
-#define NSOFT (NMPC_NSEP + NMPC_NFOV)
+#define NFOV NMPC_NFOV
+#define NTILT_FACES 8 /* agent/nmpc_model.py TILT_FACES */
+#define NSOFT (NMPC_NSEP + NMPC_NFOV + NTILT_FACES * N_) /* separation, field of view, tilt */
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
@@ -618,14 +621,18 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
 /* ------------------------------------------------------------------ soft constraints
  *
  * Entry i of nmpc_soft (separation entries first, node n = 1 + i / (K + M), then field of
- * view, n = 1 + (i - NSEP) / K): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
+ * view, n = 1 + (i - NSEP) / K, then tilt, n = 1 + (i - NSEP - NFOV) / NTILT_FACES): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
  * s_i >= 0 (dual z2), cost penalty_i * s_i: an exact L1 penalty on the violation of the
  * linearised constraint. Eliminating s, t and the duals from the Newton system leaves, per
  * entry, De G G^T on Q_n (De = D1 D2 / (D1 + D2), D1 = z1 / t, D2 = z2 / s) and a linear
  * term on q_n; the duals start at z1 = z2 = penalty / 2, so the s-stationarity
  * penalty - z1 - z2 = 0, linear, holds at every iterate. */
 
-static int sep_stage(int i) { return i < NSEP ? 1 + i / (K_ + M_) : 1 + (i - NSEP) / K_; }
+static int sep_stage(int i) {
+    if (i < NSEP) return 1 + i / (K_ + M_);
+    if (i < NSEP + NFOV) return 1 + (i - NSEP) / K_;
+    return 1 + (i - NSEP - NFOV) / NTILT_FACES;
+}
 
 static double sep_value(const nmpc_native *self, const double *x, int i) {
     const double *g = self->sep_g + NX * i, *dx = x + sep_stage(i) * NX;
@@ -1040,10 +1047,10 @@ void *nmpc_native_create(const double *config) {
     self->iter_max = iter_max;
     self->solver = (int)config[21];
     memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
-    /* the tail ends with separation_min_m, separation_penalty, fov_cos_half, fov_penalty
-     * (agent/nmpc_model.py parameter_sizes) */
-    const double *soft = self->tail + NMPC_TAIL - 4;
-    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0;
+    /* the tail ends with separation_min_m, separation_penalty, fov_cos_half, fov_penalty,
+     * tilt_sin_half, tilt_penalty (agent/nmpc_model.py parameter_sizes) */
+    const double *soft = self->tail + NMPC_TAIL - 6;
+    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0 || soft[5] > 0;
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
         || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);

@@ -106,6 +106,8 @@ class CampaignConfig:
     """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
     fov_constraint: bool = False
     """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
+    tilt_limit_deg: float | None = None
+    """The NMPC's soft tilt bound (NmpcConfig.tilt_limit_deg); None: the paper's problem."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -143,7 +145,8 @@ class CampaignConfig:
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
-                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat}
+                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat,
+                "tilt_limit_deg": self.tilt_limit_deg}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -289,7 +292,8 @@ def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
     return replace(lockstep_nmpc_config(config.rate_hz),
                    collision_avoidance=config.collision_avoidance,
                    min_distance_m=config.min_distance_m, fov_constraint=config.fov_constraint,
-                   fov_deg=DEFAULT_FOV_DEG if config.fov_deg is None else config.fov_deg)
+                   fov_deg=DEFAULT_FOV_DEG if config.fov_deg is None else config.fov_deg,
+                   tilt_limit_deg=config.tilt_limit_deg)
 
 
 _POOLS: dict[tuple[VehicleParams, NmpcConfig], NmpcPool] = {}

@@ -67,7 +67,7 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
     "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
-    "d_hat")}
+    "d_hat", "tilt_limit_deg")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -218,6 +218,7 @@ def montecarlo(
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
+    tilt_limit_deg: float | None = _SOFT["tilt_limit_deg"],
     d_hat: str = typer.Option("desired", help=(
         "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
         "measured scale (shipped); measured: every agent gets its true ranges (as from a "
@@ -229,7 +230,7 @@ def montecarlo(
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
-                                               fov_constraint, fov_deg)
+                                               fov_constraint, fov_deg, tilt_limit_deg)
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
@@ -240,7 +241,8 @@ def montecarlo(
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
-            fov_constraint=flags.fov_constraint, d_hat=d_hat)
+            fov_constraint=flags.fov_constraint, d_hat=d_hat,
+            tilt_limit_deg=flags.tilt_limit_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

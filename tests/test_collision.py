@@ -68,7 +68,7 @@ def test_sim_stats_carry_collisions_through_json() -> None:
 
 # ---------------------------------------------------------------------------- the NMPC
 
-@pytest.mark.parametrize("family", ["separation", "fov"])
+@pytest.mark.parametrize("family", ["separation", "fov", "tilt"])
 def test_soft_constraint_gradients_match_finite_differences(family: str) -> None:
     """nmpc_soft's G against central differences of its h over the node's whole state."""
     structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
@@ -82,21 +82,23 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
     values["d_hat_m"] = np.array([1.2, 1.0])
     values["observed_d_hat_m"] = np.array([0.9])
     values["separation_min_m"], values["fov_cos_half"] = 0.6, 0.7
-    values["separation_penalty"] = 100.0 if family == "separation" else 0.0
-    values["fov_penalty"] = 10.0 if family == "fov" else 0.0
+    values["tilt_sin_half"] = 0.3
+    penalties = {"separation": 100.0, "fov": 10.0, "tilt": 50.0}
+    for name in penalties:
+        values[f"{name}_penalty"] = penalties[name] if name == family else 0.0
     p = pack_parameters(2, 1, **values)
     w = rng.normal(size=structure.variable_count)
     h, g, used, penalty = (np.asarray(v) for v in ocp.soft_constraints(w, p))
     h, used, penalty = h.ravel(), used.ravel(), penalty.ravel()
-    count = ocp.separation_count
-    expected = [1.0, 0.0, 1.0] * 4 if family == "separation" else [1.0, 0.0] * 4
-    assert used[:count].tolist() + used[count:].tolist() == (
-        expected + [0.0] * 8 if family == "separation" else [0.0] * 12 + expected)
+    sep, fov = ocp.separation_count, ocp.separation_count + 4 * 2
+    families = {"separation": [1.0, 0.0, 1.0] * 4, "fov": [1.0, 0.0] * 4, "tilt": [1.0] * 32}
+    assert used.tolist() == sum((families[name] if name == family
+                                 else [0.0] * len(families[name]) for name in families), [])
     assert np.all(h[used == 0] == SOFT_UNUSED) and np.all(g[:, used == 0] == 0)
-    assert np.all(penalty[used > 0] == (100.0 if family == "separation" else 10.0))
+    assert np.all(penalty[used > 0] == penalties[family])
     stage, step = STATE_SIZE + 4, 1e-6
     for i in np.flatnonzero(used):
-        node = 1 + (i // 3 if i < count else (i - count) // 2)
+        node = 1 + (i // 3 if i < sep else (i - sep) // 2 if i < fov else (i - fov) // 8)
         for c in range(STATE_SIZE):
             plus, minus = w.copy(), w.copy()
             plus[node * stage + c] += step
@@ -104,7 +106,8 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
             difference = (np.asarray(ocp.soft_constraints(plus, p)[0]).ravel()[i]
                           - np.asarray(ocp.soft_constraints(minus, p)[0]).ravel()[i]) / (2 * step)
             assert g[c, i] == pytest.approx(difference, abs=1e-7)
-    values["separation_penalty"] = values["fov_penalty"] = 0.0  # off: nothing in use
+    for name in penalties:  # off: nothing in use
+        values[f"{name}_penalty"] = 0.0
     off = np.asarray(ocp.soft_constraints(w, pack_parameters(2, 1, **values))[2])
     assert not off.any()
 
@@ -251,6 +254,7 @@ def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:
     count, per_node = nmpc.ocp.separation_count, config.slots + config.observed_slots
     for row, i in enumerate(active):
         node = 1 + (i // per_node if i < count else (i - count) // config.slots)
+        assert i < count + 15 * config.slots  # no tilt entry: the bound is off
         rows[row, node * 14: node * 14 + STATE_SIZE] = g[:, i]
     dw, s = ca.SX.sym("dw", len(guess)), ca.SX.sym("s", len(active))
     qp = {"x": ca.vertcat(dw, s),

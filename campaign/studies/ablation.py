@@ -48,6 +48,12 @@ VARIANTS: dict[str, tuple[str, dict, dict]] = {
     "observed_yaw_tree10": ("mpc", {}, {"yaw_agreement_weight": 10.0}),
     "observed_yaw_tree30": ("mpc", {}, {"yaw_agreement_weight": 30.0}),
     "observed_yaw_tree100": ("mpc", {}, {"yaw_agreement_weight": 100.0}),
+    "observed_tilt30": ("mpc", {}, {"tilt_limit_deg": 30.0}),
+    "observed_tilt35": ("mpc", {}, {"tilt_limit_deg": 35.0}),
+    "observed_tilt45": ("mpc", {}, {"tilt_limit_deg": 45.0}),
+    "observed_tilt45_p10": ("mpc", {}, {"tilt_limit_deg": 45.0, "tilt_penalty": 10.0}),
+    "observed_tilt45_p1000": ("mpc", {}, {"tilt_limit_deg": 45.0, "tilt_penalty": 1000.0}),
+    "observed_tilt60": ("mpc", {}, {"tilt_limit_deg": 60.0}),
 }
 """name -> (controller, AgentCoreConfig overrides, NmpcConfig overrides)."""
 _POOLS: dict[str, NmpcPool] = {}
@@ -70,7 +76,9 @@ def fly(task: tuple[str, int, str, float]) -> dict:
     result = run_flight(desired, positions, yaws, setup, params, pool)
     return {"formation": formation, "seed": seed, "variant": variant,
             "final_deg": result.final_error_deg, "t5": result.time_to_5deg,
-            "failure": result.failure}
+            "failure": result.failure, "peak_tilt_deg": result.peak_tilt_deg,
+            "peak_speed_m_s": result.peak_speed_m_s,
+            "min_pair_distance_m": result.min_pair_distance_m}
 
 
 def summary_lines(rows: list[dict]) -> list[str]:
@@ -83,9 +91,11 @@ def summary_lines(rows: list[dict]) -> list[str]:
             finals = np.array([r["final_deg"] for r in group])
             times = [np.inf if r["t5"] is None else r["t5"] for r in group]
             settled = sum(r["t5"] is not None for r in group)
+            tilts = [r.get("peak_tilt_deg", np.nan) for r in group]
             lines.append(f"{formation:10s} {variant:18s} settled below 5 deg {settled}/{len(group)}"
                          f"  median final {np.median(finals):5.1f} deg  median t5 "
-                         f"{np.median(times):4.1f} s  failures "
+                         f"{np.median(times):4.1f} s  peak tilt median/max "
+                         f"{np.median(tilts):4.0f}/{np.max(tilts):4.0f} deg  failures "
                          f"{[r['failure'] for r in group if r['failure']]}")
     return lines
 

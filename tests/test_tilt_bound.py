@@ -1,0 +1,99 @@
+"""The NMPC's soft tilt bound (NmpcConfig.tilt_limit_deg, docs/math.md)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
+from agent.nmpc_model import TILT_FACES, merge_variables
+from campaign.flight import FlightSetup, run_flight
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
+from formation.spec import load_formation, resolve_formation
+from formation.vehicle import VehicleParams
+from simulator.starts import initial_poses
+
+
+def _tilt_deg(states: np.ndarray) -> np.ndarray:
+    """The angle between body z and the vertical of each state's (unit) quaternion."""
+    q = states[:, 0:4] / np.linalg.norm(states[:, 0:4], axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
+
+
+def _corner_tilt_deg(limit_deg: float) -> float:
+    """The tilt at a corner of the bound's polygon (its faces touch the limit's disc)."""
+    sin_half = math.sin(math.radians(limit_deg) / 2) / math.cos(math.pi / TILT_FACES)
+    return math.degrees(2 * math.asin(sin_half))
+
+
+def _sprint_inputs(slots: int) -> NmpcInputs:
+    """Hover; the formation (and the one neighbour, 2 m ahead) asked to move at 3.6 m/s."""
+    ahead = np.tile([1.0, 0.0, 0.0], (slots, 1))
+    weights = np.zeros(slots)
+    weights[0] = 1.0
+    velocity = np.array([3.0, 2.0, 0.0])
+    return NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), ahead, ahead.copy(), weights,
+                      np.full(slots, 2.0), velocity_desired_yaw=velocity,
+                      formation_velocity_yaw=velocity)
+
+
+def test_tilt_bound_is_checked() -> None:
+    with pytest.raises(ValueError, match="tilt_limit_deg"):
+        NmpcConfig(tilt_limit_deg=95.0)
+    with pytest.raises(ValueError, match="tilt_penalty"):
+        NmpcConfig(tilt_limit_deg=30.0, tilt_penalty=0.0)
+    with pytest.raises(ValueError, match="riccati"):
+        NmpcConfig(tilt_limit_deg=30.0, qp_solver="hpipm")
+    assert NmpcConfig().soft_parameters["tilt_penalty"] == 0.0
+
+
+def test_native_tilt_bounded_step_is_ipopts_optimum_and_keeps_the_bound() -> None:
+    """A sprint from hover tilts the free plan past 30 deg. With a 20 deg bound the
+    converged native step (Riccati IPM with the soft octagon) = ipopt on the explicit-slack
+    problem, and no node tilts beyond the octagon's corners."""
+    limit = 20.0
+    config = NmpcConfig(tilt_limit_deg=limit, cold_start_iterations=30, time_budget_ms=1e4)
+    inputs = _sprint_inputs(config.slots)
+    free = BearingNmpc(replace(config, tilt_limit_deg=None))
+    free.solve(inputs)
+    assert free.plan is not None
+    assert np.max(_tilt_deg(free.plan.states)) > limit + 10.0
+
+    nmpc = BearingNmpc(config)
+    parameters, psi0 = nmpc.parameters_for(inputs)
+    guess = nmpc.initial_guess(parameters, psi0)
+    assert nmpc.solve(inputs).status.value == "ok"
+    assert nmpc.plan is not None
+    w = merge_variables(nmpc.plan.states, nmpc.plan.inputs)
+    optimum = IpoptReference(nmpc).solve(parameters, guess)
+    assert optimum.success
+    assert np.max(np.abs(w - optimum.w)) < 1e-5
+    tilts = _tilt_deg(nmpc.plan.states)
+    assert np.max(tilts) <= _corner_tilt_deg(limit) + 1e-3
+    assert np.max(tilts) > limit - 0.5  # the bound is active, not merely slack
+    assert nmpc.tilt_margin(w, parameters) > -1e-8
+    free_parameters, _ = free.parameters_for(inputs)
+    assert math.isinf(free.tilt_margin(w, free_parameters))  # off: no entry in use
+
+
+def test_lockstep_random_start_flies_less_tilted_with_the_bound() -> None:
+    """A 4-agent random start the shipped NMPC flies banked to 52 deg: with a 35 deg bound
+    the peak true tilt (simulator, every control step) is 39 deg (the rate loop's lag and
+    the octagon's corners let it pass the bound by a few degrees; docs/math.md)."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    positions, yaws = initial_poses(spec, 1, random=True, lift_m=20.0)
+    params = VehicleParams()
+    peaks = {}
+    for limit in (None, 35.0):
+        config = replace(lockstep_nmpc_config(50.0), tilt_limit_deg=limit)
+        setup = FlightSetup(controller="mpc", duration_s=2.0, seed=1, physics_dt_s=5e-3)
+        result = run_flight(spec, positions, yaws, setup, params,
+                            NmpcPool(params, config))
+        assert result.failure is None
+        peaks[limit] = result.peak_tilt_deg
+    assert peaks[None] > 45.0, peaks
+    assert peaks[35.0] < 43.0, peaks
+    assert peaks[35.0] < peaks[None] - 8.0, peaks
