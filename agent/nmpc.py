@@ -127,11 +127,11 @@ class NmpcConfig:
     """Cost per unit of cos(angle) outside the cone per node (L1, like collision_penalty)."""
     tilt_limit_deg: float | None = None
     """Soft tilt bound (docs/math.md): at every node the angle between the body z axis and
-    the vertical stays below this (an octagon about the bound: up to 8 % more towards its
-    corners), an L1-penalised slack keeping the QP feasible. None: the paper's problem (no
+    the vertical stays below this (a 12-gon inscribed in the bound: 3.4 % less at its faces'
+    centres), an L1-penalised slack keeping the QP feasible. None: the paper's problem (no
     attitude bound). Needs the native step with the Riccati QP solver."""
-    tilt_penalty: float = 100.0
-    """Cost per unit of the quaternion's (q_x, q_y) beyond each face of the bound's octagon
+    tilt_penalty: float = 1000.0
+    """Cost per unit of the quaternion's (q_x, q_y) beyond each face of the bound's polygon
     per node (L1, like collision_penalty; sin(tilt / 2) is about tilt / 2 in rad)."""
 
     def __post_init__(self) -> None:
@@ -533,8 +533,8 @@ class BearingNmpc:
         return self._soft_margin(w, parameters, slice(self.ocp.separation_count, fov_end))
 
     def tilt_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
-        """Smallest sin(tilt_max / 2) - n^T (q_x, q_y) over the nodes and the bound's octagon
-        faces (inf when the bound is off)."""
+        """Smallest distance of (q_x, q_y) inside the bound's polygon faces over the nodes
+        (inf when the bound is off)."""
         fov_end = self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
         return self._soft_margin(w, parameters, slice(fov_end, None))
 

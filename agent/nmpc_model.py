@@ -42,9 +42,9 @@ world attitude and velocity, p(0) = 0).
   bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
   - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
 - Tilt (off by default, docs/math.md): per node, the quaternion's (q_x, q_y) inside a
-  regular octagon about the disc of radius sin(tilt_max / 2) (tilt: the angle between the
-  body z axis and the vertical), each face h = sin(tilt_max / 2) - n^T (q_x, q_y) >= -s,
-  s >= 0 at tilt_penalty * s.
+  regular 12-gon inscribed in the disc of radius sin(tilt_max / 2) (tilt: the angle between
+  the body z axis and the vertical), each face h = sin(tilt_max / 2) cos(pi / 12) -
+  n^T (q_x, q_y) >= -s, s >= 0 at tilt_penalty * s.
 - `soft_constraints` gives every such h (separation entries first, then field of view,
   then tilt, each node-major), its gradient with respect to x_n, which entries are in use and their
   penalties; the QP solvers take them as soft linear constraints on each stage's state.
@@ -296,18 +296,20 @@ def field_of_view_symbolic(x: Symbolic, other_position: Symbolic, cos_half: Symb
     return ca.dot(body_x, delta) / ca.sqrt(ca.sumsqr(delta) + softening_m**2) - cos_half
 
 
-TILT_FACES = 8
+TILT_FACES = 12
 """Faces of the tilt bound's polygon in the quaternion's (q_x, q_y) plane."""
 
 
 def tilt_faces_symbolic(x: Symbolic, sin_half: Symbolic) -> list[Symbolic]:
-    """sin(tilt_max / 2) - n_k^T (q_x, q_y) for the TILT_FACES outward normals n_k: all >= 0
-    inside a regular polygon about the disc q_x^2 + q_y^2 <= sin^2(tilt_max / 2), the unit
-    quaternions tilted (body z from vertical) by at most tilt_max whatever their yaw. Linear
-    in q, unlike 1 - 2 (q_x^2 + q_y^2) - cos(tilt_max), whose gradient vanishes at hover
-    and whose curvature the Gauss-Newton Hessian lacks (the SQP drifted, docs/math.md)."""
+    """r cos(pi / F) - n_k^T (q_x, q_y), r = sin(tilt_max / 2), for the F = TILT_FACES
+    outward normals n_k: all >= 0 inside the regular polygon inscribed in the disc
+    q_x^2 + q_y^2 <= r^2, the unit quaternions tilted (body z from vertical) by at most
+    tilt_max whatever their yaw (the corners are on the disc, the faces 3.4 % inside it).
+    Linear in q, unlike 1 - 2 (q_x^2 + q_y^2) - cos(tilt_max), whose gradient vanishes at
+    hover and whose curvature the Gauss-Newton Hessian lacks (the SQP drifted, docs/math.md)."""
     angles = 2 * np.pi * np.arange(TILT_FACES) / TILT_FACES
-    return [sin_half - (math.cos(a) * x[1] + math.sin(a) * x[2]) for a in angles]
+    face = sin_half * math.cos(math.pi / TILT_FACES)
+    return [face - (math.cos(a) * x[1] + math.sin(a) * x[2]) for a in angles]
 
 
 def _soft_entry(h: Symbolic, x: Symbolic, used: Symbolic, penalty: Symbolic

@@ -42,7 +42,7 @@
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 #define NSEP NMPC_NSEP
 #define NFOV NMPC_NFOV
-#define NTILT_FACES 8 /* agent/nmpc_model.py TILT_FACES */
+#define NTILT_FACES 12 /* agent/nmpc_model.py TILT_FACES */
 #define NSOFT (NMPC_NSEP + NMPC_NFOV + NTILT_FACES * N_) /* separation, field of view, tilt */
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };

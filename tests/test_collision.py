@@ -91,14 +91,14 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
     h, g, used, penalty = (np.asarray(v) for v in ocp.soft_constraints(w, p))
     h, used, penalty = h.ravel(), used.ravel(), penalty.ravel()
     sep, fov = ocp.separation_count, ocp.separation_count + 4 * 2
-    families = {"separation": [1.0, 0.0, 1.0] * 4, "fov": [1.0, 0.0] * 4, "tilt": [1.0] * 32}
+    families = {"separation": [1.0, 0.0, 1.0] * 4, "fov": [1.0, 0.0] * 4, "tilt": [1.0] * 48}
     assert used.tolist() == sum((families[name] if name == family
                                  else [0.0] * len(families[name]) for name in families), [])
     assert np.all(h[used == 0] == SOFT_UNUSED) and np.all(g[:, used == 0] == 0)
     assert np.all(penalty[used > 0] == penalties[family])
     stage, step = STATE_SIZE + 4, 1e-6
     for i in np.flatnonzero(used):
-        node = 1 + (i // 3 if i < sep else (i - sep) // 2 if i < fov else (i - fov) // 8)
+        node = 1 + (i // 3 if i < sep else (i - sep) // 2 if i < fov else (i - fov) // 12)
         for c in range(STATE_SIZE):
             plus, minus = w.copy(), w.copy()
             plus[node * stage + c] += step

@@ -23,9 +23,10 @@ def _tilt_deg(states: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
 
 
-def _corner_tilt_deg(limit_deg: float) -> float:
-    """The tilt at a corner of the bound's polygon (its faces touch the limit's disc)."""
-    sin_half = math.sin(math.radians(limit_deg) / 2) / math.cos(math.pi / TILT_FACES)
+def _face_tilt_deg(limit_deg: float) -> float:
+    """The tilt at the centre of a face of the bound's polygon (its corners are on the
+    limit's disc)."""
+    sin_half = math.sin(math.radians(limit_deg) / 2) * math.cos(math.pi / TILT_FACES)
     return math.degrees(2 * math.asin(sin_half))
 
 
@@ -52,8 +53,8 @@ def test_tilt_bound_is_checked() -> None:
 
 def test_native_tilt_bounded_step_is_ipopts_optimum_and_keeps_the_bound() -> None:
     """A sprint from hover tilts the free plan past 30 deg. With a 20 deg bound the
-    converged native step (Riccati IPM with the soft octagon) = ipopt on the explicit-slack
-    problem, and no node tilts beyond the octagon's corners."""
+    converged native step (Riccati IPM with the soft polygon) = ipopt on the explicit-slack
+    problem, and no node tilts beyond the bound."""
     limit = 20.0
     config = NmpcConfig(tilt_limit_deg=limit, cold_start_iterations=30, time_budget_ms=1e4)
     inputs = _sprint_inputs(config.slots)
@@ -72,8 +73,8 @@ def test_native_tilt_bounded_step_is_ipopts_optimum_and_keeps_the_bound() -> Non
     assert optimum.success
     assert np.max(np.abs(w - optimum.w)) < 1e-5
     tilts = _tilt_deg(nmpc.plan.states)
-    assert np.max(tilts) <= _corner_tilt_deg(limit) + 1e-3
-    assert np.max(tilts) > limit - 0.5  # the bound is active, not merely slack
+    assert np.max(tilts) <= limit + 1e-3
+    assert np.max(tilts) > _face_tilt_deg(limit) - 1e-3  # the bound is active, not slack
     assert nmpc.tilt_margin(w, parameters) > -1e-8
     free_parameters, _ = free.parameters_for(inputs)
     assert math.isinf(free.tilt_margin(w, free_parameters))  # off: no entry in use
@@ -81,8 +82,8 @@ def test_native_tilt_bounded_step_is_ipopts_optimum_and_keeps_the_bound() -> Non
 
 def test_lockstep_random_start_flies_less_tilted_with_the_bound() -> None:
     """A 4-agent random start the shipped NMPC flies banked to 52 deg: with a 35 deg bound
-    the peak true tilt (simulator, every control step) is 39 deg (the rate loop's lag and
-    the octagon's corners let it pass the bound by a few degrees; docs/math.md)."""
+    the peak true tilt (simulator, every control step) is 39 deg (the rate loop's lag lets
+    it pass the bound by a few degrees; docs/math.md)."""
     spec = load_formation(resolve_formation("fig4-4"))
     positions, yaws = initial_poses(spec, 1, random=True, lift_m=20.0)
     params = VehicleParams()
