@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -124,10 +125,18 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         else VehicleParams()
     params = vehicle_params_with_limits(params, file.limits, file.source)
     controller = pick("controller.kind", ctl.kind, "--controller", "mpc")
+    file_tilt = None if file.limits.max_tilt_rad is None else \
+        round(math.degrees(file.limits.max_tilt_rad), 9)
+    if controller != "mpc" and flags.tilt_limit_deg is not None:
+        raise typer.BadParameter("only the mpc controller uses it (the rigidity baseline's "
+                                 "tilt limit is [limits] max_tilt_deg)",
+                                 param_hint="--tilt-limit-deg")
+    tilt_limit = _pick(config, "limits.max_tilt_deg", file_tilt, "--tilt-limit-deg",
+                       flags.tilt_limit_deg, None) if controller == "mpc" else None
     try:
         soft_constraints = soft.SoftConstraintFlags.parse(
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
-            flags.tilt_limit_deg)
+            tilt_limit)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)

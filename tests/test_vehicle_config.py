@@ -7,12 +7,14 @@ sqp_iterations (its AgentStatus says how many iterations each step ran).
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+import typer
 
 from agent.cli import AgentFlags, resolve_settings
 from agent.nmpc import NmpcConfig
@@ -51,6 +53,9 @@ def test_every_field_of_a_shipped_vehicle_file_reaches_the_agent(path: Path) -> 
     assert p.rates_xy_max_rad_s == limits.max_roll_pitch_rate_rad_s
     assert p.rate_z_max_rad_s == limits.max_yaw_rate_rad_s
     assert p.tilt_max_rad == pytest.approx(limits.max_tilt_rad)
+    assert limits.max_tilt_rad is not None and ctl.kind == "mpc"
+    assert settings.soft_constraints.tilt_limit_deg == pytest.approx(
+        math.degrees(limits.max_tilt_rad))  # the NMPC's tilt bound too
 
 
 def test_a_field_left_out_keeps_the_built_in_value(tmp_path: Path) -> None:
@@ -104,6 +109,22 @@ def test_a_field_the_vehicle_would_ignore_exits_2(tmp_path: Path):
 
 
 @pytest.mark.slow
+def test_the_files_tilt_limit_bounds_the_nmpc_and_a_flag_may_not_change_it(tmp_path: Path):
+    path = tmp_path / "agent-5.toml"
+    path.write_text("id = 5\n[limits]\nmax_tilt_deg = 30.0\n")
+    settings = resolve_settings(AgentFlags(tilt_limit_deg=30.0), path)
+    assert settings.soft_constraints.nmpc_changes()["tilt_limit_deg"] == pytest.approx(30.0)
+    with pytest.raises(ConfigError) as err:
+        resolve_settings(AgentFlags(tilt_limit_deg=45.0), path)
+    assert err.value.field == "limits.max_tilt_deg" and "--tilt-limit-deg" in err.value.reason
+    assert resolve_settings(AgentFlags(agent_id=5, tilt_limit_deg=45.0), None) \
+        .soft_constraints.tilt_limit_deg == 45.0
+    assert resolve_settings(AgentFlags(agent_id=5), None).soft_constraints.tilt_limit_deg is None
+    with pytest.raises(typer.BadParameter, match="only the mpc"):
+        resolve_settings(AgentFlags(agent_id=5, controller="rigidity", tilt_limit_deg=30.0),
+                         None)
+
+
 def test_sqp_iterations_from_the_file_is_what_the_agent_runs(tmp_path: Path):
     one, two = FIG4_3.ids[0], FIG4_3.ids[1]
     config = tmp_path / f"agent-{one}.toml"
