@@ -35,6 +35,8 @@ def flight_summary(result: FlightResult) -> dict:
         "out_of_view_share": result.out_of_view_share,
         "min_pair_distance_m": (result.min_pair_distance_m
                                 if np.isfinite(result.min_pair_distance_m) else None),
+        "peak_tilt_deg": result.peak_tilt_deg,
+        "peak_speed_m_s": result.peak_speed_m_s,
         "error_series": [[round(float(t), 3), float(e)]
                          for t, e in zip(result.times_s, result.errors)],
     }
@@ -58,7 +60,9 @@ def print_flight(console: Console, name: str, controller: str, summary: dict) ->
     gap = summary["min_pair_distance_m"]
     console.print(f"vehicle collisions {len(summary['collisions'])}"
                   + "".join(f" (t={t:.2f} s: {a}-{b})" for t, a, b in summary["collisions"])
-                  + ("" if gap is None else f", minimum pair distance {gap:.2f} m"))
+                  + ("" if gap is None else f", minimum pair distance {gap:.2f} m")
+                  + f"; peak tilt {summary['peak_tilt_deg']:.0f} deg, peak speed "
+                  f"{summary['peak_speed_m_s']:.1f} m/s")
 
 
 def plot_error(result: FlightResult, title: str, out: Path) -> None:

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -98,3 +102,19 @@ def test_lockstep_random_start_flies_less_tilted_with_the_bound() -> None:
     assert peaks[None] > 45.0, peaks
     assert peaks[35.0] < 43.0, peaks
     assert peaks[35.0] < peaks[None] - 8.0, peaks
+
+
+def test_fly_cli_tilt_limit(tmp_path: Path) -> None:
+    """`formation fly --tilt-limit-deg`: checked, and the flight's peak tilt reported."""
+    out = tmp_path / "fly.json"
+    command = [sys.executable, "-m", "launcher", "fly", "--formation", "fig4-4",
+               "--random-start", "--seed", "1", "--duration", "2", "--json", str(out)]
+    bad = subprocess.run(command + ["--tilt-limit-deg", "95"], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "(0, 90)" in bad.stdout + bad.stderr
+    good = subprocess.run(command + ["--tilt-limit-deg", "35"], capture_output=True,
+                          text=True, timeout=300)
+    assert good.returncode == 0, good.stdout + good.stderr
+    summary = json.loads(out.read_text())
+    assert 30.0 < summary["peak_tilt_deg"] < 43.0, summary["peak_tilt_deg"]
+    assert f"peak tilt {summary['peak_tilt_deg']:.0f} deg" in good.stdout
