@@ -235,7 +235,8 @@ def run_benchmark(scenarios: int = 12, steps: int = 25, seed: int = 0,
     if nmpc.config.soft_constraints:
         free = BearingNmpc(replace(nmpc.config, collision_avoidance=False,
                                    fov_constraint=False, tilt_limit_deg=None), nmpc.params)
-        free_records, _ = record_closed_loops(free, scenarios, steps, seed, crossing=True)
+        free_records, _ = record_closed_loops(free, scenarios, steps, seed,
+                                              crossing=nmpc.config.collision_avoidance)
         unconstrained_p50 = float(np.median([r.rti_ms for r in free_records]))
     reference = IpoptReference(nmpc)
     mpc_ms, ipopt_ms, suboptimality, ipopt_failures = [], [], [], 0
