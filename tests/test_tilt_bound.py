@@ -15,6 +15,7 @@ import pytest
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
 from agent.nmpc_model import TILT_FACES, merge_variables
 from campaign.flight import FlightSetup, run_flight
+from campaign.montecarlo import CampaignConfig, campaign_nmpc_config
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.spec import load_formation, resolve_formation
 from formation.vehicle import VehicleParams
@@ -118,3 +119,10 @@ def test_fly_cli_tilt_limit(tmp_path: Path) -> None:
     summary = json.loads(out.read_text())
     assert 30.0 < summary["peak_tilt_deg"] < 43.0, summary["peak_tilt_deg"]
     assert f"peak tilt {summary['peak_tilt_deg']:.0f} deg" in good.stdout
+
+
+def test_montecarlo_records_the_tilt_bound_and_flies_with_it() -> None:
+    config = CampaignConfig(tilt_limit_deg=35.0)
+    assert config.factors()["tilt_limit_deg"] == 35.0
+    assert campaign_nmpc_config(config).tilt_limit_deg == 35.0
+    assert campaign_nmpc_config(CampaignConfig()).tilt_limit_deg is None
