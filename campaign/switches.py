@@ -9,7 +9,7 @@ converged swarm (the agents' NMPCs are reset at a switch, as `AgentCore.set_refe
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from itertools import permutations
 from pathlib import Path
 
@@ -18,6 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+import agent.collision_flags as soft
 from campaign.flight import FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
@@ -71,14 +72,19 @@ def switches(
     duration: float = typer.Option(10.0, help="Seconds flown after the switch."),
     rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
     json_file: Path | None = typer.Option(None, "--json", help="Write every result here."),
+    tilt_limit_deg: float | None = typer.Option(None, help=soft.TILT_LIMIT_HELP),
 ) -> None:
     """Fly every formation switch between same-size formations; exit 1 if one does not settle
     below 5 deg within --duration."""
+    try:
+        tilt_limit_deg = soft.parse_tilt_limit(tilt_limit_deg)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from None
     console = Console(width=max(Console().width, 100))
     names = [x.strip() for x in formations.split(",") if x.strip()]
     specs = {name: load_formation(resolve_formation(name)) for name in names}
     params = VehicleParams()
-    pool = NmpcPool(params, lockstep_nmpc_config(rate))
+    pool = NmpcPool(params, replace(lockstep_nmpc_config(rate), tilt_limit_deg=tilt_limit_deg))
     results = []
     pairs = same_size_pairs(names)
     with console.status("flying switches") as status:
