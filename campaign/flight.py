@@ -48,8 +48,9 @@ class FlightSetup:
     motion: TrivialMotion = field(default_factory=TrivialMotion)
     core: AgentCoreConfig = field(default_factory=AgentCoreConfig)
     radio_delay_s: float = 0.0
-    """One-way delay of every message on the radio: own bearings (mocap) arrive this late,
-    neighbours' yaws and bearings twice as late; the vehicle's state is onboard (undelayed)."""
+    """One-way delay of every message on the radio: own bearings (mocap) and neighbours' yaws
+    arrive this late, neighbours' bearings (relayed own bearings) twice as late; the vehicle's
+    state is onboard (undelayed)."""
     measured_scale: bool = True
     """Every agent gets the formation's scale s_F from the true positions, over the radio, as
     the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
@@ -60,6 +61,10 @@ class FlightSetup:
     fov_deg: float | None = None
     """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
     it gives no bearing. None: 360 deg."""
+    neighbour_loss: float = 0.0
+    """Probability that a neighbour's message (its yaw and bearings, one packet per
+    publisher, receiver and control step) is lost; drawn from its own generator seeded by
+    `seed`, so the sensor noise's stream is the same with and without loss."""
     prephase_s: float = 0.0
     """Seconds flown towards `run_flight`'s `prephase` formation before the target switches
     to `desired` (the authors' MultiQuadInit.m: 1 s at the start positions); the error
@@ -147,9 +152,11 @@ class Radio:
 
 def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                          setup: FlightSetup, params: VehicleParams,
-                         rng: np.random.Generator, radio: Radio | None = None) -> int:
+                         rng: np.random.Generator, radio: Radio | None = None,
+                         loss_rng: np.random.Generator | None = None) -> int:
     """Feed every core what its process would receive at this instant; returns how many
-    edges' bearings the camera did not see."""
+    edges' bearings the camera did not see. With a `loss_rng`, each neighbour message is
+    lost with probability setup.neighbour_loss."""
     now = swarm.time_s
     radio = radio or Radio(0.0)
     biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
@@ -186,8 +193,10 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         yaw = publisher.own_yaw()
         stamps = publisher.bearing_stamps(targets)
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
+        lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
+                else np.zeros(len(cores), bool))
         for other, core in enumerate(cores):
-            if other == index:
+            if other == index or lost[other]:
                 continue
             radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
             radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,
@@ -257,6 +266,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     radio = Radio(setup.radio_delay_s)
+    loss_rng = (np.random.default_rng([setup.seed, 104729]) if setup.neighbour_loss > 0.0
+                else None)
     gates = [CommandGate(params) for _ in cores]
     extremes = Extremes()
     extremes.update(swarm)
@@ -266,7 +277,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             reference = reference_from_spec(desired)
             for core in cores:
                 core.set_reference(reference)
-        unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
+        unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio,
+                                      loss_rng)
         if k > 0:
             view_counts += (unseen, len(desired.edges))
         try:

@@ -106,6 +106,19 @@ class CampaignConfig:
     """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
     fov_constraint: bool = False
     """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
+    # Disturbances (issue 17 item 3, docs/results.md "Beyond the paper"); defaults: none.
+    noise_scale: float = 1.0
+    """The camera bearing noise's sigma times this (0: noiseless bearings; the other sensor
+    noise stays as noise_model gives it)."""
+    yaw_bias_deg: float = 0.0
+    """Per-agent yaw-estimate bias (simulator/yaw_bias.py), alternating in sign: agent k
+    gets (-1)^k times this (yaw_biases)."""
+    radio_delay_s: float = 0.0
+    """FlightSetup.radio_delay_s: own bearings and neighbours' yaws this late, neighbours'
+    bearings (relayed) twice as late."""
+    neighbour_loss: float = 0.0
+    """FlightSetup.neighbour_loss: the share of neighbours' messages (yaw and bearings, one
+    packet per publisher, receiver and step) lost, seeded by the run's seed."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -116,6 +129,7 @@ class CampaignConfig:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         if not (math.isfinite(self.rigidity_gain) and self.rigidity_gain > 0.0):
             raise ValueError(f"rigidity_gain must be positive, got {self.rigidity_gain!r}")
+        self._check_disturbances()
         if self.draws == "authors" and self.desired != "random":
             raise ValueError("draws 'authors' needs desired 'random'")
         if self.d_hat not in D_HAT_SOURCES:
@@ -124,6 +138,23 @@ class CampaignConfig:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
             raise ValueError("desired 'shipped' needs at least one formation")
+
+    def _check_disturbances(self) -> None:
+        for name, value in (("noise_scale", self.noise_scale),
+                            ("radio_delay_s", self.radio_delay_s)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (math.isfinite(self.yaw_bias_deg) and abs(self.yaw_bias_deg) <= 180.0):
+            raise ValueError(f"yaw_bias_deg must be within +-180, got {self.yaw_bias_deg!r}")
+        if not (math.isfinite(self.neighbour_loss) and 0.0 <= self.neighbour_loss < 1.0):
+            raise ValueError(f"neighbour_loss must be in [0, 1), got {self.neighbour_loss!r}")
+
+    def yaw_biases(self, n: int) -> tuple[float, ...]:
+        """The per-agent yaw biases (deg): +D, -D, +D, ... (empty for none). Alternating signs
+        put 2 D between consecutive agents, the exchanged-yaw relative yaw's worst pattern."""
+        if self.yaw_bias_deg == 0.0:
+            return ()
+        return tuple(self.yaw_bias_deg * (-1.0) ** k for k in range(n))
 
     def tasks(self) -> list[RunTask]:
         """Seed-major, so that a partial campaign covers every agent count and controller."""
@@ -143,7 +174,9 @@ class CampaignConfig:
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
-                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat}
+                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat,
+                "noise_scale": self.noise_scale, "yaw_bias_deg": self.yaw_bias_deg,
+                "radio_delay_s": self.radio_delay_s, "neighbour_loss": self.neighbour_loss}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -154,7 +187,11 @@ class CampaignConfig:
         params = VehicleParams()
         if self.inner_loop == "authors-approx":
             params = authors_inner_loop(params)
-        return params.authors_noise_std() if self.noise_model == "authors-std" else params
+        if self.noise_model == "authors-std":
+            params = params.authors_noise_std()
+        if self.noise_scale != 1.0:
+            params = replace(params, noise_bearing=params.noise_bearing * self.noise_scale)
+        return params
 
     def group_keys(self) -> list[str]:
         """How the summary groups runs: by formation (shipped) or by agent count."""
@@ -325,7 +362,10 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
                             ranging=config.d_hat == "measured",
                             prephase_s=PREPHASE_S if prephase else 0.0,
                             fov_deg=config.fov_deg,
-                            bearing_frame="yaw" if config.fov_deg is None else "body")
+                            bearing_frame="yaw" if config.fov_deg is None else "body",
+                            yaw_bias_deg=config.yaw_biases(desired.n),
+                            radio_delay_s=config.radio_delay_s,
+                            neighbour_loss=config.neighbour_loss)
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory,

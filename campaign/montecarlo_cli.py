@@ -67,7 +67,7 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
     "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
-    "d_hat")}
+    "d_hat", "noise_scale", "yaw_bias_deg", "radio_delay_s", "neighbour_loss")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -222,6 +222,19 @@ def montecarlo(
         "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
         "measured scale (shipped); measured: every agent gets its true ranges (as from a "
         "ranging sensor or the mocap).")),
+    # --- Disturbances (issue 17 item 3; docs/results.md "Beyond the paper"). ---
+    noise_scale: float = typer.Option(1.0, help=(
+        "Disturbance: the camera bearing noise's sigma times this (0: noiseless bearings).")),
+    yaw_bias_deg: float = typer.Option(0.0, help=(
+        "Disturbance: per-agent yaw-estimate bias (deg), alternating in sign: agent k gets "
+        "(-1)^k times it.")),
+    radio_delay: float = typer.Option(0.0, help=(
+        "Disturbance: one-way radio delay (s): own bearings and neighbours' yaws this "
+        "late, neighbours' bearings (relayed) twice as late.")),
+    neighbour_loss: float = typer.Option(0.0, help=(
+        "Disturbance: share of neighbours' messages (yaw and bearings, per sender, receiver "
+        "and step) lost, seeded by the run's seed.")),
+    # --- end of disturbances ---
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -240,7 +253,9 @@ def montecarlo(
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
-            fov_constraint=flags.fov_constraint, d_hat=d_hat)
+            fov_constraint=flags.fov_constraint, d_hat=d_hat,
+            noise_scale=noise_scale, yaw_bias_deg=yaw_bias_deg, radio_delay_s=radio_delay,
+            neighbour_loss=neighbour_loss)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
