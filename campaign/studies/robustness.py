@@ -1,0 +1,152 @@
+"""Both controllers under disturbances the paper did not test (issue 17 item 3).
+
+    python -m campaign.studies.robustness runs/robust --out docs/studies/robustness \
+        --figures docs/img
+
+reads every LEVEL/results.json under the directory (one `formation montecarlo` campaign per
+disturbance level: --noise-scale, --yaw-bias-deg, --radio-delay, --neighbour-loss; at most
+one off its default per campaign; the campaign with none is every disturbance's default
+level), prints one Markdown table per disturbance (failure rate with its Wilson 95 %
+interval, failure classes, median error at 2 s of the converged runs, median time to 5 deg
+over every run, rotor contacts), draws one figure per disturbance (failure rate with the
+intervals, and the median error at 2 s, MPC against rigidity) and, with --out, copies each
+campaign's results.json and writes robustness.json (the tables' rows).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import typer
+
+from campaign.figures import COLOURS, _pyplot
+from campaign.montecarlo import wilson_interval
+from formation.metrics import error_to_angle_deg
+
+DISTURBANCES = {
+    "noise_scale": ("bearing noise (x the shipped sigma)", 1.0, 1.0),
+    "yaw_bias_deg": ("per-agent yaw bias, alternating sign (deg)", 0.0, 1.0),
+    "radio_delay_s": ("one-way radio delay (ms)", 0.0, 1000.0),
+    "neighbour_loss": ("neighbours' messages lost (%)", 0.0, 100.0),
+}
+"""factor: (axis label, default, display scale)."""
+
+
+def campaigns(directory: Path) -> list[tuple[str, dict]]:
+    found = [(p.parent.name, json.loads(p.read_text()))
+             for p in sorted(directory.glob("*/results.json"))]
+    if not found:
+        raise ValueError(f"no */results.json under {directory}")
+    return found
+
+
+def _disturbed(config: dict) -> list[str]:
+    return [k for k, (_, default, _) in DISTURBANCES.items() if config.get(k, default) != default]
+
+
+def rows(found: list[tuple[str, dict]]) -> list[dict]:
+    """One row per disturbance, level and controller (the undisturbed campaign in each)."""
+    out = []
+    for name, document in found:
+        config = document["config"]
+        moved = _disturbed(config)
+        if len(moved) > 1:
+            raise ValueError(f"{name}: more than one disturbance ({moved})")
+        for key in moved or list(DISTURBANCES):
+            _, default, scale = DISTURBANCES[key]
+            level = config.get(key, default) * scale
+            for controller, groups in document["summary"].items():
+                s = groups["all"]
+                low, high = wilson_interval(s["failed"], s["runs"])
+                e2 = s["median_error_2s"]
+                out.append({
+                    "disturbance": key, "level": level, "campaign": name,
+                    "controller": controller, "seeds": config["runs"], "runs": s["runs"],
+                    "failed": s["failed"], "fail_rate": s["fail_rate"],
+                    "wilson95": [low, high],
+                    "diverged": s["failure_classes"].get("diverged", 0),
+                    "stuck": s["failure_classes"].get("stuck", 0),
+                    "median_e2_deg": None if e2 is None else float(error_to_angle_deg(e2)),
+                    "median_time_to_5deg_all": s["median_time_to_5deg_all"],
+                    "below_5deg_rate": s["below_5deg_rate"],
+                    "contact_runs": s["contact_runs"]})
+    return sorted(out, key=lambda r: (r["disturbance"], r["level"], r["controller"]))
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+def markdown(table_rows: list[dict], key: str) -> str:
+    lines = [f"| {DISTURBANCES[key][0]} | ctrl | runs | failed | fail % [Wilson 95 %] "
+             "| diverged | stuck | median e(2 s) deg | median t to 5 deg (s, all runs) "
+             "| below 5 deg % | contact runs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in (r for r in table_rows if r["disturbance"] == key):
+        low, high = r["wilson95"]
+        t5 = r["median_time_to_5deg_all"]
+        lines.append(
+            f"| {r['level']:g} | {r['controller']} | {r['runs']} | {r['failed']} "
+            f"| {100 * r['fail_rate']:.1f} [{100 * low:.1f}, {100 * high:.1f}] "
+            f"| {r['diverged']} | {r['stuck']} | {_fmt(r['median_e2_deg'])} "
+            f"| {'never' if t5 is None else f'{t5:.2f}'} | {100 * r['below_5deg_rate']:.0f} "
+            f"| {r['contact_runs']} |")
+    return "\n".join(lines)
+
+
+def plot(table_rows: list[dict], key: str, out: Path) -> None:
+    """Failure rate with Wilson 95 % intervals (left) and median error at 2 s (right)."""
+    plt = _pyplot()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4))
+    for controller in ("mpc", "rigidity"):
+        mine = [r for r in table_rows if r["disturbance"] == key and r["controller"] == controller]
+        if not mine:
+            continue
+        levels = [r["level"] for r in mine]
+        rates = [100 * r["fail_rate"] for r in mine]
+        below = [100 * (r["fail_rate"] - r["wilson95"][0]) for r in mine]
+        above = [100 * (r["wilson95"][1] - r["fail_rate"]) for r in mine]
+        left.errorbar(levels, rates, yerr=[below, above], marker="o", capsize=3,
+                      color=COLOURS[controller], label=controller)
+        points = [(r["level"], r["median_e2_deg"]) for r in mine if r["median_e2_deg"] is not None]
+        right.plot([p[0] for p in points], [p[1] for p in points], marker="o",
+                   color=COLOURS[controller], label=controller)
+    left.set_ylabel("failed runs (%), Wilson 95 %")
+    right.set_ylabel("median error at 2 s (deg), converged")
+    for ax in (left, right):
+        ax.set_xlabel(DISTURBANCES[key][0])
+        ax.grid(alpha=0.3)
+        ax.legend()
+    left.set_ylim(bottom=0.0)
+    right.set_ylim(bottom=0.0)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main(directory: Path = typer.Argument(..., help="A directory of campaign directories."),
+         out: Path | None = typer.Option(None, help="Write robustness.json and copies here."),
+         figures: Path | None = typer.Option(None, help="Write robust-<disturbance>.png here.")
+         ) -> None:
+    """Print the tables; with --out and --figures, keep the results and draw the figures."""
+    found = campaigns(directory)
+    table_rows = rows(found)
+    for key in DISTURBANCES:
+        if any(r["disturbance"] == key for r in table_rows):
+            print(markdown(table_rows, key))
+            print()
+            if figures is not None:
+                plot(table_rows, key, figures / f"robust-{key.replace('_', '-')}.png")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "robustness.json").write_text(json.dumps(table_rows, indent=1))
+        for name, _ in found:
+            (out / name).mkdir(exist_ok=True)
+            shutil.copy(directory / name / "results.json", out / name / "results.json")
+
+
+if __name__ == "__main__":
+    typer.run(main)
