@@ -39,6 +39,9 @@ class FlightSetup:
     control_rate_hz: float = 50.0
     seed: int = 0
     noise: bool = True
+    noise_shape: str = "gaussian"
+    """'gaussian' (VehicleParams' noise values are standard deviations) or 'uniform' (they
+    are full widths of uniform noise, the authors' model): simulator.sensors.draw_noise."""
     bearing_frame: str = "yaw"
     physics_dt_s: float = 1e-3
     inner_loop_hz: float = 200.0
@@ -165,7 +168,7 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
     measurements = emulate_bearings(
         swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
         noise_sigma=params.noise_bearing if setup.noise else 0.0, fov_deg=setup.fov_deg,
-        rng=rng, stamp_s=now)
+        rng=rng, stamp_s=now, noise_shape=setup.noise_shape)
     by_observer: dict[int, list] = {}
     for m in measurements:
         by_observer.setdefault(m.observer, []).append(m)
@@ -250,7 +253,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     rng = np.random.default_rng(setup.seed + 7919)
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
                            inner_loop_hz=setup.inner_loop_hz, seed=setup.seed,
-                           noise=setup.noise)
+                           noise=setup.noise, noise_shape=setup.noise_shape)
     start_positions = np.asarray(start_positions, float).reshape(desired.n, 3)
     swarm.reset_hover(start_positions, np.asarray(start_yaws, float))
     pre_steps = int(round(setup.prephase_s * setup.control_rate_hz)) if prephase else 0

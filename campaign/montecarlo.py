@@ -43,7 +43,7 @@ from simulator.starts import (
     random_start,
 )
 
-NOISE_MODELS = ("gaussian", "authors-std")
+NOISE_MODELS = ("gaussian", "authors-std", "uniform")
 INNER_LOOPS = ("project", "authors-approx")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
@@ -91,7 +91,9 @@ class CampaignConfig:
     separation, a 1 s pre-phase towards the start positions; scored over duration_s after)."""
     noise_model: str = "gaussian"
     """'gaussian' (VehicleParams' sigmas) or 'authors-std' (Gaussian with the standard
-    deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))."""
+    deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))
+    or 'uniform' (the authors' shape: uniform noise of those full widths,
+    FlightSetup.noise_shape)."""
     inner_loop: str = "project"
     """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
     (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
@@ -356,6 +358,8 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
         setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
+                            noise_shape="uniform" if config.noise_model == "uniform"
+                            else "gaussian",
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
                             core=AgentCoreConfig(rigidity=config.rigidity(),
                                                  d_hat_mode=DHatMode(config.d_hat)),

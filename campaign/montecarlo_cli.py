@@ -209,7 +209,8 @@ def montecarlo(
         "scored).")),
     noise: str = typer.Option("gaussian", help=(
         "Study factor. gaussian: VehicleParams' sigmas; authors-std: sigma / sqrt(12), the "
-        "standard deviation of the authors' uniform noise of those full widths.")),
+        "standard deviation of the authors' uniform noise of those full widths; uniform: "
+        "the authors' shape, uniform noise of those full widths.")),
     inner_loop: str = typer.Option("project", help=(
         "Study factor. project: formation/cascade.py as shipped; authors-approx: the authors' "
         "velocity-mode gains, no tilt or rate limit, on our loop structure (an approximation: "

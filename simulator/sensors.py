@@ -4,8 +4,10 @@ Bearings. For each directed edge (i, j), agent i measures the unit vector to age
 - frame='yaw': beta_ij = Rz(psi_i)^T (p_j - p_i) / d_ij, (7), via formation.bearings;
 - frame='body': what a body-fixed camera sees, R(q_i)^T (p_j - p_i) / d_ij; re-project it
   with formation.bearings.body_to_yaw_frame (6).
-Noise of std noise_sigma is added across the line of sight only (the component along the
-bearing is removed before adding), then the bearing is renormalised. Each measurement is
+Noise of std noise_sigma (noise_shape 'uniform': each component uniform of full width
+noise_sigma, the authors' `value * (rand - 0.5)`) is added across the line of sight only
+(the component along the bearing is removed before adding), then the bearing is
+renormalised. Each measurement is
 dropped with probability `dropout`. With fov_deg set, the camera looks along body +x (FLU
 forward) and sees j only when the angle between body +x and the true body-frame bearing is at
 most fov_deg / 2 (a cone of full angle fov_deg), whatever the frame of the output.
@@ -19,6 +21,19 @@ from formation.bearings import edge_bearings
 from formation.quaternion import quat_multiply, quat_to_rotation, wrap_angle, yaw_from_quaternion
 from formation.types import BearingMeasurement
 
+NOISE_SHAPES = ("gaussian", "uniform")
+
+
+def draw_noise(rng: np.random.Generator, scale: float, size: tuple[int, ...],
+               shape: str = "gaussian") -> np.ndarray:
+    """Zero-mean noise: Gaussian of standard deviation `scale`, or uniform of full width
+    `scale` (standard deviation scale / sqrt(12))."""
+    if shape == "gaussian":
+        return rng.normal(0.0, scale, size)
+    if shape == "uniform":
+        return scale * (rng.random(size) - 0.5)
+    raise ValueError(f"noise shape must be one of {NOISE_SHAPES}, got {shape!r}")
+
 
 def _require_rng(rng: np.random.Generator | None, why: str) -> np.random.Generator:
     if rng is None:
@@ -29,7 +44,8 @@ def _require_rng(rng: np.random.Generator | None, why: str) -> np.random.Generat
 def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.ndarray, *,
                      frame: str = "yaw", noise_sigma: float = 0.0, dropout: float = 0.0,
                      fov_deg: float | None = None, rng: np.random.Generator | None = None,
-                     stamp_s: float = 0.0) -> list[BearingMeasurement]:
+                     stamp_s: float = 0.0, noise_shape: str = "gaussian"
+                     ) -> list[BearingMeasurement]:
     """Bearings along `edges` (|E|, 2) = (observer, target) for (n, 3) positions, (n, 4) q."""
     if frame not in ("yaw", "body"):
         raise ValueError(f"frame must be 'yaw' or 'body', got {frame!r}")
@@ -50,7 +66,8 @@ def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.n
     if fov_deg is not None:
         keep &= body[:, 0] >= np.cos(np.radians(fov_deg) / 2.0)
     if noise_sigma > 0.0:
-        noise = _require_rng(rng, "bearing noise").normal(0.0, noise_sigma, bearings.shape)
+        noise = draw_noise(_require_rng(rng, "bearing noise"), noise_sigma, bearings.shape,
+                           noise_shape)
         noise -= np.einsum("ei,ei->e", noise, bearings)[:, None] * bearings
         bearings = bearings + noise
         bearings /= np.linalg.norm(bearings, axis=1, keepdims=True)
@@ -92,10 +109,11 @@ def rotate_quaternions_small(quaternions: np.ndarray, rotation_vector: np.ndarra
 
 
 def perturb_quaternions(quaternions: np.ndarray, sigma_rad: float,
-                        rng: np.random.Generator) -> np.ndarray:
-    """q (x) exp(delta), delta ~ N(0, sigma^2 I3) a body-frame rotation vector."""
+                        rng: np.random.Generator, shape: str = "gaussian") -> np.ndarray:
+    """q (x) exp(delta), delta ~ N(0, sigma^2 I3) a body-frame rotation vector (shape
+    'uniform': each component uniform of full width sigma_rad)."""
     quaternions = np.asarray(quaternions, float)
-    delta = rng.normal(0.0, sigma_rad, quaternions.shape[:-1] + (3,))
+    delta = draw_noise(rng, sigma_rad, quaternions.shape[:-1] + (3,), shape)
     return quat_multiply(quaternions, rotation_vector_to_quaternion(delta))
 
 

@@ -38,7 +38,12 @@ from simulator.mixer import hover_rotor_speed_rad_s
 from simulator.modes import CommandMode
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
 from simulator.rate_control import RateController
-from simulator.sensors import perturb_quaternions, rotate_quaternions_small
+from simulator.sensors import (
+    NOISE_SHAPES,
+    draw_noise,
+    perturb_quaternions,
+    rotate_quaternions_small,
+)
 
 
 @dataclass(frozen=True)
@@ -54,11 +59,17 @@ class Contact:
 class SimulatedSwarm:
     def __init__(self, params: VehicleParams, n: int, *, physics_dt_s: float = 1e-3,
                  inner_loop_hz: float = 200.0, seed: int = 0, noise: bool = True,
-                 crash_speed_m_s: float = 1.5, failsafe_descent_m_s: float = 0.4) -> None:
+                 crash_speed_m_s: float = 1.5, failsafe_descent_m_s: float = 0.4,
+                 noise_shape: str = "gaussian") -> None:
         ratio = 1.0 / (inner_loop_hz * physics_dt_s)
         if n < 1 or physics_dt_s <= 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
             raise ValueError("need n >= 1 and 1 / inner_loop_hz a multiple of physics_dt_s")
+        if noise_shape not in NOISE_SHAPES:
+            raise ValueError(f"noise_shape must be one of {NOISE_SHAPES}, got {noise_shape!r}")
         self.params, self.n, self.noise = params, n, noise
+        self.noise_shape = noise_shape
+        """'gaussian' (the params' noise values are standard deviations) or 'uniform' (full
+        widths of uniform noise, as the authors' model)."""
         self.physics_dt_s, self.inner_loop_hz = physics_dt_s, inner_loop_hz
         self.crash_speed_m_s, self.failsafe_descent_m_s = crash_speed_m_s, failsafe_descent_m_s
         self._steps_per_tick = int(round(ratio))
@@ -151,7 +162,10 @@ class SimulatedSwarm:
         self._saved[:] = s
         if self.n > 1:
             self._check_contacts()
-        noise = self._loop_rng.standard_normal((self.n, 9)) * self._sigma
+        if self.noise_shape == "gaussian":
+            noise = self._loop_rng.standard_normal((self.n, 9)) * self._sigma
+        else:
+            noise = (self._loop_rng.random((self.n, 9)) - 0.5) * self._sigma
         gyro = s[:, 10:13] + noise[:, 0:3]
         velocity = s[:, 3:6] + noise[:, 3:6]
         quat = s[:, 6:10]
@@ -256,10 +270,11 @@ class SimulatedSwarm:
             accel = rot.T @ np.array([0.0, 0.0, GRAVITY_M_S2])
         else:
             accel = specific_force_body(p, s)[0]
-        q = perturb_quaternions(s[:, 6:10], p.noise_attitude_rad if on else 0.0, rng)[0]
+        q = perturb_quaternions(s[:, 6:10], p.noise_attitude_rad if on else 0.0, rng,
+                                self.noise_shape)[0]
 
         def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
-            return x + rng.normal(0.0, sigma, 3) if on else x.copy()
+            return x + draw_noise(rng, sigma, (3,), self.noise_shape) if on else x.copy()
 
         return VehicleState(
             stamp_s=self.time_s, quaternion=q,

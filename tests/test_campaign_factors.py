@@ -24,6 +24,8 @@ from campaign.montecarlo import (
 )
 from campaign.montecarlo_cli import _journal_header
 from formation.vehicle import VehicleParams
+from simulator.sensors import draw_noise
+from simulator.world import SimulatedSwarm
 
 SHORT = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=1.0)
 TASK = RunTask(seed=3, agents=3, controller="rigidity")
@@ -155,3 +157,21 @@ def test_failure_classes_and_wilson_interval() -> None:
     assert low == pytest.approx(0.0699, abs=1e-3) and high == pytest.approx(0.1984, abs=1e-3)
     assert wilson_interval(0, 60)[0] == 0.0 and wilson_interval(0, 60)[1] == pytest.approx(
         0.0602, abs=1e-3)
+
+
+def test_uniform_noise_has_the_authors_full_widths_and_changes_the_flight() -> None:
+    rng = np.random.default_rng(0)
+    draws = draw_noise(rng, 0.1, (20000,), "uniform")
+    assert np.max(np.abs(draws)) <= 0.05 and np.std(draws) == pytest.approx(
+        0.1 / np.sqrt(12.0), rel=0.03)
+    params = VehicleParams()
+    swarm = SimulatedSwarm(params, 2, physics_dt_s=5e-3, noise_shape="uniform")
+    swarm.reset_hover(np.array([[0.0, 0.0, 20.0], [1.0, 0.0, 20.0]]), np.zeros(2))
+    errors = [swarm.sensed_state(0).velocity_world_m_s - swarm.velocities_world[0]
+              for _ in range(200)]
+    assert np.max(np.abs(errors)) <= params.noise_velocity_m_s / 2
+    uniform = run_one(TASK, replace(SHORT, noise_model="uniform"))
+    assert uniform.factors["noise_model"] == "uniform"
+    assert uniform.series_e != run_one(TASK, SHORT).series_e
+    with pytest.raises(ValueError, match="noise_shape"):
+        SimulatedSwarm(params, 2, noise_shape="laplace")
