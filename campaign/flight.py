@@ -197,9 +197,9 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         stamps = publisher.bearing_stamps(targets)
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
-                else np.zeros(len(cores), bool))
+                else None)
         for other, core in enumerate(cores):
-            if other == index or lost[other]:
+            if other == index or (lost is not None and lost[other]):
                 continue
             radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
             radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,

@@ -37,3 +37,14 @@ def test_a_level_without_failures_is_reported_not_estimable() -> None:
              ("correct", 4): (0, 100)}
     separated = fit(_runs(cells))
     assert separated.separated()[1] and separated.beta[1] < -10.0
+
+
+def test_a_factor_that_no_arm_separates_is_aliased() -> None:
+    runs = _runs({("authors", 3): (12, 88), ("correct", 3): (3, 97)})
+    for run in runs:  # the gain moves with the rotation in every arm
+        run["factors"]["rigidity_gain"] = 1.0 if run["factors"][
+            "rigidity_yaw_rotation"] == "authors" else 2.5
+    result = fit(runs, interactions=2)
+    assert result.aliased == ["rigidity_gain=2.5",
+                              "rigidity_yaw_rotation=correct x rigidity_gain=2.5"]
+    assert result.beta[1] == pytest.approx(math.log(3 * 88 / (97 * 12)), abs=1e-8)

@@ -42,6 +42,9 @@ class Fit:
     converged: bool
     observations: int
     failures: int
+    aliased: list[str]
+    """Columns that are linear combinations of earlier ones (no arm separates them): left
+    out of the fit, reported as aliased."""
 
     def separated(self) -> list[bool]:
         return [bool(abs(b) > SEPARATION_BETA or s > SEPARATION_SE or not math.isfinite(s))
@@ -110,12 +113,22 @@ def irls(x: np.ndarray, y: np.ndarray, clusters: np.ndarray, max_iterations: int
     return beta, se, np.sqrt(np.maximum(np.diag(sandwich), 0.0)), iterations, converged
 
 
+def _independent_columns(x: np.ndarray) -> list[int]:
+    keep: list[int] = []
+    for k in range(x.shape[1]):
+        if np.linalg.matrix_rank(x[:, keep + [k]]) == len(keep) + 1:
+            keep.append(k)
+    return keep
+
+
 def fit(runs: list[dict], interactions: int = 1) -> Fit:
     names, x = design(runs, interactions)
+    keep = _independent_columns(x)
     y = np.array([not r["converged"] for r in runs], float)
     clusters = np.array([r["seed"] * 100 + r["agents"] for r in runs])
-    beta, se, se_cluster, iterations, converged = irls(x, y, clusters)
-    return Fit(names, beta, se, se_cluster, iterations, converged, len(runs), int(y.sum()))
+    beta, se, se_cluster, iterations, converged = irls(x[:, keep], y, clusters)
+    return Fit([names[k] for k in keep], beta, se, se_cluster, iterations, converged,
+               len(runs), int(y.sum()), [n for k, n in enumerate(names) if k not in keep])
 
 
 def markdown(result: Fit) -> str:
@@ -133,6 +146,8 @@ def markdown(result: Fit) -> str:
         ratio = (f"{math.exp(b):.2f} [{math.exp(b - 1.96 * c):.2f}, "
                  f"{math.exp(b + 1.96 * c):.2f}]") if name != "intercept" else "-"
         lines.append(f"| {name} | {b:+.2f} | {s:.2f} | {c:.2f} | {ratio} |")
+    lines += [f"| {name} | aliased (no arm separates it from the terms above) | - | - | - |"
+              for name in result.aliased]
     return "\n".join(lines)
 
 
