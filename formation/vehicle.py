@@ -62,7 +62,7 @@ class VehicleParams:
     # numbers but, per equations.md's second reading of their Simulink model, as full widths
     # of uniform noise (value * (rand - 0.5)): a standard deviation of value / sqrt(12), 3.46x
     # smaller than ours. authors_noise_std() gives that standard deviation (the Monte Carlo's
-    # --noise authors-std).
+    # --noise authors-std); --noise uniform flies their shape (simulator.sensors.draw_noise).
     noise_position_m: float = 0.05
     noise_velocity_m_s: float = 0.1
     noise_attitude_rad: float = 0.05

@@ -56,7 +56,7 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
             raise ValueError(f"{name}: more than one disturbance ({moved})")
         for key in moved or list(DISTURBANCES):
             _, default, scale = DISTURBANCES[key]
-            level = config.get(key, default) * scale
+            level = round(config.get(key, default) * scale, 6)
             for controller, groups in document["summary"].items():
                 s = groups["all"]
                 low, high = wilson_interval(s["failed"], s["runs"])

@@ -1,0 +1,37 @@
+"""The robustness tables and figures (campaign/studies/robustness.py) from real campaign
+documents: two one-run lock-step campaigns, undisturbed and with a radio delay."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib.image
+import pytest
+
+from campaign.montecarlo import CampaignConfig, RunTask, results_document, run_one
+from campaign.studies.robustness import DISTURBANCES, campaigns, markdown, plot, rows
+
+SHORT = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=2.0)
+
+
+def _write(directory: Path, config: CampaignConfig) -> None:
+    record = run_one(RunTask(seed=3, agents=3, controller="rigidity"), config)
+    directory.mkdir(parents=True)
+    (directory / "results.json").write_text(json.dumps(results_document([record], config, 0.0)))
+
+
+def test_the_undisturbed_campaign_is_every_disturbances_default_level(tmp_path: Path) -> None:
+    _write(tmp_path / "base", SHORT)
+    _write(tmp_path / "delay-100", replace(SHORT, radio_delay_s=0.1))
+    table = rows(campaigns(tmp_path))
+    assert {r["disturbance"] for r in table} == set(DISTURBANCES)
+    delay = [(r["level"], r["campaign"]) for r in table if r["disturbance"] == "radio_delay_s"]
+    assert delay == [(0.0, "base"), (100.0, "delay-100")]
+    assert "| 100 | rigidity | 1 |" in markdown(table, "radio_delay_s")
+    plot(table, "radio_delay_s", tmp_path / "figure.png")
+    assert matplotlib.image.imread(tmp_path / "figure.png").shape[2] in (3, 4)
+    _write(tmp_path / "two", replace(SHORT, radio_delay_s=0.1, neighbour_loss=0.1))
+    with pytest.raises(ValueError, match="more than one disturbance"):
+        rows(campaigns(tmp_path))
