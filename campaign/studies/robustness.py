@@ -8,9 +8,10 @@ disturbance level: --noise-scale, --yaw-bias-deg, --radio-delay, --neighbour-los
 one off its default per campaign; the campaign with none is every disturbance's default
 level), prints one Markdown table per disturbance (failure rate with its Wilson 95 %
 interval, failure classes, median error at 2 s of the converged runs, median time to 5 deg
-over every run, rotor contacts), draws one figure per disturbance (failure rate with the
-intervals, and the median error at 2 s, MPC against rigidity) and, with --out, copies each
-campaign's results.json and writes robustness.json (the tables' rows).
+and median final error over every run, rotor contacts), draws one figure per disturbance
+(failure rate with the intervals, the median error at 2 s and the median final error, MPC
+against rigidity) and, with --out, copies each campaign's results.json and writes
+robustness.json (the tables' rows).
 """
 
 from __future__ import annotations
@@ -71,6 +72,8 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
                     "median_e2_deg": None if e2 is None else float(error_to_angle_deg(e2)),
                     "median_time_to_5deg_all": s["median_time_to_5deg_all"],
                     "below_5deg_rate": s["below_5deg_rate"],
+                    "median_final_deg": None if s["median_final_error"] is None
+                    else float(error_to_angle_deg(s["median_final_error"])),
                     "contact_runs": s["contact_runs"]})
     return sorted(out, key=lambda r: (r["disturbance"], r["level"], r["controller"]))
 
@@ -82,8 +85,8 @@ def _fmt(value: float | None, digits: int = 1) -> str:
 def markdown(table_rows: list[dict], key: str) -> str:
     lines = [f"| {DISTURBANCES[key][0]} | ctrl | runs | failed | fail % [Wilson 95 %] "
              "| diverged | stuck | median e(2 s) deg | median t to 5 deg (s, all runs) "
-             "| below 5 deg % | contact runs |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| below 5 deg % | median final deg (all runs) | contact runs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in (r for r in table_rows if r["disturbance"] == key):
         low, high = r["wilson95"]
         t5 = r["median_time_to_5deg_all"]
@@ -92,19 +95,20 @@ def markdown(table_rows: list[dict], key: str) -> str:
             f"| {100 * r['fail_rate']:.1f} [{100 * low:.1f}, {100 * high:.1f}] "
             f"| {r['diverged']} | {r['stuck']} | {_fmt(r['median_e2_deg'])} "
             f"| {'never' if t5 is None else f'{t5:.2f}'} | {100 * r['below_5deg_rate']:.0f} "
-            f"| {r['contact_runs']} |")
+            f"| {_fmt(r['median_final_deg'], 2)} | {r['contact_runs']} |")
     return "\n".join(lines)
 
 
 def plot(table_rows: list[dict], key: str, out: Path) -> None:
-    """Failure rate with Wilson 95 % intervals (left) and median error at 2 s (right)."""
+    """Failure rate with Wilson 95 % intervals, median error at 2 s, median final error."""
     plt = _pyplot()
-    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4))
-    for controller in ("mpc", "rigidity"):
+    fig, (left, right, last) = plt.subplots(1, 3, figsize=(13, 3.4))
+    span = max((r["level"] for r in table_rows if r["disturbance"] == key), default=1.0) or 1.0
+    for side, controller in ((-1, "mpc"), (1, "rigidity")):
         mine = [r for r in table_rows if r["disturbance"] == key and r["controller"] == controller]
         if not mine:
             continue
-        levels = [r["level"] for r in mine]
+        levels = [r["level"] + side * 0.012 * span for r in mine]  # bars side by side
         rates = [100 * r["fail_rate"] for r in mine]
         below = [100 * (r["fail_rate"] - r["wilson95"][0]) for r in mine]
         above = [100 * (r["wilson95"][1] - r["fail_rate"]) for r in mine]
@@ -113,14 +117,19 @@ def plot(table_rows: list[dict], key: str, out: Path) -> None:
         points = [(r["level"], r["median_e2_deg"]) for r in mine if r["median_e2_deg"] is not None]
         right.plot([p[0] for p in points], [p[1] for p in points], marker="o",
                    color=COLOURS[controller], label=controller)
+        finals = [(r["level"], r["median_final_deg"]) for r in mine
+                  if r["median_final_deg"] is not None]
+        last.plot([p[0] for p in finals], [p[1] for p in finals], marker="o",
+                  color=COLOURS[controller], label=controller)
     left.set_ylabel("failed runs (%), Wilson 95 %")
     right.set_ylabel("median error at 2 s (deg), converged")
-    for ax in (left, right):
+    last.set_ylabel("median final error (deg), all runs")
+    for ax in (left, right, last):
         ax.set_xlabel(DISTURBANCES[key][0])
         ax.grid(alpha=0.3)
         ax.legend()
-    left.set_ylim(bottom=0.0)
-    right.set_ylim(bottom=0.0)
+    for ax in (left, right, last):
+        ax.set_ylim(bottom=0.0)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
