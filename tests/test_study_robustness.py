@@ -11,7 +11,14 @@ import matplotlib.image
 import pytest
 
 from campaign.montecarlo import CampaignConfig, RunTask, results_document, run_one
-from campaign.studies.robustness import DISTURBANCES, campaigns, markdown, plot, rows
+from campaign.studies.robustness import (
+    DISTURBANCES,
+    campaigns,
+    markdown,
+    markdown_by_group,
+    plot,
+    rows,
+)
 
 SHORT = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=2.0)
 
@@ -30,6 +37,8 @@ def test_the_undisturbed_campaign_is_every_disturbances_default_level(tmp_path: 
     delay = [(r["level"], r["campaign"]) for r in table if r["disturbance"] == "radio_delay_s"]
     assert delay == [(0.0, "base"), (100.0, "delay-100")]
     assert "| 100 | rigidity | 1 |" in markdown(table, "radio_delay_s")
+    by_group = markdown_by_group(table, "radio_delay_s").splitlines()
+    assert by_group[0].endswith("| rigidity 3 |") and by_group[3].startswith("| 100 | ")
     plot(table, "radio_delay_s", tmp_path / "figure.png")
     assert matplotlib.image.imread(tmp_path / "figure.png").shape[2] in (3, 4)
     _write(tmp_path / "two", replace(SHORT, radio_delay_s=0.1, neighbour_loss=0.1))

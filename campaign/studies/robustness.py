@@ -60,6 +60,9 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
             level = round(config.get(key, default) * scale, 6)
             for controller, groups in document["summary"].items():
                 s = groups["all"]
+                finals = {g: None if v["median_final_error"] is None
+                          else float(error_to_angle_deg(v["median_final_error"]))
+                          for g, v in groups.items() if g != "all"}
                 low, high = wilson_interval(s["failed"], s["runs"])
                 e2 = s["median_error_2s"]
                 out.append({
@@ -74,7 +77,7 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
                     "below_5deg_rate": s["below_5deg_rate"],
                     "median_final_deg": None if s["median_final_error"] is None
                     else float(error_to_angle_deg(s["median_final_error"])),
-                    "contact_runs": s["contact_runs"]})
+                    "contact_runs": s["contact_runs"], "median_final_deg_by_group": finals})
     return sorted(out, key=lambda r: (r["disturbance"], r["level"], r["controller"]))
 
 
@@ -96,6 +99,24 @@ def markdown(table_rows: list[dict], key: str) -> str:
             f"| {r['diverged']} | {r['stuck']} | {_fmt(r['median_e2_deg'])} "
             f"| {'never' if t5 is None else f'{t5:.2f}'} | {100 * r['below_5deg_rate']:.0f} "
             f"| {_fmt(r['median_final_deg'], 2)} | {r['contact_runs']} |")
+    return "\n".join(lines)
+
+
+def markdown_by_group(table_rows: list[dict], key: str) -> str:
+    """The median final error (deg, every run) per agent count: which graphs a disturbance
+    hurts (fig4-3's links are all mutual, fig4-4's and fig4-5's not)."""
+    mine = [r for r in table_rows if r["disturbance"] == key]
+    columns = [(c, g) for c in ("mpc", "rigidity")
+               for g in sorted({g for r in mine if r["controller"] == c
+                                for g in r["median_final_deg_by_group"]})]
+    lines = [f"| {DISTURBANCES[key][0]} | " + " | ".join(f"{c} {g}" for c, g in columns) + " |",
+             "|---" * (len(columns) + 1) + "|"]
+    for level in sorted({r["level"] for r in mine}):
+        cells = []
+        for c, g in columns:
+            row = next((r for r in mine if r["level"] == level and r["controller"] == c), None)
+            cells.append(_fmt(row["median_final_deg_by_group"].get(g) if row else None, 2))
+        lines.append(f"| {level:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -146,6 +167,8 @@ def main(directory: Path = typer.Argument(..., help="A directory of campaign dir
     for key in DISTURBANCES:
         if any(r["disturbance"] == key for r in table_rows):
             print(markdown(table_rows, key))
+            print()
+            print(markdown_by_group(table_rows, key))
             print()
             if figures is not None:
                 plot(table_rows, key, figures / f"robust-{key.replace('_', '-')}.png")
