@@ -39,6 +39,9 @@ class FlightSetup:
     control_rate_hz: float = 50.0
     seed: int = 0
     noise: bool = True
+    noise_shape: str = "gaussian"
+    """'gaussian' (VehicleParams' noise values are standard deviations) or 'uniform' (they
+    are full widths of uniform noise, the authors' model): simulator.sensors.draw_noise."""
     bearing_frame: str = "yaw"
     physics_dt_s: float = 1e-3
     inner_loop_hz: float = 200.0
@@ -48,8 +51,9 @@ class FlightSetup:
     motion: TrivialMotion = field(default_factory=TrivialMotion)
     core: AgentCoreConfig = field(default_factory=AgentCoreConfig)
     radio_delay_s: float = 0.0
-    """One-way delay of every message on the radio: own bearings (mocap) arrive this late,
-    neighbours' yaws and bearings twice as late; the vehicle's state is onboard (undelayed)."""
+    """One-way delay of every message on the radio: own bearings (mocap) and neighbours' yaws
+    arrive this late, neighbours' bearings (relayed own bearings) twice as late; the vehicle's
+    state is onboard (undelayed)."""
     measured_scale: bool = True
     """Every agent gets the formation's scale s_F from the true positions, over the radio, as
     the ground station sends it from the mocap in MotionRef.scale_m (the NMPC's d_hat)."""
@@ -60,6 +64,10 @@ class FlightSetup:
     fov_deg: float | None = None
     """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
     it gives no bearing. None: 360 deg."""
+    neighbour_loss: float = 0.0
+    """Probability that a neighbour's message (its yaw and bearings, one packet per
+    publisher, receiver and control step) is lost; drawn from its own generator seeded by
+    `seed`, so the sensor noise's stream is the same with and without loss."""
     prephase_s: float = 0.0
     """Seconds flown towards `run_flight`'s `prephase` formation before the target switches
     to `desired` (the authors' MultiQuadInit.m: 1 s at the start positions); the error
@@ -147,9 +155,11 @@ class Radio:
 
 def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                          setup: FlightSetup, params: VehicleParams,
-                         rng: np.random.Generator, radio: Radio | None = None) -> int:
+                         rng: np.random.Generator, radio: Radio | None = None,
+                         loss_rng: np.random.Generator | None = None) -> int:
     """Feed every core what its process would receive at this instant; returns how many
-    edges' bearings the camera did not see."""
+    edges' bearings the camera did not see. With a `loss_rng`, each neighbour message is
+    lost with probability setup.neighbour_loss."""
     now = swarm.time_s
     radio = radio or Radio(0.0)
     biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
@@ -158,7 +168,7 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
     measurements = emulate_bearings(
         swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
         noise_sigma=params.noise_bearing if setup.noise else 0.0, fov_deg=setup.fov_deg,
-        rng=rng, stamp_s=now)
+        rng=rng, stamp_s=now, noise_shape=setup.noise_shape)
     by_observer: dict[int, list] = {}
     for m in measurements:
         by_observer.setdefault(m.observer, []).append(m)
@@ -186,8 +196,10 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         yaw = publisher.own_yaw()
         stamps = publisher.bearing_stamps(targets)
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
+        lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
+                else None)
         for other, core in enumerate(cores):
-            if other == index:
+            if other == index or (lost is not None and lost[other]):
                 continue
             radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
             radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,
@@ -241,7 +253,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     rng = np.random.default_rng(setup.seed + 7919)
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
                            inner_loop_hz=setup.inner_loop_hz, seed=setup.seed,
-                           noise=setup.noise)
+                           noise=setup.noise, noise_shape=setup.noise_shape)
     start_positions = np.asarray(start_positions, float).reshape(desired.n, 3)
     swarm.reset_hover(start_positions, np.asarray(start_yaws, float))
     pre_steps = int(round(setup.prephase_s * setup.control_rate_hz)) if prephase else 0
@@ -257,6 +269,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     failure, fallbacks = None, 0
     lowest_z = float(np.min(start_positions[:, 2])) if len(start_positions) else float("nan")
     radio = Radio(setup.radio_delay_s)
+    loss_rng = (np.random.default_rng([setup.seed, 104729]) if setup.neighbour_loss > 0.0
+                else None)
     gates = [CommandGate(params) for _ in cores]
     extremes = Extremes()
     extremes.update(swarm)
@@ -266,7 +280,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             reference = reference_from_spec(desired)
             for core in cores:
                 core.set_reference(reference)
-        unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio)
+        unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio,
+                                      loss_rng)
         if k > 0:
             view_counts += (unseen, len(desired.edges))
         try:

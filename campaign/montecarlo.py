@@ -43,7 +43,7 @@ from simulator.starts import (
     random_start,
 )
 
-NOISE_MODELS = ("gaussian", "authors-std")
+NOISE_MODELS = ("gaussian", "authors-std", "uniform")
 INNER_LOOPS = ("project", "authors-approx")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
@@ -91,7 +91,9 @@ class CampaignConfig:
     separation, a 1 s pre-phase towards the start positions; scored over duration_s after)."""
     noise_model: str = "gaussian"
     """'gaussian' (VehicleParams' sigmas) or 'authors-std' (Gaussian with the standard
-    deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))."""
+    deviation of the authors' uniform noise of full width = the same values: sigma/sqrt(12))
+    or 'uniform' (the authors' shape: uniform noise of those full widths,
+    FlightSetup.noise_shape)."""
     inner_loop: str = "project"
     """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
     (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
@@ -108,6 +110,19 @@ class CampaignConfig:
     """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
     tilt_limit_deg: float | None = None
     """The NMPC's soft tilt bound (NmpcConfig.tilt_limit_deg); None: the paper's problem."""
+    # Disturbances (issue 17 item 3, docs/results.md "Beyond the paper"); defaults: none.
+    noise_scale: float = 1.0
+    """The camera bearing noise's sigma times this (0: noiseless bearings; the other sensor
+    noise stays as noise_model gives it)."""
+    yaw_bias_deg: float = 0.0
+    """Per-agent yaw-estimate bias (simulator/yaw_bias.py), alternating in sign: agent k
+    gets (-1)^k times this (yaw_biases)."""
+    radio_delay_s: float = 0.0
+    """FlightSetup.radio_delay_s: own bearings and neighbours' yaws this late, neighbours'
+    bearings (relayed) twice as late."""
+    neighbour_loss: float = 0.0
+    """FlightSetup.neighbour_loss: the share of neighbours' messages (yaw and bearings, one
+    packet per publisher, receiver and step) lost, seeded by the run's seed."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -118,6 +133,7 @@ class CampaignConfig:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
         if not (math.isfinite(self.rigidity_gain) and self.rigidity_gain > 0.0):
             raise ValueError(f"rigidity_gain must be positive, got {self.rigidity_gain!r}")
+        self._check_disturbances()
         if self.draws == "authors" and self.desired != "random":
             raise ValueError("draws 'authors' needs desired 'random'")
         if self.d_hat not in D_HAT_SOURCES:
@@ -126,6 +142,23 @@ class CampaignConfig:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
             raise ValueError("desired 'shipped' needs at least one formation")
+
+    def _check_disturbances(self) -> None:
+        for name, value in (("noise_scale", self.noise_scale),
+                            ("radio_delay_s", self.radio_delay_s)):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (math.isfinite(self.yaw_bias_deg) and abs(self.yaw_bias_deg) <= 180.0):
+            raise ValueError(f"yaw_bias_deg must be within +-180, got {self.yaw_bias_deg!r}")
+        if not (math.isfinite(self.neighbour_loss) and 0.0 <= self.neighbour_loss < 1.0):
+            raise ValueError(f"neighbour_loss must be in [0, 1), got {self.neighbour_loss!r}")
+
+    def yaw_biases(self, n: int) -> tuple[float, ...]:
+        """The per-agent yaw biases (deg): +D, -D, +D, ... (empty for none). Alternating signs
+        put 2 D between consecutive agents, the exchanged-yaw relative yaw's worst pattern."""
+        if self.yaw_bias_deg == 0.0:
+            return ()
+        return tuple(self.yaw_bias_deg * (-1.0) ** k for k in range(n))
 
     def tasks(self) -> list[RunTask]:
         """Seed-major, so that a partial campaign covers every agent count and controller."""
@@ -146,7 +179,9 @@ class CampaignConfig:
                 "collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
                 "fov_constraint": self.fov_constraint, "d_hat": self.d_hat,
-                "tilt_limit_deg": self.tilt_limit_deg}
+                "tilt_limit_deg": self.tilt_limit_deg,
+                "noise_scale": self.noise_scale, "yaw_bias_deg": self.yaw_bias_deg,
+                "radio_delay_s": self.radio_delay_s, "neighbour_loss": self.neighbour_loss}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -157,7 +192,11 @@ class CampaignConfig:
         params = VehicleParams()
         if self.inner_loop == "authors-approx":
             params = authors_inner_loop(params)
-        return params.authors_noise_std() if self.noise_model == "authors-std" else params
+        if self.noise_model == "authors-std":
+            params = params.authors_noise_std()
+        if self.noise_scale != 1.0:
+            params = replace(params, noise_bearing=params.noise_bearing * self.noise_scale)
+        return params
 
     def group_keys(self) -> list[str]:
         """How the summary groups runs: by formation (shipped) or by agent count."""
@@ -323,13 +362,18 @@ def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
         setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
                             control_rate_hz=config.rate_hz, seed=task.seed,
                             noise=config.noise, physics_dt_s=config.physics_dt_s,
+                            noise_shape="uniform" if config.noise_model == "uniform"
+                            else "gaussian",
                             inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
                             core=AgentCoreConfig(rigidity=config.rigidity(),
                                                  d_hat_mode=DHatMode(config.d_hat)),
                             ranging=config.d_hat == "measured",
                             prephase_s=PREPHASE_S if prephase else 0.0,
                             fov_deg=config.fov_deg,
-                            bearing_frame="yaw" if config.fov_deg is None else "body")
+                            bearing_frame="yaw" if config.fov_deg is None else "body",
+                            yaw_bias_deg=config.yaw_biases(desired.n),
+                            radio_delay_s=config.radio_delay_s,
+                            neighbour_loss=config.neighbour_loss)
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory,

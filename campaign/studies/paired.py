@@ -1,12 +1,12 @@
 """Two campaigns of one controller on the same draws, paired by (formation or agent count, seed).
 
-    python -m campaign.studies.paired runs/shipped-s5/results.json runs/tilt/shipped-t35/results.json \
-        --controller mpc --labels "no bound,35 deg bound"
+    python -m campaign.studies.paired runs/shipped-s5/results.json \
+        runs/tilt/shipped-t35/results.json --controller mpc --labels "no bound,35 deg bound"
 
 Only the draws both flew count. Per group and in all: runs, below 5 deg, median time to 5 deg
 (never = infinite), median final error and e(2 s) (deg), peak tilt median / p95 / max (deg),
-peak speed median / max (m/s), contact runs (closer than two arm lengths); and how many paired runs the second settles
-faster or slower than the first.
+peak speed median / max (m/s), contact runs (closer than two arm lengths); and in how many
+paired runs the second settles faster or slower than the first.
 """
 
 from __future__ import annotations
