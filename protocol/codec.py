@@ -20,6 +20,7 @@ MAX_PAYLOAD = 64 * 1024
 """Bytes; larger payloads are rejected before unpacking (and refused by encode)."""
 
 M = TypeVar("M", bound=Message)
+_ENVELOPE = frozenset({"v", "type"})
 
 
 def encode(msg: Message) -> bytes:
@@ -60,12 +61,13 @@ def header_of(raw: Any) -> tuple[str, int, float] | None:
 def unpack(payload: Any) -> Any:
     """The msgpack object in a payload (bytes-like, at most MAX_PAYLOAD), not yet checked to
     be a message: decode_unpacked does that. Raises ProtocolError."""
-    if not isinstance(payload, bytes | bytearray | memoryview):
+    if type(payload) is not bytes and not isinstance(payload, bytes | bytearray | memoryview):
         raise ProtocolError(f"decode: payload is {type(payload).__name__}, not bytes")
     if len(payload) > MAX_PAYLOAD:
         raise ProtocolError(f"decode: {len(payload)} bytes, above {MAX_PAYLOAD}")
     try:
-        return msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+        return msgpack.unpackb(payload if type(payload) is bytes else bytes(payload),
+                               raw=False, strict_map_key=True, use_list=True)
     except Exception as exc:
         raise ProtocolError(f"decode: not msgpack ({type(exc).__name__})") from None
 
@@ -109,13 +111,18 @@ def _decode(raw: Any, expected_type: type[Message] | None) -> Message:
         raise ProtocolError(f"decode: unknown message type {str(tag)[:40]!r}")
     if expected_type is not None and cls is not expected_type:
         raise ProtocolError(f"decode: got {tag}, expected {expected_type.__name__}")
-    specs = cls.field_specs()
-    names = {name for name, _ in specs}
-    missing = names - raw.keys()
-    if missing:
-        raise ProtocolError(f"decode: {tag} lacks {sorted(missing)}")
-    unknown = raw.keys() - names - {"v", "type"}
-    if unknown:
+    # the arrays first, straight from the map: a hostile sample (a NaN among the values) is
+    # refused before the rest of it is looked at; each field is checked once, by its spec
+    # (protocol/fields.py), in decode_plan's order
+    try:
+        values = {name: spec.decode(raw[name], where) for name, spec, where in cls.decode_plan()}
+    except KeyError:
+        values = {}
+    names = cls.field_names()
+    if len(raw) != len(names) + 2 or len(values) != len(names):
+        missing = names - raw.keys()
+        if missing:
+            raise ProtocolError(f"decode: {tag} lacks {sorted(missing)}")
+        unknown = raw.keys() - names - _ENVELOPE
         raise ProtocolError(f"decode: {tag} has unknown fields {sorted(map(str, unknown))[:5]}")
-    kwargs = {name: spec.from_wire(raw[name], f"{tag}.{name}") for name, spec in specs}
-    return cls(**kwargs)  # __post_init__ re-checks and runs the cross-field checks
+    return cls.from_checked(values)

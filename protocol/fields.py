@@ -37,6 +37,10 @@ class Spec:
     def to_wire(self, value: Any) -> Any:
         return value
 
+    def decode(self, raw: Any, where: str) -> Any:
+        """check(from_wire(raw)): the decoder's one call per field (Array avoids a copy)."""
+        return self.check(self.from_wire(raw, where), where)
+
 
 @dataclass(frozen=True)
 class Float(Spec):
@@ -47,9 +51,13 @@ class Float(Spec):
     unknown: float | None = None
 
     def check(self, value: Any, where: str) -> float:
+        if type(value) is float:  # the common case, without the ABC check below
+            return self._in_range(value, where)
         if isinstance(value, bool) or not isinstance(value, Real):
             raise ProtocolError(f"{where}: expected a number, got {type(value).__name__}")
-        x = float(value)
+        return self._in_range(float(value), where)
+
+    def _in_range(self, x: float, where: str) -> float:
         if not math.isfinite(x):
             raise ProtocolError(f"{where}: not finite ({x})")
         if x == self.unknown:
@@ -67,6 +75,10 @@ class Int(Spec):
     hi: int = 2**63 - 1
 
     def check(self, value: Any, where: str) -> int:
+        if type(value) is int:  # the common case, without the ABC check below
+            if not self.lo <= value <= self.hi:
+                raise ProtocolError(f"{where}: {value} outside [{self.lo}, {self.hi}]")
+            return value
         if isinstance(value, bool) or not isinstance(value, Integral):
             raise ProtocolError(f"{where}: expected an integer, got {type(value).__name__}")
         n = int(value)
@@ -76,6 +88,8 @@ class Int(Spec):
 
 
 ID = Int(0, MAX_ID)
+_DIM = Int(0, 1024)
+"""An array dimension on the wire (Array._check_shape then applies max_rows)."""
 
 
 @dataclass(frozen=True)
@@ -195,13 +209,26 @@ class Array(Spec):
             arr = np.array(value, dtype=np.float64)
         except Exception as exc:  # ragged lists, objects, strings...
             raise ProtocolError(f"{where}: not a float array ({type(exc).__name__})") from None
+        return self._checked(arr, where)
+
+    def _checked(self, arr: np.ndarray, where: str) -> np.ndarray:
+        """The checks of a float64 array this spec owns; it is made read-only."""
         self._check_shape(arr.shape, where)
+        return self._check_values(arr, where)
+
+    def _check_values(self, arr: np.ndarray, where: str) -> np.ndarray:
         if 0 < arr.size <= SMALL_ARRAY:
             self._check_small(arr, where)
         elif arr.size:
             self._check_large(arr, where)
         arr.setflags(write=False)
         return arr
+
+    def decode(self, raw: Any, where: str) -> np.ndarray:
+        """from_wire (which checks the shape) and the value checks, on the received bytes'
+        own read-only view (no copy: the bytes object is immutable and belongs to the
+        decoded message)."""
+        return self._check_values(self.from_wire(raw, where), where)
 
     def _check_large(self, arr: np.ndarray, where: str) -> None:
         if not float(np.max(np.abs(arr))) <= self.limit:  # NaN fails too
@@ -218,9 +245,11 @@ class Array(Spec):
 
     def _check_small(self, arr: np.ndarray, where: str) -> None:
         """_check_large's checks on floats: the per-step messages' arrays are a few values,
-        where numpy's reductions cost more than the arithmetic."""
+        where numpy's reductions cost more than the arithmetic. The sum is finite exactly
+        when every value is (a NaN or an inf propagates; finite values within the limit
+        cannot overflow)."""
         flat = arr.ravel().tolist()
-        if not all(map(math.isfinite, flat)):
+        if not math.isfinite(sum(flat)) and not all(map(math.isfinite, flat)):
             raise ProtocolError(f"{where}: contains NaN or inf")
         if max(map(abs, flat)) > self.limit:
             raise ProtocolError(f"{where}: magnitude above {self.limit}")
@@ -228,33 +257,41 @@ class Array(Spec):
             raise ProtocolError(f"{where}: value below {self.lo}")
         if self.unit:
             width = arr.shape[-1] if arr.ndim else 1
-            worst = max(abs(math.sqrt(sum(x * x for x in flat[k:k + width])) - 1.0)
+            worst = max(abs(math.hypot(*flat[k:k + width]) - 1.0)
                         for k in range(0, len(flat), width))
             if worst > UNIT_TOL:
                 raise ProtocolError(f"{where}: not unit (|norm - 1| = {worst:.3g})")
 
     def _check_shape(self, shape: tuple[int, ...], where: str) -> None:
-        if len(shape) != len(self.shape) or any(
-                want is not None and got != want
-                for got, want in zip(shape, self.shape, strict=True)):
+        want = self.shape
+        if len(shape) == len(want) and shape[1:] == want[1:] and (
+                shape[0] <= self.max_rows if want[0] is None else shape[0] == want[0]):
+            return
+        if len(shape) != len(want) or any(
+                w is not None and got != w for got, w in zip(shape, want, strict=True)):
             raise ProtocolError(f"{where}: shape {shape}, expected {self._shape_text()}")
-        if shape and self.shape[0] is None and shape[0] > self.max_rows:
+        if shape and want[0] is None and shape[0] > self.max_rows:
             raise ProtocolError(f"{where}: {shape[0]} rows, at most {self.max_rows}")
 
     def _shape_text(self) -> str:
         return "(" + ", ".join("n" if d is None else str(d) for d in self.shape) + ")"
 
     def from_wire(self, raw: Any, where: str) -> np.ndarray:
-        if not isinstance(raw, dict) or set(raw) != {"shape", "data"}:
+        if type(raw) is not dict or len(raw) != 2 or "shape" not in raw or "data" not in raw:
             raise ProtocolError(f"{where}: expected {{'shape', 'data'}} array map")
         shape, data = raw["shape"], raw["data"]
-        if not isinstance(shape, list) or len(shape) != len(self.shape):
+        if type(shape) is not list or len(shape) != len(self.shape):
             raise ProtocolError(f"{where}: bad shape {str(shape)[:40]}")
-        dims = tuple(Int(0, self.max_rows).check(d, f"{where}.shape") for d in shape)
+        dims = tuple(shape)
+        for d in dims:
+            if type(d) is not int or not 0 <= d <= _DIM.hi:
+                _DIM.check(d, f"{where}.shape")
         self._check_shape(dims, where)
-        if not isinstance(data, bytes) or len(data) != 8 * math.prod(dims):
-            raise ProtocolError(f"{where}: data must be {8 * math.prod(dims)} bytes of float64")
-        return np.frombuffer(data, dtype="<f8").reshape(dims)
+        size = dims[0] * dims[1] if len(dims) == 2 else math.prod(dims)
+        if type(data) is not bytes or len(data) != 8 * size:
+            raise ProtocolError(f"{where}: data must be {8 * size} bytes of float64")
+        flat = np.frombuffer(data, dtype="<f8")
+        return flat if len(dims) == 1 else flat.reshape(dims)
 
     def to_wire(self, value: np.ndarray) -> dict[str, Any]:
         return {"shape": list(value.shape), "data": value.astype("<f8").tobytes()}

@@ -95,6 +95,8 @@ class Message:
 
     schema_version: ClassVar[int] = SCHEMA_VERSION
     _specs: ClassVar[tuple[tuple[str, Spec], ...]] = ()
+    _names: ClassVar[frozenset[str]] = frozenset()
+    _plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -106,6 +108,34 @@ class Message:
         if not cls.__dict__.get("_specs"):
             cls._specs = tuple((f.name, f.metadata["spec"]) for f in fields(cls))
         return cls._specs
+
+    @classmethod
+    def field_names(cls) -> frozenset[str]:
+        """The names of field_specs()."""
+        if not cls.__dict__.get("_names"):
+            cls._names = frozenset(name for name, _ in cls.field_specs())
+        return cls._names
+
+    @classmethod
+    def decode_plan(cls) -> tuple[tuple[str, Spec, str], ...]:
+        """(name, validator, where) of every field in the order the decoder checks them:
+        the arrays first (the bulk of a sample, and where a hostile one hides a NaN), so a
+        malformed one is refused before the rest is decoded."""
+        if not cls.__dict__.get("_plan"):
+            specs = cls.field_specs()
+            ordered = sorted(specs, key=lambda item: not isinstance(item[1], Array))
+            cls._plan = tuple((name, spec, f"{cls.__name__}.{name}") for name, spec in ordered)
+        return cls._plan
+
+    @classmethod
+    def from_checked(cls, values: dict[str, Any]) -> Message:
+        """The message of field values that their specs have already checked (the decoder:
+        each field checked once); the cross-field checks run here."""
+        msg = cls.__new__(cls)
+        for name, value in values.items():
+            object.__setattr__(msg, name, value)
+        msg._validate()
+        return msg
 
     def __post_init__(self) -> None:
         cls = type(self)
