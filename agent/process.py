@@ -10,9 +10,10 @@ and a liveliness token.
 Event-driven: a control step runs when a new own-bearing sample arrives (rate-limited to
 the control rate), and by the timer fallback when bearings stop (transport/realtime.py
 run_on_trigger; the fallback steps are counted in the status's timer_ticks). The high-rate
-streams a step reads (the neighbours' bearings, the motion, the zenoh backend's state) are
-polled subscriptions, handled at the start of each step on the control thread; the own
-bearings (the trigger), the formation, the commands and the heartbeat keep their callbacks.
+streams a step reads (the neighbours' bearings, the motion) are polled subscriptions,
+handled at the start of each step on the control thread; the own sensor frame (bearings, and
+with the zenoh backend the vehicle's state: one SimBearings, the trigger), the formation, the
+commands and the heartbeat keep their callbacks.
 
 Modes: agent/mode_machine.py. Offboard: every step reads the vehicle's status. While the
 vehicle is out of offboard the agent brakes (its setpoints reach nothing but keep the stream
@@ -40,7 +41,14 @@ from agent.messages_io import motion_from_message, reference_from_message, scale
 from agent.mode_machine import ModeMachine, VehicleRequest
 from agent.modes import AgentMode, HoldReason, StepMode
 from agent.reference import FormationReference
-from agent.vehicle import CommandStamp, OffboardExit, Vehicle, VehicleError, VehicleStatus
+from agent.vehicle import (
+    CommandStamp,
+    OffboardExit,
+    SensorFrameSource,
+    Vehicle,
+    VehicleError,
+    VehicleStatus,
+)
 from formation.metrics import normalized_bearing_error
 from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
@@ -142,7 +150,10 @@ class AgentProcess:
     def _subscribe(self) -> None:
         swarm = self.bus.swarm
         sub = self.bus.subscribe
-        sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
+        if isinstance(self.vehicle, SensorFrameSource):  # it holds sim/<id>/bearings
+            self.vehicle.add_frame_listener(self._on_own_bearings)
+        else:
+            sub(keys.sim_bearings(swarm, self.id), m.SimBearings, self._on_own_bearings)
         sub(keys.gs_formation(swarm), m.FormationRef, self._on_formation)
         self._motion_sub = sub(keys.gs_motion(swarm), m.MotionRef, self._on_motion,
                                polled=True)
@@ -347,8 +358,8 @@ class AgentProcess:
 
     def _drain_streams(self) -> None:
         """The neighbours' bearings and the motion that arrived since the last step, handled
-        here on the control thread (polled subscriptions: transport.bus); the vehicle's
-        state is drained by its backend's state()."""
+        here on the control thread (polled subscriptions: transport.bus); the zenoh
+        backend's state comes with the own bearings (one sensor frame, sim/<id>/bearings)."""
         self._motion_sub.drain()
         for subscription in self._neighbour_subs.values():
             subscription.drain()

@@ -19,11 +19,13 @@ agent reads it every control step (agent/process.py).
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 from formation.types import ThrustRates, VehicleState
+from protocol.messages import SimBearings
 
 
 class VehicleError(RuntimeError):
@@ -130,3 +132,12 @@ class Vehicle(Protocol):
         ...
 
     def status(self) -> VehicleStatus: ...
+
+
+@runtime_checkable
+class SensorFrameSource(Protocol):
+    """A backend that itself receives its vehicle's sensor frames (sim/<id>/bearings, with
+    the state: the zenoh backend); the agent then takes its own bearings from it instead of
+    subscribing a second time (each frame decoded once)."""
+
+    def add_frame_listener(self, listener: Callable[[SimBearings, str], None]) -> None: ...

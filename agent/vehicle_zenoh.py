@@ -1,20 +1,23 @@
-"""The direct `zenoh` vehicle backend (agent.vehicle.Vehicle): sensed state from
-sim/<id>/state, commands to sim/<id>/command. The simulator plays the flight controller's
-rate loop; it has no autopilot modes on this path, so autopilot_hold() and land() only change
-the reported mode (the agent keeps sending its braking command, or stops sending and the
-simulator's command timeout holds the vehicle)."""
+"""The direct `zenoh` vehicle backend (agent.vehicle.Vehicle): sensed state from the
+simulator's sensor frames (sim/<id>/bearings: one SimBearings per period with the bearings
+and the state; the backend holds that subscription and hands each frame to its listeners,
+the agent's own-bearing handler: one decode per frame), commands to sim/<id>/command. The
+simulator plays the flight controller's rate loop; it has no autopilot modes on this path,
+so autopilot_hold() and land() only change the reported mode (the agent keeps sending its
+braking command, or stops sending and the simulator's command timeout holds the vehicle)."""
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from agent.vehicle import CommandStamp, OffboardExit, VehicleError, VehicleStatus
 from formation.types import ThrustRates, VehicleState
 from protocol import keys
-from protocol.messages import VehicleCommand, VehicleStateMsg
+from protocol.messages import SimBearings, VehicleCommand
 from transport.bus import Bus
 
 LINK_TIMEOUT_S = 0.5
@@ -31,18 +34,27 @@ class ZenohVehicle:
         self._lock = threading.Lock()
         self._state: VehicleState | None = None
         self._armed = True
-        """False once the simulator reports the vehicle crashed (sim/<id>/state)."""
+        """False once the simulator reports the vehicle crashed (its sensor frames)."""
         self._received_s = 0.0
+        self._listeners: list[Callable[[SimBearings, str], None]] = []
         self._command = bus.publisher(keys.sim_command(bus.swarm, agent_id), VehicleCommand)
-        self._state_sub = bus.subscribe(keys.sim_state(bus.swarm, agent_id), VehicleStateMsg,
-                                        self._on_state, polled=True)
-        """Polled: state() handles what arrived, on the caller's (the control) thread."""
+        bus.subscribe(keys.sim_bearings(bus.swarm, agent_id), SimBearings, self._on_frame)
         self.mode = "offboard"
         self._exit = OffboardExit.NONE
         self._sends = 0
         self._resumes = 0
 
-    def _on_state(self, msg: VehicleStateMsg, _key: str) -> None:
+    def add_frame_listener(self, listener: Callable[[SimBearings, str], None]) -> None:
+        """Call listener(frame, key) with each sensor frame, after its state is taken."""
+        self._listeners.append(listener)
+
+    def _on_frame(self, msg: SimBearings, key: str) -> None:
+        if msg.has_state and msg.agent_id == self.agent_id:
+            self._on_state(msg)
+        for listener in self._listeners:
+            listener(msg, key)
+
+    def _on_state(self, msg: SimBearings) -> None:
         state = VehicleState(stamp_s=msg.stamp_s, quaternion=np.asarray(msg.quaternion),
                              rates_body_rad_s=np.asarray(msg.rates_body),
                              velocity_world_m_s=np.asarray(msg.velocity_world),
@@ -64,8 +76,7 @@ class ZenohVehicle:
             time.sleep(0.02)
 
     def state(self) -> VehicleState | None:
-        """The newest state (the samples that arrived are handled first)."""
-        self._state_sub.drain()
+        """The newest state."""
         with self._lock:
             return self._state
 
@@ -94,7 +105,6 @@ class ZenohVehicle:
         self._resumes += 1
 
     def status(self) -> VehicleStatus:
-        self._state_sub.drain()
         with self._lock:
             armed = self._armed
         return VehicleStatus(link_ok=self.link_ok, mode=self.mode, armed=armed,

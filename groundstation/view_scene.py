@@ -25,7 +25,7 @@ from formation.trivial import formation_scale
 from protocol import keys
 from protocol import messages as m
 
-SCENE_KINDS = frozenset({keys.Kind.SIM_MOCAP, keys.Kind.SIM_STATE, keys.Kind.AGENT_BEARINGS,
+SCENE_KINDS = frozenset({keys.Kind.SIM_MOCAP, keys.Kind.SIM_BEARINGS, keys.Kind.AGENT_BEARINGS,
                          keys.Kind.AGENT_STATUS, keys.Kind.AGENT_TRAJECTORY,
                          keys.Kind.GS_FORMATION})
 """The kinds the scene reads; a viewer decodes nothing else."""
@@ -111,8 +111,9 @@ class SceneState:
     def ingest(self, msg: m.Message) -> None:
         if isinstance(msg, m.MocapFrame):
             self.mocap = msg
-        elif isinstance(msg, m.VehicleStateMsg):
-            self.attitudes[msg.agent_id] = np.asarray(msg.quaternion)
+        elif isinstance(msg, m.SimBearings):
+            if msg.has_state:  # the simulator's sensor frame (the mocap bridge's has none)
+                self.attitudes[msg.agent_id] = np.asarray(msg.quaternion)
         elif isinstance(msg, m.AgentBearings):
             self.bearings[msg.agent_id] = msg
         elif isinstance(msg, m.AgentStatus):

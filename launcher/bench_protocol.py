@@ -43,10 +43,12 @@ def _samples() -> dict[str, Callable[[Stamper], Message]]:
         "VehicleCommand": lambda s: m.VehicleCommand(
             agent_id=1, thrust_n=10.0, rates_body=np.zeros(3), built_stamp_s=STAMP,
             source_bearing_stamp_s=STAMP, **s.header()),
-        "VehicleStateMsg": lambda s: m.VehicleStateMsg(
-            agent_id=1, quaternion=np.array([1.0, 0.0, 0.0, 0.0]), rates_body=np.zeros(3),
-            velocity_world=np.zeros(3), accel_body=np.zeros(3), armed=True, **s.header()),
-        "SimBearings": lambda s: m.SimBearings(
+        "SimBearings": lambda s: m.SimBearings(  # the simulator's: bearings and state
+            agent_id=1, targets=(0, 2, 3), bearings=bearings, frame="yaw",
+            measured_stamp_s=STAMP, missing=(), quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
+            rates_body=np.zeros(3), velocity_world=np.zeros(3), accel_body=np.zeros(3),
+            armed=True, **s.header()),
+        "SimBearings, no state": lambda s: m.SimBearings(  # the mocap bridge's
             agent_id=1, targets=(0, 2, 3), bearings=bearings, frame="yaw",
             measured_stamp_s=STAMP, missing=(), **s.header()),
         "MotionRef": lambda s: m.MotionRef(

@@ -26,7 +26,6 @@ from protocol.messages import (
     SimBearings,
     Stamper,
     VehicleCommand,
-    VehicleStateMsg,
 )
 from protocol.receive import RateLimitedLog, RejectCounter, SequenceTracker, receive
 
@@ -36,6 +35,6 @@ __all__ = [
     "AgentBearings", "AgentStatus", "AgentTrajectory", "Command", "Congestion",
     "FormationRef", "GsHeartbeat", "KeySpec", "Kind", "Message", "MocapFrame", "MotionRef",
     "Priority", "ProtocolError", "QoS", "RateLimitedLog", "RejectCounter", "SequenceTracker",
-    "SimBearings", "Stamper", "VehicleCommand", "VehicleStateMsg",
+    "SimBearings", "Stamper", "VehicleCommand",
     "decode", "encode", "parse_key", "receive",
 ]

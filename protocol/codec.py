@@ -14,13 +14,16 @@ from typing import Any, TypeVar, overload
 import msgpack
 
 from protocol.errors import ProtocolError
-from protocol.messages import MESSAGE_TYPES, SCHEMA_VERSION, Message
+from protocol.messages import MESSAGE_TYPES, RETIRED_TYPES, SCHEMA_VERSION, Message
 
 MAX_PAYLOAD = 64 * 1024
 """Bytes; larger payloads are rejected before unpacking (and refused by encode)."""
 
 M = TypeVar("M", bound=Message)
 _ENVELOPE = frozenset({"v", "type"})
+_VERSION_HINT = {4: "schema 4 sent a vehicle's state and bearings as two messages "
+                    "(VehicleStateMsg on sim/<id>/state, SimBearings); schema 5 sends one "
+                    "SimBearings with the state"}
 
 
 def encode(msg: Message) -> bytes:
@@ -104,10 +107,14 @@ def _decode(raw: Any, expected_type: type[Message] | None) -> Message:
         raise ProtocolError("decode: missing or non-integer schema version 'v'")
     if version != SCHEMA_VERSION:
         raise ProtocolError(f"decode: schema version {version}, this build speaks "
-                            f"{SCHEMA_VERSION}")
+                            f"{SCHEMA_VERSION} (the sender runs another release: "
+                            f"{_VERSION_HINT.get(version, 'update both')})")
     tag = raw.get("type")
     cls = MESSAGE_TYPES.get(tag) if isinstance(tag, str) else None
     if cls is None:
+        retired = RETIRED_TYPES.get(tag) if isinstance(tag, str) else None
+        if retired:
+            raise ProtocolError(f"decode: {tag} is retired: {retired}")
         raise ProtocolError(f"decode: unknown message type {str(tag)[:40]!r}")
     if expected_type is not None and cls is not expected_type:
         raise ProtocolError(f"decode: got {tag}, expected {expected_type.__name__}")

@@ -32,7 +32,6 @@ class Kind(StrEnum):
     AGENT_TRAJECTORY = "agent/trajectory"
     AGENT_ALIVE = "agent/alive"
     SIM_BEARINGS = "sim/bearings"
-    SIM_STATE = "sim/state"
     SIM_COMMAND = "sim/command"
     SIM_MOCAP = "sim/mocap"
     SIM_ALIVE = "sim/alive"
@@ -50,7 +49,7 @@ class Kind(StrEnum):
 
 _PER_AGENT = frozenset({Kind.AGENT_BEARINGS, Kind.AGENT_STATUS,
                         Kind.AGENT_TRAJECTORY, Kind.AGENT_ALIVE, Kind.SIM_BEARINGS,
-                        Kind.SIM_STATE, Kind.SIM_COMMAND})
+                        Kind.SIM_COMMAND})
 
 
 class Congestion(StrEnum):
@@ -109,9 +108,9 @@ KEY_TABLE: dict[Kind, KeySpec] = {s.kind: s for s in (
     KeySpec(Kind.AGENT_ALIVE, "agent <id>", ("gs", "agents", "sim"), None, None, _TOKEN,
             "liveliness token"),
     KeySpec(Kind.SIM_BEARINGS, "sim", ("agent <id>",), 50.0, m.SimBearings, _CTRL,
-            "emulated onboard bearings, at the control rate: each one triggers a control step"),
-    KeySpec(Kind.SIM_STATE, "sim", ("agent <id>",), 50.0, m.VehicleStateMsg, _CTRL,
-            "onboard sensors, 'zenoh' vehicle backend; published just before the bearings"),
+            "the vehicle's sensor frame at the control rate: emulated onboard bearings and "
+            "(from the simulator) its onboard state, for the 'zenoh' backend; each one "
+            "triggers a control step"),
     KeySpec(Kind.SIM_COMMAND, "agent <id>", ("sim",), 50.0, m.VehicleCommand, _CMD,
             "thrust + rates, 'zenoh' vehicle backend; with 'mavsdk' a record of each "
             "command (latency, monitor, recorder)"),
@@ -230,10 +229,6 @@ def agent_alive(swarm: str, agent_id: int) -> str:
 
 def sim_bearings(swarm: str, agent_id: int) -> str:
     return key(swarm, Kind.SIM_BEARINGS, agent_id)
-
-
-def sim_state(swarm: str, agent_id: int) -> str:
-    return key(swarm, Kind.SIM_STATE, agent_id)
 
 
 def sim_command(swarm: str, agent_id: int) -> str:

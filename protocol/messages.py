@@ -24,12 +24,17 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
 loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
 agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
 carries the received-sample count, the timer-fallback ticks and the control step's CPU time.
-4: AgentStatus carries the solver's own summed time (solve_s), apart from the control step."""
+4: AgentStatus carries the solver's own summed time (solve_s), apart from the control step.
+5: one sensor frame per vehicle per period: SimBearings carries the vehicle's onboard state
+(VehicleStateMsg and the sim/<id>/state key are gone)."""
+RETIRED_TYPES = {"VehicleStateMsg": "schema 5 carries the vehicle's state in SimBearings "
+                                    "on sim/<id>/bearings"}
+"""Message types of earlier schema versions -> what replaced them (for a clear error)."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
@@ -275,11 +280,37 @@ class AgentTrajectory(Message):
 
 # ---------------------------------------------------------------------------- sim/...
 
+def _no_state() -> np.ndarray:
+    return NO_STATE
+
+
+NO_STATE = np.zeros(0)
+"""SimBearings' state fields when the sender has no onboard state (the mocap bridge)."""
+NO_STATE.setflags(write=False)
+
+
+def _state(spec: Array) -> Any:
+    return field(metadata={"spec": spec}, repr=False, default_factory=_no_state)
+
+
 @dataclass(frozen=True, eq=False)
 class SimBearings(Message):
-    """sim/<id>/bearings: emulated onboard bearings of agent_id, all measured at
-    measured_stamp_s. Row k (unit, in `frame`: 'yaw' or 'body') points to targets[k];
-    `missing` lists targets the sensor did not see this time (occluded, out of view)."""
+    """sim/<id>/bearings: one vehicle's sensor frame, once per control period: its emulated
+    onboard bearings and, from the simulator, its onboard state (schema 5: one message per
+    vehicle, it was two with sim/<id>/state).
+
+    Bearings: all measured at measured_stamp_s. Row k (unit, in `frame`: 'yaw' or 'body')
+    points to targets[k]; `missing` lists targets the sensor did not see this time
+    (occluded, out of view).
+
+    State (what the vehicle's onboard sensors report; no position: an agent never sees its
+    world position, truth is on sim/mocap for the monitor only): quaternion (4,) [qw, qx,
+    qy, qz] unit, body->world; rates_body (3,) rad/s FLU; velocity_world (3,) m/s ENU;
+    accel_body (3,) specific force, m/s^2 FLU; armed False once the vehicle has crashed
+    (the simulator's rotors stay at minimum, as PX4 disarms on a crash). All four arrays are
+    empty (`has_state` False) from a sender without the onboard state: the mocap bridge (a
+    real vehicle's state comes from its autopilot).
+    """
 
     agent_id: int = _f(ID)
     targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
@@ -287,30 +318,26 @@ class SimBearings(Message):
     frame: str = _f(Str(8, BEARING_FRAMES))
     measured_stamp_s: float = _f(STAMP)
     missing: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    quaternion: np.ndarray = _state(Array((None,), unit=True, max_rows=4))
+    rates_body: np.ndarray = _state(Array((None,), limit=RATE, max_rows=3))
+    velocity_world: np.ndarray = _state(Array((None,), limit=VELOCITY, max_rows=3))
+    accel_body: np.ndarray = _state(Array((None,), limit=ACCEL, max_rows=3))
+    armed: bool = _f(Bool(), default=True)
+
+    @property
+    def has_state(self) -> bool:
+        return len(self.quaternion) == 4
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings")
         _disjoint(self, "targets", "missing")
         if self.agent_id in self.targets or self.agent_id in self.missing:
             raise ProtocolError("SimBearings: an agent cannot measure itself")
-
-
-@dataclass(frozen=True, eq=False)
-class VehicleStateMsg(Message):
-    """sim/<id>/state: what the vehicle's onboard sensors report (no position: an agent
-    never sees its world position; truth is on sim/mocap, for the monitor only).
-
-    quaternion [qw, qx, qy, qz] unit, body->world; rates_body (rad/s, FLU); velocity_world
-    (m/s, ENU); accel_body (specific force, m/s^2, FLU). armed: False once the vehicle has
-    crashed (the simulator's rotors stay at minimum, as PX4 disarms on a crash).
-    """
-
-    agent_id: int = _f(ID)
-    quaternion: np.ndarray = _a(Array((4,), unit=True))
-    rates_body: np.ndarray = _a(Array((3,), limit=RATE))
-    velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
-    accel_body: np.ndarray = _a(Array((3,), limit=ACCEL))
-    armed: bool = _f(Bool(), default=True)
+        sizes = (len(self.quaternion), len(self.rates_body), len(self.velocity_world),
+                 len(self.accel_body))
+        if sizes not in ((0, 0, 0, 0), (4, 3, 3, 3)):
+            raise ProtocolError(f"SimBearings: state sizes {sizes}: all four empty, or "
+                                "quaternion 4 and the others 3")
 
 
 @dataclass(frozen=True, eq=False)

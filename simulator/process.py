@@ -1,9 +1,9 @@
 """The `formation sim` process: vehicles in real time, emulated bearings, mocap truth.
 
-Publishes sim/<id>/state (50 Hz, onboard sensors, with the optional yaw-estimate bias),
-sim/<id>/bearings (default 50 Hz, the agents' control rate: each sample releases a control
-step; (7) or camera frame, noise, dropout, field of view; at equal rates a vehicle's state
-goes out just before its bearings, so the step they release has both fresh) and
+Publishes one sensor frame per vehicle, sim/<id>/bearings (SimBearings, default 50 Hz, the
+agents' control rate: each sample releases a control step): its emulated bearings ((7) or
+camera frame, noise, dropout, field of view) and its onboard state (with the optional
+yaw-estimate bias), so the step a frame releases has both fresh; and
 sim/mocap (30 Hz truth, for the ground station only). Takes sim/<id>/command (thrust and
 body rates) for the direct `zenoh` backend. A vehicle whose commands stop for
 command_timeout_s holds level and descends slowly, as PX4 would; a fresh command resumes it.
@@ -42,8 +42,8 @@ LOG = logging.getLogger("simulator")
 class SimOptions:
     speed: float = 1.0
     tick_s: float = 0.005
-    state_hz: float = 50.0
     bearing_hz: float = 50.0
+    """The sensor frames' rate (SimBearings: bearings and onboard state, per vehicle)."""
     mocap_hz: float = 30.0
     bearing_frame: str = "yaw"
     bearing_noise: float | None = None
@@ -114,8 +114,6 @@ class SimProcess:
     def _declare(self) -> dict:
         swarm = self.bus.swarm
         return {
-            "state": [self.bus.publisher(keys.sim_state(swarm, i), m.VehicleStateMsg)
-                      for i in self.ids],
             "bearings": [self.bus.publisher(keys.sim_bearings(swarm, i), m.SimBearings)
                          for i in self.ids],
             "mocap": self.bus.publisher(keys.sim_mocap(swarm), m.MocapFrame),
@@ -193,16 +191,9 @@ class SimProcess:
                         contact.distance_m)
         self._contacts_logged = len(contacts)
 
-    def publish_states(self) -> None:
-        crashed = self.swarm.crashed()
-        for index, agent_id in enumerate(self.ids):
-            state = apply_yaw_bias(self.swarm.sensed_state(index), float(self._biases[index]))
-            self._publishers["state"][index].put(
-                agent_id=agent_id, quaternion=state.quaternion / np.linalg.norm(state.quaternion),
-                rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
-                accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]))
-
-    def publish_bearings(self, now: float) -> None:
+    def publish_frames(self, now: float) -> None:
+        """One SimBearings per vehicle: its emulated bearings and its onboard state (with the
+        optional yaw-estimate bias), the sensor frame that releases its agent's step."""
         o = self.options
         sigma = self.params.noise_bearing if o.bearing_noise is None else o.bearing_noise
         with self._lock:
@@ -211,15 +202,23 @@ class SimProcess:
                                     frame=o.bearing_frame, noise_sigma=sigma if o.noise else 0.0,
                                     dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,
                                     stamp_s=now)
+        crashed = self.swarm.crashed()
+        by_observer: dict[int, list] = {}
+        for x in measured:
+            by_observer.setdefault(x.observer, []).append(x)
         for index, agent_id in enumerate(self.ids):
-            own = [x for x in measured if x.observer == index]
+            own = by_observer.get(index, [])
             wanted = [self.ids[j] for i, j in edges if i == index]
             targets = tuple(self.ids[x.target] for x in own)
+            state = apply_yaw_bias(self.swarm.sensed_state(index), float(self._biases[index]))
             self._publishers["bearings"][index].put(
                 agent_id=agent_id, targets=targets,
                 bearings=np.array([x.bearing for x in own]).reshape(-1, 3),
                 frame=o.bearing_frame, measured_stamp_s=now,
-                missing=tuple(t for t in wanted if t not in targets))
+                missing=tuple(t for t in wanted if t not in targets),
+                quaternion=state.quaternion / np.linalg.norm(state.quaternion),
+                rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
+                accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]))
 
     def publish_mocap(self) -> None:
         yaws = np.asarray(yaw_from_quaternion(self.swarm.quaternions), float)
@@ -234,8 +233,7 @@ class SimProcess:
         advanced to the loop's time (a lag beyond max_catch_up_s is dropped and counted in
         the loop's slipped_s, never caught up in one burst) and what is due is published."""
         o = self.options
-        periods = {"state": 1 / o.state_hz, "bearings": 1 / o.bearing_hz,
-                   "mocap": 1 / o.mocap_hz}
+        periods = {"bearings": 1 / o.bearing_hz, "mocap": 1 / o.mocap_hz}
         due = dict.fromkeys(periods, 0.0)
 
         def tick() -> bool:
@@ -248,12 +246,9 @@ class SimProcess:
             if lag > 0.0:
                 self.swarm.advance(lag)
             t = self.swarm.time_s
-            if t >= due["state"]:
-                self.log_new_crashes()
-                self.publish_states()
-                due["state"] = t + periods["state"]
             if t >= due["bearings"]:
-                self.publish_bearings(now)
+                self.log_new_crashes()
+                self.publish_frames(now)
                 due["bearings"] = t + periods["bearings"]
             if t >= due["mocap"]:
                 self.publish_mocap()

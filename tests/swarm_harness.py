@@ -358,16 +358,14 @@ def flood_keys(swarm: str, ids: list[int]) -> list[str]:
            keys.gs_heartbeat(swarm), keys.sim_mocap(swarm)]
     for i in ids:
         out += [keys.agent_bearings(swarm, i),
-                keys.sim_bearings(swarm, i), keys.sim_state(swarm, i),
-                keys.sim_command(swarm, i)]
+                keys.sim_bearings(swarm, i), keys.sim_command(swarm, i)]
     return out
 
 
 def agent_flood_keys(swarm: str, agent_id: int, ids: Sequence[int]) -> list[str]:
     """The flooded keys agent `agent_id` (zenoh vehicle backend) subscribes to."""
     out = [keys.gs_formation(swarm), keys.gs_motion(swarm), keys.gs_command(swarm),
-           keys.gs_heartbeat(swarm), keys.sim_bearings(swarm, agent_id),
-           keys.sim_state(swarm, agent_id)]
+           keys.gs_heartbeat(swarm), keys.sim_bearings(swarm, agent_id)]
     return out + [keys.agent_bearings(swarm, i) for i in ids if i != agent_id]
 
 

@@ -358,7 +358,7 @@ def test_scripted_sequence_of_three_formations_is_flown_recorded_and_plotted(tmp
     topics = set(recording_schemas(recording))
     for agent_id in plan.spec.ids:
         for kind in (keys.Kind.AGENT_STATUS, keys.Kind.AGENT_BEARINGS,
-                     keys.Kind.SIM_STATE, keys.Kind.SIM_BEARINGS, keys.Kind.SIM_COMMAND,
+                     keys.Kind.SIM_BEARINGS, keys.Kind.SIM_COMMAND,
                      keys.Kind.AGENT_ALIVE):
             assert keys.key("seq", kind, agent_id) in topics
     for kind in (keys.Kind.SIM_MOCAP, keys.Kind.GS_FORMATION, keys.Kind.GS_MOTION,

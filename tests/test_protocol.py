@@ -37,7 +37,6 @@ from protocol import (
     SimBearings,
     Stamper,
     VehicleCommand,
-    VehicleStateMsg,
     decode,
     encode,
     keys,
@@ -65,9 +64,8 @@ SAMPLES: list[Message] = [
     AgentStatus(3, "flying", "nmpc", 4.2, 12, "Solve_Succeeded", 1, 2, 3,
                 {"state": 0.01, "bearings": 0.03}, 0.12, -1.0, True, **hdr()),
     AgentTrajectory(3, np.linspace(0, 1, 30).reshape(10, 3), 0.3, **hdr()),
-    SimBearings(3, (1,), unit(1, 1, 0)[None], "yaw", T0, (2,), **hdr("sim")),
-    VehicleStateMsg(3, unit(1, 0, 0, 0.1), [0.1, 0.2, 0.3], [1.0, 0, 0], [0, 0, 9.81],
-                    **hdr("sim")),
+    SimBearings(3, (1,), unit(1, 1, 0)[None], "yaw", T0, (2,), unit(1, 0, 0, 0.1),
+                [0.1, 0.2, 0.3], [1.0, 0, 0], [0, 0, 9.81], **hdr("sim")),
     VehicleCommand(3, 14.7, [0.0, 0.1, -0.2], T0, T0 - 0.02, **hdr()),
     MocapFrame((0, 1), [[0, 0, 1.5], [1, 0, 1.5]], [0.0, 1.0], (2,), **hdr("sim")),
     FormationRef(2, "triangle", (0, 1, 2), ((0, 1), (1, 2), (2, 0)),
@@ -156,7 +154,7 @@ def test_decode_rejects_non_finite_scalars_and_arrays(bad):
     raw["yaw_rate_rad_s"] = bad
     with pytest.raises(ProtocolError, match="finite"):
         decode(repack(raw))
-    raw = wire(SAMPLES[4])
+    raw = wire(SAMPLES[3])
     raw["velocity_world"]["data"] = np.array([0.0, bad, 0.0]).astype("<f8").tobytes()
     with pytest.raises(ProtocolError, match="NaN or inf"):
         decode(repack(raw))
@@ -166,10 +164,33 @@ def test_non_unit_bearings_and_quaternions_are_rejected():
     with pytest.raises(ProtocolError, match="not unit"):
         AgentBearings(3, 0.0, 0.0, (1,), [[1.0, 0.1, 0.0]], [T0], **hdr())
     with pytest.raises(ProtocolError, match="not unit"):
-        VehicleStateMsg(3, [1.0, 0.1, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], **hdr("sim"))
+        SimBearings(3, (), np.zeros((0, 3)), "yaw", T0, (), [1.0, 0.1, 0, 0], [0, 0, 0],
+                    [0, 0, 0], [0, 0, 0], **hdr("sim"))
     # within 1e-3 is accepted and kept as sent
     q = np.array([1.0005, 0, 0, 0])
-    assert np.array_equal(VehicleStateMsg(3, q, [0] * 3, [0] * 3, [0] * 3, **hdr()).quaternion, q)
+    assert np.array_equal(SimBearings(3, (), np.zeros((0, 3)), "yaw", T0, (), q, [0] * 3,
+                                      [0] * 3, [0] * 3, **hdr("sim")).quaternion, q)
+
+
+def test_a_sensor_frame_carries_the_whole_state_or_none_of_it():
+    """The mocap bridge sends bearings without a state (empty arrays), the simulator both;
+    half a state is malformed."""
+    bridge = SimBearings(3, (1,), unit(1, 1, 0)[None], "yaw", T0, (), **hdr("sim"))
+    assert not bridge.has_state and decode(encode(bridge)) == bridge
+    assert SAMPLES[3].has_state and decode(encode(SAMPLES[3])) == SAMPLES[3]
+    with pytest.raises(ProtocolError, match="state sizes"):
+        SimBearings(3, (), np.zeros((0, 3)), "yaw", T0, (), unit(1, 0, 0, 0), **hdr("sim"))
+
+
+def test_a_schema_4_state_message_gets_a_clear_version_error():
+    """Schema 4 sent the state apart (VehicleStateMsg on sim/<id>/state): its sample is
+    refused naming the change, not as an unknown type."""
+    raw = {"v": 4, "type": "VehicleStateMsg", "sender": "sim", "seq": 0, "stamp_s": T0,
+           "agent_id": 3}
+    with pytest.raises(ProtocolError, match="schema version 4.*one SimBearings"):
+        decode(msgpack.packb(raw))
+    with pytest.raises(ProtocolError, match="VehicleStateMsg is retired"):
+        decode(msgpack.packb(dict(raw, v=SCHEMA_VERSION)))
 
 
 def test_wrong_shapes_and_mismatched_lengths_are_rejected():
@@ -295,7 +316,7 @@ def test_key_table_qos_blocks_commands_and_drops_telemetry():
     for kind in (Kind.GS_COMMAND, Kind.SIM_COMMAND):
         assert KEY_TABLE[kind].qos.congestion is Congestion.BLOCK
         assert KEY_TABLE[kind].qos.priority.value == "real_time"
-    for kind in (Kind.AGENT_STATUS, Kind.AGENT_TRAJECTORY, Kind.SIM_MOCAP, Kind.SIM_STATE):
+    for kind in (Kind.AGENT_STATUS, Kind.AGENT_TRAJECTORY, Kind.SIM_MOCAP, Kind.SIM_BEARINGS):
         assert KEY_TABLE[kind].qos.congestion is Congestion.DROP
     assert all((s.schema is None) == s.kind.value.endswith("alive") for s in KEY_TABLE.values())
     assert "agent" not in " ".join(KEY_TABLE[Kind.SIM_MOCAP].subscribers)
@@ -427,7 +448,7 @@ def test_bench_protocol_prints_every_message_and_every_kind_of_rejection(tmp_pat
     assert result.exit_code == 0, result.output
     figures = json.loads(out.read_text())
     assert {r["message"] for r in figures["messages"]} >= {"AgentBearings", "VehicleCommand",
-                                                           "VehicleStateMsg", "SimBearings"}
+                                                           "SimBearings"}
     assert all(r["receive_us"] > 0 and r["build_us"] > 0 for r in figures["messages"])
     kinds = {r["kind"] for r in figures["rejects"]}
     assert {"not msgpack", "NaN in an array", "replayed header"} <= kinds

@@ -24,7 +24,7 @@ def test_a_simulator_behind_the_wall_clock_drops_the_lag_and_reports_it(tmp_path
     # a 10 us physics step: several times slower than real time for three vehicles
     options = SimOptions(physics_dt_s=1e-5, noise=False, max_catch_up_s=0.01)
     arrivals: list[float] = []
-    bus.subscribe(keys.sim_state(bus.swarm, spec.ids[0]), m.VehicleStateMsg,
+    bus.subscribe(keys.sim_bearings(bus.swarm, spec.ids[0]), m.SimBearings,
                   lambda _msg, _key: arrivals.append(time.monotonic()))
     try:
         sim = SimProcess(spec, spec.positions + [0.0, 0.0, 2.0], spec.yaws_rad, bus,

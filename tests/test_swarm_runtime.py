@@ -43,8 +43,7 @@ def hostile_payloads(rng: np.random.Generator) -> list[bytes]:
 def subscribed_keys() -> list[str]:
     s = "default"
     per_agent = [f(s, i) for i in SPEC.ids for f in (keys.agent_bearings,
-                                                     keys.sim_bearings, keys.sim_state,
-                                                     keys.sim_command)]
+                                                     keys.sim_bearings, keys.sim_command)]
     return per_agent + [keys.gs_formation(s), keys.gs_motion(s), keys.gs_command(s),
                         keys.gs_heartbeat(s), keys.sim_mocap(s)]
 
