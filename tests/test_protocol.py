@@ -177,7 +177,8 @@ def test_a_sensor_frame_carries_the_whole_state_or_none_of_it():
     half a state is malformed."""
     bridge = SimBearings(3, (1,), unit(1, 1, 0)[None], "yaw", T0, (), **hdr("sim"))
     assert not bridge.has_state and decode(encode(bridge)) == bridge
-    assert SAMPLES[3].has_state and decode(encode(SAMPLES[3])) == SAMPLES[3]
+    sim = decode(encode(SAMPLES[3]), SimBearings)
+    assert sim.has_state and sim == SAMPLES[3]
     with pytest.raises(ProtocolError, match="state sizes"):
         SimBearings(3, (), np.zeros((0, 3)), "yaw", T0, (), unit(1, 0, 0, 0), **hdr("sim"))
 
