@@ -10,7 +10,9 @@ time around each NMPC solve, agent/solver_clock.py), the Python around it in the
 step (control_cpu_s - solve_s) and the rest (I/O: receiving, sending, publishing, Zenoh's
 threads); "non-solver" is the whole process minus the solver. Also received samples/s per
 agent, the simulator's CPU and slip, the final error, and the load average (other sessions
-may share the machine).
+may share the machine). After each flight (outside the measured window) it sends one
+`emergency_stop` and prints when the last vehicle's braking command arrived
+(launcher/estop_probe.py).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from rich.table import Table
 
 from formation.cache import new_run_dir
 from formation.spec import load_formation
+from launcher.estop_probe import measure_estop
 from launcher.report import SwarmObserver
 from launcher.swarm import SwarmPlan, run_swarm
 from launcher.swarm_cli import resolve_swarm_formation
@@ -99,6 +102,13 @@ def _solve_percentiles(observer: SwarmObserver | None) -> tuple[float, float, fl
     return float(worst[0]), float(worst[1]), float(worst[2])
 
 
+def _worst_ms(latencies: dict[int, float | None]) -> float | None:
+    """The last vehicle's braking command after the stop (ms); None if one never came."""
+    if not latencies or any(v is None for v in latencies.values()):
+        return None
+    return 1e3 * max(v for v in latencies.values() if v is not None)
+
+
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
               stop: threading.Event) -> dict:
     log_dir = new_run_dir(f"bench-swarm-{n}")
@@ -108,7 +118,12 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
                      listen=f"tcp/127.0.0.1:{free_tcp_port()}",
                      mavlink_base_port=30000 + 64 * (n % 100))
     sampler = FlightSampler(log_dir)
-    report = run_swarm(plan, stop, sampler)
+    estop: dict[int, float | None] = {}
+
+    def emergency_stop(observer: SwarmObserver) -> None:
+        estop.update(measure_estop(observer.bus, list(plan.spec.ids)))
+
+    report = run_swarm(plan, stop, sampler, after_flight=emergency_stop)
     start, end = sampler.start, sampler.end
     if start is None or end is None:
         raise RuntimeError(f"the {n}-agent swarm ended before it was sampled (logs: {log_dir})")
@@ -136,6 +151,8 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
             "received_per_agent_per_s": sum(received) / max(len(received), 1),
             "sim_cpu": cpu.get("sim", 0.0) / wall, "sim_slip_s": report.sim_slipped_s,
             "final_error_deg": report.final_error_deg,
+            "estop_ms": {str(i): None if v is None else 1e3 * v for i, v in estop.items()},
+            "estop_ms_worst": _worst_ms(estop),
             "load_avg_1min": [start["load"], end["load"]], "cores": psutil.cpu_count()}
 
 
@@ -144,7 +161,8 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
     for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
                    "latency p50/p99 ms",
                    "CPU/agent solver + step py + I/O = non-solver", "recv/s/agent",
-                   "sim CPU, slip", "final error deg", "load avg"):
+                   "sim CPU, slip", "final error deg", "e-stop -> all braking ms",
+                   "load avg"):
         table.add_column(column, justify="right")
     for r in rows:
         table.add_row(
@@ -157,6 +175,7 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
             f"{r['received_per_agent_per_s']:.0f}",
             f"{100 * r['sim_cpu']:.0f} %, {r['sim_slip_s'] or 0:.2f} s",
             f"{r['final_error_deg'] if r['final_error_deg'] is not None else float('nan'):.2f}",
+            "not all" if r["estop_ms_worst"] is None else f"{r['estop_ms_worst']:.0f}",
             f"{r['load_avg_1min'][0]:.1f} -> {r['load_avg_1min'][1]:.1f}")
     return table
 
@@ -175,8 +194,9 @@ def bench_swarm(
 ) -> None:
     """Fly headless swarms of each size; print misses, timer steps, solve and latency
     percentiles, CPU per agent (solver + the control step's Python + I/O, and the
-    non-solver sum), received samples/s, the simulator's CPU and slip, the final error and
-    the load average."""
+    non-solver sum), received samples/s, the simulator's CPU and slip, the final error, the
+    emergency stop's latency (after the flight: gs/command emergency_stop -> the last
+    vehicle's braking command) and the load average."""
     console = Console(width=max(Console().width, 150))
     stop = stop_on_signals()  # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
     rows = []

@@ -274,9 +274,12 @@ def prebuild_solver(plan: SwarmPlan) -> None:
 
 
 def run_swarm(plan: SwarmPlan, stop: threading.Event,
-              on_progress: Callable[[float, SwarmObserver], None] | None = None
+              on_progress: Callable[[float, SwarmObserver], None] | None = None,
+              after_flight: Callable[[SwarmObserver], None] | None = None
               ) -> SwarmReport:
-    """Run the swarm for plan.duration_s (or until stop); return the report."""
+    """Run the swarm for plan.duration_s (or until stop); return the report.
+    after_flight(observer), if given, runs once the flight is over (the report's window has
+    ended) and before the swarm is stopped (the benchmark's emergency stop)."""
     prebuild_solver(plan)
     router, observer_bus = open_rendezvous(plan)
     swarm = Swarm(plan)
@@ -293,8 +296,11 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
             if plan.piloted and pilot_done(swarm, observer):
                 break
             stop.wait(0.2)
+        observer.end_s = time.time()
+        if after_flight is not None and not stop.is_set():
+            after_flight(observer)
     finally:
-        if observer is not None:
+        if observer is not None and observer.end_s is None:
             observer.end_s = time.time()
         codes = swarm.stop()
         if observer is not None:

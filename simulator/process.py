@@ -75,6 +75,13 @@ class CommandStats:
     failsafes: int = 0
 
 
+def _built_on_a_bearing(source_bearing_s: float, built_s: float) -> bool:
+    """A command counts in the bearing -> command latency only if a bearing went into it:
+    one built on none (an emergency stop's braking command, a step without bearings)
+    carries its build time as its source stamp (or 0)."""
+    return source_bearing_s > 0 and source_bearing_s != built_s
+
+
 class SimProcess:
     def __init__(self, spec: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
                  bus: Bus, params: VehicleParams, options: SimOptions) -> None:
@@ -135,7 +142,7 @@ class SimProcess:
             self._pending[index] = ThrustRates(msg.thrust_n, np.asarray(msg.rates_body))
             self._last_command_s[index] = now
             self.stats.received += 1
-            if msg.source_bearing_stamp_s > 0:
+            if _built_on_a_bearing(msg.source_bearing_stamp_s, msg.built_stamp_s):
                 self.stats.latencies_ms.append(1e3 * (now - msg.source_bearing_stamp_s))
 
     def _on_mavlink_setpoint(self, index: int, setpoint: RateSetpoint) -> None:
@@ -150,7 +157,7 @@ class SimProcess:
         if match is None:
             return
         self.stats.mavsdk_latencies_ms.append(1e3 * (match.received_s - match.record.built_s))
-        if match.record.source_bearing_s > 0:
+        if _built_on_a_bearing(match.record.source_bearing_s, match.record.built_s):
             self.stats.latencies_ms.append(
                 1e3 * (match.received_s - match.record.source_bearing_s))
 

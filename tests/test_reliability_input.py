@@ -31,6 +31,7 @@ from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from formation.types import ThrustRates, VehicleState
 from formation.vehicle import VehicleParams
+from launcher.estop_probe import BrakingWatch
 from protocol import FormationRef, GsHeartbeat, RejectCounter, SequenceTracker, encode, receive
 from protocol import messages as m
 from protocol.messages import Stamper
@@ -296,6 +297,7 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
         from protocol import keys
 
         operator = obs.bus.publisher(keys.gs_command("flood"), m.Command)
+        braking = BrakingWatch(obs.bus)
         flooder = swarm.procs.spawn("flood2", [
             PYTHON, "-m", "tests.swarm_harness", "flood", swarm.endpoint, "flood",
             ",".join(map(str, SPEC.ids)), "3000", "1000", "2", str(tmp_path / "f2.json"),
@@ -307,6 +309,7 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
         operator.put(command="emergency_stop", target="all")
         for _ in range(100):
             operator.put(command="start", target="all")
+        estop = braking.wait(t_stop, SPEC.ids, 3.0)  # each vehicle's braking command
         reached = obs.wait_modes({"emergency"}, SPEC.ids, 3.0)
         latency = time.time() - t_stop
         print(f"flight {time.monotonic() - t_start:.1f} s")
@@ -319,7 +322,9 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
           f"{expected}), error during flood {error_deg_of(errors_during):.2f} deg, after "
           f"{flood_error:.2f} deg ({settle_s:.1f} s after), sim rejected "
           f"{sim_stats.get('rejected_messages')}, "
-          f"estop reached all in < {latency:.2f} s, commands checked "
+          f"estop -> braking command at each vehicle (ms) "
+          f"{ {i: None if v is None else round(1e3 * v, 1) for i, v in estop.items()} }, "
+          f"statuses all 'emergency' in < {latency:.2f} s, commands checked "
           f"{sum(len(v) for v in obs.commands.values())}")
     assert all(alive.values()) and stats_ok, alive
     assert sum(sent.values()) == FLOOD_COUNT
@@ -330,6 +335,7 @@ def test_swarm_survives_a_hostile_flood_and_an_estop_gets_through(tmp_path: Path
     assert "sim/mocap: rejected message" in gs_log
     assert settled and flood_error <= THRESHOLD_DEG
     assert reached, {i: obs.modes.get(i) for i in SPEC.ids}
+    assert all(v is not None for v in estop.values()), estop  # every vehicle braked
     assert not obs.bad_commands, obs.bad_commands[:5]
     assert sum(len(v) for v in obs.commands.values()) > 1000
 
