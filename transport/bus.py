@@ -101,7 +101,6 @@ class Bus:
         self.swarm = swarm
         self.sender = sender
         self.rejects = RejectCounter(logger or LOG)
-        self.tracker = SequenceTracker()
         self.received = 0
         self.ignored = 0
         """Samples on keys a subscriber declined before decoding (not addressed to us)."""
@@ -136,13 +135,16 @@ class Bus:
         its subscriber's own Python thread as it arrives.
         """
 
+        tracker = SequenceTracker()
+        """Its own (two subscriptions on one key would each see every sample once)."""
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             if accept_key is not None and not accept_key(key):
                 self.ignored += 1
                 return
             msg = receive(sample.payload.to_bytes(), message_type, key=key,
-                          tracker=self.tracker, rejects=self.rejects)
+                          tracker=tracker, rejects=self.rejects)
             if msg is None:
                 return
             self.received += 1
