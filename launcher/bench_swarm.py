@@ -110,13 +110,13 @@ def _worst_ms(latencies: dict[int, float | None]) -> float | None:
 
 
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
-              stop: threading.Event) -> dict:
+              stop: threading.Event, zenoh_mode: str = "peer") -> dict:
     log_dir = new_run_dir(f"bench-swarm-{n}")
     path = resolve_swarm_formation(None, n, log_dir)
     plan = SwarmPlan(spec_path=path, spec=load_formation(path), duration_s=duration_s,
                      controller=controller, vehicle=vehicle, log_dir=log_dir,
                      listen=f"tcp/127.0.0.1:{free_tcp_port()}",
-                     mavlink_base_port=30000 + 64 * (n % 100))
+                     mavlink_base_port=30000 + 64 * (n % 100), zenoh_mode=zenoh_mode)
     sampler = FlightSampler(log_dir)
     estop: dict[int, float | None] = {}
 
@@ -140,7 +140,8 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
     cpu_per_agent = sum(agent_cpu) / max(len(agent_cpu), 1)
     control_per_agent = sum(control_cpu) / max(len(control_cpu), 1)
     solver_per_agent = sum(solve) / max(len(solve), 1)
-    return {"agents": n, "vehicle": vehicle, "flight_s": wall, "deadline_misses": misses,
+    return {"agents": n, "vehicle": vehicle, "zenoh_mode": zenoh_mode, "flight_s": wall,
+            "deadline_misses": misses,
             "missed_share": misses / ticks, "timer_ticks": timer,
             "solve_ms_p50": p50, "solve_ms_p95": p95, "solve_ms_p99": p99,
             "latency_ms_p50": report.latency_ms_p50, "latency_ms_p99": report.latency_ms_p99,
@@ -185,6 +186,8 @@ def bench_swarm(
     duration: float = typer.Option(15.0, help="Flight seconds per size."),
     controller: str = typer.Option("mpc"),
     vehicle: str = typer.Option("zenoh", help="zenoh (the direct path) or mavsdk."),
+    zenoh_mode: str = typer.Option("peer", help="peer (the processes mesh, the default) or "
+                                   "client (each has one link, to the launcher's router)."),
     json_file: Path | None = typer.Option(None, "--json", help="Write the rows (a list with "
                                           "agents, missed_share, solve_ms_p99, "
                                           "latency_ms_p99, cpu_per_agent(_solver, "
@@ -199,12 +202,14 @@ def bench_swarm(
     vehicle's braking command) and the load average."""
     console = Console(width=max(Console().width, 150))
     stop = stop_on_signals()  # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
+    if zenoh_mode not in ("peer", "client"):
+        raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
     rows = []
     for n in (int(x) for x in agents.split(",")):
         if stop.is_set():
             break
         console.print(f"flying {n} agents for {duration:.0f} s ...")
-        rows.append(bench_one(n, duration, controller, vehicle, stop))
+        rows.append(bench_one(n, duration, controller, vehicle, stop, zenoh_mode))
     console.print(_table(rows, controller, vehicle))
     if json_file:
         json_file.write_text(json.dumps(rows, indent=1))

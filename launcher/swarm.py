@@ -69,6 +69,9 @@ class SwarmPlan:
     process (generated into the directory if it has none)."""
     view_args: list[str] | None = None
     """`formation view` with these arguments alongside the swarm (None: no viewer)."""
+    zenoh_mode: str = "peer"
+    """How the processes join the rendezvous: 'peer' (they mesh directly, the default) or
+    'client' (one link each, to the launcher's router, which routes every sample)."""
     piloted: bool = False
     """The ground station runs in the foreground (the pilot's terminal: its input and
     monitor); the flight ends when it exits, when every agent has landed after flying, or
@@ -114,7 +117,19 @@ class Swarm:
         return child
 
     def common(self) -> list[str]:
+        if self.plan.zenoh_mode == "client" and self.plan.secure_dir is None:
+            return ["--swarm", self.plan.swarm, "--zenoh-config", str(self._client_config())]
         return ["--swarm", self.plan.swarm, "--zenoh-connect", self.plan.listen]
+
+    def _client_config(self) -> Path:
+        """zenoh_mode 'client': one Zenoh client configuration for every child (a secure
+        swarm's children are clients already, with their own certificates)."""
+        from transport.zenoh_config import client_settings
+
+        path = self.log_dir / "zenoh-client.json5"
+        if not path.exists():
+            path.write_text(json.dumps(client_settings([self.plan.listen]), indent=1))
+        return path
 
     def _secure_args(self, name: str) -> list[str]:
         """--secure: this process's TLS client config (its own certificate) and directory."""
@@ -253,6 +268,11 @@ def open_rendezvous(plan: SwarmPlan) -> tuple[zenoh.Session, Callable[[], Bus]]:
 
     if plan.secure_dir is None:
         router = open_session(swarm_router_config([plan.listen]))
+        if plan.zenoh_mode == "client":
+            from transport.zenoh_config import client_settings, config_from_settings
+
+            return router, lambda: Bus(open_session(config_from_settings(client_settings(
+                [plan.listen]))), plan.swarm, "observer")
         return router, lambda: open_bus(plan.swarm, "observer", connect=[plan.listen])
     from launcher.deploy_config import secure_config
 

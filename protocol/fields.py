@@ -38,8 +38,9 @@ class Spec:
         return value
 
     def decode(self, raw: Any, where: str) -> Any:
-        """check(from_wire(raw)): the decoder's one call per field (Array avoids a copy)."""
-        return self.check(self.from_wire(raw, where), where)
+        """check(from_wire(raw)), the decoder's one call per field: here from_wire is the
+        identity; a spec with another wire form (Array) overrides both."""
+        return self.check(raw, where)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ maps them to zenoh's CongestionControl / Priority.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from enum import StrEnum
@@ -203,8 +204,10 @@ def parse_key(key_str: str, swarm: str | None = None) -> tuple[Kind, int | None]
     return kind, agent_id
 
 
+@functools.lru_cache(maxsize=1024)
 def agent_id_in_key(key_str: str, swarm: str | None = None) -> int:
-    """The agent id of a per-agent key (parse_key); a key without one is a ProtocolError."""
+    """The agent id of a per-agent key (parse_key); a key without one is a ProtocolError.
+    Cached: a receiver asks it of the same few keys at every sample."""
     kind, agent_id = parse_key(key_str, swarm)
     if agent_id is None:
         raise ProtocolError(f"key {key_str!r}: {kind} has no agent id")

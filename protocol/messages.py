@@ -60,10 +60,20 @@ _SENDER_RE = re.compile(r"[A-Za-z0-9_.\-/]{1,32}")
 
 class _Sender(Str):
     def check(self, value: Any, where: str) -> str:
+        if type(value) is str and value in _SENDERS_SEEN:
+            return value
         value = super().check(value, where)
         if not _SENDER_RE.fullmatch(value):
             raise ProtocolError(f"{where}: {value!r} is not a sender name ([A-Za-z0-9_./-])")
+        if len(_SENDERS_SEEN) >= _SENDERS_KEPT:  # a flood of made-up names: start over
+            _SENDERS_SEEN.clear()
+        _SENDERS_SEEN.add(value)
         return value
+
+
+_SENDERS_SEEN: set[str] = set()
+"""Sender names already checked (every sample of a stream carries the same one)."""
+_SENDERS_KEPT = 1024
 
 
 class _Target(Spec):
@@ -137,8 +147,7 @@ class Message:
         """The message of field values that their specs have already checked (the decoder:
         each field checked once); the cross-field checks run here."""
         msg = cls.__new__(cls)
-        for name, value in values.items():
-            object.__setattr__(msg, name, value)
+        msg.__dict__.update(values)  # frozen: what __init__ does through object.__setattr__
         msg._validate()
         return msg
 

@@ -70,6 +70,8 @@ class Subscription:
         self._bus = bus
         self._subscriber = subscriber
         self._handle = handle
+        self._active = True
+        """False once undeclared (a drain then handles nothing more)."""
         self._draining = threading.Lock()
         """One drain at a time: samples are handled in their order (the sequence check)."""
 
@@ -80,13 +82,14 @@ class Subscription:
             return 0
         count = 0
         with self._draining:
-            while not self._bus._closed and self._subscriber in self._bus._subscribers \
+            while self._active and not self._bus._closed \
                     and (sample := self._subscriber.try_recv()) is not None:
                 self._handle(sample)
                 count += 1
         return count
 
     def undeclare(self) -> None:
+        self._active = False
         if self._subscriber in self._bus._subscribers:
             self._bus._subscribers.remove(self._subscriber)
             self._subscriber.undeclare()

@@ -9,6 +9,7 @@ router restart). Deployment files under deploy/zenoh/ load through `load_zenoh_c
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import threading
@@ -141,10 +142,20 @@ def _describe_zenoh_error(message: str) -> tuple[str, str]:
     return "<value>", reason + where
 
 
+ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
+                 "net: (handover: app), acc: (handover: app))")
+"""Zenoh's thread pools (its ZENOH_RUNTIME variable, read once, at the process's first
+session): every pool handed over to one 'app' worker, instead of the rx (2), tx, net, acc
+and app workers each process ran. A process sends and receives a few hundred small samples
+a second; the idle wake-ups of six workers cost more than the work (docs/runtime.md). An
+operator's own ZENOH_RUNTIME is kept."""
+
+
 def open_session(config: zenoh.Config) -> zenoh.Session:
     """Open a session; a ZError becomes a RuntimeError that says what failed. Zenoh's own log
     goes to stderr at the level RUST_LOG gives (e.g. RUST_LOG=zenoh_transport=debug), else
-    errors only."""
+    errors only. Zenoh's threads: ZENOH_RUNTIME above (unless set in the environment)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     zenoh.init_log_from_env_or("error")
     try:
         return zenoh.open(config)
