@@ -86,6 +86,9 @@ def swarm(
     swarm_name: str = typer.Option("default", "--swarm"),
     zenoh_listen: str = typer.Option("tcp/127.0.0.1:7447",
                                      help="The swarm's rendezvous endpoint (others may join)."),
+    zenoh_mode: str = typer.Option("peer", help="peer: the processes mesh through the "
+                                   "rendezvous (default); client: each has one link, to the "
+                                   "launcher's router, which routes every sample."),
     mavlink_base_port: int = typer.Option(14540, help="MAVLink: vehicle i on port + i."),
     seed: int = typer.Option(0),
     perturb: float = typer.Option(0.5),
@@ -144,6 +147,8 @@ def swarm(
     view_args = None
     if view:
         view_args = ["--port", str(view_port), *(["--arena", str(arena)] if arena else [])]
+    if zenoh_mode not in ("peer", "client"):
+        raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
     default_s = math.inf if piloted else 20.0
     plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or default_s,
                      controller=controller,
@@ -152,7 +157,8 @@ def swarm(
                      random_start=random_start_, lift_m=lift, sim_args=list(sim_arg),
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
                      mavlink_base_port=mavlink_base_port, secure_dir=secure,
-                     view_args=view_args, piloted=piloted is not None)
+                     view_args=view_args, piloted=piloted is not None,
+                     zenoh_mode=zenoh_mode)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     if view:

@@ -148,14 +148,20 @@ ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover:
 session): every pool handed over to one 'app' worker, instead of the rx (2), tx, net, acc
 and app workers each process ran. A process sends and receives a few hundred small samples
 a second; the idle wake-ups of six workers cost more than the work (docs/runtime.md). An
-operator's own ZENOH_RUNTIME is kept."""
+operator's own ZENOH_RUNTIME is kept (use_lean_runtime)."""
+
+
+def use_lean_runtime() -> None:
+    """ZENOH_RUNTIME above for this process (unless the environment sets one), before its
+    first session: the runtime's processes (transport.session.open_bus). A router keeps
+    Zenoh's default pools (it routes every sample of a client-mode swarm)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
     """Open a session; a ZError becomes a RuntimeError that says what failed. Zenoh's own log
     goes to stderr at the level RUST_LOG gives (e.g. RUST_LOG=zenoh_transport=debug), else
-    errors only. Zenoh's threads: ZENOH_RUNTIME above (unless set in the environment)."""
-    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    errors only."""
     zenoh.init_log_from_env_or("error")
     try:
         return zenoh.open(config)
