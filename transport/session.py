@@ -19,7 +19,6 @@ from transport.zenoh_config import (
     open_session,
     peer_settings,
     router_settings,
-    use_lean_runtime,
 )
 
 DEFAULT_SWARM = "default"
@@ -44,6 +43,5 @@ def swarm_router_config(listen: list[str]) -> zenoh.Config:
 def open_bus(swarm: str, sender: str, zenoh_config: Path | None = None,
              connect: list[str] | None = None, listen: list[str] | None = None,
              security_dir: Path | None = None) -> Bus:
-    use_lean_runtime()
     session = open_session(runtime_config(zenoh_config, connect, listen, security_dir))
     return Bus(session, swarm, sender)

@@ -9,7 +9,6 @@ router restart). Deployment files under deploy/zenoh/ load through `load_zenoh_c
 from __future__ import annotations
 
 import json
-import os
 import re
 import signal
 import threading
@@ -140,22 +139,6 @@ def _describe_zenoh_error(message: str) -> tuple[str, str]:
     if _PEST_LOCATION.search(message):
         return "<json5 syntax>", f"{reason}{where}"
     return "<value>", reason + where
-
-
-ZENOH_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), "
-                 "net: (handover: app), acc: (handover: app))")
-"""Zenoh's thread pools (its ZENOH_RUNTIME variable, read once, at the process's first
-session): every pool handed over to one 'app' worker, instead of the rx (2), tx, net, acc
-and app workers each process ran. A process sends and receives a few hundred small samples
-a second; the idle wake-ups of six workers cost more than the work (docs/runtime.md). An
-operator's own ZENOH_RUNTIME is kept (use_lean_runtime)."""
-
-
-def use_lean_runtime() -> None:
-    """ZENOH_RUNTIME above for this process (unless the environment sets one), before its
-    first session: the runtime's processes (transport.session.open_bus). A router keeps
-    Zenoh's default pools (it routes every sample of a client-mode swarm)."""
-    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 
 def open_session(config: zenoh.Config) -> zenoh.Session:
