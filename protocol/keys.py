@@ -11,6 +11,7 @@ maps them to zenoh's CongestionControl / Priority.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from enum import StrEnum
@@ -32,7 +33,6 @@ class Kind(StrEnum):
     AGENT_TRAJECTORY = "agent/trajectory"
     AGENT_ALIVE = "agent/alive"
     SIM_BEARINGS = "sim/bearings"
-    SIM_STATE = "sim/state"
     SIM_COMMAND = "sim/command"
     SIM_MOCAP = "sim/mocap"
     SIM_ALIVE = "sim/alive"
@@ -50,7 +50,7 @@ class Kind(StrEnum):
 
 _PER_AGENT = frozenset({Kind.AGENT_BEARINGS, Kind.AGENT_STATUS,
                         Kind.AGENT_TRAJECTORY, Kind.AGENT_ALIVE, Kind.SIM_BEARINGS,
-                        Kind.SIM_STATE, Kind.SIM_COMMAND})
+                        Kind.SIM_COMMAND})
 
 
 class Congestion(StrEnum):
@@ -109,9 +109,9 @@ KEY_TABLE: dict[Kind, KeySpec] = {s.kind: s for s in (
     KeySpec(Kind.AGENT_ALIVE, "agent <id>", ("gs", "agents", "sim"), None, None, _TOKEN,
             "liveliness token"),
     KeySpec(Kind.SIM_BEARINGS, "sim", ("agent <id>",), 50.0, m.SimBearings, _CTRL,
-            "emulated onboard bearings, at the control rate: each one triggers a control step"),
-    KeySpec(Kind.SIM_STATE, "sim", ("agent <id>",), 50.0, m.VehicleStateMsg, _CTRL,
-            "onboard sensors, 'zenoh' vehicle backend; published just before the bearings"),
+            "the vehicle's sensor frame at the control rate: emulated onboard bearings and "
+            "(from the simulator) its onboard state, for the 'zenoh' backend; each one "
+            "triggers a control step"),
     KeySpec(Kind.SIM_COMMAND, "agent <id>", ("sim",), 50.0, m.VehicleCommand, _CMD,
             "thrust + rates, 'zenoh' vehicle backend; with 'mavsdk' a record of each "
             "command (latency, monitor, recorder)"),
@@ -204,8 +204,10 @@ def parse_key(key_str: str, swarm: str | None = None) -> tuple[Kind, int | None]
     return kind, agent_id
 
 
+@functools.lru_cache(maxsize=1024)
 def agent_id_in_key(key_str: str, swarm: str | None = None) -> int:
-    """The agent id of a per-agent key (parse_key); a key without one is a ProtocolError."""
+    """The agent id of a per-agent key (parse_key); a key without one is a ProtocolError.
+    Cached: a receiver asks it of the same few keys at every sample."""
     kind, agent_id = parse_key(key_str, swarm)
     if agent_id is None:
         raise ProtocolError(f"key {key_str!r}: {kind} has no agent id")
@@ -230,10 +232,6 @@ def agent_alive(swarm: str, agent_id: int) -> str:
 
 def sim_bearings(swarm: str, agent_id: int) -> str:
     return key(swarm, Kind.SIM_BEARINGS, agent_id)
-
-
-def sim_state(swarm: str, agent_id: int) -> str:
-    return key(swarm, Kind.SIM_STATE, agent_id)
 
 
 def sim_command(swarm: str, agent_id: int) -> str:

@@ -24,12 +24,17 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
 loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
 agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
 carries the received-sample count, the timer-fallback ticks and the control step's CPU time.
-4: AgentStatus carries the solver's own summed time (solve_s), apart from the control step."""
+4: AgentStatus carries the solver's own summed time (solve_s), apart from the control step.
+5: one sensor frame per vehicle per period: SimBearings carries the vehicle's onboard state
+(VehicleStateMsg and the sim/<id>/state key are gone)."""
+RETIRED_TYPES = {"VehicleStateMsg": "schema 5 carries the vehicle's state in SimBearings "
+                                    "on sim/<id>/bearings"}
+"""Message types of earlier schema versions -> what replaced them (for a clear error)."""
 MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
@@ -55,10 +60,20 @@ _SENDER_RE = re.compile(r"[A-Za-z0-9_.\-/]{1,32}")
 
 class _Sender(Str):
     def check(self, value: Any, where: str) -> str:
+        if type(value) is str and value in _SENDERS_SEEN:
+            return value
         value = super().check(value, where)
         if not _SENDER_RE.fullmatch(value):
             raise ProtocolError(f"{where}: {value!r} is not a sender name ([A-Za-z0-9_./-])")
+        if len(_SENDERS_SEEN) >= _SENDERS_KEPT:  # a flood of made-up names: start over
+            _SENDERS_SEEN.clear()
+        _SENDERS_SEEN.add(value)
         return value
+
+
+_SENDERS_SEEN: set[str] = set()
+"""Sender names already checked (every sample of a stream carries the same one)."""
+_SENDERS_KEPT = 1024
 
 
 class _Target(Spec):
@@ -95,6 +110,8 @@ class Message:
 
     schema_version: ClassVar[int] = SCHEMA_VERSION
     _specs: ClassVar[tuple[tuple[str, Spec], ...]] = ()
+    _names: ClassVar[frozenset[str]] = frozenset()
+    _plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -106,6 +123,33 @@ class Message:
         if not cls.__dict__.get("_specs"):
             cls._specs = tuple((f.name, f.metadata["spec"]) for f in fields(cls))
         return cls._specs
+
+    @classmethod
+    def field_names(cls) -> frozenset[str]:
+        """The names of field_specs()."""
+        if not cls.__dict__.get("_names"):
+            cls._names = frozenset(name for name, _ in cls.field_specs())
+        return cls._names
+
+    @classmethod
+    def decode_plan(cls) -> tuple[tuple[str, Spec, str], ...]:
+        """(name, validator, where) of every field in the order the decoder checks them:
+        the arrays first (the bulk of a sample, and where a hostile one hides a NaN), so a
+        malformed one is refused before the rest is decoded."""
+        if not cls.__dict__.get("_plan"):
+            specs = cls.field_specs()
+            ordered = sorted(specs, key=lambda item: not isinstance(item[1], Array))
+            cls._plan = tuple((name, spec, f"{cls.__name__}.{name}") for name, spec in ordered)
+        return cls._plan
+
+    @classmethod
+    def from_checked(cls, values: dict[str, Any]) -> Message:
+        """The message of field values that their specs have already checked (the decoder:
+        each field checked once); the cross-field checks run here."""
+        msg = cls.__new__(cls)
+        msg.__dict__.update(values)  # frozen: what __init__ does through object.__setattr__
+        msg._validate()
+        return msg
 
     def __post_init__(self) -> None:
         cls = type(self)
@@ -245,11 +289,37 @@ class AgentTrajectory(Message):
 
 # ---------------------------------------------------------------------------- sim/...
 
+def _no_state() -> np.ndarray:
+    return NO_STATE
+
+
+NO_STATE = np.zeros(0)
+"""SimBearings' state fields when the sender has no onboard state (the mocap bridge)."""
+NO_STATE.setflags(write=False)
+
+
+def _state(spec: Array) -> Any:
+    return field(metadata={"spec": spec}, repr=False, default_factory=_no_state)
+
+
 @dataclass(frozen=True, eq=False)
 class SimBearings(Message):
-    """sim/<id>/bearings: emulated onboard bearings of agent_id, all measured at
-    measured_stamp_s. Row k (unit, in `frame`: 'yaw' or 'body') points to targets[k];
-    `missing` lists targets the sensor did not see this time (occluded, out of view)."""
+    """sim/<id>/bearings: one vehicle's sensor frame, once per control period: its emulated
+    onboard bearings and, from the simulator, its onboard state (schema 5: one message per
+    vehicle, it was two with sim/<id>/state).
+
+    Bearings: all measured at measured_stamp_s. Row k (unit, in `frame`: 'yaw' or 'body')
+    points to targets[k]; `missing` lists targets the sensor did not see this time
+    (occluded, out of view).
+
+    State (what the vehicle's onboard sensors report; no position: an agent never sees its
+    world position, truth is on sim/mocap for the monitor only): quaternion (4,) [qw, qx,
+    qy, qz] unit, body->world; rates_body (3,) rad/s FLU; velocity_world (3,) m/s ENU;
+    accel_body (3,) specific force, m/s^2 FLU; armed False once the vehicle has crashed
+    (the simulator's rotors stay at minimum, as PX4 disarms on a crash). All four arrays are
+    empty (`has_state` False) from a sender without the onboard state: the mocap bridge (a
+    real vehicle's state comes from its autopilot).
+    """
 
     agent_id: int = _f(ID)
     targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
@@ -257,30 +327,26 @@ class SimBearings(Message):
     frame: str = _f(Str(8, BEARING_FRAMES))
     measured_stamp_s: float = _f(STAMP)
     missing: tuple[int, ...] = _f(Ids(MAX_AGENTS))
+    quaternion: np.ndarray = _state(Array((None,), unit=True, max_rows=4))
+    rates_body: np.ndarray = _state(Array((None,), limit=RATE, max_rows=3))
+    velocity_world: np.ndarray = _state(Array((None,), limit=VELOCITY, max_rows=3))
+    accel_body: np.ndarray = _state(Array((None,), limit=ACCEL, max_rows=3))
+    armed: bool = _f(Bool(), default=True)
+
+    @property
+    def has_state(self) -> bool:
+        return len(self.quaternion) == 4
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings")
         _disjoint(self, "targets", "missing")
         if self.agent_id in self.targets or self.agent_id in self.missing:
             raise ProtocolError("SimBearings: an agent cannot measure itself")
-
-
-@dataclass(frozen=True, eq=False)
-class VehicleStateMsg(Message):
-    """sim/<id>/state: what the vehicle's onboard sensors report (no position: an agent
-    never sees its world position; truth is on sim/mocap, for the monitor only).
-
-    quaternion [qw, qx, qy, qz] unit, body->world; rates_body (rad/s, FLU); velocity_world
-    (m/s, ENU); accel_body (specific force, m/s^2, FLU). armed: False once the vehicle has
-    crashed (the simulator's rotors stay at minimum, as PX4 disarms on a crash).
-    """
-
-    agent_id: int = _f(ID)
-    quaternion: np.ndarray = _a(Array((4,), unit=True))
-    rates_body: np.ndarray = _a(Array((3,), limit=RATE))
-    velocity_world: np.ndarray = _a(Array((3,), limit=VELOCITY))
-    accel_body: np.ndarray = _a(Array((3,), limit=ACCEL))
-    armed: bool = _f(Bool(), default=True)
+        sizes = (len(self.quaternion), len(self.rates_body), len(self.velocity_world),
+                 len(self.accel_body))
+        if sizes not in ((0, 0, 0, 0), (4, 3, 3, 3)):
+            raise ProtocolError(f"SimBearings: state sizes {sizes}: all four empty, or "
+                                "quaternion 4 and the others 3")
 
 
 @dataclass(frozen=True, eq=False)

@@ -70,6 +70,8 @@ class Subscription:
         self._bus = bus
         self._subscriber = subscriber
         self._handle = handle
+        self._active = True
+        """False once undeclared (a drain then handles nothing more)."""
         self._draining = threading.Lock()
         """One drain at a time: samples are handled in their order (the sequence check)."""
 
@@ -80,13 +82,14 @@ class Subscription:
             return 0
         count = 0
         with self._draining:
-            while not self._bus._closed and self._subscriber in self._bus._subscribers \
+            while self._active and not self._bus._closed \
                     and (sample := self._subscriber.try_recv()) is not None:
                 self._handle(sample)
                 count += 1
         return count
 
     def undeclare(self) -> None:
+        self._active = False
         if self._subscriber in self._bus._subscribers:
             self._bus._subscribers.remove(self._subscriber)
             self._subscriber.undeclare()
@@ -101,7 +104,6 @@ class Bus:
         self.swarm = swarm
         self.sender = sender
         self.rejects = RejectCounter(logger or LOG)
-        self.tracker = SequenceTracker()
         self.received = 0
         self.ignored = 0
         """Samples on keys a subscriber declined before decoding (not addressed to us)."""
@@ -136,13 +138,16 @@ class Bus:
         its subscriber's own Python thread as it arrives.
         """
 
+        tracker = SequenceTracker()
+        """Its own (two subscriptions on one key would each see every sample once)."""
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             if accept_key is not None and not accept_key(key):
                 self.ignored += 1
                 return
             msg = receive(sample.payload.to_bytes(), message_type, key=key,
-                          tracker=self.tracker, rejects=self.rejects)
+                          tracker=tracker, rejects=self.rejects)
             if msg is None:
                 return
             self.received += 1
