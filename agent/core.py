@@ -21,7 +21,9 @@ from agent.bearing_age import (
 )
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
+from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
+from agent.shape_estimate import shape_positions
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
 from formation.bearings import body_to_yaw_frame
@@ -163,6 +165,11 @@ class AgentCore:
         """Measured distances to other agents (DHatMode.MEASURED)."""
         self._velocities: dict[int, _Stamped[np.ndarray]] = {}
         """Measured world velocities of other agents (the separation constraint's prediction)."""
+        self._shape: dict[int, np.ndarray] | None = None
+        """DHatMode.SHAPE: this step's reconstructed positions by id (None: not fixed)."""
+        self.plans = NeighbourPlans(nmpc.structure.interval_s if nmpc else 0.1)
+        """Neighbours' published plans (on_neighbour_plan): the separation constraint's
+        prediction where no velocity is measured."""
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -189,6 +196,12 @@ class AgentCore:
             velocity = np.asarray(velocity, float).reshape(3)
             if np.all(np.isfinite(velocity)):
                 self._velocities[agent_id] = _Stamped(velocity, stamp_s)
+
+    def on_neighbour_plan(self, agent_id: int, positions_yaw: np.ndarray, yaw_rad: float,
+                          received_s: float) -> None:
+        """A neighbour's published NMPC plan (agent/<id>/trajectory), received at received_s
+        (agent/neighbour_plans.py); a malformed one is counted (plans.dropped) and dropped."""
+        self.plans.add(agent_id, positions_yaw, yaw_rad, received_s)
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
@@ -384,7 +397,9 @@ class AgentCore:
             if measured is not None and self._state is not None and self._fresh(
                     measured, self._state.stamp_s, self.config.max_measurement_age_s):
                 return measured.value
-        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED):
+        if self.config.d_hat_mode == DHatMode.SHAPE and self._shape is not None:
+            return float(np.linalg.norm(self._shape[target] - self._shape[self.agent_id]))
+        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED, DHatMode.SHAPE):
             distance = reference.desired_distance(self.agent_id, target)
             if self.formation_scale_m is None:
                 return distance
@@ -392,6 +407,22 @@ class AgentCore:
         if self.config.d_hat_mode == DHatMode.ONE:
             return 1.0
         return self.config.d_hat_m
+
+    def _estimate_shape(self, reference: FormationReference, now_s: float
+                        ) -> dict[int, np.ndarray] | None:
+        """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""
+        if self.config.d_hat_mode != DHatMode.SHAPE:
+            return None
+        age = self.config.max_measurement_age_s
+        own = {j: b.value for j, b in self._own_bearings.items() if self._fresh(b, now_s, age)}
+        others = {key: b.value for key, b in self._measurements_of_others.items()
+                  if self._fresh(b, now_s, age)}
+        yaws = {k: y.value for k, y in self._neighbour_yaws.items()
+                if self._fresh(y, now_s, self.config.max_yaw_age_s)}
+        scale = (self.formation_scale_m if self.formation_scale_m is not None
+                 else reference.desired_scale())
+        return shape_positions(reference, self.agent_id, self.own_yaw(), own, others, yaws,
+                               scale)
 
     def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
                      now_s: float) -> np.ndarray:
@@ -447,9 +478,10 @@ class AgentCore:
                                neighbour_velocities: np.ndarray, observed: list[ObservedBearing],
                                observed_slots: ObservedSlots | None, now_s: float
                                ) -> np.ndarray | None:
-        """Own then observed slots' measured velocities in the yaw frame (on_ranges), the
-        (15) velocity where there is none; None when no velocity is measured."""
-        if not self._velocities or not nmpc.config.collision_avoidance:
+        """Own then observed slots' measured velocities in the yaw frame (on_ranges), else
+        their published plans' (on_neighbour_plan), else the (15) velocity; None when
+        neither is there."""
+        if not (self._velocities or self.plans) or not nmpc.config.collision_avoidance:
             return None
         m = nmpc.config.observed_slots
         observers = [o.observer_id for o in observed[: m]]
@@ -462,8 +494,11 @@ class AgentCore:
         for index, agent_id in [*enumerate(targets),
                                 *((nmpc.config.slots + k, o) for k, o in enumerate(observers))]:
             measured = self._velocities.get(agent_id)
+            planned = self.plans.velocity_world(agent_id, now_s)
             if self._fresh(measured, now_s, self.config.max_measurement_age_s):
                 velocities[index] = turn @ measured.value
+            elif planned is not None:
+                velocities[index] = turn @ planned
         return velocities
 
     def _mpc_step(self, reference: FormationReference, state: VehicleState,
@@ -475,6 +510,7 @@ class AgentCore:
         if nmpc is None:
             raise RuntimeError("the mpc controller has no BearingNmpc")  # __init__ refuses
         slots = nmpc.config.slots
+        self._shape = self._estimate_shape(reference, now_s)
         targets = sorted(bearings)[:slots]
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))

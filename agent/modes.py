@@ -96,3 +96,8 @@ class DHatMode(StrEnum):
     options), given by AgentCore.on_ranges (lock-step: FlightSetup.ranging, the true
     distance as a ranging sensor or the mocap would give it; nothing sends ranges to the
     real-time agents yet); DESIRED's value for a neighbour without a fresh range."""
+    SHAPE = "shape"
+    """The neighbour's distance in the formation's current shape, reconstructed from every
+    fresh bearing the agent holds (its own, the others' published ones with their yaws) at
+    the measured scale s_F (agent/shape_estimate.py, docs/math.md item 17 (d)); DESIRED's
+    value when the bearings do not fix the shape."""

@@ -105,6 +105,9 @@ class AgentProcess:
         """The agents this one measures or is measured by (the formation's), set on a
         formation; the control thread re-declares the subscriptions to match."""
         self._neighbour_subs: dict[int, Subscription] = {}
+        self._plan_subs: dict[int, Subscription] = {}
+        """agent/<j>/trajectory of the same neighbours, when the NMPC avoids collisions (the
+        separation constraint's neighbour prediction: agent/neighbour_plans.py)."""
         self.bearing_trigger = Trigger()
         """Set by each new own-bearing sample: it releases a control step."""
         self.control_cpu_s = 0.0
@@ -162,6 +165,15 @@ class AgentProcess:
             self._neighbour_subs[new] = self.bus.subscribe(
                 keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
                 self._on_neighbour, polled=True)
+        nmpc = self.core.nmpc
+        plans_wanted = wanted if nmpc is not None and nmpc.config.collision_avoidance \
+            else frozenset()
+        for gone in set(self._plan_subs) - plans_wanted:
+            self._plan_subs.pop(gone).undeclare()
+        for new in sorted(plans_wanted - set(self._plan_subs)):
+            self._plan_subs[new] = self.bus.subscribe(
+                keys.agent_trajectory(self.bus.swarm, new), m.AgentTrajectory,
+                self._on_neighbour_plan, polled=True)
 
     @property
     def subscribed_neighbours(self) -> frozenset[int]:
@@ -188,6 +200,17 @@ class AgentProcess:
             self.core.on_neighbour_bearings(agent_id, list(msg.targets),
                                             np.asarray(msg.bearings),
                                             list(msg.measured_stamp_s))
+
+    def _on_neighbour_plan(self, msg: m.AgentTrajectory, key: str) -> None:
+        """A neighbour's NMPC plan, stamped when it was published (the solve's time)."""
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
+        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
+            self.bus.rejects.reject(key, f"trajectory of agent {msg.agent_id} from "
+                                    f"{msg.sender!r} on agent {agent_id}'s key")
+            return
+        with self._lock:
+            self.core.on_neighbour_plan(agent_id, np.asarray(msg.positions_yaw), msg.yaw_rad,
+                                        msg.stamp_s)
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if self.id not in msg.ids:
@@ -350,7 +373,7 @@ class AgentProcess:
         here on the control thread (polled subscriptions: transport.bus); the vehicle's
         state is drained by its backend's state()."""
         self._motion_sub.drain()
-        for subscription in self._neighbour_subs.values():
+        for subscription in [*self._neighbour_subs.values(), *self._plan_subs.values()]:
             subscription.drain()
 
     def _send(self, command: ThrustRates, built_s: float, source_bearing_s: float) -> None:

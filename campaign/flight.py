@@ -57,6 +57,12 @@ class FlightSetup:
     """Every agent gets its true distance to, and the true velocity of, every other agent
     over the radio, as the mocap would give them (AgentCore.on_ranges: DHatMode.MEASURED's
     d_hat, the separation constraint's neighbour velocities)."""
+    ranging_velocities: bool = True
+    """With ranging: the true velocities too (False: distances only, for an ablation)."""
+    share_plans: bool = False
+    """Every agent's NMPC plan goes to every other agent over the radio at PLAN_RATE_HZ,
+    as agent/<id>/trajectory does (AgentCore.on_neighbour_plan: the separation
+    constraint's neighbour velocities where none is measured)."""
     fov_deg: float | None = None
     """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
     it gives no bearing. None: 360 deg."""
@@ -111,6 +117,11 @@ class FlightResult:
         k = int(np.argmin(np.abs(self.times_s - t_s)))
         return float(self.errors[k])
 
+
+PLAN_RATE_HZ = 10.0
+"""How often each agent publishes its plan (agent.process.AgentConfig.trajectory_hz)."""
+StepObserver = Callable[[SimulatedSwarm, list[AgentCore]], None]
+"""Called after every control step's commands (a study's trace; it must not change them)."""
 
 NmpcFactory = Callable[[int], "BearingNmpc"]
 """Given an agent index, return a BearingNmpc (reset) for it; may reuse instances."""
@@ -174,7 +185,8 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
             others = [j for j in range(desired.n) if j != index]
             radio.send(now, partial(core.on_ranges,
                                     {desired.ids[j]: float(gaps[j]) for j in others}, now,
-                                    {desired.ids[j]: velocities[j] for j in others}))
+                                    {desired.ids[j]: velocities[j] for j in others}
+                                    if setup.ranging_velocities else None))
     if setup.measured_scale:
         scale = float(formation_scale(swarm.positions_world))
         for core in cores:
@@ -231,10 +243,24 @@ class Extremes:
         return float(np.degrees(np.arccos(np.clip(self.tilt_cos, -1.0, 1.0))))
 
 
+def share_plan(cores: list[AgentCore], index: int, step: ControlStep, now_s: float,
+               radio: Radio) -> None:
+    """Send agent `index`'s plan to every other agent, as agent/<id>/trajectory."""
+    if step.predicted_positions_yaw is None:
+        return
+    publisher = cores[index]
+    for other, core in enumerate(cores):
+        if other != index:
+            radio.send(now_s, partial(core.on_neighbour_plan, publisher.agent_id,
+                                      step.predicted_positions_yaw, publisher.own_yaw(),
+                                      now_s + radio.delay_s))
+
+
 def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: np.ndarray,
                setup: FlightSetup, params: VehicleParams | None = None,
                nmpc_factory: NmpcFactory | None = None,
-               prephase: FormationSpec | None = None) -> FlightResult:
+               prephase: FormationSpec | None = None,
+               on_step: StepObserver | None = None) -> FlightResult:
     """Fly `desired` from the given start; returns the true-state error series. With a
     `prephase` formation and setup.prephase_s > 0 the agents first fly towards it."""
     params = params or VehicleParams()
@@ -261,6 +287,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     extremes = Extremes()
     extremes.update(swarm)
     view_counts = np.zeros(2)
+    plan_every = max(int(round(setup.control_rate_hz / PLAN_RATE_HZ)), 1)
     for k in range(1 - pre_steps, steps + 1):
         if k == 1 and pre_steps:
             reference = reference_from_spec(desired)
@@ -275,9 +302,13 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                 solve_ms.append(step.solve_ms)
                 fallbacks += step.is_fallback
                 apply_command(swarm, index, step, gates[index])
+                if setup.share_plans and k % plan_every == 0:
+                    share_plan(cores, index, step, swarm.time_s, radio)
         except Exception as exc:  # noqa: BLE001 - a campaign records, never dies
             failure = f"controller_error: {type(exc).__name__}: {exc}"
             break
+        if on_step is not None:
+            on_step(swarm, cores)
         swarm.advance(control_dt)
         if not np.all(np.isfinite(swarm.positions_world)):
             failure = "non_finite"

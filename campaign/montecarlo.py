@@ -54,7 +54,7 @@ CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 """The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
 the reports' 5 deg final error (formation/metrics.py), is at most 45 deg."""
 DESIRED_KINDS = ("random", "shipped")
-D_HAT_SOURCES = ("desired", "measured")
+D_HAT_SOURCES = ("desired", "measured", "shape")
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -101,11 +101,15 @@ class CampaignConfig:
     """Its d_min."""
     d_hat: str = "desired"
     """The NMPC's d_hat: 'desired' (the shipped DHatMode.DESIRED) or 'measured' (each
-    agent gets its true ranges, FlightSetup.ranging, DHatMode.MEASURED)."""
+    agent gets its true ranges, FlightSetup.ranging, DHatMode.MEASURED) or 'shape' (the
+    formation's shape from every bearing, at the measured scale: DHatMode.SHAPE)."""
     fov_deg: float | None = None
     """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
     fov_constraint: bool = False
     """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
+    neighbour_plans: bool = False
+    """Agents share their NMPC plans (FlightSetup.share_plans): the separation constraint's
+    neighbour velocities where none is measured."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -143,7 +147,8 @@ class CampaignConfig:
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
-                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat}
+                "fov_constraint": self.fov_constraint, "d_hat": self.d_hat,
+                "neighbour_plans": self.neighbour_plans}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -307,25 +312,34 @@ def _finite_or_none(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
+def task_flight(task: RunTask, config: CampaignConfig
+                ) -> tuple[FormationSpec, np.ndarray, np.ndarray, FormationSpec | None,
+                           FlightSetup]:
+    """(desired, start positions, start yaws, pre-phase formation, FlightSetup) of a task."""
+    prephase = None
+    if config.draws == "authors":
+        desired, start_positions, start_yaws, prephase = authors_draw(task, config.lift_m)
+    else:
+        desired, start_positions, start_yaws = campaign_draw(task, config.lift_m)
+    setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
+                        control_rate_hz=config.rate_hz, seed=task.seed,
+                        noise=config.noise, physics_dt_s=config.physics_dt_s,
+                        inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
+                        core=AgentCoreConfig(rigidity=config.rigidity(),
+                                             d_hat_mode=DHatMode(config.d_hat)),
+                        ranging=config.d_hat == "measured",
+                        share_plans=config.neighbour_plans,
+                        prephase_s=PREPHASE_S if prephase else 0.0,
+                        fov_deg=config.fov_deg,
+                        bearing_frame="yaw" if config.fov_deg is None else "body")
+    return desired, start_positions, start_yaws, prephase, setup
+
+
 def run_one(task: RunTask, config: CampaignConfig) -> RunRecord:
     """Fly one task; never raises: failures are recorded with their reason."""
     params = config.vehicle()
     try:
-        prephase = None
-        if config.draws == "authors":
-            desired, start_positions, start_yaws, prephase = authors_draw(task, config.lift_m)
-        else:
-            desired, start_positions, start_yaws = campaign_draw(task, config.lift_m)
-        setup = FlightSetup(controller=task.controller, duration_s=config.duration_s,
-                            control_rate_hz=config.rate_hz, seed=task.seed,
-                            noise=config.noise, physics_dt_s=config.physics_dt_s,
-                            inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
-                            core=AgentCoreConfig(rigidity=config.rigidity(),
-                                                 d_hat_mode=DHatMode(config.d_hat)),
-                            ranging=config.d_hat == "measured",
-                            prephase_s=PREPHASE_S if prephase else 0.0,
-                            fov_deg=config.fov_deg,
-                            bearing_frame="yaw" if config.fov_deg is None else "body")
+        desired, start_positions, start_yaws, prephase, setup = task_flight(task, config)
         factory = (_nmpc_pool(params, campaign_nmpc_config(config))
                    if task.controller == "mpc" else None)
         result = run_flight(desired, start_positions, start_yaws, setup, params, factory,

@@ -1,0 +1,160 @@
+"""Collision avoidance, one factor at a time, on fixed seeds, with a trace of every contact.
+
+    python -m campaign.studies.collision_ablation --formations fig4-3,fig4-4,fig4-5 \\
+        --seeds 0:30 --variants off,on,on_plans --out runs/collide-ablation.json
+
+Each run is a `formation montecarlo --desired shipped --controllers mpc` run (5 s, 30 Hz,
+5 ms physics, noise on, the same draw for the same seed); a variant changes one thing
+(VARIANTS). Per run: contacts, the closest approach after the start (t > 0.1 s: the draws
+start 0.5 m apart), the error at 2 s and 5 s. Per contact, from the true states 0.2 s
+before it: the pair's true distance, the shipped d_hat of that edge (desired distance at
+the measured scale, docs/math.md item 16) over the true distance, and the closing speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent.core import AgentCore
+from campaign.flight import run_flight
+from campaign.montecarlo import (CampaignConfig, RunTask, _nmpc_pool, campaign_nmpc_config,
+                                 task_flight)
+from formation.metrics import error_to_angle_deg
+from formation.spec import load_formation, resolve_formation
+from formation.trivial import formation_scale
+from simulator.world import SimulatedSwarm
+
+VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
+    "off": ({}, {}, {}),
+    "on": ({"collision_avoidance": True}, {}, {}),
+    "on_true_velocities": ({"collision_avoidance": True}, {"ranging": True}, {}),
+    "on_true_ranges": ({"collision_avoidance": True, "d_hat": "measured"},
+                       {"ranging_velocities": False}, {}),
+    "on_measured": ({"collision_avoidance": True, "d_hat": "measured"}, {}, {}),
+    "on_plans": ({"collision_avoidance": True, "neighbour_plans": True}, {}, {}),
+    "on_shape": ({"collision_avoidance": True, "d_hat": "shape"}, {}, {}),
+    "on_shape_plans": ({"collision_avoidance": True, "d_hat": "shape", "neighbour_plans": True},
+                       {}, {}),
+    "off_shape": ({"d_hat": "shape"}, {}, {}),
+    "on_dmin08": ({"collision_avoidance": True, "min_distance_m": 0.8}, {}, {}),
+    "on_plans_dmin08": ({"collision_avoidance": True, "neighbour_plans": True,
+                         "min_distance_m": 0.8}, {}, {}),
+}
+"""name -> (CampaignConfig changes, FlightSetup changes, NmpcConfig changes)."""
+BASE = CampaignConfig(desired="shipped", formations=("fig4-3",), controllers=("mpc",))
+TRACE_BEFORE_S = 0.2
+
+
+def fly(formation: str, seed: int, variant: str) -> dict:
+    config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
+    config = replace(BASE, formations=(formation,), **config_changes)
+    spec = load_formation(resolve_formation(formation))
+    task = RunTask(seed, spec.n, "mpc", formation)
+    desired, positions, yaws, prephase, setup = task_flight(task, config)
+    setup = replace(setup, **setup_changes)
+    params = config.vehicle()
+    pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
+    trace: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    def record(swarm: SimulatedSwarm, _cores: list[AgentCore]) -> None:
+        trace.append((swarm.time_s, swarm.positions_world.copy(),
+                      swarm.velocities_world.copy()))
+
+    result = run_flight(desired, positions, yaws, setup, params, pool, prephase, record)
+    times = np.array([t for t, _, _ in trace])
+    gaps = [np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(spec.n, 1)].min()
+            for _, p, _ in trace]
+    later = [g for t, g in zip(times, gaps) if t > 0.1]
+    return {"formation": formation, "seed": seed, "variant": variant,
+            "failure": result.failure, "contacts": [list(c) for c in result.collisions],
+            "traces": [contact_trace(spec, c, times, trace) for c in result.collisions],
+            "min_gap_after_start_m": float(min(later)) if later else None,
+            "e2_deg": float(error_to_angle_deg(result.error_at(2.0))),
+            "e5_deg": float(error_to_angle_deg(result.error_at(5.0)))}
+
+
+def contact_trace(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
+                  trace: list[tuple[float, np.ndarray, np.ndarray]]) -> dict:
+    t_c, a, b = contact
+    i, j = spec.ids.index(a), spec.ids.index(b)
+    k = int(np.argmin(np.abs(times - max(t_c - TRACE_BEFORE_S, 0.0))))
+    _, positions, velocities = trace[k]
+    delta = positions[j] - positions[i]
+    distance = float(np.linalg.norm(delta))
+    closing = float(-np.dot(velocities[j] - velocities[i], delta) / distance)
+    edges = {tuple(e) for e in np.asarray(spec.edges).tolist()}
+    desired = spec.positions
+    d_desired = float(np.linalg.norm(desired[j] - desired[i]))
+    d_hat = d_desired * formation_scale(positions) / formation_scale(desired)
+    return {"edge": " ".join(([f"{a}->{b}"] if (i, j) in edges else [])
+                          + ([f"{b}->{a}"] if (j, i) in edges else [])),
+            "t_s": float(times[k]), "distance_m": distance, "d_hat_m": float(d_hat),
+            "d_hat_over_true": float(d_hat / distance), "closing_m_s": closing,
+            "speeds_m_s": [float(np.linalg.norm(velocities[i])),
+                           float(np.linalg.norm(velocities[j]))]}
+
+
+def summary(rows: list[dict]) -> list[str]:
+    lines = ["| variant | runs | runs with contact | contacts | closest after start: min / 5 % "
+             "/ median (m) | failed | e(2 s) median | e(5 s) median |", "|---|" + "---|" * 7]
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        group = [r for r in rows if r["variant"] == variant]
+        gaps = np.array([r["min_gap_after_start_m"] for r in group])
+        q = " / ".join(f"{v:.2f}" for v in np.quantile(gaps, [0, 0.05, 0.5]))
+        lines.append(
+            f"| {variant} | {len(group)} | {sum(bool(r['contacts']) for r in group)} | "
+            f"{sum(len(r['contacts']) for r in group)} | {q} | "
+            f"{sum(r['failure'] is not None for r in group)} | "
+            f"{np.median([r['e2_deg'] for r in group]):.2f} | "
+            f"{np.median([r['e5_deg'] for r in group]):.2f} |")
+    lines.append("")
+    for r in rows:
+        for c, tr in zip(r["contacts"], r["traces"]):
+            lines.append(
+                f"- {r['variant']} {r['formation']} seed {r['seed']}: {c[0]:.2f} s, {c[1]}-{c[2]}"
+                f" ({tr['edge'] or 'no edge'}); {TRACE_BEFORE_S} s before: {tr['distance_m']:.2f}"
+                f" m apart, d_hat {tr['d_hat_m']:.2f} m ({tr['d_hat_over_true']:.1f}x), closing"
+                f" {tr['closing_m_s']:.2f} m/s, speeds {tr['speeds_m_s'][0]:.2f} /"
+                f" {tr['speeds_m_s'][1]:.2f} m/s")
+    return lines
+
+
+def parse_cases(text: str, formations: list[str]) -> list[tuple[str, int]]:
+    """'0:30' (every formation) or 'fig4-4:34,fig4-5:12' (formation:seed pairs)."""
+    if all(part.count(":") == 1 and part.split(":")[0].isdigit() for part in text.split(",")):
+        first, end = map(int, text.split(":"))
+        return [(f, s) for s in range(first, end) for f in formations]
+    return [(p.split(":")[0], int(p.split(":")[1])) for p in text.split(",")]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--formations", default="fig4-3,fig4-4,fig4-5")
+    parser.add_argument("--seeds", default="0:10",
+                        help="first:end (every formation) or formation:seed,formation:seed")
+    parser.add_argument("--variants", default="off,on")
+    parser.add_argument("--out", type=Path, default=Path("runs/collide-ablation.json"))
+    args = parser.parse_args()
+    cases = parse_cases(args.seeds, args.formations.split(","))
+    rows = json.loads(args.out.read_text()) if args.out.exists() else []
+    done = {(r["formation"], r["seed"], r["variant"]) for r in rows}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for variant in args.variants.split(","):
+        for formation, seed in cases:
+            if (formation, seed, variant) in done:
+                continue
+            rows.append(fly(formation, seed, variant))
+            args.out.write_text(json.dumps(rows, indent=1))
+            print(variant, formation, seed, rows[-1]["contacts"], flush=True)
+    print("\n".join(summary([r for r in rows if r["variant"] in args.variants.split(",")
+                             and (r["formation"], r["seed"]) in set(cases)])))
+
+
+if __name__ == "__main__":
+    main()
