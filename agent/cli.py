@@ -10,6 +10,7 @@ import typer
 
 import agent.collision_flags as soft
 from agent.core import AgentCore, AgentCoreConfig
+from agent.modes import DHatMode
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
 from agent.vehicle import Vehicle, VehicleError
@@ -53,6 +54,8 @@ class AgentFlags:
     min_distance: float = soft.DEFAULT_MIN_DISTANCE_M
     fov_constraint: str = "off"
     fov_deg: float | None = None
+    d_hat_source: str = "desired"
+    neighbour_plans: str = "off"
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,10 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
     try:
         soft_constraints = soft.SoftConstraintFlags.parse(
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg)
+        neighbour_plans = soft.parse_on_off(flags.neighbour_plans, "--neighbour-plans")
+        if flags.d_hat_source not in soft.D_HAT_SOURCES_REALTIME:
+            raise ValueError(f"--d-hat-source must be one of {soft.D_HAT_SOURCES_REALTIME}, "
+                             f"got {flags.d_hat_source!r}")
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)
@@ -139,7 +146,9 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         zenoh_config=pick("zenoh_config", file.zenoh_config, "--zenoh-config", None),
         params=params,
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
-                             d_hat_m=flags.d_hat, rigidity=rigidity),
+                             d_hat_m=flags.d_hat, rigidity=rigidity,
+                             d_hat_mode=DHatMode(flags.d_hat_source),
+                             neighbour_plans=neighbour_plans),
         nmpc_settings=ctl, soft_constraints=soft_constraints)
 
 
@@ -202,6 +211,9 @@ def agent(
                                        help=soft.FOV_CONSTRAINT_HELP),
     fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
         "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
+    d_hat_source: str = typer.Option(AgentFlags.d_hat_source, help=soft.D_HAT_SOURCE_HELP),
+    neighbour_plans: str = typer.Option(AgentFlags.neighbour_plans,
+                                        help=soft.NEIGHBOUR_PLANS_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
@@ -209,7 +221,8 @@ def agent(
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
                        max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
                        min_distance=min_distance, fov_constraint=fov_constraint,
-                       fov_deg=fov_deg)
+                       fov_deg=fov_deg, d_hat_source=d_hat_source,
+                       neighbour_plans=neighbour_plans)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

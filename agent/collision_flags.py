@@ -82,3 +82,23 @@ def typer_options(camera_note: str) -> dict[str, Any]:
         "fov_deg": typer.Option(None, help=f"{FOV_DEG_HELP} {camera_note}"),
         "fov_constraint": typer.Option("off", help=FOV_CONSTRAINT_HELP),
     }
+
+
+# ---- the separation's neighbour prediction (issue 19, second pass) ------------------------
+NEIGHBOUR_PLANS_HELP = (
+    "on: collision avoidance predicts each neighbour with the plan it publishes "
+    "(agent/<id>/trajectory, brought to the solve time) instead of the paper's (15); "
+    "off (default).")
+D_HAT_SOURCE_HELP = (
+    "The NMPC's neighbour distance d_hat. desired (default): the edge's desired distance at "
+    "the measured scale; shape: the distance in the formation's current shape, "
+    "reconstructed from every agent's published bearings at the measured scale (the agent "
+    "then subscribes to every agent's bearings; docs/math.md item 17 (d)).")
+D_HAT_SOURCES_REALTIME = ("desired", "shape")
+
+
+def parse_on_off(value: str, flag: str) -> bool:
+    """on/off of a switch; raises ValueError naming the flag."""
+    if value not in ("on", "off"):
+        raise ValueError(f"{flag} must be on or off, got {value!r}")
+    return value == "on"

@@ -23,9 +23,9 @@ from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
-from agent.shape_estimate import shape_positions
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
+from agent.shape_estimate import shape_positions
 from formation.bearings import body_to_yaw_frame
 from formation.cascade import velocity_to_thrust_rates
 from formation.quaternion import cos_tilt, rot_z, wrap_angle, yaw_from_quaternion
@@ -62,6 +62,9 @@ class AgentCoreConfig:
     mpc_observed_weight: float = 1.0
     """NMPC: weight of each observed slot relative to an own slot."""
     rigidity: RigidityConfig = field(default_factory=RigidityConfig)
+    neighbour_plans: bool = False
+    """NMPC collision avoidance: predict each neighbour with its published plan
+    (on_neighbour_plan) where no velocity is measured, instead of (15)."""
 
 
 @dataclass(frozen=True)
@@ -481,7 +484,8 @@ class AgentCore:
         """Own then observed slots' measured velocities in the yaw frame (on_ranges), else
         their published plans' (on_neighbour_plan), else the (15) velocity; None when
         neither is there."""
-        if not (self._velocities or self.plans) or not nmpc.config.collision_avoidance:
+        if not (self._velocities or (self.plans and self.config.neighbour_plans)) \
+                or not nmpc.config.collision_avoidance:
             return None
         m = nmpc.config.observed_slots
         observers = [o.observer_id for o in observed[: m]]
@@ -494,7 +498,8 @@ class AgentCore:
         for index, agent_id in [*enumerate(targets),
                                 *((nmpc.config.slots + k, o) for k, o in enumerate(observers))]:
             measured = self._velocities.get(agent_id)
-            planned = self.plans.velocity_world(agent_id, now_s)
+            planned = (self.plans.velocity_world(agent_id, now_s)
+                       if self.config.neighbour_plans else None)
             if self._fresh(measured, now_s, self.config.max_measurement_age_s):
                 velocities[index] = turn @ measured.value
             elif planned is not None:

@@ -38,7 +38,7 @@ from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command
 from agent.messages_io import motion_from_message, reference_from_message, scale_from_message
 from agent.mode_machine import ModeMachine, VehicleRequest
-from agent.modes import AgentMode, HoldReason, StepMode
+from agent.modes import AgentMode, DHatMode, HoldReason, StepMode
 from agent.reference import FormationReference
 from agent.vehicle import CommandStamp, OffboardExit, Vehicle, VehicleError, VehicleStatus
 from formation.metrics import normalized_bearing_error
@@ -167,7 +167,7 @@ class AgentProcess:
                 self._on_neighbour, polled=True)
         nmpc = self.core.nmpc
         plans_wanted = wanted if nmpc is not None and nmpc.config.collision_avoidance \
-            else frozenset()
+            and self.core.config.neighbour_plans else frozenset()
         for gone in set(self._plan_subs) - plans_wanted:
             self._plan_subs.pop(gone).undeclare()
         for new in sorted(plans_wanted - set(self._plan_subs)):
@@ -219,8 +219,11 @@ class AgentProcess:
         reference = reference_from_message(msg)
         with self._lock:
             self.core.set_reference(reference)
-        self._neighbours = frozenset(reference.out_neighbours(self.id)
-                                     + reference.in_neighbours(self.id))
+        if self.core.config.d_hat_mode == DHatMode.SHAPE:  # the shape needs every bearing
+            self._neighbours = frozenset(msg.ids) - {self.id}
+        else:
+            self._neighbours = frozenset(reference.out_neighbours(self.id)
+                                         + reference.in_neighbours(self.id))
 
     def _on_motion(self, msg: m.MotionRef, _key: str) -> None:
         with self._lock:

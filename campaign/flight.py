@@ -9,7 +9,7 @@ one clamp: agent/command.py). Every error reported here comes from the true simu
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import TYPE_CHECKING
@@ -260,9 +260,12 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
                setup: FlightSetup, params: VehicleParams | None = None,
                nmpc_factory: NmpcFactory | None = None,
                prephase: FormationSpec | None = None,
-               on_step: StepObserver | None = None) -> FlightResult:
+               on_step: StepObserver | None = None,
+               switches: Sequence[tuple[float, FormationSpec]] = ()) -> FlightResult:
     """Fly `desired` from the given start; returns the true-state error series. With a
-    `prephase` formation and setup.prephase_s > 0 the agents first fly towards it."""
+    `prephase` formation and setup.prephase_s > 0 the agents first fly towards it. Each of
+    `switches` (t_s, formation), same agents, replaces the formation t_s after the start, as
+    a ground station's formation change does; the errors from then on are against it."""
     params = params or VehicleParams()
     rng = np.random.default_rng(setup.seed + 7919)
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
@@ -288,7 +291,13 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     extremes.update(swarm)
     view_counts = np.zeros(2)
     plan_every = max(int(round(setup.control_rate_hz / PLAN_RATE_HZ)), 1)
+    switch_at = {int(round(t_s * setup.control_rate_hz)): spec for t_s, spec in switches}
     for k in range(1 - pre_steps, steps + 1):
+        if k in switch_at:
+            desired = switch_at[k]
+            desired_bearings = desired.desired_bearings()
+            for core in cores:
+                core.set_reference(reference_from_spec(desired, version=2 + k))
         if k == 1 and pre_steps:
             reference = reference_from_spec(desired)
             for core in cores:

@@ -67,7 +67,7 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
     "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
-    "d_hat")}
+    "d_hat", "neighbour_plans")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -221,7 +221,9 @@ def montecarlo(
     d_hat: str = typer.Option("desired", help=(
         "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
         "measured scale (shipped); measured: every agent gets its true ranges (as from a "
-        "ranging sensor or the mocap).")),
+        "ranging sensor or the mocap); shape: the formation's shape reconstructed from every "
+        "agent's bearings, at the measured scale (docs/math.md item 17 (d)).")),
+    neighbour_plans: str = typer.Option("off", help=soft.NEIGHBOUR_PLANS_HELP),
 ) -> None:
     """Reproduce the paper's Monte Carlo comparison (Fig. 5) in lock-step simulation."""
     console = _console()
@@ -240,7 +242,8 @@ def montecarlo(
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
-            fov_constraint=flags.fov_constraint, d_hat=d_hat)
+            fov_constraint=flags.fov_constraint, d_hat=d_hat,
+            neighbour_plans=soft.parse_on_off(neighbour_plans, "--neighbour-plans"))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,13 @@ import numpy as np
 
 from agent.core import AgentCore
 from campaign.flight import run_flight
-from campaign.montecarlo import (CampaignConfig, RunTask, _nmpc_pool, campaign_nmpc_config,
-                                 task_flight)
+from campaign.montecarlo import (
+    CampaignConfig,
+    RunTask,
+    _nmpc_pool,
+    campaign_nmpc_config,
+    task_flight,
+)
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
 from formation.trivial import formation_scale
@@ -42,6 +47,11 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     "on_shape_plans": ({"collision_avoidance": True, "d_hat": "shape", "neighbour_plans": True},
                        {}, {}),
     "off_shape": ({"d_hat": "shape"}, {}, {}),
+    "fov120_off": ({"fov_deg": 120.0}, {}, {}),
+    "fov120_on": ({"fov_deg": 120.0, "fov_constraint": True}, {}, {}),
+    "fov120_on_no_yaw_tree": ({"fov_deg": 120.0, "fov_constraint": True}, {},
+                              {"yaw_agreement_weight": 0.0}),
+    "fov120_off_no_yaw_tree": ({"fov_deg": 120.0}, {}, {"yaw_agreement_weight": 0.0}),
     "on_dmin08": ({"collision_avoidance": True, "min_distance_m": 0.8}, {}, {}),
     "on_plans_dmin08": ({"collision_avoidance": True, "neighbour_plans": True,
                          "min_distance_m": 0.8}, {}, {}),
@@ -75,6 +85,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "traces": [contact_trace(spec, c, times, trace) for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
+            "out_of_view_share": result.out_of_view_share,
             "e2_deg": float(error_to_angle_deg(result.error_at(2.0))),
             "e5_deg": float(error_to_angle_deg(result.error_at(5.0)))}
 
@@ -102,7 +113,8 @@ def contact_trace(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
 
 def summary(rows: list[dict]) -> list[str]:
     lines = ["| variant | runs | runs with contact | contacts | closest after start: min / 5 % "
-             "/ median (m) | failed | e(2 s) median | e(5 s) median |", "|---|" + "---|" * 7]
+             "/ median (m) | out of view (mean) | failed | e(2 s) median | e(5 s) median |",
+             "|---|" + "---|" * 8]
     for variant in dict.fromkeys(r["variant"] for r in rows):
         group = [r for r in rows if r["variant"] == variant]
         gaps = np.array([r["min_gap_after_start_m"] for r in group])
@@ -110,6 +122,7 @@ def summary(rows: list[dict]) -> list[str]:
         lines.append(
             f"| {variant} | {len(group)} | {sum(bool(r['contacts']) for r in group)} | "
             f"{sum(len(r['contacts']) for r in group)} | {q} | "
+            f"{100 * np.mean([r.get('out_of_view_share', 0.0) for r in group]):.1f} % | "
             f"{sum(r['failure'] is not None for r in group)} | "
             f"{np.median([r['e2_deg'] for r in group]):.2f} | "
             f"{np.median([r['e5_deg'] for r in group]):.2f} |")

@@ -1,0 +1,144 @@
+"""Formation switches with and without collision avoidance: three formations per run.
+
+    python -m campaign.studies.switch_sequences --seeds 0:30 --variants off,on_shape_plans \\
+        --out runs/s6-sequences.json
+
+Per agent count, a sequence of three shipped formations (3: fig4-3, triangle, vertical3;
+4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5 again), in an order the seed picks.
+Each run starts hovering at the first formation's desired poses, each agent moved by up to
+0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20 m), flies the second
+formation's bearings for SEGMENT_S and then the third's for SEGMENT_S (lock-step, 30 Hz,
+5 ms physics, noise on: the campaigns' settings). Recorded: contacts (time, pair), the
+closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after each switch,
+failures. A variant changes the
+collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import replace
+from itertools import permutations
+from pathlib import Path
+
+import numpy as np
+
+from campaign.flight import run_flight
+from campaign.montecarlo import (
+    CampaignConfig,
+    RunTask,
+    _nmpc_pool,
+    campaign_nmpc_config,
+    task_flight,
+)
+from campaign.studies.collision_ablation import VARIANTS
+from formation.metrics import error_to_angle_deg
+from formation.spec import load_formation, resolve_formation
+from simulator.starts import initial_poses
+
+SEQUENCES = {3: ("fig4-3", "triangle", "vertical3"), 4: ("fig4-4", "square", "tetra4"),
+             5: ("fig4-5", "pyramid")}
+SEGMENT_S = 5.0
+PERTURB_M = 0.3
+
+
+def sequence_for(agents: int, seed: int) -> tuple[str, str, str]:
+    """The seed's order: one of the permutations of the pool (5 agents: A, B, A)."""
+    pool = SEQUENCES[agents]
+    if len(pool) == 2:
+        a, b = pool if seed % 2 == 0 else pool[::-1]
+        return a, b, a
+    orders = list(permutations(pool))
+    first, second, third = orders[seed % len(orders)]
+    return first, second, third
+
+
+def fly(agents: int, seed: int, variant: str) -> dict:
+    config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
+    names = sequence_for(agents, seed)
+    specs = [load_formation(resolve_formation(n)) for n in names]
+    config = replace(CampaignConfig(desired="shipped", formations=(names[1],),
+                                    controllers=("mpc",), duration_s=2 * SEGMENT_S),
+                     **config_changes)
+    _, _, _, _, setup = task_flight(RunTask(seed, agents, "mpc", names[1]), config)
+    setup = replace(setup, **setup_changes)
+    positions, yaws = initial_poses(specs[0], seed, perturb_m=PERTURB_M,
+                                    lift_m=config.lift_m)
+    params = config.vehicle()
+    pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
+    result = run_flight(specs[1], positions, yaws, setup, params, pool,
+                        switches=[(SEGMENT_S, specs[2])])
+    errors = {}
+    for segment, start in ((1, 0.0), (2, SEGMENT_S)):
+        for after in (2.0, 5.0):
+            t = start + min(after, SEGMENT_S - 0.1)  # the last sample before the next switch
+            value = result.error_at(t) if t <= result.times_s[-1] + 1e-9 else float("nan")
+            errors[f"e{segment}_{after:.0f}s_deg"] = float(error_to_angle_deg(value))
+    return {"agents": agents, "seed": seed, "variant": variant, "sequence": list(names),
+            "failure": result.failure, "contacts": [list(c) for c in result.collisions],
+            "min_pair_distance_m": result.min_pair_distance_m, **errors}
+
+
+def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
+    lines = ["| agents | variant | runs | runs with contact | contacts | closest approach: min "
+             "/ 5 % / median (m) | runs below d_min - 0.05 m | failed | e 2 s / 5 s after "
+             "switch 1 (deg) | after switch 2 (deg) |", "|---|" + "---|" * 9]
+    for agents in sorted({r["agents"] for r in rows}):
+        for variant in dict.fromkeys(r["variant"] for r in rows):
+            group = [r for r in rows if r["agents"] == agents and r["variant"] == variant]
+            if not group:
+                continue
+            gaps = np.array([r["min_pair_distance_m"] for r in group])
+            q = " / ".join(f"{v:.2f}" for v in np.quantile(gaps, [0, 0.05, 0.5]))
+            ok = [r for r in group if r["failure"] is None]
+
+            def med(key: str, runs: list[dict] = ok) -> str:
+                values = [r[key] for r in runs if np.isfinite(r[key])]
+                return f"{np.median(values):.2f}" if values else "-"
+
+            lines.append(
+                f"| {agents} | {variant} | {len(group)} | "
+                f"{sum(bool(r['contacts']) for r in group)} | "
+                f"{sum(len(r['contacts']) for r in group)} | {q} | "
+                f"{int(np.sum(gaps < d_min - 0.05))} | "
+                f"{sum(r['failure'] is not None for r in group)} | "
+                f"{med('e1_2s_deg')} / {med('e1_5s_deg')} | "
+                f"{med('e2_2s_deg')} / {med('e2_5s_deg')} |")
+    lines.append("")
+    for r in rows:
+        for c in r["contacts"]:
+            lines.append(f"- {r['variant']}, {r['agents']} agents, seed {r['seed']} "
+                         f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}")
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--agents", default="3,4,5")
+    parser.add_argument("--seeds", default="0:10", help="first:end")
+    parser.add_argument("--variants", default="off,on_shape_plans")
+    parser.add_argument("--out", type=Path, default=Path("runs/switch-sequences.json"))
+    parser.add_argument("--report-only", action="store_true")
+    args = parser.parse_args()
+    first, end = map(int, args.seeds.split(":"))
+    rows = json.loads(args.out.read_text()) if args.out.exists() else []
+    done = {(r["agents"], r["seed"], r["variant"]) for r in rows}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    variants = args.variants.split(",")
+    agent_counts = [int(a) for a in args.agents.split(",")]
+    if not args.report_only:
+        for seed in range(first, end):
+            for variant in variants:
+                for agents in agent_counts:
+                    if (agents, seed, variant) in done:
+                        continue
+                    rows.append(fly(agents, seed, variant))
+                    args.out.write_text(json.dumps(rows, indent=1))
+                    print(variant, agents, seed, rows[-1]["contacts"], flush=True)
+    print("\n".join(summary([r for r in rows if r["variant"] in variants
+                             and first <= r["seed"] < end and r["agents"] in agent_counts])))
+
+
+if __name__ == "__main__":
+    main()

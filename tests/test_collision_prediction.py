@@ -1,0 +1,114 @@
+"""Collision avoidance's neighbour prediction (issue 19, second pass): the formation's shape
+from its bearings (DHatMode.SHAPE) and the neighbours' published plans."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agent.core import AgentCoreConfig
+from agent.modes import DHatMode
+from agent.neighbour_plans import NeighbourPlan, NeighbourPlans, plan_velocity_world
+from agent.reference import reference_from_spec
+from agent.shape_estimate import shape_positions
+from campaign.flight import FlightSetup, run_flight
+from campaign.montecarlo import RunTask, campaign_draw
+from campaign.solvers import NmpcPool, lockstep_nmpc_config
+from formation.quaternion import quat_from_euler
+from formation.shape import shape_from_bearings
+from formation.spec import load_formation, resolve_formation
+from formation.trivial import formation_scale
+from formation.vehicle import VehicleParams
+from simulator.sensors import emulate_bearings
+
+
+def _gaps(positions: np.ndarray) -> np.ndarray:
+    n = len(positions)
+    return np.linalg.norm(positions[:, None] - positions[None], axis=-1)[np.triu_indices(n, 1)]
+
+
+@pytest.mark.parametrize("name", ["fig4-3", "fig4-4", "fig4-5"])
+def test_shape_from_exact_bearings_gives_every_true_distance(name: str) -> None:
+    spec = load_formation(resolve_formation(name))
+    positions = np.random.default_rng(3).normal(size=(spec.n, 3)) * 1.5
+    bearings = {}
+    for i, j in np.asarray(spec.edges).tolist():
+        g = positions[j] - positions[i]
+        bearings[(i, j)] = g / np.linalg.norm(g)
+    shape = shape_from_bearings(spec.n, bearings, float(formation_scale(positions)))
+    assert shape is not None
+    np.testing.assert_allclose(_gaps(shape), _gaps(positions), rtol=1e-6)
+
+
+def test_shape_is_refused_when_the_bearings_do_not_fix_it() -> None:
+    """Three agents and one bearing: any distance to the third agent fits."""
+    assert shape_from_bearings(3, {(0, 1): np.array([1.0, 0.0, 0.0])}, 1.0) is None
+    assert shape_from_bearings(3, {}, 1.0) is None
+
+
+def test_shape_positions_turn_each_observers_yaw_frame_bearings_to_the_world() -> None:
+    """Yaw-frame bearings as the simulator gives them, each agent with its own yaw; agent 0
+    holds its own and the others' published ones: the distances are the true ones."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    reference = reference_from_spec(spec)
+    rng = np.random.default_rng(5)
+    positions = rng.normal(size=(spec.n, 3)) * 1.2
+    yaws = rng.uniform(-np.pi, np.pi, spec.n)
+    quaternions = np.array([quat_from_euler(0.1, -0.2, y) for y in yaws])
+    measured = emulate_bearings(positions, quaternions, spec.edges, frame="yaw")
+    own_id = spec.ids[0]
+    own = {spec.ids[m.target]: m.bearing for m in measured if m.observer == 0}
+    others = {(spec.ids[m.observer], spec.ids[m.target]): m.bearing for m in measured
+              if m.observer != 0}
+    found = shape_positions(reference, own_id, float(yaws[0]), own, others,
+                            {spec.ids[k]: float(yaws[k]) for k in range(1, spec.n)},
+                            float(formation_scale(positions)))
+    assert found is not None
+    estimate = np.array([found[agent_id] for agent_id in spec.ids])
+    np.testing.assert_allclose(_gaps(estimate), _gaps(positions), rtol=1e-6)
+    wrong_yaws = {spec.ids[k]: float(yaws[k]) + 1.0 for k in range(1, spec.n)}
+    skewed = shape_positions(reference, own_id, float(yaws[0]), own, others, wrong_yaws,
+                             float(formation_scale(positions)))
+    assert skewed is None or not np.allclose(
+        _gaps(np.array([skewed[a] for a in spec.ids])), _gaps(positions), rtol=1e-2)
+
+
+def test_plan_velocity_is_the_plans_mean_velocity_turned_by_its_yaw() -> None:
+    interval = 0.1
+    velocity_yaw = np.array([1.0, -0.5, 0.2])
+    positions = np.outer(np.arange(16) * interval, velocity_yaw)
+    yaw = 0.7
+    plan = NeighbourPlan(positions, yaw, received_s=10.0)
+    expected = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0],
+                         [0, 0, 1]]) @ velocity_yaw
+    np.testing.assert_allclose(plan_velocity_world(plan, 10.05, interval), expected, atol=1e-12)
+    # past the plan's end the neighbour is taken to stop there
+    np.testing.assert_allclose(plan_velocity_world(plan, 12.0, interval), 0.0, atol=1e-12)
+    plans = NeighbourPlans(interval)
+    plans.add(3, positions, yaw, 10.0)
+    assert plans.velocity_world(3, 10.2) is not None
+    assert plans.velocity_world(3, 10.0 + plans.max_age_s + 0.01) is None
+    assert plans.velocity_world(4, 10.2) is None
+    plans.add(5, np.full((16, 3), np.nan), yaw, 10.0)
+    plans.add(5, np.zeros((16, 2)), yaw, 10.0)
+    assert plans.dropped == 2 and plans.velocity_world(5, 10.1) is None
+
+
+def test_shape_and_plans_keep_apart_a_pair_the_shipped_d_hat_lets_collide() -> None:
+    """fig4-4, the campaign's seed 34 (lock-step, 1 s): agents 2 and 3 start 0.5 m apart with
+    a desired-shape d_hat 3.7x their distance; with it the separation guards a point behind
+    the neighbour and they touch at 0.29 s, with the shape's distances and the plans not
+    (docs/results.md section 5 lists the campaign's cases)."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    desired, positions, yaws = campaign_draw(RunTask(34, spec.n, "mpc", "fig4-4"), 20.0)
+    config = replace(lockstep_nmpc_config(30.0), collision_avoidance=True)
+    pool = NmpcPool(VehicleParams(), config)
+    base = FlightSetup(duration_s=1.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=34)
+    shipped = run_flight(desired, positions, yaws, base, nmpc_factory=pool)
+    fixed = run_flight(desired, positions, yaws, replace(
+        base, share_plans=True, core=AgentCoreConfig(d_hat_mode=DHatMode.SHAPE,
+                                                     neighbour_plans=True)), nmpc_factory=pool)
+    assert shipped.collisions and not fixed.collisions, (shipped.collisions, fixed.collisions)
+    assert fixed.failure is None and fixed.min_pair_distance_m > 0.34
