@@ -65,6 +65,9 @@ class AgentCoreConfig:
     neighbour_plans: bool = False
     """NMPC collision avoidance: predict each neighbour with its published plan
     (on_neighbour_plan) where no velocity is measured, instead of (15)."""
+    guard_others: bool = True
+    """NMPC collision avoidance with DHatMode.SHAPE: also keep d_min from the agents that
+    are neither neighbour nor observer (in free own slots, AgentCore._guarded_others)."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,11 @@ class _Stamped(Generic[T]):
     value: T
     stamp_s: float
 
+
+GUARD_SLOT_WEIGHT = 1e-6
+"""The bearing weight of a slot that only carries a guarded non-neighbour's separation."""
+GUARD_RADIUS_M = 2.5
+"""Non-neighbours farther than this (in the shape estimate) are not guarded."""
 
 YAW_AGREEMENT_TILTS_DEG = (30.0, 60.0)
 """The yaw agreement is at full strength below the first tilt and off above the second: a
@@ -427,6 +435,32 @@ class AgentCore:
         return shape_positions(reference, self.agent_id, self.own_yaw(), own, others, yaws,
                                scale)
 
+    def _guarded_others(self, nmpc: BearingNmpc, targets: list[int],
+                        observed: list[ObservedBearing]
+                        ) -> list[tuple[int, np.ndarray, float]]:
+        """(id, direction in the yaw frame, distance) of the agents that are no neighbour
+        and no observer in a slot, nearest first, within GUARD_RADIUS_M, for the free own
+        slots: with DHatMode.SHAPE the shape knows where they are, and collision avoidance
+        guards them too (each in a free own slot at a vanishing bearing weight, its desired
+        bearing its current one). Not with the field-of-view constraint (it would keep them
+        in view)."""
+        config = nmpc.config
+        if self._shape is None or not config.collision_avoidance or config.fov_constraint \
+                or not self.config.guard_others:
+            return []
+        slotted = set(targets) | {o.observer_id for o in observed[: config.observed_slots]}
+        own = self._shape[self.agent_id]
+        turn = rot_z(self.own_yaw()).T
+        others = []
+        for j, position in self._shape.items():
+            distance = float(np.linalg.norm(position - own))
+            if j != self.agent_id and j not in slotted and j not in self.departed \
+                    and 0.0 < distance <= GUARD_RADIUS_M:
+                others.append((distance, j, turn @ (position - own) / distance))
+        others.sort(key=lambda item: item[0])
+        free = config.slots - len(targets)
+        return [(j, direction, distance) for distance, j, direction in others[:free]]
+
     def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
                      now_s: float) -> np.ndarray:
         if not self.config.bring_bearings_to_now:
@@ -526,6 +560,10 @@ class AgentCore:
             measured[k] = self._bearing_now(j, bearings[j], d_hat[k], now_s)
             desired[k] = reference.desired_bearings[(self.agent_id, j)]
             weights[k] = 1.0
+        guarded = self._guarded_others(nmpc, targets, observed)
+        for k, (_, direction, distance) in enumerate(guarded, start=len(targets)):
+            measured[k] = desired[k] = direction
+            d_hat[k], weights[k] = distance, GUARD_SLOT_WEIGHT
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
                                          for b, d in zip(measured, d_hat)])
@@ -540,7 +578,8 @@ class AgentCore:
             yaw_agreement_rad=self._yaw_agreement(reference, now_s),
             yaw_agreement_gain=yaw_agreement_gain(state.quaternion),
             separation_velocities_yaw=self._separation_velocities(
-                nmpc, targets, neighbour_velocities, observed, observed_slots, state.stamp_s)))
+                nmpc, targets + [j for j, _, _ in guarded], neighbour_velocities, observed,
+                observed_slots, state.stamp_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,

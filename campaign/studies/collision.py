@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from campaign.montecarlo import RunTask, campaign_draw
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
 
@@ -35,6 +36,8 @@ def _deg(error: float | None) -> str:
 def _variant(config: dict) -> str:
     parts = [f"avoidance {'on' if config['collision_avoidance'] else 'off'}",
              f"d_hat {config.get('d_hat', 'desired')}"]
+    if config.get("neighbour_plans"):
+        parts.append("neighbour plans")
     if config.get("fov_deg") is not None:
         parts.append(f"camera {config['fov_deg']:.0f} deg, fov constraint "
                      f"{'on' if config.get('fov_constraint') else 'off'}")
@@ -43,6 +46,14 @@ def _variant(config: dict) -> str:
 
 def _group(run: dict) -> str:
     return run["formation"] or str(run["agents"])
+
+
+def start_gap(run: dict) -> float:
+    """The smallest pair distance of the run's random start (the campaign's draw)."""
+    spec = load_formation(resolve_formation(run["formation"]))
+    _, positions, _ = campaign_draw(RunTask(run["seed"], spec.n, "mpc", run["formation"]))
+    gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+    return float(gaps[np.triu_indices(spec.n, 1)].min())
 
 
 def rows(document: dict) -> list[str]:
@@ -56,6 +67,9 @@ def rows(document: dict) -> list[str]:
         contacts = [len(r["collisions"] or []) for r in runs]
         below = sum(r["min_pair_distance_m"] is not None
                     and r["min_pair_distance_m"] < d_min - SLACK_TOLERANCE_M for r in runs)
+        closer = sum(r["min_pair_distance_m"] is not None
+                     and r["min_pair_distance_m"] < min(d_min - SLACK_TOLERANCE_M,
+                                                        start_gap(r) - 1e-3) for r in runs)
         unseen = [r["out_of_view_share"] for r in runs if config.get("fov_deg") is not None
                   and r.get("out_of_view_share") is not None]
         s = document["summary"]["mpc"][group]
@@ -63,7 +77,8 @@ def rows(document: dict) -> list[str]:
         out.append(
             f"| {group} | {_variant(config)} | {len(runs)} | "
             f"{sum(c > 0 for c in contacts)} | {np.mean(contacts):.2f} | {quantiles} | "
-            f"{below} | {'-' if not unseen else f'{100 * np.median(unseen):.0f} %'} | "
+            f"{below} | {closer} | "
+            f"{'-' if not unseen else f'{100 * np.mean(unseen):.1f} %'} | "
             f"{s['failed']} ({100 * s['fail_rate']:.0f} %) | "
             f"{_deg(s['median_error_2s'])} | {_deg(s['median_error_5s'])} |")
     return out
@@ -88,9 +103,9 @@ def contacts_listed(document: dict) -> list[str]:
 def markdown(directories: list[Path]) -> str:
     lines = ["| formation | variant | runs | runs with contact | contacts per run "
              "| min pair distance (m): min / 5 % / median "
-             f"| runs below d_min - {SLACK_TOLERANCE_M} m | bearings out of view (median) "
-             "| failed | e(2 s) deg | e(5 s) deg |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"| runs below d_min - {SLACK_TOLERANCE_M} m | of them closer than at the start "
+             "| bearings out of view (mean) | failed | e(2 s) deg | e(5 s) deg |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     documents = [json.loads((d / "results.json").read_text()) for d in directories]
     for document in documents:
         lines += rows(document)

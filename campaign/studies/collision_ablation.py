@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from agent.core import AgentCore
-from campaign.flight import run_flight
+from campaign.flight import FlightSetup, run_flight
 from campaign.montecarlo import (
     CampaignConfig,
     RunTask,
@@ -43,15 +43,19 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
                        {"ranging_velocities": False}, {}),
     "on_measured": ({"collision_avoidance": True, "d_hat": "measured"}, {}, {}),
     "on_plans": ({"collision_avoidance": True, "neighbour_plans": True}, {}, {}),
-    "on_shape": ({"collision_avoidance": True, "d_hat": "shape"}, {}, {}),
+    "on_shape": ({"collision_avoidance": True, "d_hat": "shape"},
+                 {"core": {"guard_others": False}}, {}),
     "on_shape_plans": ({"collision_avoidance": True, "d_hat": "shape", "neighbour_plans": True},
-                       {}, {}),
+                       {"core": {"guard_others": False}}, {}),
+    "on_shape_plans_guards": ({"collision_avoidance": True, "d_hat": "shape",
+                               "neighbour_plans": True}, {}, {}),
     "off_shape": ({"d_hat": "shape"}, {}, {}),
     "fov120_off": ({"fov_deg": 120.0}, {}, {}),
     "fov120_on": ({"fov_deg": 120.0, "fov_constraint": True}, {}, {}),
     "fov120_on_no_yaw_tree": ({"fov_deg": 120.0, "fov_constraint": True}, {},
                               {"yaw_agreement_weight": 0.0}),
     "fov120_off_no_yaw_tree": ({"fov_deg": 120.0}, {}, {"yaw_agreement_weight": 0.0}),
+    "fov120_on_p100": ({"fov_deg": 120.0, "fov_constraint": True}, {}, {"fov_penalty": 100.0}),
     "on_dmin08": ({"collision_avoidance": True, "min_distance_m": 0.8}, {}, {}),
     "on_plans_dmin08": ({"collision_avoidance": True, "neighbour_plans": True,
                          "min_distance_m": 0.8}, {}, {}),
@@ -61,13 +65,20 @@ BASE = CampaignConfig(desired="shipped", formations=("fig4-3",), controllers=("m
 TRACE_BEFORE_S = 0.2
 
 
+def with_changes(setup: FlightSetup, changes: dict[str, Any]) -> FlightSetup:
+    """FlightSetup changes; "core" holds AgentCoreConfig changes."""
+    core = changes.get("core", {})
+    rest = {k: v for k, v in changes.items() if k != "core"}
+    return replace(setup, core=replace(setup.core, **core), **rest)
+
+
 def fly(formation: str, seed: int, variant: str) -> dict:
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
     config = replace(BASE, formations=(formation,), **config_changes)
     spec = load_formation(resolve_formation(formation))
     task = RunTask(seed, spec.n, "mpc", formation)
     desired, positions, yaws, prephase, setup = task_flight(task, config)
-    setup = replace(setup, **setup_changes)
+    setup = with_changes(setup, setup_changes)
     params = config.vehicle()
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
     trace: list[tuple[float, np.ndarray, np.ndarray]] = []

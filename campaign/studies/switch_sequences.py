@@ -32,7 +32,7 @@ from campaign.montecarlo import (
     campaign_nmpc_config,
     task_flight,
 )
-from campaign.studies.collision_ablation import VARIANTS
+from campaign.studies.collision_ablation import VARIANTS, with_changes
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
 from simulator.starts import initial_poses
@@ -62,7 +62,7 @@ def fly(agents: int, seed: int, variant: str) -> dict:
                                     controllers=("mpc",), duration_s=2 * SEGMENT_S),
                      **config_changes)
     _, _, _, _, setup = task_flight(RunTask(seed, agents, "mpc", names[1]), config)
-    setup = replace(setup, **setup_changes)
+    setup = with_changes(setup, setup_changes)
     positions, yaws = initial_poses(specs[0], seed, perturb_m=PERTURB_M,
                                     lift_m=config.lift_m)
     params = config.vehicle()
