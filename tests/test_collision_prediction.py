@@ -112,3 +112,35 @@ def test_shape_and_plans_keep_apart_a_pair_the_shipped_d_hat_lets_collide() -> N
                                                      neighbour_plans=True)), nmpc_factory=pool)
     assert shipped.collisions and not fixed.collisions, (shipped.collisions, fixed.collisions)
     assert fixed.failure is None and fixed.min_pair_distance_m > 0.34
+
+
+def test_agent_flags_reach_the_core_and_a_bad_source_is_refused() -> None:
+    import typer
+
+    from agent.cli import AgentFlags, resolve_settings
+
+    settings = resolve_settings(AgentFlags(agent_id=1, vehicle="zenoh", collision_avoidance="on",
+                                           d_hat_source="shape", neighbour_plans="on"), None)
+    assert settings.core.d_hat_mode == DHatMode.SHAPE and settings.core.neighbour_plans
+    for bad in ({"d_hat_source": "measured"}, {"neighbour_plans": "yes"}):
+        with pytest.raises(typer.BadParameter, match="d-hat-source|neighbour-plans"):
+            resolve_settings(AgentFlags(agent_id=1, vehicle="zenoh", **bad), None)
+
+
+def test_the_shape_lets_collision_avoidance_guard_a_pair_that_is_no_edge() -> None:
+    """fig4-5 leaves agents 1 and 4 unconnected (no edge either way): on the campaign's seed
+    8 they touch at 1.75 s with the shape and the plans, unless the agents also guard the
+    ones that are neither neighbour nor observer (AgentCoreConfig.guard_others)."""
+    spec = load_formation(resolve_formation("fig4-5"))
+    desired, positions, yaws = campaign_draw(RunTask(8, spec.n, "mpc", "fig4-5"), 20.0)
+    config = replace(lockstep_nmpc_config(30.0), collision_avoidance=True)
+    pool = NmpcPool(VehicleParams(), config)
+    results = {}
+    for guard in (False, True):
+        setup = FlightSetup(duration_s=2.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=8,
+                            share_plans=True, core=AgentCoreConfig(
+                                d_hat_mode=DHatMode.SHAPE, neighbour_plans=True,
+                                guard_others=guard))
+        results[guard] = run_flight(desired, positions, yaws, setup, nmpc_factory=pool)
+    assert [c[1:] for c in results[False].collisions] == [(1, 4)], results[False].collisions
+    assert not results[True].collisions and results[True].failure is None
