@@ -276,7 +276,10 @@ def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
     field-of-view constraint loses fewer of the edges' bearings than the paper's NMPC. The
     yaw tree is off in both arms: it turns the agents too (out of view 0.69 instead of 0.81
     on this seed, with the constraint 0.66; docs/results.md section 5), and this test
-    isolates the constraint."""
+    isolates the constraint. With the yaw tree on the constraint adds nothing measurable
+    (docs/math.md item 18: it holds only measured neighbours, and the yaw tree is what
+    brings the unseen ones into view), so no yaw-tree-on version of this test can pass
+    without loosening it."""
     spec = load_formation(resolve_formation("fig4-4"))
     start = initial_poses(spec, 1, random=True, lift_m=20.0)
     setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
