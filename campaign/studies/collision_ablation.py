@@ -92,13 +92,35 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     gaps = [np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(spec.n, 1)].min()
             for _, p, _ in trace]
     later = [g for t, g in zip(times, gaps) if t > 0.1]
+    closest = closest_approach(spec, times, trace)
     return {"formation": formation, "seed": seed, "variant": variant,
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "traces": [contact_trace(spec, c, times, trace) for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
-            "out_of_view_share": result.out_of_view_share,
+            "out_of_view_share": result.out_of_view_share, "closest": closest,
             "e2_deg": float(error_to_angle_deg(result.error_at(2.0))),
             "e5_deg": float(error_to_angle_deg(result.error_at(5.0)))}
+
+
+def closest_approach(spec: Any, times: np.ndarray,
+                     trace: list[tuple[float, np.ndarray, np.ndarray]]) -> dict | None:
+    """The closest approach after the start (t > 0.1 s): time, pair (ids), distance, and
+    the contact trace's quantities at it."""
+    best = None
+    for k, (t, p, _) in enumerate(trace):
+        if t <= 0.1:
+            continue
+        gaps = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(spec.n) * 1e9
+        i, j = (int(v) for v in np.unravel_index(int(np.argmin(gaps)), gaps.shape))
+        if best is None or gaps[i, j] < best[0]:
+            best = (float(gaps[i, j]), k, int(min(i, j)), int(max(i, j)))
+    if best is None:
+        return None
+    distance, k, i, j = best
+    out = contact_trace(spec, (float(times[k]) + TRACE_BEFORE_S, spec.ids[i], spec.ids[j]),
+                        times, trace)
+    return {"t_s": float(times[k]), "pair": [spec.ids[i], spec.ids[j]], "distance_m": distance,
+            "before": out}
 
 
 def contact_trace(spec: Any, contact: tuple[float, int, int], times: np.ndarray,

@@ -3,15 +3,17 @@
     python -m campaign.studies.switch_sequences --seeds 0:30 --variants off,on_shape_plans \\
         --out runs/s6-sequences.json
 
-Per agent count, a sequence of three shipped formations (3: fig4-3, triangle, vertical3;
-4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5 again), in an order the seed picks.
-Each run starts hovering at the first formation's desired poses, each agent moved by up to
-0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20 m), flies the second
+`--kind random`: three random desired formations on the Fig. 4 graph of each agent count
+(the paper's Fig. 5 draws, simulator/starts.py: poses uniform in a box, pairs 0.5 m apart
+at least), otherwise (`shipped`) per agent count, a sequence of three shipped formations
+(3: fig4-3, triangle, vertical3; 4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5
+again), in an order the seed picks. Each run starts hovering at the first formation's
+desired poses, each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20 m), flies the second
 formation's bearings for SEGMENT_S and then the third's for SEGMENT_S (lock-step, 30 Hz,
 5 ms physics, noise on: the campaigns' settings). Recorded: contacts (time, pair), the
 closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after each switch,
-failures. A variant changes the
-collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
+failures. A variant changes the collision-avoidance set-up (VARIANTS, as
+campaign.studies.collision_ablation's).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 
 from campaign.flight import run_flight
 from campaign.montecarlo import (
+    FIG4_FORMATIONS,
     CampaignConfig,
     RunTask,
     _nmpc_pool,
@@ -34,8 +37,8 @@ from campaign.montecarlo import (
 )
 from campaign.studies.collision_ablation import VARIANTS, with_changes
 from formation.metrics import error_to_angle_deg
-from formation.spec import load_formation, resolve_formation
-from simulator.starts import initial_poses
+from formation.spec import FormationSpec, load_formation, resolve_formation
+from simulator.starts import initial_poses, random_desired
 
 SEQUENCES = {3: ("fig4-3", "triangle", "vertical3"), 4: ("fig4-4", "square", "tetra4"),
              5: ("fig4-5", "pyramid")}
@@ -54,14 +57,26 @@ def sequence_for(agents: int, seed: int) -> tuple[str, str, str]:
     return first, second, third
 
 
-def fly(agents: int, seed: int, variant: str) -> dict:
+def random_sequence(agents: int, seed: int) -> list[FormationSpec]:
+    """Three random desired formations on the Fig. 4 graph (the paper's Fig. 5 draws)."""
+    graph = load_formation(resolve_formation(FIG4_FORMATIONS[agents]))
+    rng = np.random.default_rng([seed, agents, 19])
+    return [replace(random_desired(graph, rng), name=f"random{k}") for k in range(3)]
+
+
+def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
-    names = sequence_for(agents, seed)
-    specs = [load_formation(resolve_formation(n)) for n in names]
+    if kind == "random":
+        specs = random_sequence(agents, seed)
+        names = tuple(s.name for s in specs)
+    else:
+        names = sequence_for(agents, seed)
+        specs = [load_formation(resolve_formation(n)) for n in names]
     config = replace(CampaignConfig(desired="shipped", formations=(names[1],),
                                     controllers=("mpc",), duration_s=2 * SEGMENT_S),
                      **config_changes)
-    _, _, _, _, setup = task_flight(RunTask(seed, agents, "mpc", names[1]), config)
+    _, _, _, _, setup = task_flight(RunTask(seed, agents, "mpc", FIG4_FORMATIONS[agents]),
+                                    config)
     setup = with_changes(setup, setup_changes)
     positions, yaws = initial_poses(specs[0], seed, perturb_m=PERTURB_M,
                                     lift_m=config.lift_m)
@@ -75,7 +90,8 @@ def fly(agents: int, seed: int, variant: str) -> dict:
             t = start + min(after, SEGMENT_S - 0.1)  # the last sample before the next switch
             value = result.error_at(t) if t <= result.times_s[-1] + 1e-9 else float("nan")
             errors[f"e{segment}_{after:.0f}s_deg"] = float(error_to_angle_deg(value))
-    return {"agents": agents, "seed": seed, "variant": variant, "sequence": list(names),
+    return {"agents": agents, "seed": seed, "variant": variant, "kind": kind,
+            "sequence": list(names),
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "min_pair_distance_m": result.min_pair_distance_m, **errors}
 
@@ -119,10 +135,15 @@ def main() -> None:
     parser.add_argument("--seeds", default="0:10", help="first:end")
     parser.add_argument("--variants", default="off,on_shape_plans")
     parser.add_argument("--out", type=Path, default=Path("runs/switch-sequences.json"))
+    parser.add_argument("--kind", default="shipped", choices=("shipped", "random"),
+                        help="shipped formations, or random desired ones on the Fig. 4 graphs")
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
     first, end = map(int, args.seeds.split(":"))
     rows = json.loads(args.out.read_text()) if args.out.exists() else []
+    rows = [r for r in rows if r.get("kind", "shipped") == args.kind]
+    others = [r for r in (json.loads(args.out.read_text()) if args.out.exists() else [])
+              if r.get("kind", "shipped") != args.kind]
     done = {(r["agents"], r["seed"], r["variant"]) for r in rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     variants = args.variants.split(",")
@@ -133,8 +154,8 @@ def main() -> None:
                 for agents in agent_counts:
                     if (agents, seed, variant) in done:
                         continue
-                    rows.append(fly(agents, seed, variant))
-                    args.out.write_text(json.dumps(rows, indent=1))
+                    rows.append(fly(agents, seed, variant, args.kind))
+                    args.out.write_text(json.dumps(others + rows, indent=1))
                     print(variant, agents, seed, rows[-1]["contacts"], flush=True)
     print("\n".join(summary([r for r in rows if r["variant"] in variants
                              and first <= r["seed"] < end and r["agents"] in agent_counts])))
