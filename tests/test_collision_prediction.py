@@ -122,9 +122,10 @@ def test_agent_flags_reach_the_core_and_a_bad_source_is_refused() -> None:
     settings = resolve_settings(AgentFlags(agent_id=1, vehicle="zenoh", collision_avoidance="on",
                                            d_hat_source="shape", neighbour_plans="on"), None)
     assert settings.core.d_hat_mode == DHatMode.SHAPE and settings.core.neighbour_plans
-    for bad in ({"d_hat_source": "measured"}, {"neighbour_plans": "yes"}):
+    for bad in (AgentFlags(agent_id=1, vehicle="zenoh", d_hat_source="measured"),
+                AgentFlags(agent_id=1, vehicle="zenoh", neighbour_plans="yes")):
         with pytest.raises(typer.BadParameter, match="d-hat-source|neighbour-plans"):
-            resolve_settings(AgentFlags(agent_id=1, vehicle="zenoh", **bad), None)
+            resolve_settings(bad, None)
 
 
 def test_the_shape_lets_collision_avoidance_guard_a_pair_that_is_no_edge() -> None:

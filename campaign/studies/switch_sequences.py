@@ -4,15 +4,15 @@
         --out runs/s6-sequences.json
 
 `--kind random`: three random desired formations on the Fig. 4 graph of each agent count
-(the paper's Fig. 5 draws, simulator/starts.py: poses uniform in a box, pairs 0.5 m apart
-at least), otherwise (`shipped`) per agent count, a sequence of three shipped formations
-(3: fig4-3, triangle, vertical3; 4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5
-again), in an order the seed picks. Each run starts hovering at the first formation's
-desired poses, each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20 m), flies the second
-formation's bearings for SEGMENT_S and then the third's for SEGMENT_S (lock-step, 30 Hz,
-5 ms physics, noise on: the campaigns' settings). Recorded: contacts (time, pair), the
-closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after each switch,
-failures. A variant changes the collision-avoidance set-up (VARIANTS, as
+(the paper's Fig. 5 draws, simulator/starts.py: poses uniform in a box, pairs 0.5 m apart at
+least), otherwise (`shipped`) per agent count, a sequence of three shipped formations (3:
+fig4-3, triangle, vertical3; 4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5 again),
+in an order the seed picks. Each run starts hovering at the first formation's desired poses,
+each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20
+m), flies the second formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
+(lock-step, 30 Hz, 5 ms physics, noise on: the campaigns' settings). Recorded: contacts
+(time, pair), the closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after
+each switch, failures. A variant changes the collision-avoidance set-up (VARIANTS, as
 campaign.studies.collision_ablation's).
 """
 
