@@ -419,6 +419,11 @@ class AgentCore:
             return 1.0
         return self.config.d_hat_m
 
+    @property
+    def shape_estimate(self) -> dict[int, np.ndarray] | None:
+        """DHatMode.SHAPE's positions of the last step (None: not fixed, or another mode)."""
+        return self._shape
+
     def _estimate_shape(self, reference: FormationReference, now_s: float
                         ) -> dict[int, np.ndarray] | None:
         """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""

@@ -56,6 +56,8 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
                               {"yaw_agreement_weight": 0.0}),
     "fov120_off_no_yaw_tree": ({"fov_deg": 120.0}, {}, {"yaw_agreement_weight": 0.0}),
     "fov120_on_p100": ({"fov_deg": 120.0, "fov_constraint": True}, {}, {"fov_penalty": 100.0}),
+    "fov120_on_avoid": ({"fov_deg": 120.0, "fov_constraint": True, "collision_avoidance": True,
+                         "d_hat": "shape", "neighbour_plans": True}, {}, {}),
     "on_dmin08": ({"collision_avoidance": True, "min_distance_m": 0.8}, {}, {}),
     "on_plans_dmin08": ({"collision_avoidance": True, "neighbour_plans": True,
                          "min_distance_m": 0.8}, {}, {}),
@@ -83,9 +85,13 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
     trace: list[tuple[float, np.ndarray, np.ndarray]] = []
 
-    def record(swarm: SimulatedSwarm, _cores: list[AgentCore]) -> None:
+    shape_steps = [0, 0]
+
+    def record(swarm: SimulatedSwarm, cores: list[AgentCore]) -> None:
         trace.append((swarm.time_s, swarm.positions_world.copy(),
                       swarm.velocities_world.copy()))
+        shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
+        shape_steps[1] += len(cores)
 
     result = run_flight(desired, positions, yaws, setup, params, pool, prephase, record)
     times = np.array([t for t, _, _ in trace])
@@ -98,6 +104,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
             "traces": [contact_trace(spec, c, times, trace) for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
             "out_of_view_share": result.out_of_view_share, "closest": closest,
+            "shape_share": shape_steps[0] / max(shape_steps[1], 1),
             "e2_deg": float(error_to_angle_deg(result.error_at(2.0))),
             "e5_deg": float(error_to_angle_deg(result.error_at(5.0)))}
 
