@@ -56,7 +56,7 @@ def start_gap(run: dict) -> float:
     return float(gaps[np.triu_indices(spec.n, 1)].min())
 
 
-def rows(document: dict) -> list[str]:
+def rows(document: dict, label: str = "") -> list[str]:
     config = document["config"]
     d_min = config["min_distance_m"]
     out = []
@@ -75,7 +75,7 @@ def rows(document: dict) -> list[str]:
         s = document["summary"]["mpc"][group]
         quantiles = " / ".join(f"{q:.2f}" for q in np.quantile(gaps, [0.0, 0.05, 0.5]))
         out.append(
-            f"| {group} | {_variant(config)} | {len(runs)} | "
+            f"| {group} | {_variant(config)}{label} | {len(runs)} | "
             f"{sum(c > 0 for c in contacts)} | {np.mean(contacts):.2f} | {quantiles} | "
             f"{below} | {closer} | "
             f"{'-' if not unseen else f'{100 * np.mean(unseen):.1f} %'} | "
@@ -107,8 +107,8 @@ def markdown(directories: list[Path]) -> str:
              "| bearings out of view (mean) | failed | e(2 s) deg | e(5 s) deg |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     documents = [json.loads((d / "results.json").read_text()) for d in directories]
-    for document in documents:
-        lines += rows(document)
+    for directory, document in zip(directories, documents, strict=True):
+        lines += rows(document, f" (`{directory.name}`)")
     for directory, document in zip(directories, documents, strict=True):
         listed = contacts_listed(document)
         if listed:
