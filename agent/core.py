@@ -21,9 +21,11 @@ from agent.bearing_age import (
 )
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
+from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
 from agent.rigidity_controller import ObservedBearing, RigidityConfig, rigidity_command
+from agent.shape_estimate import shape_positions
 from formation.bearings import body_to_yaw_frame
 from formation.cascade import velocity_to_thrust_rates
 from formation.quaternion import cos_tilt, rot_z, wrap_angle, yaw_from_quaternion
@@ -60,6 +62,12 @@ class AgentCoreConfig:
     mpc_observed_weight: float = 1.0
     """NMPC: weight of each observed slot relative to an own slot."""
     rigidity: RigidityConfig = field(default_factory=RigidityConfig)
+    neighbour_plans: bool = False
+    """NMPC collision avoidance: predict each neighbour with its published plan
+    (on_neighbour_plan) where no velocity is measured, instead of (15)."""
+    guard_others: bool = True
+    """NMPC collision avoidance with DHatMode.SHAPE: also keep d_min from the agents that
+    are neither neighbour nor observer (in free own slots, AgentCore._guarded_others)."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +120,11 @@ class _Stamped(Generic[T]):
     stamp_s: float
 
 
+GUARD_SLOT_WEIGHT = 1e-6
+"""The bearing weight of a slot that only carries a guarded non-neighbour's separation."""
+GUARD_RADIUS_M = 2.5
+"""Non-neighbours farther than this (in the shape estimate) are not guarded."""
+
 YAW_AGREEMENT_TILTS_DEG = (30.0, 60.0)
 """The yaw agreement is at full strength below the first tilt and off above the second: a
 strongly tilted vehicle's yaw (and the yaw frame its bearings are in) is ill-defined, and
@@ -163,6 +176,11 @@ class AgentCore:
         """Measured distances to other agents (DHatMode.MEASURED)."""
         self._velocities: dict[int, _Stamped[np.ndarray]] = {}
         """Measured world velocities of other agents (the separation constraint's prediction)."""
+        self._shape: dict[int, np.ndarray] | None = None
+        """DHatMode.SHAPE: this step's reconstructed positions by id (None: not fixed)."""
+        self.plans = NeighbourPlans(nmpc.structure.interval_s if nmpc else 0.1)
+        """Neighbours' published plans (on_neighbour_plan): the separation constraint's
+        prediction where no velocity is measured."""
 
     # ---- inputs -------------------------------------------------------------------------
     def set_reference(self, reference: FormationReference) -> None:
@@ -189,6 +207,12 @@ class AgentCore:
             velocity = np.asarray(velocity, float).reshape(3)
             if np.all(np.isfinite(velocity)):
                 self._velocities[agent_id] = _Stamped(velocity, stamp_s)
+
+    def on_neighbour_plan(self, agent_id: int, positions_yaw: np.ndarray, yaw_rad: float,
+                          received_s: float) -> None:
+        """A neighbour's published NMPC plan (agent/<id>/trajectory), received at received_s
+        (agent/neighbour_plans.py); a malformed one is counted (plans.dropped) and dropped."""
+        self.plans.add(agent_id, positions_yaw, yaw_rad, received_s)
 
     def on_state(self, state: VehicleState) -> None:
         self._state = _Stamped(state, state.stamp_s)
@@ -384,7 +408,9 @@ class AgentCore:
             if measured is not None and self._state is not None and self._fresh(
                     measured, self._state.stamp_s, self.config.max_measurement_age_s):
                 return measured.value
-        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED):
+        if self.config.d_hat_mode == DHatMode.SHAPE and self._shape is not None:
+            return float(np.linalg.norm(self._shape[target] - self._shape[self.agent_id]))
+        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED, DHatMode.SHAPE):
             distance = reference.desired_distance(self.agent_id, target)
             if self.formation_scale_m is None:
                 return distance
@@ -392,6 +418,53 @@ class AgentCore:
         if self.config.d_hat_mode == DHatMode.ONE:
             return 1.0
         return self.config.d_hat_m
+
+    @property
+    def shape_estimate(self) -> dict[int, np.ndarray] | None:
+        """DHatMode.SHAPE's positions of the last step (None: not fixed, or another mode)."""
+        return self._shape
+
+    def _estimate_shape(self, reference: FormationReference, now_s: float
+                        ) -> dict[int, np.ndarray] | None:
+        """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""
+        if self.config.d_hat_mode != DHatMode.SHAPE:
+            return None
+        age = self.config.max_measurement_age_s
+        own = {j: b.value for j, b in self._own_bearings.items() if self._fresh(b, now_s, age)}
+        others = {key: b.value for key, b in self._measurements_of_others.items()
+                  if self._fresh(b, now_s, age)}
+        yaws = {k: y.value for k, y in self._neighbour_yaws.items()
+                if self._fresh(y, now_s, self.config.max_yaw_age_s)}
+        scale = (self.formation_scale_m if self.formation_scale_m is not None
+                 else reference.desired_scale())
+        return shape_positions(reference, self.agent_id, self.own_yaw(), own, others, yaws,
+                               scale)
+
+    def _guarded_others(self, nmpc: BearingNmpc, targets: list[int],
+                        observed: list[ObservedBearing]
+                        ) -> list[tuple[int, np.ndarray, float]]:
+        """(id, direction in the yaw frame, distance) of the agents that are no neighbour
+        and no observer in a slot, nearest first, within GUARD_RADIUS_M, for the free own
+        slots: with DHatMode.SHAPE the shape knows where they are, and collision avoidance
+        guards them too (each in a free own slot at a vanishing bearing weight, its desired
+        bearing its current one). Not with the field-of-view constraint (it would keep them
+        in view)."""
+        config = nmpc.config
+        if self._shape is None or not config.collision_avoidance or config.fov_constraint \
+                or not self.config.guard_others:
+            return []
+        slotted = set(targets) | {o.observer_id for o in observed[: config.observed_slots]}
+        own = self._shape[self.agent_id]
+        turn = rot_z(self.own_yaw()).T
+        others = []
+        for j, position in self._shape.items():
+            distance = float(np.linalg.norm(position - own))
+            if j != self.agent_id and j not in slotted and j not in self.departed \
+                    and 0.0 < distance <= GUARD_RADIUS_M:
+                others.append((distance, j, turn @ (position - own) / distance))
+        others.sort(key=lambda item: item[0])
+        free = config.slots - len(targets)
+        return [(j, direction, distance) for distance, j, direction in others[:free]]
 
     def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
                      now_s: float) -> np.ndarray:
@@ -447,9 +520,11 @@ class AgentCore:
                                neighbour_velocities: np.ndarray, observed: list[ObservedBearing],
                                observed_slots: ObservedSlots | None, now_s: float
                                ) -> np.ndarray | None:
-        """Own then observed slots' measured velocities in the yaw frame (on_ranges), the
-        (15) velocity where there is none; None when no velocity is measured."""
-        if not self._velocities or not nmpc.config.collision_avoidance:
+        """Own then observed slots' measured velocities in the yaw frame (on_ranges), else
+        their published plans' (on_neighbour_plan), else the (15) velocity; None when
+        neither is there."""
+        if not (self._velocities or (self.plans and self.config.neighbour_plans)) \
+                or not nmpc.config.collision_avoidance:
             return None
         m = nmpc.config.observed_slots
         observers = [o.observer_id for o in observed[: m]]
@@ -462,8 +537,12 @@ class AgentCore:
         for index, agent_id in [*enumerate(targets),
                                 *((nmpc.config.slots + k, o) for k, o in enumerate(observers))]:
             measured = self._velocities.get(agent_id)
+            planned = (self.plans.velocity_world(agent_id, now_s)
+                       if self.config.neighbour_plans else None)
             if self._fresh(measured, now_s, self.config.max_measurement_age_s):
                 velocities[index] = turn @ measured.value
+            elif planned is not None:
+                velocities[index] = turn @ planned
         return velocities
 
     def _mpc_step(self, reference: FormationReference, state: VehicleState,
@@ -475,6 +554,7 @@ class AgentCore:
         if nmpc is None:
             raise RuntimeError("the mpc controller has no BearingNmpc")  # __init__ refuses
         slots = nmpc.config.slots
+        self._shape = self._estimate_shape(reference, now_s)
         targets = sorted(bearings)[:slots]
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))
@@ -485,6 +565,10 @@ class AgentCore:
             measured[k] = self._bearing_now(j, bearings[j], d_hat[k], now_s)
             desired[k] = reference.desired_bearings[(self.agent_id, j)]
             weights[k] = 1.0
+        guarded = self._guarded_others(nmpc, targets, observed)
+        for k, (_, direction, distance) in enumerate(guarded, start=len(targets)):
+            measured[k] = desired[k] = direction
+            d_hat[k], weights[k] = distance, GUARD_SLOT_WEIGHT
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
                                          for b, d in zip(measured, d_hat)])
@@ -499,7 +583,8 @@ class AgentCore:
             yaw_agreement_rad=self._yaw_agreement(reference, now_s),
             yaw_agreement_gain=yaw_agreement_gain(state.quaternion),
             separation_velocities_yaw=self._separation_velocities(
-                nmpc, targets, neighbour_velocities, observed, observed_slots, state.stamp_s)))
+                nmpc, targets + [j for j, _, _ in guarded], neighbour_velocities, observed,
+                observed_slots, state.stamp_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
             solver_status=result.status, solve_ms=result.solve_ms,

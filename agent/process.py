@@ -39,7 +39,7 @@ from agent.core import AgentCore, ControlStep
 from agent.fallback import braking_hover_command
 from agent.messages_io import motion_from_message, reference_from_message, scale_from_message
 from agent.mode_machine import ModeMachine, VehicleRequest
-from agent.modes import AgentMode, HoldReason, StepMode
+from agent.modes import AgentMode, DHatMode, HoldReason, StepMode
 from agent.reference import FormationReference
 from agent.vehicle import (
     CommandStamp,
@@ -113,6 +113,9 @@ class AgentProcess:
         """The agents this one measures or is measured by (the formation's), set on a
         formation; the control thread re-declares the subscriptions to match."""
         self._neighbour_subs: dict[int, Subscription] = {}
+        self._plan_subs: dict[int, Subscription] = {}
+        """agent/<j>/trajectory of the same neighbours, when the NMPC avoids collisions (the
+        separation constraint's neighbour prediction: agent/neighbour_plans.py)."""
         self.bearing_trigger = Trigger()
         """Set by each new own-bearing sample: it releases a control step."""
         self.control_cpu_s = 0.0
@@ -173,6 +176,15 @@ class AgentProcess:
             self._neighbour_subs[new] = self.bus.subscribe(
                 keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
                 self._on_neighbour, polled=True)
+        nmpc = self.core.nmpc
+        plans_wanted = wanted if nmpc is not None and nmpc.config.collision_avoidance \
+            and self.core.config.neighbour_plans else frozenset()
+        for gone in set(self._plan_subs) - plans_wanted:
+            self._plan_subs.pop(gone).undeclare()
+        for new in sorted(plans_wanted - set(self._plan_subs)):
+            self._plan_subs[new] = self.bus.subscribe(
+                keys.agent_trajectory(self.bus.swarm, new), m.AgentTrajectory,
+                self._on_neighbour_plan, polled=True)
 
     @property
     def subscribed_neighbours(self) -> frozenset[int]:
@@ -200,6 +212,17 @@ class AgentProcess:
                                             np.asarray(msg.bearings),
                                             list(msg.measured_stamp_s))
 
+    def _on_neighbour_plan(self, msg: m.AgentTrajectory, key: str) -> None:
+        """A neighbour's NMPC plan, stamped when it was published (the solve's time)."""
+        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
+        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
+            self.bus.rejects.reject(key, f"trajectory of agent {msg.agent_id} from "
+                                    f"{msg.sender!r} on agent {agent_id}'s key")
+            return
+        with self._lock:
+            self.core.on_neighbour_plan(agent_id, np.asarray(msg.positions_yaw), msg.yaw_rad,
+                                        msg.stamp_s)
+
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if self.id not in msg.ids:
             LOG.warning("formation %r (v%d) has no agent %d", msg.name, msg.version, self.id)
@@ -207,8 +230,11 @@ class AgentProcess:
         reference = reference_from_message(msg)
         with self._lock:
             self.core.set_reference(reference)
-        self._neighbours = frozenset(reference.out_neighbours(self.id)
-                                     + reference.in_neighbours(self.id))
+        if self.core.config.d_hat_mode == DHatMode.SHAPE:  # the shape needs every bearing
+            self._neighbours = frozenset(msg.ids) - {self.id}
+        else:
+            self._neighbours = frozenset(reference.out_neighbours(self.id)
+                                         + reference.in_neighbours(self.id))
 
     def _on_motion(self, msg: m.MotionRef, _key: str) -> None:
         with self._lock:
@@ -361,7 +387,7 @@ class AgentProcess:
         here on the control thread (polled subscriptions: transport.bus); the zenoh
         backend's state comes with the own bearings (one sensor frame, sim/<id>/bearings)."""
         self._motion_sub.drain()
-        for subscription in self._neighbour_subs.values():
+        for subscription in [*self._neighbour_subs.values(), *self._plan_subs.values()]:
             subscription.drain()
 
     def _send(self, command: ThrustRates, built_s: float, source_bearing_s: float) -> None:

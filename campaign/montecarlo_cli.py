@@ -68,7 +68,7 @@ _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
     "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
     "d_hat", "tilt_limit_deg", "noise_scale", "yaw_bias_deg", "radio_delay_s",
-    "neighbour_loss")}
+    "neighbour_loss", "neighbour_plans")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -224,7 +224,9 @@ def montecarlo(
     d_hat: str = typer.Option("desired", help=(
         "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
         "measured scale (shipped); measured: every agent gets its true ranges (as from a "
-        "ranging sensor or the mocap).")),
+        "ranging sensor or the mocap); shape: the formation's shape reconstructed from every "
+        "agent's bearings, at the measured scale (docs/math.md item 17 (d)).")),
+    neighbour_plans: str = typer.Option("off", help=soft.NEIGHBOUR_PLANS_HELP),
     # --- Disturbances (issue 17 item 3; docs/results.md "Beyond the paper"). ---
     noise_scale: float = typer.Option(1.0, help=(
         "Disturbance: the camera bearing noise's sigma times this (0: noiseless bearings).")),
@@ -259,7 +261,8 @@ def montecarlo(
             fov_constraint=flags.fov_constraint, d_hat=d_hat,
             tilt_limit_deg=flags.tilt_limit_deg,
             noise_scale=noise_scale, yaw_bias_deg=yaw_bias_deg, radio_delay_s=radio_delay,
-            neighbour_loss=neighbour_loss)
+            neighbour_loss=neighbour_loss,
+            neighbour_plans=soft.parse_on_off(neighbour_plans, "--neighbour-plans"))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
