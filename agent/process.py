@@ -199,12 +199,21 @@ class AgentProcess:
                                       msg.measured_stamp_s, msg.frame)
         self.bearing_trigger.set()
 
-    def _on_neighbour(self, msg: m.AgentBearings, key: str) -> None:
-        """A neighbour's yaw and bearings (one message per neighbour per control step)."""
+    def _neighbour_sender(self, msg: m.AgentBearings | m.AgentTrajectory, key: str,
+                          what: str) -> int | None:
+        """The id of the neighbour whose key `msg` came on, or None (counted and dropped)
+        when another agent sent it, it names another agent, or it is our own."""
         agent_id = keys.agent_id_in_key(key, self.bus.swarm)
         if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
-            self.bus.rejects.reject(key, f"agent {msg.agent_id} from {msg.sender!r} on "
-                                    f"agent {agent_id}'s key")
+            self.bus.rejects.reject(key, f"{what} of agent {msg.agent_id} from {msg.sender!r} "
+                                    f"on agent {agent_id}'s key")
+            return None
+        return agent_id
+
+    def _on_neighbour(self, msg: m.AgentBearings, key: str) -> None:
+        """A neighbour's yaw and bearings (one message per neighbour per control step)."""
+        agent_id = self._neighbour_sender(msg, key, "bearings")
+        if agent_id is None:
             return
         with self._lock:
             self.core.on_neighbour_yaw(agent_id, msg.yaw_rad, msg.stamp_s)
@@ -214,10 +223,8 @@ class AgentProcess:
 
     def _on_neighbour_plan(self, msg: m.AgentTrajectory, key: str) -> None:
         """A neighbour's NMPC plan, stamped when it was published (the solve's time)."""
-        agent_id = keys.agent_id_in_key(key, self.bus.swarm)
-        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
-            self.bus.rejects.reject(key, f"trajectory of agent {msg.agent_id} from "
-                                    f"{msg.sender!r} on agent {agent_id}'s key")
+        agent_id = self._neighbour_sender(msg, key, "trajectory")
+        if agent_id is None:
             return
         with self._lock:
             self.core.on_neighbour_plan(agent_id, np.asarray(msg.positions_yaw), msg.yaw_rad,
