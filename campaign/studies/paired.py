@@ -17,22 +17,24 @@ import math
 
 import numpy as np
 
+from campaign.montecarlo import RunRecord
 from formation.metrics import error_to_angle_deg
 from formation.vehicle import VehicleParams
 
 
-def _key(run: dict) -> tuple[str, int]:
-    return (run.get("formation") or f"{run['agents']} agents", run["seed"])
+def _group(run: RunRecord) -> str:
+    return run.formation or f"{run.agents} agents"
 
 
-def _runs(path: str, controller: str) -> dict[tuple[str, int], dict]:
+def _runs(path: str, controller: str) -> dict[tuple[str, int], RunRecord]:
     with open(path) as handle:
         document = json.load(handle)
-    return {_key(r): r for r in document["runs"] if r["controller"] == controller}
+    records = (RunRecord(**r) for r in document["runs"])
+    return {(_group(r), r.seed): r for r in records if r.controller == controller}
 
 
-def _t5(run: dict) -> float:
-    return math.inf if run["time_to_5deg"] is None else float(run["time_to_5deg"])
+def _t5(run: RunRecord) -> float:
+    return math.inf if run.time_to_5deg is None else float(run.time_to_5deg)
 
 
 def _deg(errors: list[float | None]) -> str:
@@ -40,29 +42,23 @@ def _deg(errors: list[float | None]) -> str:
     return "-" if not values else f"{float(error_to_angle_deg(np.median(values))):.2f}"
 
 
-def _contacts(run: dict) -> bool:
-    """The simulator's contacts; records from before it counted them: the smallest pair
-    distance at the control steps below two arm lengths (docs/results.md)."""
-    if "collisions" in run:
-        return bool(run["collisions"])
-    return bool(run["min_pair_distance_m"] < VehicleParams().contact_distance_m)
-
-
-def row(label: str, group: str, runs: list[dict]) -> str:
-    tilts = np.array([r["peak_tilt_deg"] for r in runs])
-    speeds = np.array([r["peak_speed_m_s"] for r in runs])
-    settled = sum(r["time_to_5deg"] is not None for r in runs)
+def row(label: str, group: str, runs: list[RunRecord]) -> str:
+    tilts = np.array([r.peak_tilt_deg for r in runs], float)
+    speeds = np.array([r.peak_speed_m_s for r in runs], float)
+    settled = sum(r.time_to_5deg is not None for r in runs)
+    contact = VehicleParams().contact_distance_m
     t5 = float(np.median([_t5(r) for r in runs]))
     return (f"| {group} | {label} | {len(runs)} | {settled} | "
             f"{'never' if math.isinf(t5) else f'{t5:.2f}'} | "
-            f"{_deg([r['final_error'] for r in runs])} | "
-            f"{_deg([r['error_at'][1] if len(r['error_at']) > 1 else None for r in runs])} | "
+            f"{_deg([r.final_error for r in runs])} | "
+            f"{_deg([r.error_at[1] if len(r.error_at) > 1 else None for r in runs])} | "
             f"{np.median(tilts):.0f} / {np.percentile(tilts, 95):.0f} / {tilts.max():.0f} | "
             f"{np.median(speeds):.1f} / {speeds.max():.1f} | "
-            f"{sum(_contacts(r) for r in runs)} |")
+            f"{sum(r.collided(contact) for r in runs)} |")
 
 
-def markdown(first: dict, second: dict, labels: tuple[str, str]) -> str:
+def markdown(first: dict[tuple[str, int], RunRecord], second: dict[tuple[str, int], RunRecord],
+             labels: tuple[str, str]) -> str:
     keys = sorted(set(first) & set(second))
     groups = list(dict.fromkeys(k[0] for k in keys)) + ["all"]
     lines = ["| group | variant | runs | below 5 deg | median t5 (s) | median final (deg) | "
