@@ -10,10 +10,13 @@ from campaign.montecarlo import RunRecord
 from campaign.studies.paired import _runs, markdown
 
 
-def _record(seed: int, t5: float | None, tilt: float, **extra: object) -> RunRecord:
+def _record(seed: int, t5: float | None, tilt: float, min_pair_distance_m: float = 1.0,
+            collisions: list[list] | None = None) -> RunRecord:
+    """collisions None: a record from before the simulator counted contacts."""
     return RunRecord(seed=seed, agents=3, controller="mpc", converged=t5 is not None,
                      reason=None, error_at=[0.3, 0.05], time_to_5deg=t5, formation="fig4-3",
-                     final_error=0.01, peak_speed_m_s=4.0, peak_tilt_deg=tilt, **extra)
+                     final_error=0.01, peak_speed_m_s=4.0, peak_tilt_deg=tilt,
+                     min_pair_distance_m=min_pair_distance_m, collisions=collisions)
 
 
 def _write(path: Path, records: list[RunRecord]) -> str:
