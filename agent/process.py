@@ -29,6 +29,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -170,21 +171,15 @@ class AgentProcess:
         formation's neighbours, declared and undeclared on the control thread (never from a
         Zenoh callback)."""
         wanted = self._neighbours
-        for gone in set(self._neighbour_subs) - wanted:
-            self._neighbour_subs.pop(gone).undeclare()
-        for new in sorted(wanted - set(self._neighbour_subs)):
-            self._neighbour_subs[new] = self.bus.subscribe(
-                keys.agent_bearings(self.bus.swarm, new), m.AgentBearings,
-                self._on_neighbour, polled=True)
+        _reconcile(self._neighbour_subs, wanted, lambda j: self.bus.subscribe(
+            keys.agent_bearings(self.bus.swarm, j), m.AgentBearings, self._on_neighbour,
+            polled=True))
         nmpc = self.core.nmpc
         plans_wanted = wanted if nmpc is not None and nmpc.config.collision_avoidance \
             and self.core.config.neighbour_plans else frozenset()
-        for gone in set(self._plan_subs) - plans_wanted:
-            self._plan_subs.pop(gone).undeclare()
-        for new in sorted(plans_wanted - set(self._plan_subs)):
-            self._plan_subs[new] = self.bus.subscribe(
-                keys.agent_trajectory(self.bus.swarm, new), m.AgentTrajectory,
-                self._on_neighbour_plan, polled=True)
+        _reconcile(self._plan_subs, plans_wanted, lambda j: self.bus.subscribe(
+            keys.agent_trajectory(self.bus.swarm, j), m.AgentTrajectory,
+            self._on_neighbour_plan, polled=True))
 
     @property
     def subscribed_neighbours(self) -> frozenset[int]:
@@ -484,3 +479,12 @@ class AgentProcess:
             loop_slipped_s=float(self.loop.slipped_s), received_samples=self.bus.received,
             timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s),
             solve_s=float(self.solve_s))
+
+
+def _reconcile(subscriptions: dict[int, Subscription], wanted: frozenset[int],
+               subscribe: Callable[[int], Subscription]) -> None:
+    """Undeclare the subscriptions of ids no longer wanted, declare the new ones (by id)."""
+    for gone in set(subscriptions) - wanted:
+        subscriptions.pop(gone).undeclare()
+    for new in sorted(wanted - set(subscriptions)):
+        subscriptions[new] = subscribe(new)
