@@ -529,14 +529,18 @@ class BearingNmpc:
     def fov_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
         """Smallest cos(angle from body +x) - cos(fov / 2) over the nodes and used own slots
         (inf when the constraint is off or no slot is used)."""
-        fov_end = self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
-        return self._soft_margin(w, parameters, slice(self.ocp.separation_count, fov_end))
+        return self._soft_margin(w, parameters,
+                                 slice(self.ocp.separation_count, self._fov_end))
 
     def tilt_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
         """Smallest distance of (q_x, q_y) inside the bound's polygon faces over the nodes
         (inf when the bound is off)."""
-        fov_end = self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
-        return self._soft_margin(w, parameters, slice(fov_end, None))
+        return self._soft_margin(w, parameters, slice(self._fov_end, None))
+
+    @property
+    def _fov_end(self) -> int:
+        """Where the field-of-view entries of nmpc_soft end and the tilt entries start."""
+        return self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
 
     def _soft_margin(self, w: np.ndarray, parameters: np.ndarray, part: slice) -> float:
         h, _, used, _ = (np.asarray(v).ravel()[part]
