@@ -201,7 +201,8 @@ def bench_swarm(
     emergency stop's latency (after the flight: gs/command emergency_stop -> the last
     vehicle's braking command) and the load average."""
     console = Console(width=max(Console().width, 150))
-    stop = stop_on_signals()  # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
+    # SIGTERM or Ctrl-C stops the swarm in flight, leaving no orphan
+    stop = stop_on_signals(report_slow_shutdown=False)
     if zenoh_mode not in ("peer", "client"):
         raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
     rows = []

@@ -121,7 +121,7 @@ def swarm(
 ) -> None:
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
-    stop = stop_on_signals()
+    stop = stop_on_signals(report_slow_shutdown=False)
     log_dir = log_dir or new_run_dir("swarm")
     gs_args: list[str] = []
     try:

@@ -137,7 +137,7 @@ def test_mock_source_bearings_match_formation_bearings_and_flag_missing(listener
     assert 35.0 < rate < 65.0, f"sim/mocap at {rate:.1f} Hz, the default is 50 (the agents' rate)"
     status = [line for line in log.read_text().splitlines() if line.startswith("mocap: ")]
     assert "'cf2': " in status[-1].split("missing=")[1] and "stale={}" in status[-1]
-    assert proc.returncode == 0
+    assert proc.returncode == 0, log.read_text()[-4000:]
 
 
 def read_fixture() -> dict[str, tuple[np.ndarray, float]]:

@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import signal
 import threading
 from types import FrameType
 
+SLOW_SHUTDOWN_S = 6.0
+"""A process still running this long after its stop signal prints every thread's stack to
+stderr (its log), so a shutdown that hangs in a native library says where."""
 
-def stop_on_signals() -> threading.Event:
-    """An Event set on SIGINT or SIGTERM (so every loop can exit and close its session)."""
+
+def stop_on_signals(*, report_slow_shutdown: bool = True) -> threading.Event:
+    """An Event set on SIGINT or SIGTERM (so every loop can exit and close its session).
+    A launcher, whose shutdown waits for its children, passes report_slow_shutdown=False."""
     stop = threading.Event()
 
     def handler(_signum: int, _frame: FrameType | None) -> None:
+        if report_slow_shutdown and not stop.is_set():
+            faulthandler.dump_traceback_later(SLOW_SHUTDOWN_S)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
