@@ -336,6 +336,12 @@ def print_report(report: BenchReport, config: NmpcConfig, console: Console) -> N
                   f"start-up of a fresh process to its first command {report.startup_s:.2f} s")
 
 
+def _tilt_limit(solver: str, flag: str | None) -> float | None:
+    """The tilt bound benched: the flag's, else the default on the Riccati solver (the only
+    one that takes it) and none on the others."""
+    return soft.parse_tilt_limit(flag) if solver == "riccati" or flag is not None else None
+
+
 def bench_mpc(
     json_file: Path | None = typer.Option(None, "--json", help="Also write the report here."),
     scenarios: int = typer.Option(12, help="Closed loops (seeded random instances)."),
@@ -354,8 +360,9 @@ def bench_mpc(
     fov_deg: float | None = typer.Option(None, help=(
         "With it, the field-of-view constraint on for a camera of this cone (riccati only; "
         "ipopt then solves that problem too).")),
-    tilt_limit_deg: float | None = typer.Option(None, help=(
-        "With it, the tilt bound on (riccati only; ipopt then solves that problem too). "
+    tilt_limit_deg: str | None = typer.Option(None, help=(
+        "The tilt bound (riccati only, the others bench the paper's problem unless it is "
+        "given; ipopt solves that problem too). "
         + soft.TILT_LIMIT_HELP)),
 ) -> None:
     """Time the shipped NMPC step against ipopt and measure its suboptimality."""
@@ -364,7 +371,7 @@ def bench_mpc(
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
                                                "off" if fov_deg is None else "on", fov_deg,
-                                               tilt_limit_deg)
+                                               _tilt_limit(solver, tilt_limit_deg))
         config = NmpcConfig(sqp_iterations=iterations, native=solver != "casadi",
                             qp_solver="riccati" if solver == "casadi" else solver,
                             **flags.nmpc_changes())

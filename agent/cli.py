@@ -55,7 +55,8 @@ class AgentFlags:
     min_distance: float = soft.DEFAULT_MIN_DISTANCE_M
     fov_constraint: str = "off"
     fov_deg: float | None = None
-    tilt_limit_deg: float | None = None
+    tilt_limit_deg: str | None = None
+    """--tilt-limit-deg as given (degrees or off; None: not given)."""
     d_hat_source: str = "desired"
     neighbour_plans: str = "off"
 
@@ -89,6 +90,23 @@ def _pick(config: AgentConfig | None, field: str, file_value: Any, flag: str,
     if flag_value is not None:
         return flag_value
     return default if file_value is None else file_value
+
+
+def _nmpc_tilt_limit(config: AgentConfig | None, file_tilt: float | None,
+                     flag: str | None) -> float | None:
+    """The NMPC's tilt bound: the file's [limits] max_tilt_deg or --tilt-limit-deg (both, and
+    different: an error), else the default bound."""
+    if flag is None:
+        return soft.parse_tilt_limit(None) if file_tilt is None else file_tilt
+    try:
+        flag_limit = soft.parse_tilt_limit(flag)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--tilt-limit-deg") from None
+    if file_tilt is not None and flag_limit != file_tilt:
+        assert config is not None
+        raise config.error("limits.max_tilt_deg", f"{file_tilt!r} here, but --tilt-limit-deg "
+                           f"{flag}: set it in one place")
+    return flag_limit
 
 
 def _shown(value: Any) -> str:
@@ -134,8 +152,8 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         raise typer.BadParameter("only the mpc controller uses it (the rigidity baseline's "
                                  "tilt limit is [limits] max_tilt_deg)",
                                  param_hint="--tilt-limit-deg")
-    tilt_limit = _pick(config, "limits.max_tilt_deg", file_tilt, "--tilt-limit-deg",
-                       flags.tilt_limit_deg, None) if controller == "mpc" else None
+    tilt_limit = _nmpc_tilt_limit(config, file_tilt, flags.tilt_limit_deg) \
+        if controller == "mpc" else None
     try:
         soft_constraints = soft.SoftConstraintFlags.parse(
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
@@ -222,7 +240,7 @@ def agent(
                                        help=soft.FOV_CONSTRAINT_HELP),
     fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
         "The camera's field of view (full cone about body +x, deg) for --fov-constraint.")),
-    tilt_limit_deg: float | None = typer.Option(AgentFlags.tilt_limit_deg,
+    tilt_limit_deg: str | None = typer.Option(AgentFlags.tilt_limit_deg,
                                                 help=soft.TILT_LIMIT_HELP),
     d_hat_source: str = typer.Option(AgentFlags.d_hat_source, help=soft.D_HAT_SOURCE_HELP),
     neighbour_plans: str = typer.Option(AgentFlags.neighbour_plans,

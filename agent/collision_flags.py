@@ -7,6 +7,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from formation.vehicle import DEFAULT_TILT_MAX_DEG
+
 DEFAULT_MIN_DISTANCE_M = 0.6
 """NmpcConfig.min_distance_m's default: d_min, centre to centre."""
 COLLISION_AVOIDANCE_HELP = (
@@ -47,16 +49,25 @@ def parse_fov_flags(switch: str, fov_deg: float | None) -> tuple[bool, float | N
 
 TILT_LIMIT_HELP = (
     "The NMPC keeps the predicted tilt (body z from vertical) below this many degrees at each "
-    "node (soft constraint, L1-penalised slack; docs/math.md). Default: none, the paper's "
-    "problem (the NMPC then banks to 65 deg median from random starts; docs/results.md).")
+    "node (soft constraint, L1-penalised slack; docs/math.md). Default: 35, the vehicle's "
+    "tilt limit. off: the paper's problem (the NMPC then banks to 65 deg median from random "
+    "starts; docs/results.md).")
 
 
-def parse_tilt_limit(tilt_limit_deg: float | None) -> float | None:
-    """--tilt-limit-deg, checked; raises ValueError."""
-    if tilt_limit_deg is not None and not (math.isfinite(tilt_limit_deg)
-                                           and 0 < tilt_limit_deg < 90):
-        raise ValueError(f"--tilt-limit-deg must be in (0, 90), got {tilt_limit_deg!r}")
-    return tilt_limit_deg
+def parse_tilt_limit(text: str | None) -> float | None:
+    """--tilt-limit-deg: None (not given) is the default bound, "off" none, else degrees in
+    (0, 90); raises ValueError."""
+    if text is None:
+        return DEFAULT_TILT_MAX_DEG
+    if text.strip().lower() == "off":
+        return None
+    try:
+        limit = float(text)
+    except ValueError:
+        raise ValueError(f"--tilt-limit-deg must be degrees or off, got {text!r}") from None
+    if not (math.isfinite(limit) and 0 < limit < 90):
+        raise ValueError(f"--tilt-limit-deg must be in (0, 90) or off, got {text!r}")
+    return limit
 
 
 @dataclass(frozen=True)
@@ -69,18 +80,18 @@ class SoftConstraintFlags:
     fov_constraint: bool = False
     fov_deg: float | None = None
     """The camera's cone (None: no camera, 360 deg)."""
-    tilt_limit_deg: float | None = None
+    tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
     """The NMPC's soft tilt bound (None: none)."""
 
     @classmethod
     def parse(cls, collision_avoidance: str, min_distance_m: float, fov_constraint: str,
-              fov_deg: float | None, tilt_limit_deg: float | None = None
+              fov_deg: float | None, tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
               ) -> SoftConstraintFlags:
-        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg,
-        --tilt-limit-deg; raises ValueError."""
+        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg and the
+        tilt bound (parse_tilt_limit's); raises ValueError."""
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance_m)
         fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
-        return cls(avoidance, d_min, fov_on, fov, parse_tilt_limit(tilt_limit_deg))
+        return cls(avoidance, d_min, fov_on, fov, tilt_limit_deg)
 
     def nmpc_changes(self) -> dict[str, Any]:
         """NmpcConfig fields (dataclasses.replace keywords)."""

@@ -23,12 +23,13 @@ uncompiled CasADi, logged once) and as the reference the native step is tested a
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -53,7 +54,7 @@ from agent.nmpc_model import (
 from agent.nmpc_native import STATUS_CODES, NativeStep, StepSettings, build_native_step, fill_raw
 from formation.quaternion import quat_multiply, wrap_angle, yaw_from_quaternion
 from formation.types import ThrustRates
-from formation.vehicle import VehicleParams
+from formation.vehicle import DEFAULT_TILT_MAX_DEG, VehicleParams
 
 
 @dataclass(frozen=True)
@@ -125,11 +126,12 @@ class NmpcConfig:
     """The camera's full cone angle (as `formation sim --fov-deg`)."""
     fov_penalty: float = 10.0
     """Cost per unit of cos(angle) outside the cone per node (L1, like collision_penalty)."""
-    tilt_limit_deg: float | None = None
+    tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
     """Soft tilt bound (docs/math.md): at every node the angle between the body z axis and
     the vertical stays below this (a 12-gon inscribed in the bound: 3.4 % less at its faces'
-    centres), an L1-penalised slack keeping the QP feasible. None: the paper's problem (no
-    attitude bound). Needs the native step with the Riccati QP solver."""
+    centres), an L1-penalised slack keeping the QP feasible. The default is the vehicle's
+    tilt limit (35 deg, as the velocity cascade's). None: the paper's problem (no attitude
+    bound). Needs the native step with the Riccati QP solver."""
     tilt_penalty: float = 1000.0
     """Cost per unit of the quaternion's (q_x, q_y) beyond each face of the bound's polygon
     per node (L1, like collision_penalty; sin(tilt / 2) is about tilt / 2 in rad)."""
@@ -159,7 +161,8 @@ class NmpcConfig:
             raise ValueError(f"NmpcConfig.tilt_penalty must be finite and > 0, "
                              f"got {self.tilt_penalty!r}")
         if not self.native or self.qp_solver != "riccati":
-            raise ValueError("tilt_limit_deg needs the native step with qp_solver 'riccati'")
+            raise ValueError("tilt_limit_deg needs the native step with qp_solver 'riccati' "
+                             "(tilt_limit_deg=None: the paper's problem, without the bound)")
 
     @property
     def soft_constraints(self) -> bool:
@@ -339,6 +342,16 @@ def yaw_agreement_parameters(offset_rad: float | None, gain: float = 1.0) -> np.
     return np.array([float(wrap_angle(offset)), gain]) if gain > 0 else np.zeros(2)
 
 
+LOG = logging.getLogger(__name__)
+_warned: set[str] = set()
+
+
+def _warn_once(message: str) -> None:
+    if message not in _warned:
+        _warned.add(message)
+        LOG.warning(message)
+
+
 class InvalidInputs(ValueError):
     pass
 
@@ -359,10 +372,14 @@ class BearingNmpc:
         native = build_native_step(self.ocp, self._step_settings(),
                                    self.config.compile_options(), self.config.cache_dir) \
             if self.config.native else None
-        if native is None and self.config.soft_constraints:
+        if native is None and (self.config.collision_avoidance or self.config.fov_constraint):
             raise RuntimeError("collision avoidance and the field-of-view constraint need "
                                "the native NMPC step, which could not be built here (a C "
                                "compiler and the casadi wheel's HPIPM headers)")
+        if native is None and self.config.tilt_limit_deg is not None:
+            _warn_once("the native NMPC step could not be built here: the uncompiled NMPC "
+                       "flies without its tilt bound (the paper's problem)")
+            self.config = replace(self.config, tilt_limit_deg=None)
         if native is not None:
             self.native, self.build = native
         else:

@@ -110,7 +110,7 @@ def fly(
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
-    tilt_limit_deg: float | None = _SOFT["tilt_limit_deg"],
+    tilt_limit_deg: str | None = _SOFT["tilt_limit_deg"],
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -119,7 +119,8 @@ def fly(
         raise typer.BadParameter("controller must be mpc or rigidity")
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
-                                               fov_constraint, fov_deg, tilt_limit_deg)
+                                               fov_constraint, fov_deg,
+                                               soft.parse_tilt_limit(tilt_limit_deg))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())

@@ -33,7 +33,7 @@ from campaign.flight import FlightSetup, run_flight
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
 from formation.metrics import angle_deg_to_error
 from formation.spec import FormationSpec, load_formation, resolve_formation
-from formation.vehicle import VehicleParams
+from formation.vehicle import DEFAULT_TILT_MAX_DEG, VehicleParams
 from simulator.starts import (
     DRAWS,
     authors_desired,
@@ -109,8 +109,9 @@ class CampaignConfig:
     """The camera cone (body-frame bearings; a neighbour outside gives none); None: 360."""
     fov_constraint: bool = False
     """The NMPC's soft field-of-view constraint (NmpcConfig.fov_constraint), for fov_deg."""
-    tilt_limit_deg: float | None = None
-    """The NMPC's soft tilt bound (NmpcConfig.tilt_limit_deg); None: the paper's problem."""
+    tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
+    """The NMPC's soft tilt bound (NmpcConfig.tilt_limit_deg, default the vehicle's 35 deg);
+    None: the paper's problem."""
     # Disturbances (issue 17 item 3, docs/results.md "Beyond the paper"); defaults: none.
     noise_scale: float = 1.0
     """The camera bearing noise's sigma times this (0: noiseless bearings; the other sensor

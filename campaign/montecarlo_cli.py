@@ -220,7 +220,7 @@ def montecarlo(
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
-    tilt_limit_deg: float | None = _SOFT["tilt_limit_deg"],
+    tilt_limit_deg: str | None = _SOFT["tilt_limit_deg"],
     d_hat: str = typer.Option("desired", help=(
         "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
         "measured scale (shipped); measured: every agent gets its true ranges (as from a "
@@ -247,7 +247,8 @@ def montecarlo(
         raise typer.BadParameter("--executor dask needs --scheduler ADDRESS")
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
-                                               fov_constraint, fov_deg, tilt_limit_deg)
+                                               fov_constraint, fov_deg,
+                                               soft.parse_tilt_limit(tilt_limit_deg))
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,

@@ -72,19 +72,19 @@ def switches(
     duration: float = typer.Option(10.0, help="Seconds flown after the switch."),
     rate: float = typer.Option(50.0, help="Formation controller rate (Hz)."),
     json_file: Path | None = typer.Option(None, "--json", help="Write every result here."),
-    tilt_limit_deg: float | None = typer.Option(None, help=soft.TILT_LIMIT_HELP),
+    tilt_limit_deg: str | None = typer.Option(None, help=soft.TILT_LIMIT_HELP),
 ) -> None:
     """Fly every formation switch between same-size formations; exit 1 if one does not settle
     below 5 deg within --duration."""
     try:
-        tilt_limit_deg = soft.parse_tilt_limit(tilt_limit_deg)
+        tilt_limit = soft.parse_tilt_limit(tilt_limit_deg)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     console = Console(width=max(Console().width, 100))
     names = [x.strip() for x in formations.split(",") if x.strip()]
     specs = {name: load_formation(resolve_formation(name)) for name in names}
     params = VehicleParams()
-    pool = NmpcPool(params, replace(lockstep_nmpc_config(rate), tilt_limit_deg=tilt_limit_deg))
+    pool = NmpcPool(params, replace(lockstep_nmpc_config(rate), tilt_limit_deg=tilt_limit))
     results = []
     pairs = same_size_pairs(names)
     with console.status("flying switches") as status:

@@ -17,6 +17,10 @@ from formation.errors import ConfigError
 GRAVITY_M_S2 = 9.81
 
 
+DEFAULT_TILT_MAX_DEG = 35.0
+"""The vehicle's tilt limit (deg): its velocity cascade's and the NMPC's soft bound's default."""
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     mass_kg: float = 1.0
@@ -55,8 +59,9 @@ class VehicleParams:
     velocity P 2 that cascade rings (about 10 % overshoot), 5 keeps it near 2 %."""
     attitude_d_gain: float = 0.1
     """Tilt D gain (unitless), on the measured roll/pitch rate."""
-    tilt_max_rad: float = math.radians(35.0)
-    """Tilt limit of the cascaded velocity loop."""
+    tilt_max_rad: float = math.radians(DEFAULT_TILT_MAX_DEG)
+    """Tilt limit of the cascaded velocity loop (the NMPC's soft bound has the same default:
+    NmpcConfig.tilt_limit_deg)."""
     # Sensor noise: standard deviations of Gaussian noise. The authors' public model
     # (SimSetup/setDefaultDroneParams.m; MultiQuadInit.m camera_noise.perp) has the same
     # numbers but, per equations.md's second reading of their Simulink model, as full widths

@@ -231,6 +231,7 @@ def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:
     """One SQP iteration of the native step (Riccati IPM, separation and field-of-view
     entries) = the same linearised QP with explicit slacks solved by ipopt."""
     config = NmpcConfig(collision_avoidance=True, fov_constraint=True, fov_deg=90.0,
+                        tilt_limit_deg=None,
                         cold_start_iterations=1)
     nmpc = BearingNmpc(config)
     bearings = np.tile([1.0, 0.0, 0.0], (config.slots, 1))
@@ -283,7 +284,9 @@ def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
     isolates the constraint. With the yaw tree on the constraint adds nothing measurable
     (docs/math.md item 18: it holds only measured neighbours, and the yaw tree is what
     brings the unseen ones into view), so no yaw-tree-on version of this test can pass
-    without loosening it."""
+    without loosening it. The tilt bound is off in both arms too: with the default 35 deg
+    bound the constraint's gain on this seed is smaller (out of view 0.71 without it, 0.64
+    with it)."""
     spec = load_formation(resolve_formation("fig4-4"))
     start = initial_poses(spec, 1, random=True, lift_m=20.0)
     setup = FlightSetup(duration_s=5.0, control_rate_hz=30.0, physics_dt_s=5e-3, seed=1,
@@ -291,7 +294,7 @@ def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
     share = {}
     for on in (False, True):
         config = replace(lockstep_nmpc_config(30.0), fov_constraint=on, fov_deg=120.0,
-                         yaw_agreement_weight=0.0)
+                         yaw_agreement_weight=0.0, tilt_limit_deg=None)
         result = run_flight(spec, *start, setup,
                             nmpc_factory=NmpcPool(VehicleParams(), config))
         assert result.failure is None

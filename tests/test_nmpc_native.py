@@ -33,7 +33,8 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def native(cache_dir: Path) -> BearingNmpc:
-    nmpc = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3))
+    nmpc = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3,
+                                  tilt_limit_deg=None))  # the reference's problem
     assert nmpc.native is not None and nmpc.build.compiled
     return nmpc
 
@@ -42,6 +43,7 @@ def native(cache_dir: Path) -> BearingNmpc:
 def reference(cache_dir: Path) -> BearingNmpc:
     """The same step through CasADi's hpipm conic (uncompiled functions: same numbers)."""
     nmpc = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3, native=False,
+                                  tilt_limit_deg=None,
                                   compile=False))
     assert nmpc.native is None
     return nmpc
@@ -110,7 +112,8 @@ def test_native_step_equals_the_casadi_step_in_closed_loop(native: BearingNmpc,
 def test_riccati_ipm_equals_hpipm_with_active_input_bounds(native: BearingNmpc,
                                                            cache_dir: Path) -> None:
     """A cold start far from the goal saturates the rates: the barrier iterations run."""
-    hpipm = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3, qp_solver="hpipm"))
+    hpipm = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3, qp_solver="hpipm",
+                                   tilt_limit_deg=None))
     q, v = quat_from_euler(0.4, -0.3, 0.5), np.array([1.0, -0.5, 0.3])
     bearings = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     desired = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -208,6 +211,8 @@ def test_without_a_compiler_the_nmpc_flies_uncompiled_logged_once(
         second = BearingNmpc(NmpcConfig(cache_dir=cache_dir / "empty"))
     assert first.native is None and not first.build.compiled and second.native is None
     assert sum("no C compiler" in r.getMessage() for r in caplog.records) == 1
+    assert sum("without its tilt bound" in r.getMessage() for r in caplog.records) == 1
+    assert first.config.tilt_limit_deg is None  # the bound needs the native step
     bearings = np.tile([1.0, 0.0, 0.0], (SLOTS, 1))
     result = first.solve(NmpcInputs(np.array([1.0, 0, 0, 0]), np.zeros(3), bearings, bearings,
                                     np.array([1.0, 0, 0, 0]), np.full(SLOTS, 2.0)))

@@ -53,7 +53,9 @@ def test_tilt_bound_is_checked() -> None:
         NmpcConfig(tilt_limit_deg=30.0, tilt_penalty=0.0)
     with pytest.raises(ValueError, match="riccati"):
         NmpcConfig(tilt_limit_deg=30.0, qp_solver="hpipm")
-    assert NmpcConfig().soft_parameters["tilt_penalty"] == 0.0
+    assert NmpcConfig(tilt_limit_deg=None).soft_parameters["tilt_penalty"] == 0.0
+    assert NmpcConfig().tilt_limit_deg == 35.0  # the vehicle's limit, on by default
+    assert NmpcConfig().soft_parameters["tilt_penalty"] == 1000.0
 
 
 def test_native_tilt_bounded_step_is_ipopts_optimum_and_keeps_the_bound() -> None:
@@ -106,15 +108,15 @@ def test_lockstep_random_start_flies_less_tilted_with_the_bound() -> None:
 
 
 def test_fly_cli_tilt_limit(tmp_path: Path) -> None:
-    """`formation fly --tilt-limit-deg`: checked, and the flight's peak tilt reported."""
+    """`formation fly --tilt-limit-deg`: checked; the default bound holds the flight's peak
+    tilt, and the flight reports it."""
     out = tmp_path / "fly.json"
     command = [sys.executable, "-m", "launcher", "fly", "--formation", "fig4-4",
                "--random-start", "--seed", "1", "--duration", "2", "--json", str(out)]
     bad = subprocess.run(command + ["--tilt-limit-deg", "95"], capture_output=True, text=True,
                          timeout=120)
     assert bad.returncode == 2 and "(0, 90)" in bad.stdout + bad.stderr
-    good = subprocess.run(command + ["--tilt-limit-deg", "35"], capture_output=True,
-                          text=True, timeout=300)
+    good = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert good.returncode == 0, good.stdout + good.stderr
     summary = json.loads(out.read_text())
     assert 30.0 < summary["peak_tilt_deg"] < 43.0, summary["peak_tilt_deg"]
@@ -122,7 +124,8 @@ def test_fly_cli_tilt_limit(tmp_path: Path) -> None:
 
 
 def test_montecarlo_records_the_tilt_bound_and_flies_with_it() -> None:
-    config = CampaignConfig(tilt_limit_deg=35.0)
-    assert config.factors()["tilt_limit_deg"] == 35.0
-    assert campaign_nmpc_config(config).tilt_limit_deg == 35.0
-    assert campaign_nmpc_config(CampaignConfig()).tilt_limit_deg is None
+    config = CampaignConfig(tilt_limit_deg=30.0)
+    assert config.factors()["tilt_limit_deg"] == 30.0
+    assert campaign_nmpc_config(config).tilt_limit_deg == 30.0
+    assert campaign_nmpc_config(CampaignConfig()).tilt_limit_deg == 35.0  # the default
+    assert CampaignConfig(tilt_limit_deg=None).factors()["tilt_limit_deg"] is None

@@ -112,16 +112,23 @@ def test_a_field_the_vehicle_would_ignore_exits_2(tmp_path: Path):
 def test_the_files_tilt_limit_bounds_the_nmpc_and_a_flag_may_not_change_it(tmp_path: Path):
     path = tmp_path / "agent-5.toml"
     path.write_text("id = 5\n[limits]\nmax_tilt_deg = 30.0\n")
-    settings = resolve_settings(AgentFlags(tilt_limit_deg=30.0), path)
+    settings = resolve_settings(AgentFlags(tilt_limit_deg="30"), path)
     assert settings.soft_constraints.nmpc_changes()["tilt_limit_deg"] == pytest.approx(30.0)
     with pytest.raises(ConfigError) as err:
-        resolve_settings(AgentFlags(tilt_limit_deg=45.0), path)
+        resolve_settings(AgentFlags(tilt_limit_deg="45"), path)
     assert err.value.field == "limits.max_tilt_deg" and "--tilt-limit-deg" in err.value.reason
-    assert resolve_settings(AgentFlags(agent_id=5, tilt_limit_deg=45.0), None) \
+    with pytest.raises(ConfigError, match="limits.max_tilt_deg"):
+        resolve_settings(AgentFlags(tilt_limit_deg="off"), path)  # off is a change too
+    assert resolve_settings(AgentFlags(agent_id=5, tilt_limit_deg="45"), None) \
         .soft_constraints.tilt_limit_deg == 45.0
-    assert resolve_settings(AgentFlags(agent_id=5), None).soft_constraints.tilt_limit_deg is None
+    assert resolve_settings(AgentFlags(agent_id=5), None).soft_constraints.tilt_limit_deg \
+        == pytest.approx(math.degrees(VehicleParams().tilt_max_rad))  # the vehicle's 35 deg
+    assert resolve_settings(AgentFlags(agent_id=5, tilt_limit_deg="off"), None) \
+        .soft_constraints.tilt_limit_deg is None  # the paper's problem
+    with pytest.raises(typer.BadParameter, match="degrees or off"):
+        resolve_settings(AgentFlags(agent_id=5, tilt_limit_deg="steep"), None)
     with pytest.raises(typer.BadParameter, match="only the mpc"):
-        resolve_settings(AgentFlags(agent_id=5, controller="rigidity", tilt_limit_deg=30.0),
+        resolve_settings(AgentFlags(agent_id=5, controller="rigidity", tilt_limit_deg="30"),
                          None)
 
 
