@@ -4,7 +4,9 @@
 
 Each run: `formation fly --random-start --seed S` (lifted 20 m as in the campaigns), 10 s,
 50 Hz, 5 ms physics, noise on. Variants change one thing against `paper` (the paper's cost:
-own bearings only) or `observed` (the shipped NMPC: own and observed bearings).
+own bearings only) or `observed` (the shipped NMPC: own and observed bearings). Every variant
+is flown without the tilt bound unless it names one, as these studies were (the bound is the
+NMPC's default since session 7: `observed_tilt35` is the shipped NMPC).
 """
 
 from __future__ import annotations
@@ -70,7 +72,8 @@ def fly(task: tuple[str, int, str, float]) -> dict:
     pool = None
     if controller == "mpc":
         if variant not in _POOLS:
-            config = replace(lockstep_nmpc_config(50.0), **nmpc_overrides)
+            config = replace(lockstep_nmpc_config(50.0), **{"tilt_limit_deg": None,
+                                                             **nmpc_overrides})
             _POOLS[variant] = NmpcPool(params, config)
         pool = _POOLS[variant]
     result = run_flight(desired, positions, yaws, setup, params, pool)
