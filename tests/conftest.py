@@ -21,3 +21,10 @@ def free_port() -> int:
 @pytest.fixture
 def repo() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="session")
+def shared_nmpc_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One NMPC build cache for the test modules that do not test the cache itself: each
+    compiled problem is built once per session, not once per module."""
+    return tmp_path_factory.mktemp("nmpc-shared-cache")

@@ -134,7 +134,8 @@ def test_the_shape_lets_collision_avoidance_guard_a_pair_that_is_no_edge() -> No
     ones that are neither neighbour nor observer (AgentCoreConfig.guard_others)."""
     spec = load_formation(resolve_formation("fig4-5"))
     desired, positions, yaws = campaign_draw(RunTask(8, spec.n, "mpc", "fig4-5"), 20.0)
-    config = replace(lockstep_nmpc_config(30.0), collision_avoidance=True)
+    config = replace(lockstep_nmpc_config(30.0), collision_avoidance=True,
+                     tilt_limit_deg=None)  # the seed was found without the tilt bound
     pool = NmpcPool(VehicleParams(), config)
     results = {}
     for guard in (False, True):

@@ -58,8 +58,8 @@ def test_observed_residual_turns_the_desired_bearing_with_the_formation_yaw_rate
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("nmpc-convergence-cache")
+def cache_dir(shared_nmpc_cache: Path) -> Path:
+    return shared_nmpc_cache
 
 
 def test_unused_observed_slots_leave_the_papers_problem(cache_dir: Path) -> None:

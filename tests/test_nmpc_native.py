@@ -27,8 +27,8 @@ SLOTS = 4
 
 
 @pytest.fixture(scope="module")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("nmpc-native-cache")
+def cache_dir(shared_nmpc_cache: Path) -> Path:
+    return shared_nmpc_cache
 
 
 @pytest.fixture(scope="module")
