@@ -13,7 +13,8 @@ COLOURS = {"mpc": "tab:red", "rigidity": "tab:blue"}
 """The paper's colours: MPC red, rigidity blue."""
 
 
-def _pyplot() -> ModuleType:
+def pyplot() -> ModuleType:
+    """matplotlib.pyplot on Agg, imported when a figure is drawn (not at start-up)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -31,7 +32,7 @@ def _converged_errors_at(records: list[RunRecord], controller: str, k: int) -> l
 
 def plot_fig5a(records: list[RunRecord], controllers: tuple[str, ...], out: Path) -> None:
     """Histograms of the normalised bearing error at 1 s intervals, converged runs."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(ERROR_TIMES_S), figsize=(3 * len(ERROR_TIMES_S), 3),
                              sharey=True)
     for k, (ax, t) in enumerate(zip(axes, ERROR_TIMES_S)):
@@ -56,7 +57,7 @@ def plot_fig5a(records: list[RunRecord], controllers: tuple[str, ...], out: Path
 
 def plot_fig5b(records: list[RunRecord], controllers: tuple[str, ...], out: Path) -> None:
     """Continuous box-and-whisker of the error over time: median, quartiles, 5-95 %."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     for controller in controllers:
         series = [r.series_e for r in records if r.controller == controller and r.converged]

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 import agent.collision_flags as soft
+from campaign.figures import pyplot
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
@@ -66,11 +67,7 @@ def print_flight(console: Console, name: str, controller: str, summary: dict) ->
 
 
 def plot_error(result: FlightResult, title: str, out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(result.times_s, result.errors)
     ax.set_xlabel("time (s)")

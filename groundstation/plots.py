@@ -7,18 +7,28 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
+from formation.metrics import angle_deg_to_error, error_to_angle_deg
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-
-from formation.metrics import angle_deg_to_error, error_to_angle_deg  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 COMPONENTS = ("x", "y", "z")
+
+
+def agg_pyplot() -> ModuleType:
+    """matplotlib.pyplot on the Agg backend, imported when a figure is drawn: importing it
+    costs about a second, which every `formation` process would otherwise pay at start."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _save(fig: Figure, out_png: str | Path) -> Path:
@@ -26,7 +36,7 @@ def _save(fig: Figure, out_png: str | Path) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
-    plt.close(fig)
+    agg_pyplot().close(fig)
     return out
 
 
@@ -37,7 +47,7 @@ def plot_bearing_error(times: np.ndarray, errors: np.ndarray,
     The right axis gives the equivalent angle in degrees (formation.metrics, Table I).
     """
     times, errors = np.asarray(times, float), np.asarray(errors, float)
-    fig, ax = plt.subplots(figsize=(8, 3.2))
+    fig, ax = agg_pyplot().subplots(figsize=(8, 3.2))
     ax.plot(times, errors, color="tab:blue", lw=1.2, label="||e_beta|| / sqrt(|E|)")
     for k, t in enumerate(formation_changes):
         ax.axvline(t, color="0.4", ls="--", lw=0.9, label="formation change" if k == 0 else None)
@@ -59,7 +69,7 @@ def plot_formation_velocity(times: np.ndarray, desired: np.ndarray, measured: np
     """Desired v_F against the measured centroid velocity (T, 3), world frame, m/s."""
     times = np.asarray(times, float)
     desired, measured = np.asarray(desired, float), np.asarray(measured, float)
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 5.5))
+    fig, axes = agg_pyplot().subplots(3, 1, sharex=True, figsize=(8, 5.5))
     for k, ax in enumerate(axes):
         ax.plot(times, desired[:, k], color="k", ls="--", lw=1.0, label="desired")
         ax.plot(times, measured[:, k], color="tab:orange", lw=1.0, label="measured")
@@ -73,7 +83,7 @@ def plot_formation_velocity(times: np.ndarray, desired: np.ndarray, measured: np
 def plot_trajectories_3d(positions_by_agent: Mapping[int, np.ndarray],
                          out_png: str | Path) -> Path:
     """Each agent's (T, 3) world path, start marked with a circle and end with a square."""
-    fig = plt.figure(figsize=(6.5, 5.5))
+    fig = agg_pyplot().figure(figsize=(6.5, 5.5))
     ax = fig.add_subplot(projection="3d")
     for agent_id, path in sorted(positions_by_agent.items()):
         p = np.asarray(path, float)

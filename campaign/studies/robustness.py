@@ -22,7 +22,7 @@ from pathlib import Path
 
 import typer
 
-from campaign.figures import COLOURS, _pyplot
+from campaign.figures import COLOURS, pyplot
 from campaign.montecarlo import wilson_interval
 from formation.metrics import error_to_angle_deg
 
@@ -122,7 +122,7 @@ def markdown_by_group(table_rows: list[dict], key: str) -> str:
 
 def plot(table_rows: list[dict], key: str, out: Path) -> None:
     """Failure rate with Wilson 95 % intervals, median error at 2 s, median final error."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (left, right, last) = plt.subplots(1, 3, figsize=(13, 3.4))
     span = max((r["level"] for r in table_rows if r["disturbance"] == key), default=1.0) or 1.0
     for side, controller in ((-1, "mpc"), (1, "rigidity")):
