@@ -45,6 +45,7 @@ from protocol import keys
 from protocol import messages as m
 from protocol.codec import decode
 from tests.conftest import REPO, free_port
+from tests.swarm_harness import wait_for
 from transport.session import open_bus, swarm_router_config
 from transport.zenoh_config import open_session
 
@@ -438,6 +439,7 @@ def test_swarm_report_measures_the_formation_the_ground_station_flies_now(tmp_pa
 
         def settled_error() -> float:
             """The observer's latest error, once the (unarmed) vehicles lie on the ground."""
+            wait_for(lambda: frames and observer.latest_error() is not None, 60.0)  # sim up
             time.sleep(2.5)
             observed = observer.latest_error()
             assert observed is not None and frames, "no mocap frame reached the observer"

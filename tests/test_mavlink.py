@@ -225,8 +225,8 @@ def test_killed_agent_process_fails_over_to_hold(rig: Rig):
         loss_t = rig.endpoint.logic(0).params["COM_OF_LOSS_T"]
         assert time.monotonic() - killed_at < loss_t + 0.2
         assert rig.endpoint.in_failsafe(0)
-        z0 = rig.sim.positions_world[0, 2]
-        time.sleep(1.0)
+        z0, t0 = rig.sim.positions_world[0, 2], rig.sim.time_s
+        wait_for(lambda: rig.sim.time_s > t0 + 1.0, 10.0)  # 1 s of simulated time, however loaded
         assert rig.sim.positions_world[0, 2] < z0 - 0.2  # the failsafe descends
     finally:
         agent.kill()
