@@ -63,9 +63,13 @@ def cache_dir(shared_nmpc_cache: Path) -> Path:
 
 
 def test_unused_observed_slots_leave_the_papers_problem(cache_dir: Path) -> None:
-    """observed=None (or zero weights) solves exactly the problem without observed slots."""
-    with_slots = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3))
-    paper = BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3, observed_slots=0))
+    """observed=None (or zero weights) solves exactly the problem without observed slots.
+    Through CasADi's uncompiled conic path (the formulation; tests/test_nmpc_native.py shows
+    the native step solves the same problem), so no problem is compiled for this test."""
+    python_step = NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3, native=False,
+                             compile=False, tilt_limit_deg=None)
+    with_slots = BearingNmpc(python_step)
+    paper = BearingNmpc(replace(python_step, observed_slots=0))
     bearings = np.array([[0.8, 0.6, 0.0], [0.0, 1.0, 0.0], [1, 0, 0], [1, 0, 0]])
     desired = np.array([[1.0, 0.0, 0.0], [0.0, 0.8, 0.6], [1, 0, 0], [1, 0, 0]])
     inputs = NmpcInputs(np.array([1.0, 0, 0, 0]), np.zeros(3), bearings, desired,
