@@ -24,7 +24,11 @@ def repo() -> Path:
 
 
 @pytest.fixture(scope="session")
-def shared_nmpc_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One NMPC build cache for the test modules that do not test the cache itself: each
-    compiled problem is built once per session, not once per module."""
-    return tmp_path_factory.mktemp("nmpc-shared-cache")
+def shared_nmpc_cache() -> Path:
+    """The NMPC build cache every process uses ($FORMATION_CACHE_DIR, else
+    ~/.cache/bearing-formations), for the test modules that do not test the cache itself:
+    each problem is compiled once, for them, the lock-step flights and the agent processes
+    alike (the cache's own tests build into empty directories)."""
+    from formation.cache import default_cache_dir
+
+    return default_cache_dir()

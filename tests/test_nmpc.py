@@ -31,13 +31,13 @@ SLOTS = 4
 
 
 @pytest.fixture(scope="session")
-def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("nmpc-cache")
+def cache_dir(shared_nmpc_cache: Path) -> Path:
+    return shared_nmpc_cache
 
 
 @pytest.fixture(scope="session")
 def nmpc(cache_dir: Path) -> BearingNmpc:
-    """Built once per session, into an empty cache: its build includes the compile."""
+    """Built once per session (from the session's shared build cache)."""
     return BearingNmpc(NmpcConfig(cache_dir=cache_dir, time_budget_ms=1e3), VehicleParams())
 
 
@@ -152,16 +152,17 @@ def test_unused_slots_with_arbitrary_contents_change_nothing(nmpc: BearingNmpc) 
 
 
 def test_cached_build_is_at_least_10x_faster_and_options_change_the_key(
-        nmpc: BearingNmpc, cache_dir: Path) -> None:
-    first = nmpc.build
+        nmpc: BearingNmpc, tmp_path: Path) -> None:
+    short = NmpcConfig(cache_dir=tmp_path, horizon_steps=5, horizon_s=0.5)  # a quick compile
+    first = BearingNmpc(short, VehicleParams()).build
     assert first.compiled and not first.cache_hit
-    second = BearingNmpc(NmpcConfig(cache_dir=cache_dir), VehicleParams())
+    second = BearingNmpc(short, VehicleParams())
     assert second.build.cache_hit and second.build.key == first.key
     assert second.build.build_s * 10 <= first.build_s
     shorter = build_ocp(OcpStructure(horizon_steps=10))
     source = generate_source([shorter.qp_data, shorter.objective], "nmpc")
     options = NmpcConfig().compile_options()
-    assert cache_key(source, options) != first.key
+    assert cache_key(source, options) not in (first.key, nmpc.build.key)
     assert cache_key(source, dataclasses.replace(options, flags=("-O1",))) != cache_key(
         source, options)
 
