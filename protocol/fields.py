@@ -9,6 +9,7 @@ read-only float64 array) or raises ProtocolError; messages call it for every fie
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
@@ -21,6 +22,8 @@ MAX_ID = 1023
 """Agent ids are integers in 0..MAX_ID."""
 UNIT_TOL = 1e-3
 """Allowed |norm - 1| of unit vectors (bearings) and quaternions."""
+_WIRE_FLOAT = np.dtype("<f8")
+"""The wire's float: little-endian float64."""
 SMALL_ARRAY = 64
 """Arrays of at most this many values are checked on Python floats (Array._check_small)."""
 
@@ -51,6 +54,13 @@ class Float(Spec):
     hi: float = math.inf
     unknown: float | None = None
 
+    def decode(self, raw: Any, where: str) -> float:
+        """check(), in one call for a finite float in [lo, hi] (x - x is 0.0 only for a
+        finite x); anything else goes through check() and its error."""
+        if type(raw) is float and self.lo <= raw <= self.hi and raw - raw == 0.0:
+            return raw
+        return self.check(raw, where)
+
     def check(self, value: Any, where: str) -> float:
         if type(value) is float:  # the common case, without the ABC check below
             return self._in_range(value, where)
@@ -74,6 +84,12 @@ class Int(Spec):
 
     lo: int = 0
     hi: int = 2**63 - 1
+
+    def decode(self, raw: Any, where: str) -> int:
+        """check(), in one call for an int in range; anything else through check()."""
+        if type(raw) is int and self.lo <= raw <= self.hi:
+            return raw
+        return self.check(raw, where)
 
     def check(self, value: Any, where: str) -> int:
         if type(value) is int:  # the common case, without the ABC check below
@@ -133,7 +149,9 @@ class Ids(Spec):
             raise ProtocolError(f"{where}: expected a list of ids, got {type(value).__name__}")
         if len(value) > self.max_len:
             raise ProtocolError(f"{where}: {len(value)} ids, at most {self.max_len}")
-        ids = tuple(ID.check(v, f"{where}[{k}]") for k, v in enumerate(value))
+        ids = tuple(value)
+        if not all(type(v) is int and 0 <= v <= MAX_ID for v in ids):  # the slow path
+            ids = tuple(ID.check(v, f"{where}[{k}]") for k, v in enumerate(value))  # names it
         if len(set(ids)) != len(ids):
             raise ProtocolError(f"{where}: duplicate ids")
         return ids
@@ -228,8 +246,48 @@ class Array(Spec):
     def decode(self, raw: Any, where: str) -> np.ndarray:
         """from_wire (which checks the shape) and the value checks, on the received bytes'
         own read-only view (no copy: the bytes object is immutable and belongs to the
-        decoded message)."""
+        decoded message).
+
+        A well-formed small array (the per-step messages') takes one pass: its shape is
+        the one its byte count gives under this spec (_wire_dims), its values are checked
+        as the floats struct unpacks; anything else, or a value that fails, goes the long
+        way (from_wire, _check_values), which says what is wrong."""
+        if type(raw) is dict and len(raw) == 2:
+            shape, data = raw.get("shape"), raw.get("data")
+            if type(data) is bytes and type(shape) is list and shape \
+                    and type(shape[0]) is int and shape == self._wire_dims(len(data)):
+                size = len(data) >> 3
+                if 0 < size <= SMALL_ARRAY and self._small_ok(
+                        struct.unpack(f"<{size}d", data), shape[-1]):
+                    flat = np.frombuffer(data, dtype=_WIRE_FLOAT)
+                    return flat if len(shape) == 1 else flat.reshape(shape)
         return self._check_values(self.from_wire(raw, where), where)
+
+    def _wire_dims(self, nbytes: int) -> list[int] | None:
+        """The shape (a list, as on the wire) of a valid array of nbytes under this spec,
+        or None: the fast path's shape check (only the first dimension may be free)."""
+        want = self.shape
+        width = want[1] if len(want) == 2 else 1
+        rows, extra = divmod(nbytes, 8 * width) if width else (0, nbytes)
+        if extra or (want[0] is None and rows > self.max_rows) \
+                or (want[0] is not None and rows != want[0]):
+            return None
+        return [rows] if len(want) == 1 else [rows, width]
+
+    def _small_ok(self, flat: tuple[float, ...], width: int) -> bool:
+        """_check_small's checks as a yes/no, on the values (a row is `width` of them)."""
+        if not math.isfinite(sum(flat)) or max(map(abs, flat)) > self.limit:
+            return False
+        if self.lo is not None and min(flat) < self.lo:
+            return False
+        if self.unit:
+            hypot = math.hypot
+            if width == 3:
+                it = iter(flat)
+                return all(abs(hypot(x, y, z) - 1.0) <= UNIT_TOL for x, y, z in zip(it, it, it))
+            return all(abs(hypot(*flat[k:k + width]) - 1.0) <= UNIT_TOL
+                       for k in range(0, len(flat), width))
+        return True
 
     def _check_large(self, arr: np.ndarray, where: str) -> None:
         if not float(np.max(np.abs(arr))) <= self.limit:  # NaN fails too
@@ -295,4 +353,7 @@ class Array(Spec):
         return flat if len(dims) == 1 else flat.reshape(dims)
 
     def to_wire(self, value: np.ndarray) -> dict[str, Any]:
-        return {"shape": list(value.shape), "data": value.astype("<f8").tobytes()}
+        """The wire map; a checked array is float64 already, and on a little-endian host
+        its own bytes (tobytes: C order) are the wire's, without astype's copy."""
+        data = value.tobytes() if value.dtype == _WIRE_FLOAT else value.astype(_WIRE_FLOAT).tobytes()
+        return {"shape": list(value.shape), "data": data}
