@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 from numbers import Integral, Real
 from typing import Any
@@ -228,6 +229,10 @@ class Array(Spec):
             arr = np.array(value, dtype=np.float64)
         except Exception as exc:  # ragged lists, objects, strings...
             raise ProtocolError(f"{where}: not a float array ({type(exc).__name__})") from None
+        if 0 < arr.size <= SMALL_ARRAY and list(arr.shape) == self._wire_dims(8 * arr.size) \
+                and self._small_ok(arr.ravel().tolist(), arr.shape[-1]):
+            arr.setflags(write=False)  # a valid small array (decode's one pass)
+            return arr
         return self._checked(arr, where)
 
     def _checked(self, arr: np.ndarray, where: str) -> np.ndarray:
@@ -274,7 +279,7 @@ class Array(Spec):
             return None
         return [rows] if len(want) == 1 else [rows, width]
 
-    def _small_ok(self, flat: tuple[float, ...], width: int) -> bool:
+    def _small_ok(self, flat: Sequence[float], width: int) -> bool:
         """_check_small's checks as a yes/no, on the values (a row is `width` of them)."""
         if not math.isfinite(sum(flat)) or max(map(abs, flat)) > self.limit:
             return False

@@ -112,6 +112,7 @@ class Message:
     _specs: ClassVar[tuple[tuple[str, Spec], ...]] = ()
     _names: ClassVar[frozenset[str]] = frozenset()
     _plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
+    _check_plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -151,11 +152,19 @@ class Message:
         msg._validate()
         return msg
 
+    @classmethod
+    def check_plan(cls) -> tuple[tuple[str, Spec, str], ...]:
+        """(name, validator, where) of every field in field order: what __post_init__
+        checks (the `where` strings made once per class, not per message)."""
+        if not cls.__dict__.get("_check_plan"):
+            cls._check_plan = tuple((name, spec, f"{cls.__name__}.{name}")
+                                    for name, spec in cls.field_specs())
+        return cls._check_plan
+
     def __post_init__(self) -> None:
-        cls = type(self)
-        for name, spec in cls.field_specs():
-            value = spec.check(getattr(self, name), f"{cls.__name__}.{name}")
-            object.__setattr__(self, name, value)
+        values = self.__dict__
+        for name, spec, where in type(self).check_plan():
+            values[name] = spec.check(values[name], where)  # frozen: as object.__setattr__
         self._validate()
 
     def _validate(self) -> None:
