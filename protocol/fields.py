@@ -360,5 +360,6 @@ class Array(Spec):
     def to_wire(self, value: np.ndarray) -> dict[str, Any]:
         """The wire map; a checked array is float64 already, and on a little-endian host
         its own bytes (tobytes: C order) are the wire's, without astype's copy."""
-        data = value.tobytes() if value.dtype == _WIRE_FLOAT else value.astype(_WIRE_FLOAT).tobytes()
+        wire = value if value.dtype == _WIRE_FLOAT else value.astype(_WIRE_FLOAT)
+        data = wire.tobytes()
         return {"shape": list(value.shape), "data": data}
