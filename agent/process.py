@@ -26,6 +26,7 @@ disarmed vehicle (landed, or crashed: PX4 disarms it) is reported 'landed'.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -51,7 +52,6 @@ from agent.vehicle import (
     VehicleStatus,
 )
 from formation.metrics import normalized_bearing_error
-from formation.quaternion import yaw_from_quaternion
 from formation.trivial import TrivialMotion
 from formation.types import ThrustRates, VehicleState
 from protocol import keys
@@ -199,7 +199,8 @@ class AgentProcess:
         """The id of the neighbour whose key `msg` came on, or None (counted and dropped)
         when another agent sent it, it names another agent, or it is our own."""
         agent_id = keys.agent_id_in_key(key, self.bus.swarm)
-        if msg.sender != f"agent/{agent_id}" or msg.agent_id != agent_id or agent_id == self.id:
+        if msg.sender != _agent_sender(agent_id) or msg.agent_id != agent_id \
+                or agent_id == self.id:
             self.bus.rejects.reject(key, f"{what} of agent {msg.agent_id} from {msg.sender!r} "
                                     f"on agent {agent_id}'s key")
             return None
@@ -415,12 +416,14 @@ class AgentProcess:
     def _publish_outputs(self, now: float, state: VehicleState | None, step: ControlStep,
                          bearings: dict[int, np.ndarray],
                          reference: FormationReference | None) -> None:
+        # the state's yaw, as the core took it from this same state in tick's on_state
+        yaw_rad = self.core.own_yaw()
         if state is not None:
             targets = tuple(sorted(bearings))
             with self._lock:
                 stamps = self.core.bearing_stamps(list(targets))
             self._publish["bearings"].put(
-                agent_id=self.id, yaw_rad=float(yaw_from_quaternion(state.quaternion)),
+                agent_id=self.id, yaw_rad=yaw_rad,
                 yaw_rate_rad_s=float(state.rates_body_rad_s[2]), targets=targets,
                 bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
                 measured_stamp_s=np.array(stamps, float))
@@ -432,7 +435,7 @@ class AgentProcess:
                 and state is not None:
             self._publish["trajectory"].put(
                 agent_id=self.id, positions_yaw=np.asarray(step.predicted_positions_yaw),
-                yaw_rad=float(yaw_from_quaternion(state.quaternion)))
+                yaw_rad=yaw_rad)
 
     def own_bearing_error(self, bearings: dict[int, np.ndarray],
                           reference: FormationReference | None) -> float:
@@ -479,6 +482,12 @@ class AgentProcess:
             loop_slipped_s=float(self.loop.slipped_s), received_samples=self.bus.received,
             timer_ticks=self.loop.timer_ticks, control_cpu_s=float(self.control_cpu_s),
             solve_s=float(self.solve_s))
+
+
+@functools.cache
+def _agent_sender(agent_id: int) -> str:
+    """The header sender of agent agent_id's messages (made once per id, not per sample)."""
+    return f"agent/{agent_id}"
 
 
 def _reconcile(subscriptions: dict[int, Subscription], wanted: frozenset[int],
