@@ -273,7 +273,9 @@ class Array(Spec):
         or None: the fast path's shape check (only the first dimension may be free)."""
         want = self.shape
         width = want[1] if len(want) == 2 else 1
-        rows, extra = divmod(nbytes, 8 * width) if width else (0, nbytes)
+        if not width:  # a free or empty second dimension: the long way
+            return None
+        rows, extra = divmod(nbytes, 8 * width)
         if extra or (want[0] is None and rows > self.max_rows) \
                 or (want[0] is not None and rows != want[0]):
             return None
