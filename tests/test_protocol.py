@@ -454,3 +454,40 @@ def test_bench_protocol_prints_every_message_and_every_kind_of_rejection(tmp_pat
     kinds = {r["kind"] for r in figures["rejects"]}
     assert {"not msgpack", "NaN in an array", "replayed header"} <= kinds
     assert "rejecting a malformed AgentBearings" in result.output
+
+
+def _array_map(shape: list, values: list[float]) -> dict:
+    return {"shape": shape, "data": np.array(values, "<f8").tobytes()}
+
+
+@pytest.mark.parametrize("raw, error", [
+    (_array_map([1, 3], [0.6, 0.8, float("nan")]), "NaN or inf"),
+    (_array_map([1, 3], [0.6, 0.8, float("inf")]), "NaN or inf"),
+    (_array_map([2, 3], [0.6, 0.8, 0.0, 0.6, 0.8, 0.1]), "not unit"),
+    (_array_map([True, 3], [0.6, 0.8, 0.0]), "expected an integer"),
+    (_array_map([3, 1], [0.6, 0.8, 0.0]), "shape"),
+    (_array_map([2, 3], [0.6, 0.8, 0.0]), "bytes of float64"),
+    (_array_map([65, 3], [1.0, 0.0, 0.0] * 65), "rows, at most 64"),
+])
+def test_small_array_fast_path_refuses_what_the_long_way_refuses(raw, error):
+    """Array.decode's one pass for a well-formed small array never accepts what its long
+    way (from_wire, then the value checks) refuses: the long way runs and says why."""
+    spec = dict(AgentBearings.field_specs())["bearings"]
+    with pytest.raises(ProtocolError, match=error):
+        spec.decode(raw, "AgentBearings.bearings")
+    with pytest.raises(ProtocolError, match=error):
+        spec._check_values(spec.from_wire(raw, "w"), "w")  # the long way, for comparison
+
+
+def test_small_array_fast_path_gives_the_long_ways_read_only_array():
+    spec = dict(AgentBearings.field_specs())["bearings"]
+    raw = _array_map([2, 3], [0.6, 0.8, 0.0, 0.0, 0.0, 1.0])
+    fast = spec.decode(raw, "w")
+    slow = spec._check_values(spec.from_wire(raw, "w"), "w")
+    assert fast.shape == slow.shape == (2, 3) and np.array_equal(fast, slow)
+    assert not fast.flags.writeable
+    stamps = dict(AgentBearings.field_specs())["measured_stamp_s"]
+    with pytest.raises(ProtocolError, match="below"):
+        stamps.decode(_array_map([2], [1.0, -1.0]), "w")
+    with pytest.raises(ProtocolError, match="magnitude"):
+        dict(VehicleCommand.field_specs())["rates_body"].check(np.array([0.0, 0.0, 2e3]), "w")
