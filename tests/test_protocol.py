@@ -44,6 +44,7 @@ from protocol import (
     receive,
 )
 from protocol.codec import peek_header
+from protocol.fields import Array
 
 T0 = 1.7e9
 REPO = Path(__file__).resolve().parent.parent
@@ -473,6 +474,7 @@ def test_small_array_fast_path_refuses_what_the_long_way_refuses(raw, error):
     """Array.decode's one pass for a well-formed small array never accepts what its long
     way (from_wire, then the value checks) refuses: the long way runs and says why."""
     spec = dict(AgentBearings.field_specs())["bearings"]
+    assert isinstance(spec, Array)
     with pytest.raises(ProtocolError, match=error):
         spec.decode(raw, "AgentBearings.bearings")
     with pytest.raises(ProtocolError, match=error):
@@ -481,6 +483,7 @@ def test_small_array_fast_path_refuses_what_the_long_way_refuses(raw, error):
 
 def test_small_array_fast_path_gives_the_long_ways_read_only_array():
     spec = dict(AgentBearings.field_specs())["bearings"]
+    assert isinstance(spec, Array)
     raw = _array_map([2, 3], [0.6, 0.8, 0.0, 0.0, 0.0, 1.0])
     fast = spec.decode(raw, "w")
     slow = spec._check_values(spec.from_wire(raw, "w"), "w")
