@@ -141,9 +141,8 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
             tilt_limit)
         neighbour_plans = soft.parse_on_off(flags.neighbour_plans, "--neighbour-plans")
-        if flags.d_hat_source not in soft.D_HAT_SOURCES_REALTIME:
-            raise ValueError(f"--d-hat-source must be one of {soft.D_HAT_SOURCES_REALTIME}, "
-                             f"got {flags.d_hat_source!r}")
+        soft.parse_d_hat_source(flags.d_hat_source, "--d-hat-source",
+                                soft.D_HAT_SOURCES_REALTIME)
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     rigidity = rigidity_config_with(RigidityConfig(), ctl, file.limits)

@@ -115,6 +115,31 @@ D_HAT_SOURCE_HELP = (
     "reconstructed from every agent's published bearings at the measured scale (the agent "
     "then subscribes to every agent's bearings; docs/math.md item 17 (d)).")
 D_HAT_SOURCES_REALTIME = ("desired", "shape")
+"""`formation agent --d-hat-source`'s choices (a process has no true ranges)."""
+D_HAT_SOURCES_LOCKSTEP = ("desired", "measured", "shape")
+"""`formation fly / montecarlo --d-hat`'s choices (CampaignConfig.d_hat,
+FlightSetup.with_prediction)."""
+D_HAT_LOCKSTEP_HELP = (
+    "The NMPC's neighbour distance d_hat. desired (default): the edge's desired distance at "
+    "the measured scale; measured: every agent gets its true ranges (as from a ranging "
+    "sensor or the mocap); shape: the formation's shape reconstructed from every agent's "
+    "bearings, at the measured scale (docs/math.md item 17 (d)).")
+
+
+def parse_d_hat_source(value: str, flag: str, sources: tuple[str, ...]) -> str:
+    """A d_hat source among `sources`; raises ValueError naming the flag."""
+    if value not in sources:
+        raise ValueError(f"{flag} must be one of {sources}, got {value!r}")
+    return value
+
+
+def lockstep_prediction_options() -> dict[str, Any]:
+    """--d-hat and --neighbour-plans (defaults for `def cmd(d_hat=..., neighbour_plans=...)`),
+    one definition for `formation fly` and `formation montecarlo`."""
+    import typer
+
+    return {"d_hat": typer.Option("desired", help=D_HAT_LOCKSTEP_HELP),
+            "neighbour_plans": typer.Option("off", help=NEIGHBOUR_PLANS_HELP)}
 
 
 def parse_on_off(value: str, flag: str) -> bool:

@@ -18,6 +18,7 @@ import numpy as np
 
 from agent.command import CommandGate
 from agent.core import AgentCore, AgentCoreConfig, ControlStep
+from agent.modes import DHatMode
 from agent.reference import reference_from_spec
 from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.quaternion import cos_tilt
@@ -78,6 +79,15 @@ class FlightSetup:
     """Seconds flown towards `run_flight`'s `prephase` formation before the target switches
     to `desired` (the authors' MultiQuadInit.m: 1 s at the start positions); the error
     series, its times and duration_s count from the switch."""
+
+    def with_prediction(self, d_hat: str, neighbour_plans: bool) -> FlightSetup:
+        """This setup with the NMPC's neighbour prediction of `formation fly / montecarlo
+        --d-hat D --neighbour-plans on|off`: d_hat from D (desired, measured: every agent
+        also gets its true ranges, or shape: AgentCoreConfig.d_hat_mode), and with plans on
+        every agent shares its plan and predicts its neighbours with theirs."""
+        return replace(self, core=replace(self.core, d_hat_mode=DHatMode(d_hat),
+                                          neighbour_plans=neighbour_plans),
+                       ranging=d_hat == DHatMode.MEASURED, share_plans=neighbour_plans)
 
 
 @dataclass

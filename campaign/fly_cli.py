@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 import agent.collision_flags as soft
+from agent.nmpc import NmpcConfig
 from campaign.flight import FlightResult, FlightSetup, run_flight
 from campaign.montecarlo import CampaignConfig
 from campaign.solvers import NmpcPool, lockstep_nmpc_config
@@ -84,6 +85,20 @@ def plot_error(result: FlightResult, title: str, out: Path) -> None:
 
 
 _SOFT = soft.typer_options("With a camera, use --bearing-frame body.")
+_PREDICTION = soft.lockstep_prediction_options()
+
+
+def flight_config(setup: FlightSetup, nmpc_config: NmpcConfig) -> dict:
+    """What the flight's controllers ran with (the summary's "config"), read back from the
+    objects flown, so that the JSON shows what reached them."""
+    return {"controller": setup.controller, "rate_hz": setup.control_rate_hz,
+            "bearing_frame": setup.bearing_frame, "fov_deg": setup.fov_deg,
+            "collision_avoidance": nmpc_config.collision_avoidance,
+            "min_distance_m": nmpc_config.min_distance_m,
+            "fov_constraint": nmpc_config.fov_constraint,
+            "tilt_limit_deg": nmpc_config.tilt_limit_deg,
+            "d_hat": str(setup.core.d_hat_mode), "ranging": setup.ranging,
+            "neighbour_plans": setup.core.neighbour_plans, "share_plans": setup.share_plans}
 
 
 def fly(
@@ -111,6 +126,8 @@ def fly(
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
     tilt_limit_deg: float | None = _SOFT["tilt_limit_deg"],
+    d_hat: str = _PREDICTION["d_hat"],
+    neighbour_plans: str = _PREDICTION["neighbour_plans"],
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -120,6 +137,8 @@ def fly(
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
                                                fov_constraint, fov_deg, tilt_limit_deg)
+        d_hat_source = soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP)
+        plans = soft.parse_on_off(neighbour_plans, "--neighbour-plans")
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())
@@ -127,7 +146,7 @@ def fly(
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame,
-                        fov_deg=flags.fov_deg)
+                        fov_deg=flags.fov_deg).with_prediction(d_hat_source, plans)
     factory = None
     if controller == "mpc":
         with console.status("building the NMPC solver (cached after the first build)"):
@@ -135,7 +154,7 @@ def fly(
             factory(0)
     with console.status(f"flying {spec.name} for {duration:.0f} s"):
         result = run_flight(spec, *start, setup, params, factory)
-    summary = flight_summary(result)
+    summary = {"config": flight_config(setup, nmpc_config), **flight_summary(result)}
     print_flight(console, spec.name, controller, summary)
     if plot:
         plot_error(result, f"{spec.name}, {controller}", plot)

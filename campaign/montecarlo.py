@@ -24,9 +24,8 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
+from agent.collision_flags import D_HAT_SOURCES_LOCKSTEP, DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.core import AgentCoreConfig
-from agent.modes import DHatMode
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
 from campaign.flight import FlightSetup, run_flight
@@ -54,7 +53,6 @@ CONVERGED_ERROR = float(angle_deg_to_error(45.0))
 """The paper's Monte Carlo criterion (docs/results.md): the error at the end of the run, not
 the reports' 5 deg final error (formation/metrics.py), is at most 45 deg."""
 DESIRED_KINDS = ("random", "shipped")
-D_HAT_SOURCES = ("desired", "measured", "shape")
 FIG4_FORMATIONS = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 ERROR_TIMES_S = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -140,8 +138,9 @@ class CampaignConfig:
         self._check_disturbances()
         if self.draws == "authors" and self.desired != "random":
             raise ValueError("draws 'authors' needs desired 'random'")
-        if self.d_hat not in D_HAT_SOURCES:
-            raise ValueError(f"d_hat must be one of {D_HAT_SOURCES}, got {self.d_hat!r}")
+        if self.d_hat not in D_HAT_SOURCES_LOCKSTEP:
+            raise ValueError(f"d_hat must be one of {D_HAT_SOURCES_LOCKSTEP}, "
+                             f"got {self.d_hat!r}")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -370,17 +369,14 @@ def task_flight(task: RunTask, config: CampaignConfig
                         noise_shape="uniform" if config.noise_model == "uniform"
                         else "gaussian",
                         inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
-                        core=AgentCoreConfig(rigidity=config.rigidity(),
-                                             d_hat_mode=DHatMode(config.d_hat),
-                                             neighbour_plans=config.neighbour_plans),
-                        ranging=config.d_hat == "measured",
-                        share_plans=config.neighbour_plans,
+                        core=AgentCoreConfig(rigidity=config.rigidity()),
                         prephase_s=PREPHASE_S if prephase else 0.0,
                         fov_deg=config.fov_deg,
                         bearing_frame="yaw" if config.fov_deg is None else "body",
                         yaw_bias_deg=config.yaw_biases(desired.n),
                         radio_delay_s=config.radio_delay_s,
-                        neighbour_loss=config.neighbour_loss)
+                        neighbour_loss=config.neighbour_loss
+                        ).with_prediction(config.d_hat, config.neighbour_plans)
     return desired, start_positions, start_yaws, prephase, setup
 
 

@@ -172,6 +172,7 @@ def _seconds(value: float | None) -> str:
 
 
 _SOFT = soft.typer_options("With it the bearings are body-frame.")
+_PREDICTION = soft.lockstep_prediction_options()
 
 
 def montecarlo(
@@ -221,12 +222,8 @@ def montecarlo(
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
     tilt_limit_deg: float | None = _SOFT["tilt_limit_deg"],
-    d_hat: str = typer.Option("desired", help=(
-        "The NMPC's neighbour distance d_hat. desired: the edge's desired distance at the "
-        "measured scale (shipped); measured: every agent gets its true ranges (as from a "
-        "ranging sensor or the mocap); shape: the formation's shape reconstructed from every "
-        "agent's bearings, at the measured scale (docs/math.md item 17 (d)).")),
-    neighbour_plans: str = typer.Option("off", help=soft.NEIGHBOUR_PLANS_HELP),
+    d_hat: str = _PREDICTION["d_hat"],
+    neighbour_plans: str = _PREDICTION["neighbour_plans"],
     # --- Disturbances (issue 17 item 3; docs/results.md "Beyond the paper"). ---
     noise_scale: float = typer.Option(1.0, help=(
         "Disturbance: the camera bearing noise's sigma times this (0: noiseless bearings).")),
@@ -258,7 +255,8 @@ def montecarlo(
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
-            fov_constraint=flags.fov_constraint, d_hat=d_hat,
+            fov_constraint=flags.fov_constraint,
+            d_hat=soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP),
             tilt_limit_deg=flags.tilt_limit_deg,
             noise_scale=noise_scale, yaw_bias_deg=yaw_bias_deg, radio_delay_s=radio_delay,
             neighbour_loss=neighbour_loss,

@@ -3,6 +3,9 @@ from its bearings (DHatMode.SHAPE) and the neighbours' published plans."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -145,3 +148,64 @@ def test_the_shape_lets_collision_avoidance_guard_a_pair_that_is_no_edge() -> No
         results[guard] = run_flight(desired, positions, yaws, setup, nmpc_factory=pool)
     assert [c[1:] for c in results[False].collisions] == [(1, 4)], results[False].collisions
     assert not results[True].collisions and results[True].failure is None
+
+
+@pytest.mark.parametrize("d_hat, plans", [("shape", True), ("measured", False),
+                                          ("desired", False)])
+def test_the_campaigns_d_hat_and_plans_reach_the_flight_setup(d_hat: str, plans: bool) -> None:
+    """`formation montecarlo --d-hat D --neighbour-plans on|off` and `formation fly`'s same
+    flags go through one FlightSetup.with_prediction."""
+    from campaign.montecarlo import CampaignConfig, task_flight
+
+    config = CampaignConfig(agents=(4,), runs=1, controllers=("mpc",), d_hat=d_hat,
+                            neighbour_plans=plans, rigidity_gain=1.5)
+    setup = task_flight(RunTask(0, 4, "mpc"), config)[-1]
+    assert setup.core.d_hat_mode == DHatMode(d_hat)
+    assert setup.ranging == (d_hat == "measured")
+    assert setup.core.neighbour_plans == plans and setup.share_plans == plans
+    assert setup.core.rigidity.gain == 1.5  # the rest of the core is kept
+    with pytest.raises(ValueError, match="d_hat must be one of"):
+        CampaignConfig(d_hat="ranges")
+
+
+def test_fly_cli_flies_the_shape_and_the_plans(tmp_path) -> None:
+    """`formation fly --d-hat shape --neighbour-plans on` on the start where the shipped
+    d_hat lets agents 2 and 3 touch at 0.29 s (fig4-4, random start seed 34, the test
+    above, in-process): the summary's config shows both reached the controllers, and the
+    pair stays apart. About 15 s (the NMPC build cached)."""
+    out = tmp_path / "fly.json"
+    command = [sys.executable, "-m", "launcher", "fly", "--formation", "fig4-4",
+               "--random-start", "--seed", "34", "--duration", "1", "--rate", "30",
+               "--collision-avoidance", "on", "--json", str(out)]
+    for flag, value, message in (("--d-hat", "ranges", "--d-hat must be one of"),
+                                 ("--neighbour-plans", "yes", "--neighbour-plans must be on")):
+        bad = subprocess.run(command + [flag, value], capture_output=True, text=True,
+                             timeout=120)
+        assert bad.returncode == 2 and message in " ".join((bad.stdout + bad.stderr).split())
+    assert not out.exists()
+    good = subprocess.run(command + ["--d-hat", "shape", "--neighbour-plans", "on"],
+                          capture_output=True, text=True, timeout=300)
+    assert good.returncode == 0, good.stdout + good.stderr
+    summary = json.loads(out.read_text())
+    assert {k: summary["config"][k] for k in ("collision_avoidance", "d_hat", "ranging",
+                                              "neighbour_plans", "share_plans")} == {
+        "collision_avoidance": True, "d_hat": "shape", "ranging": False,
+        "neighbour_plans": True, "share_plans": True}
+    assert summary["failure"] is None
+    assert summary["collisions"] == [] and summary["min_pair_distance_m"] > 0.34, summary
+
+
+def test_the_agent_reports_each_neighbours_plan_age_only_when_it_uses_plans() -> None:
+    """AgentStatus.data_ages_s's "plan/<j>" (and "shape", which needs a solve: the swarm
+    test in test_swarm_runtime.py sees it)."""
+    from agent.core import AgentCore
+
+    positions = np.outer(np.arange(16) * 0.1, [1.0, 0.0, 0.0])
+    ages = {}
+    for plans in (False, True):
+        core = AgentCore(0, VehicleParams(), AgentCoreConfig(controller="rigidity",
+                                                             neighbour_plans=plans))
+        core.on_neighbour_plan(3, positions, 0.0, 10.0)
+        ages[plans] = core.data_ages(10.25)
+    assert ages[True]["plan/3"] == pytest.approx(0.25)
+    assert not any(k.startswith("plan/") for k in ages[False]) and "shape" not in ages[True]
