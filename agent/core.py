@@ -178,6 +178,8 @@ class AgentCore:
         """Measured world velocities of other agents (the separation constraint's prediction)."""
         self._shape: dict[int, np.ndarray] | None = None
         """DHatMode.SHAPE: this step's reconstructed positions by id (None: not fixed)."""
+        self._shape_stamp_s: float | None = None
+        """When the shape was last fixed (data_ages' "shape")."""
         self.plans = NeighbourPlans(nmpc.structure.interval_s if nmpc else 0.1)
         """Neighbours' published plans (on_neighbour_plan): the separation constraint's
         prediction where no velocity is measured."""
@@ -355,6 +357,11 @@ class AgentCore:
             ages[f"yaw/{j}"] = now_s - yaw.stamp_s
         for j in self.departed:
             ages[f"departed/{j}"] = -1.0
+        if self._shape_stamp_s is not None:
+            ages["shape"] = now_s - self._shape_stamp_s
+        if self.config.neighbour_plans:
+            for j, received_s in self.plans.received_s().items():
+                ages[f"plan/{j}"] = now_s - received_s
         return {k: (v if math.isfinite(v) else -1.0) for k, v in ages.items()}
 
     # ---- the control step ---------------------------------------------------------------
@@ -555,6 +562,8 @@ class AgentCore:
             raise RuntimeError("the mpc controller has no BearingNmpc")  # __init__ refuses
         slots = nmpc.config.slots
         self._shape = self._estimate_shape(reference, now_s)
+        if self._shape is not None:
+            self._shape_stamp_s = now_s
         targets = sorted(bearings)[:slots]
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))

@@ -59,6 +59,10 @@ class NeighbourPlans:
     def __bool__(self) -> bool:
         return bool(self._plans)
 
+    def received_s(self) -> dict[int, float]:
+        """When each neighbour's latest plan arrived (fresh or not), by id."""
+        return {j: plan.received_s for j, plan in self._plans.items()}
+
     def add(self, agent_id: int, positions_yaw: np.ndarray, yaw_rad: float,
             received_s: float) -> None:
         positions = np.asarray(positions_yaw, float)

@@ -469,7 +469,8 @@ class AgentProcess:
             solver_status=step.status_text[:64], deadline_misses=self.deadline_misses,
             rejected_messages=self.bus.rejects.total,
             dropped_messages=self.bus.callback_errors + self.bus.ignored,
-            data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in step.data_ages_s.items()},
+            data_ages_s={k: float(min(max(v, -1.0), 1e6)) for k, v in
+                         list(step.data_ages_s.items())[:m.MAX_STATUS_AGES]},
             bearing_error=float(self.own_bearing_error(bearings, reference)), battery_fraction=-1.0,
             link_ok=bool(vehicle.link_ok), vehicle_mode=vehicle.mode[:16],
             offboard=bool(vehicle.offboard), offboard_exit=str(vehicle.offboard_exit),

@@ -39,6 +39,8 @@ MAX_AGENTS = 64
 """At most this many bearings per message, agents per formation or mocap frame."""
 MAX_TRAJECTORY = 256
 MAX_EDGES = 1024
+MAX_STATUS_AGES = 32
+"""AgentStatus.data_ages_s's most entries (the agent publishes its first this many)."""
 
 MODES = frozenset({"idle", "takeoff", "hover", "flying", "hold", "landing", "landed",
                    "emergency", "failsafe", "manual"})
@@ -229,8 +231,8 @@ class AgentStatus(Message):
     """agent/<id>/status: mode, controller health and link state.
 
     bearing_error and battery_fraction are -1.0 when unknown (never NaN). data_ages_s maps a
-    stream name ("state", "bearings", "yaw/2", ...) to the age of its newest sample (s); a
-    stream never received is left out.
+    stream name ("state", "bearing/2", "yaw/2", "shape", "plan/2", ...) to the age of its
+    newest sample (s); a stream never received is left out.
 
     The vehicle (agent.vehicle.VehicleStatus): vehicle_mode is the autopilot's own mode
     ('offboard', 'hold', 'posctl', ...); offboard whether the agent's setpoints fly it, and if
@@ -250,7 +252,7 @@ class AgentStatus(Message):
     deadline_misses: int = _f(COUNT)
     rejected_messages: int = _f(COUNT)
     dropped_messages: int = _f(COUNT)
-    data_ages_s: dict[str, float] = _f(FloatMap(Float(-1e9, 1e9)))
+    data_ages_s: dict[str, float] = _f(FloatMap(Float(-1e9, 1e9), MAX_STATUS_AGES))
     bearing_error: float = _f(Float(0.0, 1e6, unknown=-1.0))
     battery_fraction: float = _f(Float(0.0, 1.0, unknown=-1.0))
     link_ok: bool = _f(Bool())

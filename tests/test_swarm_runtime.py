@@ -133,3 +133,41 @@ def test_rigidity_swarm_converges_within_15s(tmp_path):
         if watcher:
             watcher.close()
         swarm.stop()
+
+
+def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
+    """Four agents on the zenoh vehicle path with `--collision-avoidance on --d-hat-source
+    shape --neighbour-plans on`: every agent reports a fresh shape and a fresh plan of each
+    neighbour (agent/<j>/trajectory over Zenoh), the formation converges, no pair touches,
+    no vehicle crashes. About 35 s (a 15 s flight)."""
+    spec = load_formation(resolve_formation("fig4-4"))
+    flags = ["--collision-avoidance", "on", "--d-hat-source", "shape", "--neighbour-plans", "on"]
+    swarm = SwarmProcess(tmp_path, free_port(), "--agents", "4", "--duration", "15",
+                         "--controller", "mpc", "--vehicle", "zenoh", "--seed", "3",
+                         *[f"--agent-arg={flag}" for flag in flags])
+    watcher = None
+    try:
+        swarm.pids()
+        watcher = Watcher(swarm.endpoint, spec)
+        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
+        watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 10, "mean error <= 5 deg")
+        neighbours = {i: [j for a, j in spec.edge_ids() if a == i] for i in spec.ids}
+
+        def using_shape_and_plans() -> bool:
+            with watcher.lock:
+                ages = {i: dict(s.data_ages_s) for i, s in watcher.statuses.items()}
+            return all(0.0 <= ages[i].get("shape", -1.0) < 0.5
+                       and all(0.0 <= ages[i].get(f"plan/{j}", -1.0) < 0.5 for j in neighbours[i])
+                       for i in spec.ids)
+
+        watcher.wait_until(using_shape_and_plans, 3, "every agent's shape and neighbours' plans")
+        swarm.proc.wait(60)
+        report = SwarmReport.from_json(swarm.report.read_text())
+        assert report.final_error_deg is not None and report.final_error_deg <= THRESHOLD_DEG
+        assert report.collisions == () and report.crashed == (), (report.collisions,
+                                                                  report.crashed)
+        assert set(report.exit_codes.values()) == {0}, report.exit_codes
+    finally:
+        if watcher:
+            watcher.close()
+        swarm.stop()
