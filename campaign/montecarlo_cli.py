@@ -161,12 +161,6 @@ def summary_table(summary: dict) -> Table:
     return table
 
 
-def _on_off(text: str, flag: str) -> bool:
-    if text not in ("on", "off"):
-        raise ValueError(f"{flag} must be on or off, got {text!r}")
-    return text == "on"
-
-
 def _seconds(value: float | None) -> str:
     return "never" if value is None else f"{value:.2f}"
 
@@ -251,7 +245,7 @@ def montecarlo(
             lift_m=lift, desired=desired,
             formations=_parse_list(formations, str) if desired == "shipped" else (),
             rigidity_yaw_rotation=rigidity_yaw_rotation,
-            rigidity_limits=_on_off(rigidity_limits, "--rigidity-limits"),
+            rigidity_limits=soft.parse_on_off(rigidity_limits, "--rigidity-limits"),
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
             min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
