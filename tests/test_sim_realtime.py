@@ -33,7 +33,10 @@ def test_a_simulator_behind_the_wall_clock_drops_the_lag_and_reports_it(tmp_path
         runner = threading.Thread(target=sim.run, args=(stop,))
         started = time.monotonic()
         runner.start()
-        time.sleep(1.5)
+        time.sleep(1.5)  # at least 1.5 s behind, and 3 states however slow the machine
+        deadline = time.monotonic() + 10.0
+        while len(arrivals) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
         stop.set()
         runner.join(10.0)
         wall_s = time.monotonic() - started
