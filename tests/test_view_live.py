@@ -96,11 +96,20 @@ class FoxgloveClient:
                                                                       schema)
         return self._decoders[channel_id](payload)
 
-    def collect(self, seconds: float) -> dict[str, list[tuple[int, Any]]]:
-        """topic -> [(timestamp ns, decoded message)] for `seconds`."""
+    def collect(self, seconds: float, until: frozenset[str] | set[str] = frozenset(),
+                max_s: float = 0.0) -> dict[str, list[tuple[int, Any]]]:
+        """topic -> [(timestamp ns, decoded message)] for `seconds`, and on (up to `max_s`
+        in all) until every topic in `until` has a message (a slow machine's swarm starts
+        flying late)."""
         out: dict[str, list[tuple[int, Any]]] = defaultdict(list)
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
+        start = time.monotonic()
+        end = start + seconds
+
+        def left_s() -> float:
+            waiting = any(not out[t] for t in until)
+            return (max(end, start + max_s) if waiting else end) - time.monotonic()
+
+        while (left := left_s()) > 0:
             try:
                 frame = self.ws.recv(timeout=left)
             except TimeoutError:

@@ -45,7 +45,7 @@ def test_swarm_view_and_record_give_a_live_scene_and_a_foxglove_recording(tmp_pa
                                timeout_s=180.0)
         client.subscribe({"/tf", "/scene/vehicles", "/scene/bearings", "/scene/trajectories",
                           "/plot/swarm"})
-        live = client.collect(4.0)
+        live = client.collect(4.0, until={"/scene/trajectories", "/plot/swarm"}, max_s=12.0)
     finally:
         if client is not None:
             client.close()
