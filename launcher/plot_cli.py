@@ -11,6 +11,7 @@ from rich.console import Console
 from rich.table import Table
 
 from groundstation.flight_log import FlightLog, load_flight
+from groundstation.plots import plot_bearing_error, plot_formation_velocity, plot_trajectories_3d
 
 
 def _load(recording: Path) -> FlightLog:
@@ -25,14 +26,6 @@ def _load(recording: Path) -> FlightLog:
 
 def write_plots(log: FlightLog, out: Path, stem: str = "flight") -> list[Path]:
     """The paper's Figs. 6-7 panels: bearing error, formation velocity, 3D paths."""
-    # matplotlib only here: every process's `formation ...` command line imports this
-    # module, and an agent has no use for the 0.7 s of CPU its import costs
-    from groundstation.plots import (
-        plot_bearing_error,
-        plot_formation_velocity,
-        plot_trajectories_3d,
-    )
-
     written = []
     times, errors = log.error_series()
     if len(times):
