@@ -9,6 +9,8 @@ uncompiled CasADi functions are returned (logged once).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import logging
 import os
@@ -17,6 +19,7 @@ import shutil
 import subprocess
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -77,6 +80,19 @@ def _find_compiler(options: CompileOptions) -> str | None:
     return shutil.which(os.environ.get("CC", options.compiler))
 
 
+@contextlib.contextmanager
+def _build_lock(library: Path) -> Iterator[None]:
+    """Held while `library` is looked up and built: processes that start together (a
+    swarm's agents, parallel test workers) compile it once; the others wait, then load it."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with open(library.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def _compile(source: str, library: Path, compiler: str, flags: tuple[str, ...],
              link_flags: tuple[str, ...] = ()) -> None:
     library.parent.mkdir(parents=True, exist_ok=True)
@@ -110,15 +126,17 @@ def compile_cached(functions: list[ca.Function], stem: str, options: CompileOpti
     source = generate_source(functions, stem) + extra_source
     key = cache_key(source + "\0".join(link_flags), options)
     library = (cache_dir or default_cache_dir()) / f"{stem}_{key}.so"
-    cache_hit = library.exists()
-    if not cache_hit:
-        try:
-            _compile(source, library, compiler, options.flags, link_flags)
-        except (subprocess.CalledProcessError, OSError) as exc:
-            detail = getattr(exc, "stderr", "") or str(exc)
-            LOG.warning("compiling the NMPC failed, using the uncompiled path: %s", detail[-400:])
-            return CompiledFunctions(by_name, False, False, time.perf_counter() - start, None,
-                                     key)
+    with _build_lock(library):
+        cache_hit = library.exists()
+        if not cache_hit:
+            try:
+                _compile(source, library, compiler, options.flags, link_flags)
+            except (subprocess.CalledProcessError, OSError) as exc:
+                detail = getattr(exc, "stderr", "") or str(exc)
+                LOG.warning("compiling the NMPC failed, using the uncompiled path: %s",
+                            detail[-400:])
+                return CompiledFunctions(by_name, False, False, time.perf_counter() - start,
+                                         None, key)
     loaded = {name: ca.external(name, str(library)) for name in by_name}
     build_s = time.perf_counter() - start
     LOG.info("NMPC library %s (%s) in %.2f s", library.name,

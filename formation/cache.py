@@ -1,6 +1,7 @@
 """The one on-disk cache of this project: $FORMATION_CACHE_DIR, else ~/.cache/bearing-formations.
 
-    nmpc_*.so           compiled NMPC libraries (agent/nmpc_cache.py)
+    nmpc_*.so           compiled NMPC libraries (agent/nmpc_cache.py), each with its
+                        nmpc_*.lock, held while it is built (one build for many processes)
     runs/<name>-<time>-<pid>/
                         child logs, stats and reports of `formation swarm` and `formation bench
                         swarm` runs without --log-dir; the newest KEEP_RUNS are kept

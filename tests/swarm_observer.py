@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -9,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -119,3 +121,21 @@ class Watcher:
 
     def close(self) -> None:
         self.bus.close()
+
+
+@contextlib.contextmanager
+def flying_swarm(tmp: Path, spec: FormationSpec, *args: str, port: int,
+                 flying_within_s: float = 90.0) -> Iterator[tuple[SwarmProcess, Watcher]]:
+    """`formation swarm ARGS` started, watched until every agent reports `flying`; on exit
+    the watcher's session is closed and whatever is left of the swarm is killed."""
+    swarm = SwarmProcess(tmp, port, *args)
+    watcher = None
+    try:
+        swarm.pids()
+        watcher = Watcher(swarm.endpoint, spec)
+        watcher.wait_until(watcher.all_flying, flying_within_s, "every agent flying")
+        yield swarm, watcher
+    finally:
+        if watcher:
+            watcher.close()
+        swarm.stop()

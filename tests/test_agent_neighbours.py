@@ -8,6 +8,7 @@ import time
 import uuid
 
 import numpy as np
+import pytest
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
@@ -19,6 +20,8 @@ from tests.test_reliability_input import FakeVehicle
 from transport.bus import Bus
 from transport.session import open_bus
 from transport.zenoh_config import config_from_settings, open_session, peer_settings
+
+pytestmark = pytest.mark.serial
 
 PARAMS = VehicleParams()
 POSITIONS = np.array([[0.0, 0.0, 2.0], [2.0, 0.0, 2.0], [0.0, 2.0, 2.0], [2.0, 2.0, 2.0]])

@@ -32,6 +32,8 @@ from tests.conftest import free_port
 from tests.test_mavlink import PARAMS, Rig, rig, wait_for  # noqa: F401 - rig is a fixture
 from transport.session import open_bus
 
+pytestmark = pytest.mark.serial
+
 SPEC = load_formation(resolve_formation("fig4-3"))
 AGENT = SPEC.ids[0]
 

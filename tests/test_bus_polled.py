@@ -8,11 +8,15 @@ import threading
 import time
 import uuid
 
+import pytest
+
 from protocol import keys
 from protocol import messages as m
 from tests.conftest import free_port
 from transport.bus import Bus
 from transport.zenoh_config import config_from_settings, open_session, peer_settings
+
+pytestmark = pytest.mark.serial
 
 
 def _bus(swarm: str, sender: str, listen: list[str], connect: list[str]) -> Bus:

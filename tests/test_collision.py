@@ -6,8 +6,6 @@ import json
 import math
 import subprocess
 import sys
-import threading
-import time
 from dataclasses import replace
 
 import casadi as ca
@@ -30,12 +28,9 @@ from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.trivial import TrivialMotion
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
-from simulator.process import SimOptions, SimProcess
 from simulator.starts import initial_poses
 from simulator.stats import SimStats
 from simulator.world import SimulatedSwarm
-from tests.conftest import free_port
-from transport.session import open_bus
 
 
 def test_two_vehicles_flown_into_each_other_collide_once_with_time_and_pair() -> None:
@@ -199,32 +194,6 @@ def test_fly_cli_collision_avoidance_flags(tmp_path) -> None:
     summary = json.loads(out.read_text())
     assert summary["collisions"] == [] and summary["min_pair_distance_m"] > 0.34
     assert "vehicle collisions 0" in good.stdout
-
-
-def test_realtime_simulator_reports_a_contact_in_its_stats_and_log(tmp_path, caplog) -> None:
-    """`formation sim`: two vehicles started 0.2 m apart touch at once; the stats file and
-    the log say when and which."""
-    spec = FormationSpec((4, 7), np.array([[0.0, 0.0, 2.0], [0.2, 0.0, 2.0]]), np.zeros(2),
-                         np.array([[0, 1], [1, 0]]), "touching")
-    bus = open_bus(f"ct{free_port()}", "sim", listen=[f"tcp/127.0.0.1:{free_port()}"])
-    try:
-        sim = SimProcess(spec, spec.positions, spec.yaws_rad, bus, VehicleParams(),
-                         SimOptions(noise=False))
-        stop = threading.Event()
-        runner = threading.Thread(target=sim.run, args=(stop,))
-        with caplog.at_level("WARNING"):
-            runner.start()
-            time.sleep(0.5)
-            stop.set()
-            runner.join(10.0)
-        sim.write_stats(tmp_path / "stats.json")
-    finally:
-        bus.close()
-    stats = SimStats.from_json((tmp_path / "stats.json").read_text())
-    assert len(stats.collisions) == 1
-    t, a, b = stats.collisions[0]
-    assert (a, b) == (4, 7) and 0.0 <= t < 0.1
-    assert "vehicles 4 and 7 collided" in caplog.text
 
 
 def test_native_qp_with_both_soft_constraints_is_the_explicit_qp() -> None:

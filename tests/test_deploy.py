@@ -27,6 +27,8 @@ from transport.zenoh_config import (
     router_config,
 )
 
+pytestmark = pytest.mark.serial
+
 REPO = Path(__file__).resolve().parents[1]
 ZENOH_FILES = sorted((REPO / "deploy/zenoh").glob("*.json5"))
 VEHICLE_FILES = sorted((REPO / "deploy/vehicles").glob("*.toml"))

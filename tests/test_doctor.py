@@ -9,8 +9,12 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
+
 from launcher.doctor import FAIL, PASS, check_nmpc, with_timeout
 from tests.conftest import REPO, free_port
+
+pytestmark = pytest.mark.serial
 
 FORMATION_BIN = str(REPO / ".venv" / "bin" / "formation")
 

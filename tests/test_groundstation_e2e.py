@@ -49,6 +49,8 @@ from tests.swarm_harness import wait_for
 from transport.session import open_bus, swarm_router_config
 from transport.zenoh_config import open_session
 
+pytestmark = pytest.mark.serial
+
 PUSH_STICK = 0.56
 """Stick deflection giving about 1 m/s on the shipped mapping's vy axis (the paper's sweeps)."""
 DATA = Path(__file__).resolve().parent / "data"

@@ -7,7 +7,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from tests.conftest import REPO
+
+pytestmark = pytest.mark.serial
 
 HANGS_AFTER_STOP = """
 import sys, time

@@ -32,6 +32,8 @@ from simulator.realtime import RealTimeRunner
 from simulator.world import SimulatedSwarm
 from tests.conftest import REPO
 
+pytestmark = pytest.mark.serial
+
 PARAMS = VehicleParams()
 
 

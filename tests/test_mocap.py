@@ -25,6 +25,8 @@ from protocol import messages as m
 from tests.conftest import REPO, free_port
 from transport.session import open_bus
 
+pytestmark = pytest.mark.serial
+
 FORMATION = "triangle"
 FIXTURE = REPO / "tests" / "fixtures" / "mocap_replay.csv"
 FORMATION_BIN = str(REPO / ".venv" / "bin" / "formation")

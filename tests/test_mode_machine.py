@@ -20,6 +20,8 @@ from protocol.messages import COMMANDS
 from tests.conftest import free_port
 from transport.session import open_bus
 
+pytestmark = pytest.mark.serial
+
 HOVER, FLYING, EMERGENCY, LANDING = (AgentMode.HOVER, AgentMode.FLYING, AgentMode.EMERGENCY,
                                      AgentMode.LANDING)
 BRAKE = AgentMode.HOLD  # the agent's braking hold, not the autopilot's HOLD

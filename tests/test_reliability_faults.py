@@ -29,6 +29,8 @@ from tests.test_reliability_input import (
 )
 from transport.zenoh_config import client_settings
 
+pytestmark = pytest.mark.serial
+
 IDS = list(SPEC.ids)
 OFFBOARD_TIMEOUT_S = 0.3  # the mavsdk backend's watchdog; sim: 0.5 s; COM_OF_LOSS_T 0.3 s
 

@@ -39,6 +39,8 @@ from tests.conftest import free_port
 from tests.swarm_harness import PYTHON, REPO, TestSwarm, agent_flood_keys, wait_for
 from transport.bus import Bus
 
+pytestmark = pytest.mark.serial
+
 PARAMS = VehicleParams()
 BOUNDS = CommandBounds.of(PARAMS)
 LIMITS = np.asarray(BOUNDS.rates_max_rad_s)

@@ -103,7 +103,7 @@ def namespaces_available() -> str | None:
 
 
 SKIP = namespaces_available()
-pytestmark = pytest.mark.skipif(SKIP is not None, reason=SKIP or "")
+pytestmark = [pytest.mark.serial, pytest.mark.skipif(SKIP is not None, reason=SKIP or "")]
 
 
 def mavlink_links(nets: Namespaces, base_port: int) -> dict[str, list[str]]:

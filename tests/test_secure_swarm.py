@@ -26,7 +26,8 @@ from tests.swarm_harness import PYTHON, REPO, Procs, killpg, wait_for
 from transport.bus import Bus
 from transport.zenoh_config import config_from_settings, open_session
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is absent")
+pytestmark = [pytest.mark.serial,
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is absent")]
 
 FORGER = r"""
 import json, sys, time

@@ -27,7 +27,8 @@ from tests.processes import spawn, wait_line
 from transport.zenoh_config import load_zenoh_config
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is absent")
+pytestmark = [pytest.mark.serial,
+              pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is absent")]
 
 CHILD = r"""
 import json, sys, time, zenoh

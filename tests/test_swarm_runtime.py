@@ -17,9 +17,9 @@ from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmReport
 from protocol import SCHEMA_VERSION, keys
 from tests.conftest import free_port
-from tests.swarm_observer import SwarmProcess, Watcher, pid_alive
+from tests.swarm_observer import flying_swarm, pid_alive
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.serial, pytest.mark.slow]
 SPEC = load_formation(resolve_formation("fig4-3"))
 REPORT_KEYS = {"agents", "duration_s", "final_error", "final_error_deg", "time_to_5deg",
                "per_agent", "latency_ms_p50", "latency_ms_p99", "error_series"}
@@ -49,14 +49,10 @@ def subscribed_keys() -> list[str]:
 
 
 def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(tmp_path):
-    port = free_port()
-    swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "120",
-                         "--controller", "mpc", "--vehicle", "zenoh", "--seed", "3")
-    watcher = None
-    try:
+    args = ("--agents", "3", "--duration", "120", "--controller", "mpc", "--vehicle", "zenoh",
+            "--seed", "3")
+    with flying_swarm(tmp_path, SPEC, *args, port=free_port()) as (swarm, watcher):
         pids = swarm.pids()
-        watcher = Watcher(swarm.endpoint, SPEC)
-        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
         converge_s = watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15,
                                         "mean error <= 5 deg")
         print(f"converged to 5 deg in {converge_s:.1f} s")
@@ -113,26 +109,12 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
             assert report["per_agent"][agent]["rejected_messages"] > 0
         times = np.array([t for t, _ in report["error_series"]])
         assert len(times) > 20 and abs(np.median(np.diff(times)) - 0.1) < 0.02  # 10 Hz
-    finally:
-        if watcher:
-            watcher.close()
-        swarm.stop()
 
 
 def test_rigidity_swarm_converges_within_15s(tmp_path):
-    port = free_port()
-    swarm = SwarmProcess(tmp_path, port, "--agents", "3", "--duration", "40",
-                         "--controller", "rigidity", "--seed", "5")
-    watcher = None
-    try:
-        swarm.pids()
-        watcher = Watcher(swarm.endpoint, SPEC)
-        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
+    args = ("--agents", "3", "--duration", "40", "--controller", "rigidity", "--seed", "5")
+    with flying_swarm(tmp_path, SPEC, *args, port=free_port()) as (_, watcher):
         watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15, "mean error <= 5 deg")
-    finally:
-        if watcher:
-            watcher.close()
-        swarm.stop()
 
 
 def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
@@ -142,14 +124,9 @@ def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
     no vehicle crashes. About 35 s (a 15 s flight)."""
     spec = load_formation(resolve_formation("fig4-4"))
     flags = ["--collision-avoidance", "on", "--d-hat-source", "shape", "--neighbour-plans", "on"]
-    swarm = SwarmProcess(tmp_path, free_port(), "--agents", "4", "--duration", "15",
-                         "--controller", "mpc", "--vehicle", "zenoh", "--seed", "3",
-                         *[f"--agent-arg={flag}" for flag in flags])
-    watcher = None
-    try:
-        swarm.pids()
-        watcher = Watcher(swarm.endpoint, spec)
-        watcher.wait_until(watcher.all_flying, 90, "every agent flying")
+    args = ("--agents", "4", "--duration", "15", "--controller", "mpc", "--vehicle", "zenoh",
+            "--seed", "3", *[f"--agent-arg={flag}" for flag in flags])
+    with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
         watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 10, "mean error <= 5 deg")
         neighbours = {i: [j for a, j in spec.edge_ids() if a == i] for i in spec.ids}
 
@@ -167,7 +144,3 @@ def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
         assert report.collisions == () and report.crashed == (), (report.collisions,
                                                                   report.crashed)
         assert set(report.exit_codes.values()) == {0}, report.exit_codes
-    finally:
-        if watcher:
-            watcher.close()
-        swarm.stop()

@@ -26,6 +26,8 @@ from formation.vehicle import VehicleParams
 from tests.conftest import REPO, free_port
 from tests.swarm_harness import Observer, TestSwarm, wait_for
 
+pytestmark = pytest.mark.serial
+
 FIG4_3 = load_formation(resolve_formation("fig4-3"))
 VEHICLE_FILES = sorted((REPO / "deploy" / "vehicles").glob("*.toml"))
 

@@ -12,6 +12,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
@@ -23,6 +24,8 @@ from simulator.process import SimOptions, SimProcess
 from tests.conftest import free_port
 from tests.test_mavlink import wait_for
 from transport.session import open_bus
+
+pytestmark = pytest.mark.serial
 
 
 def test_a_crashed_vehicle_on_the_zenoh_path_is_reported_landed() -> None:

@@ -33,6 +33,8 @@ from tests.conftest import REPO, free_port
 from transport.session import open_bus, runtime_config, swarm_router_config
 from transport.zenoh_config import open_session
 
+pytestmark = pytest.mark.serial
+
 SUBPROTOCOL = "foxglove.sdk.v1"
 """The Foxglove WebSocket protocol's current name (foxglove-sdk servers accept only it; the
 same protocol as foxglove.websocket.v1, which older viewers ask for)."""

@@ -21,7 +21,7 @@ import pytest
 
 from tests.conftest import REPO, free_port
 
-pytestmark = [pytest.mark.slow,
+pytestmark = [pytest.mark.serial, pytest.mark.slow,
               pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux not installed")]
 
 

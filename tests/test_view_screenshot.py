@@ -15,6 +15,8 @@ from groundstation.view_screenshot import cursor_ns
 from tests.conftest import free_port
 from tests.test_recording_scene import write_raw
 
+pytestmark = pytest.mark.serial
+
 REPO = Path(__file__).resolve().parents[1]
 
 

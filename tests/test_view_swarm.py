@@ -25,6 +25,8 @@ from protocol.codec import decode
 from tests.conftest import REPO, free_port
 from tests.test_view_live import FoxgloveClient
 
+pytestmark = pytest.mark.serial
+
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 SWARM = "viewed"
 
