@@ -6,9 +6,16 @@ import socket
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 REPO = Path(__file__).resolve().parent.parent
 FORMATIONS = sorted((REPO / "deploy" / "formations").glob("*.toml"))
+
+
+# Property tests check values, not speed (benchmarks measure speed): no per-example deadline,
+# which a worker at `nice 19` beside the real-time tests (Makefile `test`) would miss.
+settings.register_profile("suite", deadline=None)
+settings.load_profile("suite")
 
 
 def free_port() -> int:

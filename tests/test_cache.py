@@ -1,6 +1,5 @@
 """The one cache (formation/cache.py): swarm run folders are pruned, MAVSDK's temporary
-folders go with the process that made them (or with the next one, after a kill), and
-processes that build the same NMPC at once compile it once."""
+folders go with the process that made them (or with the next one, after a kill)."""
 
 from __future__ import annotations
 
@@ -31,26 +30,6 @@ def test_run_folders_keep_the_newest(tmp_path: Path, monkeypatch) -> None:
     left = sorted((tmp_path / "runs").iterdir())
     assert len(left) == cache.KEEP_RUNS
     assert set(left) == set(made[-cache.KEEP_RUNS:])
-
-SHORT_NMPC_BUILD = """
-import sys
-from pathlib import Path
-from agent.nmpc import BearingNmpc, NmpcConfig
-from formation.vehicle import VehicleParams
-config = NmpcConfig(cache_dir=Path(sys.argv[1]), horizon_steps=5, horizon_s=0.5)
-print(BearingNmpc(config, VehicleParams()).build.cache_hit, flush=True)
-"""
-
-
-def test_processes_building_the_same_nmpc_at_once_compile_it_once(tmp_path: Path) -> None:
-    builders = [subprocess.Popen([sys.executable, "-c", SHORT_NMPC_BUILD, str(tmp_path)],
-                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                 text=True) for _ in range(2)]
-    outcomes = [builder.communicate(timeout=240) for builder in builders]
-    assert [b.returncode for b in builders] == [0, 0], [err for _, err in outcomes]
-    assert sorted(out.strip() for out, _ in outcomes) == ["False", "True"]
-    assert len(list(tmp_path.glob("nmpc*.so"))) == 1
-
 
 def test_native_tmp_folder_goes_with_its_process_and_stale_ones_with_the_next(tmp_path: Path):
     stale = tmp_path / "mavsdk-tmp" / "4194305"  # above Linux's pid_max: not a live process

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.process import AgentLoopConfig, AgentProcess
@@ -25,6 +26,9 @@ from tests.test_reliability_input import (
 )
 
 FIG4 = load_formation(resolve_formation("fig4-3"))
+# data stamped with the wall clock, then the agent ticked: on a starved worker it goes stale
+pytestmark = pytest.mark.serial
+
 TRIANGLE = load_formation(resolve_formation("triangle"))
 
 

@@ -24,6 +24,9 @@ from tests.test_reliability_input import (
     sent_statuses,
 )
 
+# data stamped with the wall clock, then the agent ticked: on a starved worker it goes stale
+pytestmark = pytest.mark.serial
+
 HOVER_COMMAND = ThrustRates(PARAMS.weight_n, np.zeros(3))
 
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +28,7 @@ from formation.bearings import bearing_yaw
 from formation.metrics import error_to_angle_deg
 from formation.quaternion import quat_from_euler, yaw_from_quaternion
 from formation.vehicle import VehicleParams
+from tests.conftest import REPO
 
 SLOTS = 4
 
@@ -151,18 +154,39 @@ def test_unused_slots_with_arbitrary_contents_change_nothing(nmpc: BearingNmpc) 
     assert np.array_equal(_as_vector(clean), _as_vector(dirty))
 
 
+SHORT_NMPC_BUILD = """
+import sys
+from pathlib import Path
+from agent.nmpc import BearingNmpc, NmpcConfig
+from formation.vehicle import VehicleParams
+from tests.conftest import REPO
+config = NmpcConfig(cache_dir=Path(sys.argv[1]), horizon_steps=5, horizon_s=0.5)
+build = BearingNmpc(config, VehicleParams()).build
+print(build.compiled, build.cache_hit, build.build_s, build.key, flush=True)
+"""
+
+
 def test_cached_build_is_at_least_10x_faster_and_options_change_the_key(
         nmpc: BearingNmpc, tmp_path: Path) -> None:
-    short = NmpcConfig(cache_dir=tmp_path, horizon_steps=5, horizon_s=0.5)  # a quick compile
-    first = BearingNmpc(short, VehicleParams()).build
-    assert first.compiled and not first.cache_hit
+    """Two processes build the same (short) problem into an empty cache at once: one
+    compiles it, the other waits for it and loads it (agent/nmpc_cache.py's build lock);
+    loading it again here is at least 10x faster than the compile."""
+    builders = [subprocess.Popen([sys.executable, "-c", SHORT_NMPC_BUILD, str(tmp_path)],
+                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True) for _ in range(2)]
+    outcomes = [builder.communicate(timeout=280) for builder in builders]
+    assert [b.returncode for b in builders] == [0, 0], [err[-2000:] for _, err in outcomes]
+    builds = sorted(out.split() for out, _ in outcomes)  # the compile ("False") first
+    assert [(b[0], b[1]) for b in builds] == [("True", "False"), ("True", "True")]
+    assert builds[0][3] == builds[1][3] and len(list(tmp_path.glob("nmpc*.so"))) == 1
+    short = NmpcConfig(cache_dir=tmp_path, horizon_steps=5, horizon_s=0.5)
     second = BearingNmpc(short, VehicleParams())
-    assert second.build.cache_hit and second.build.key == first.key
-    assert second.build.build_s * 10 <= first.build_s
+    assert second.build.cache_hit and second.build.key == builds[0][3]
+    assert second.build.build_s * 10 <= float(builds[0][2])
     shorter = build_ocp(OcpStructure(horizon_steps=10))
     source = generate_source([shorter.qp_data, shorter.objective], "nmpc")
     options = NmpcConfig().compile_options()
-    assert cache_key(source, options) not in (first.key, nmpc.build.key)
+    assert cache_key(source, options) not in (second.build.key, nmpc.build.key)
     assert cache_key(source, dataclasses.replace(options, flags=("-O1",))) != cache_key(
         source, options)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 
 from agent.core import AgentCore, AgentCoreConfig
 from agent.nmpc import BearingNmpc, NmpcConfig, NmpcInputs
@@ -13,6 +14,9 @@ from agent.process import AgentLoopConfig, AgentProcess
 from agent.solver_clock import CpuTimedNmpc
 from tests.test_modes import level_state
 from tests.test_reliability_input import PARAMS, SPEC, FakeVehicle, fake_bus, formation_message
+
+# data stamped with the wall clock, then the agent ticked: on a starved worker it goes stale
+pytestmark = pytest.mark.serial
 
 
 def _inputs() -> NmpcInputs:
