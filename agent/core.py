@@ -20,7 +20,7 @@ from agent.bearing_age import (
     observed_bearing_brought_to_now,
 )
 from agent.fallback import braking_hover_command, level_hover_command
-from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
+from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
@@ -68,6 +68,13 @@ class AgentCoreConfig:
     guard_others: bool = True
     """NMPC collision avoidance with DHatMode.SHAPE: also keep d_min from the agents that
     are neither neighbour nor observer (in free own slots, AgentCore._guarded_others)."""
+    fov_search: FovSearch = FovSearch.OFF
+    """NMPC with a camera: give the out-neighbours it does not see a slot at their predicted
+    direction, for the field-of-view and separation constraints (AgentCore._unseen_slots,
+    docs/math.md item 18); OFF: no slot (the first passes)."""
+    unseen_memory_s: float = 1.0
+    """FovSearch: how old this agent's last own bearing of an unseen neighbour may be to
+    predict it from (at most OwnMotionHistory's 1 s span)."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +129,9 @@ class _Stamped(Generic[T]):
 
 GUARD_SLOT_WEIGHT = 1e-6
 """The bearing weight of a slot that only carries a guarded non-neighbour's separation."""
+UNSEEN_SLOT_WEIGHT = GUARD_SLOT_WEIGHT
+"""The bearing weight of a slot that carries an unseen neighbour's predicted direction
+(FovSearch): the bearing cost ignores it, the field-of-view and separation entries are in use."""
 GUARD_RADIUS_M = 2.5
 """Non-neighbours farther than this (in the shape estimate) are not guarded."""
 
@@ -151,6 +161,11 @@ class AgentCore:
         if config.d_hat_mode not in set(DHatMode):
             raise ValueError(f"d_hat_mode must be one of {[str(m) for m in DHatMode]}, "
                              f"got {config.d_hat_mode!r}")
+        if config.fov_search not in set(FovSearch):
+            raise ValueError(f"fov_search must be one of {[str(m) for m in FovSearch]}, "
+                             f"got {config.fov_search!r}")
+        if not (0.0 <= config.unseen_memory_s <= 1.0):
+            raise ValueError(f"unseen_memory_s must be in [0, 1] s, got {config.unseen_memory_s!r}")
         self.agent_id = agent_id
         self.params = params
         self.config = config
@@ -473,6 +488,48 @@ class AgentCore:
         free = config.slots - len(targets)
         return [(j, direction, distance) for distance, j, direction in others[:free]]
 
+    def _unseen_slots(self, reference: FormationReference, targets: list[int],
+                      observed: list[ObservedBearing], free: int, now_s: float
+                      ) -> list[tuple[int, np.ndarray]]:
+        """(id, predicted direction in the yaw frame) of the out-neighbours without a fresh own
+        bearing, for up to `free` own slots (FovSearch; docs/math.md item 18): the neighbour's
+        fresh measurement of this agent turned by the relative yaw, else the shape's direction,
+        else this agent's last bearing of it brought to now (up to unseen_memory_s old), else
+        (FovSearch.DESIRED) the desired bearing. None known: no slot."""
+        mode = self.config.fov_search
+        if mode == FovSearch.OFF or free <= 0:
+            return []
+        seen_by = {o.observer_id: o for o in observed}
+        turn = self._own_rot_z().T
+        out: list[tuple[int, np.ndarray]] = []
+        for j in reference.out_neighbours(self.agent_id):
+            if j in targets or j in self.departed or len(out) >= free:
+                continue
+            direction: np.ndarray | None = None
+            if j in seen_by:
+                direction = -self._observed_direction_now(
+                    seen_by[j], self._d_hat(reference, j), now_s)
+            elif self._shape is not None and j in self._shape:
+                delta = self._shape[j] - self._shape[self.agent_id]
+                if float(np.linalg.norm(delta)) > 1e-6:
+                    direction = turn @ delta
+            if direction is None:
+                last = self._own_bearings.get(j)
+                if last is not None and self._fresh(last, now_s, self.config.unseen_memory_s) \
+                        and np.all(np.isfinite(last.value)):
+                    direction = bearing_brought_to_now(
+                        last.value, last.stamp_s, now_s, self._d_hat(reference, j),
+                        np.asarray(self.motion.velocity_world, float), self._motion_history,
+                        self.config.unseen_memory_s)
+            if direction is None and mode == FovSearch.DESIRED:
+                direction = np.asarray(reference.desired_bearings[(self.agent_id, j)], float)
+            if direction is None:
+                continue
+            norm = float(np.linalg.norm(direction))
+            if np.isfinite(norm) and norm > 1e-9:
+                out.append((j, direction / norm))
+        return out
+
     def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
                      now_s: float) -> np.ndarray:
         if not self.config.bring_bearings_to_now:
@@ -578,6 +635,11 @@ class AgentCore:
         for k, (_, direction, distance) in enumerate(guarded, start=len(targets)):
             measured[k] = desired[k] = direction
             d_hat[k], weights[k] = distance, GUARD_SLOT_WEIGHT
+        unseen = self._unseen_slots(reference, targets, observed,
+                                    slots - len(targets) - len(guarded), now_s)
+        for k, (j, direction) in enumerate(unseen, start=len(targets) + len(guarded)):
+            measured[k], desired[k] = direction, reference.desired_bearings[(self.agent_id, j)]
+            d_hat[k], weights[k] = self._d_hat(reference, j), UNSEEN_SLOT_WEIGHT
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
                                          for b, d in zip(measured, d_hat)])
@@ -592,7 +654,8 @@ class AgentCore:
             yaw_agreement_rad=self._yaw_agreement(reference, now_s),
             yaw_agreement_gain=yaw_agreement_gain(state.quaternion),
             separation_velocities_yaw=self._separation_velocities(
-                nmpc, targets + [j for j, _, _ in guarded], neighbour_velocities, observed,
+                nmpc, targets + [j for j, _, _ in guarded] + [j for j, _ in unseen],
+                neighbour_velocities, observed,
                 observed_slots, state.stamp_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,

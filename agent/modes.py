@@ -101,3 +101,21 @@ class DHatMode(StrEnum):
     fresh bearing the agent holds (its own, the others' published ones with their yaws) at
     the measured scale s_F (agent/shape_estimate.py, docs/math.md item 17 (d)); DESIRED's
     value when the bearings do not fix the shape."""
+
+
+class FovSearch(StrEnum):
+    """What the NMPC does about an out-neighbour its camera does not see (AgentCoreConfig;
+    docs/math.md item 18)."""
+
+    OFF = "off"
+    """Nothing: an unseen neighbour has no slot (the first passes' behaviour)."""
+    PREDICTED = "predicted"
+    """The neighbour gets an own slot at a vanishing bearing weight whose bearing is its
+    predicted direction: from its own fresh measurement of this agent turned by the
+    relative yaw (a mutual edge), else from the shape estimate, else from this agent's last
+    bearing of it (up to AgentCoreConfig.unseen_memory_s old) brought to now. The bearing
+    cost ignores the slot; the field-of-view constraint turns the camera toward it and the
+    separation constraint guards it. No direction known: no slot."""
+    DESIRED = "desired"
+    """PREDICTED, and where no direction is known the desired bearing (where the neighbour
+    is at the desired formation): a search toward where it should be."""
