@@ -1,0 +1,91 @@
+"""FovSearch (docs/math.md item 18): an out-neighbour the camera does not see gets an own
+slot at its predicted direction, and the field-of-view constraint turns the camera to it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agent.core import AgentCore, AgentCoreConfig
+from agent.modes import FovSearch, StepMode
+from agent.nmpc import BearingNmpc, NmpcConfig
+from agent.reference import reference_from_spec
+from formation.spec import FormationSpec
+from formation.types import VehicleState
+from formation.vehicle import VehicleParams
+
+NOW_S = 10.0
+
+
+def _triangle() -> FormationSpec:
+    """Agent 0 at the origin facing +x; agent 2 ahead (+x, inside a 120 deg camera), agent
+    1 on its left (+y, 90 deg off: outside it). The desired formation is where they are."""
+    positions = np.array([[0.0, 0.0, 2.0], [0.0, 1.5, 2.0], [1.5, 0.0, 2.0]])
+    edges = np.array([[0, 1], [0, 2], [1, 0], [2, 0], [1, 2], [2, 1]])
+    return FormationSpec((0, 1, 2), positions, np.zeros(3), edges, "fov-triangle")
+
+
+@pytest.fixture(scope="module")
+def fov_nmpc() -> BearingNmpc:
+    return BearingNmpc(NmpcConfig(fov_constraint=True, fov_deg=120.0))
+
+
+def _first_yaw_rate(nmpc: BearingNmpc, search: FovSearch, knows: str) -> float:
+    """Agent 0's commanded body yaw rate (rad/s) on its first step, knowing about unseen
+    agent 1 `knows`: "observed" (1's fresh bearing of 0 and its yaw), "memory" (0's own
+    bearing of 1, 0.5 s old) or "nothing"."""
+    spec = _triangle()
+    core = AgentCore(0, VehicleParams(), AgentCoreConfig(fov_search=search), nmpc)
+    nmpc.reset()
+    core.set_reference(reference_from_spec(spec))
+    core.on_state(VehicleState(NOW_S, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                               np.zeros(3)))
+    core.on_own_bearings([2], np.array([[1.0, 0.0, 0.0]]), NOW_S)
+    if knows == "observed":
+        core.on_neighbour_yaw(1, 0.0, NOW_S)
+        core.on_neighbour_bearings(1, [0], np.array([[0.0, -1.0, 0.0]]), [NOW_S])
+    elif knows == "memory":
+        core.on_own_bearings([1], np.array([[0.0, 1.0, 0.0]]), NOW_S - 0.5)
+    step = core.step(NOW_S)
+    assert step.mode is StepMode.FLYING and step.solver_status is not None
+    assert not step.solver_status.is_fallback, step.solver_status
+    return float(step.thrust_rates.rates_body_rad_s[2])
+
+
+@pytest.mark.parametrize("knows", ["observed", "memory"])
+def test_predicted_unseen_neighbour_turns_the_camera_toward_it(fov_nmpc: BearingNmpc,
+                                                               knows: str) -> None:
+    """Agent 1 is 90 deg left of a 120 deg camera and not seen: without the search nothing
+    turns agent 0 (its only measured neighbour is ahead and in view); with it, knowing
+    where agent 1 is from 1's own measurement or from 0's last bearing, it yaws left."""
+    off = _first_yaw_rate(fov_nmpc, FovSearch.OFF, knows)
+    on = _first_yaw_rate(fov_nmpc, FovSearch.PREDICTED, knows)
+    assert abs(off) < 0.05, off
+    assert on > 0.2, on
+
+
+def test_nothing_known_gives_no_slot_unless_searching_toward_the_desired_bearing(
+        fov_nmpc: BearingNmpc) -> None:
+    """PREDICTED gives an unseen neighbour nobody knows about no slot (no turn); DESIRED
+    looks where it should be, its desired bearing (+y: a left turn)."""
+    assert abs(_first_yaw_rate(fov_nmpc, FovSearch.PREDICTED, "nothing")) < 0.05
+    assert _first_yaw_rate(fov_nmpc, FovSearch.DESIRED, "nothing") > 0.2
+
+
+def test_the_unseen_slot_does_not_steer_the_bearing_cost() -> None:
+    """Without the field-of-view constraint the unseen slot's vanishing bearing weight
+    leaves the command as it is without the search."""
+    nmpc = BearingNmpc(NmpcConfig())
+    off = _first_yaw_rate(nmpc, FovSearch.OFF, "observed")
+    on = _first_yaw_rate(nmpc, FovSearch.PREDICTED, "observed")
+    assert abs(on - off) < 1e-3, (off, on)
+
+
+def test_bad_fov_search_settings_are_refused() -> None:
+    nmpc = BearingNmpc(NmpcConfig())
+    with pytest.raises(ValueError, match="fov_search"):
+        AgentCore(0, VehicleParams(), replace(AgentCoreConfig(), fov_search="look"), nmpc)
+    with pytest.raises(ValueError, match="unseen_memory_s"):
+        AgentCore(0, VehicleParams(), AgentCoreConfig(unseen_memory_s=2.0), nmpc)
