@@ -11,7 +11,7 @@ import typer
 
 import agent.collision_flags as soft
 from agent.core import AgentCore, AgentCoreConfig
-from agent.modes import DHatMode
+from agent.modes import DHatMode, FovSearch
 from agent.process import AgentLoopConfig, AgentProcess
 from agent.rigidity_controller import RigidityConfig
 from agent.vehicle import Vehicle, VehicleError
@@ -59,6 +59,7 @@ class AgentFlags:
     """--tilt-limit-deg as given (degrees or off; None: not given)."""
     d_hat_source: str = "desired"
     neighbour_plans: str = "off"
+    fov_search: str = "off"
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
             tilt_limit)
         neighbour_plans = soft.parse_on_off(flags.neighbour_plans, "--neighbour-plans")
+        fov_search = FovSearch(soft.parse_fov_search(flags.fov_search))
         soft.parse_d_hat_source(flags.d_hat_source, "--d-hat-source",
                                 soft.D_HAT_SOURCES_REALTIME)
     except ValueError as exc:
@@ -176,7 +178,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
         core=AgentCoreConfig(controller=controller, max_measurement_age_s=flags.max_age,
                              d_hat_m=flags.d_hat, rigidity=rigidity,
                              d_hat_mode=DHatMode(flags.d_hat_source),
-                             neighbour_plans=neighbour_plans),
+                             neighbour_plans=neighbour_plans, fov_search=fov_search),
         nmpc_settings=ctl, soft_constraints=soft_constraints)
 
 
@@ -244,6 +246,7 @@ def agent(
     d_hat_source: str = typer.Option(AgentFlags.d_hat_source, help=soft.D_HAT_SOURCE_HELP),
     neighbour_plans: str = typer.Option(AgentFlags.neighbour_plans,
                                         help=soft.NEIGHBOUR_PLANS_HELP),
+    fov_search: str = typer.Option(AgentFlags.fov_search, help=soft.FOV_SEARCH_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
@@ -252,7 +255,8 @@ def agent(
                        max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
                        min_distance=min_distance, fov_constraint=fov_constraint,
                        fov_deg=fov_deg, tilt_limit_deg=tilt_limit_deg,
-                       d_hat_source=d_hat_source, neighbour_plans=neighbour_plans)
+                       d_hat_source=d_hat_source, neighbour_plans=neighbour_plans,
+                       fov_search=fov_search)
     try:
         settings = resolve_settings(flags, config)
     except ConfigError as exc:

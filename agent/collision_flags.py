@@ -153,6 +153,32 @@ def lockstep_prediction_options() -> dict[str, Any]:
             "neighbour_plans": typer.Option("off", help=NEIGHBOUR_PLANS_HELP)}
 
 
+FOV_SEARCH_HELP = (
+    "With a camera and --fov-constraint on: what the NMPC does about a neighbour it does "
+    "not see. off (default): nothing (the constraint holds only measured ones); predicted: "
+    "the neighbour's predicted bearing (from its own measurement of this agent, the shape "
+    "estimate, or this agent's last bearing of it, up to 1 s old) is kept in the cone too, "
+    "which turns the camera toward it; desired: predicted, else its desired bearing "
+    "(docs/math.md item 18).")
+FOV_SEARCHES = ("off", "predicted", "desired")
+"""The --fov-search choices (agent.modes.FovSearch's values)."""
+
+
+def parse_fov_search(value: str) -> str:
+    """--fov-search's value among FOV_SEARCHES; raises ValueError."""
+    if value not in FOV_SEARCHES:
+        raise ValueError(f"--fov-search must be one of {FOV_SEARCHES}, got {value!r}")
+    return value
+
+
+def fov_search_option() -> Any:
+    """--fov-search (the default for `def cmd(fov_search=...)`), one definition for
+    `formation fly / montecarlo / agent`."""
+    import typer
+
+    return typer.Option("off", help=FOV_SEARCH_HELP)
+
+
 def parse_on_off(value: str, flag: str) -> bool:
     """on/off of a switch; raises ValueError naming the flag."""
     if value not in ("on", "off"):

@@ -12,6 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 import agent.collision_flags as soft
+from agent.modes import FovSearch
 from agent.nmpc import NmpcConfig
 from campaign.figures import pyplot
 from campaign.flight import FlightResult, FlightSetup, run_flight
@@ -95,7 +96,8 @@ def flight_config(setup: FlightSetup, nmpc_config: NmpcConfig) -> dict:
             "fov_constraint": nmpc_config.fov_constraint,
             "tilt_limit_deg": nmpc_config.tilt_limit_deg,
             "d_hat": str(setup.core.d_hat_mode), "ranging": setup.ranging,
-            "neighbour_plans": setup.core.neighbour_plans, "share_plans": setup.share_plans}
+            "neighbour_plans": setup.core.neighbour_plans, "share_plans": setup.share_plans,
+            "fov_search": str(setup.core.fov_search)}
 
 
 def fly(
@@ -125,6 +127,7 @@ def fly(
     tilt_limit_deg: str | None = _SOFT["tilt_limit_deg"],
     d_hat: str = _PREDICTION["d_hat"],
     neighbour_plans: str = _PREDICTION["neighbour_plans"],
+    fov_search: str = soft.fov_search_option(),
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -137,6 +140,7 @@ def fly(
                                                soft.parse_tilt_limit(tilt_limit_deg))
         d_hat_source = soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP)
         plans = soft.parse_on_off(neighbour_plans, "--neighbour-plans")
+        search = FovSearch(soft.parse_fov_search(fov_search))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())
@@ -145,6 +149,7 @@ def fly(
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame,
                         fov_deg=flags.fov_deg).with_prediction(d_hat_source, plans)
+    setup = replace(setup, core=replace(setup.core, fov_search=search))
     factory = None
     if controller == "mpc":
         with console.status("building the NMPC solver (cached after the first build)"):

@@ -24,8 +24,14 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from agent.collision_flags import D_HAT_SOURCES_LOCKSTEP, DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
+from agent.collision_flags import (
+    D_HAT_SOURCES_LOCKSTEP,
+    DEFAULT_FOV_DEG,
+    DEFAULT_MIN_DISTANCE_M,
+    FOV_SEARCHES,
+)
 from agent.core import AgentCoreConfig
+from agent.modes import FovSearch
 from agent.nmpc import NmpcConfig
 from agent.rigidity_controller import YAW_ROTATIONS, RigidityConfig
 from campaign.flight import FlightSetup, run_flight
@@ -126,6 +132,9 @@ class CampaignConfig:
     neighbour_plans: bool = False
     """Agents share their NMPC plans (FlightSetup.share_plans): the separation constraint's
     neighbour velocities where none is measured."""
+    fov_search: str = "off"
+    """AgentCoreConfig.fov_search (agent.modes.FovSearch): what the NMPC does about a
+    neighbour the camera does not see."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -142,6 +151,9 @@ class CampaignConfig:
         if self.d_hat not in D_HAT_SOURCES_LOCKSTEP:
             raise ValueError(f"d_hat must be one of {D_HAT_SOURCES_LOCKSTEP}, "
                              f"got {self.d_hat!r}")
+        if self.fov_search not in FOV_SEARCHES:
+            raise ValueError(f"fov_search must be one of {FOV_SEARCHES}, "
+                             f"got {self.fov_search!r}")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -186,7 +198,7 @@ class CampaignConfig:
                 "tilt_limit_deg": self.tilt_limit_deg,
                 "noise_scale": self.noise_scale, "yaw_bias_deg": self.yaw_bias_deg,
                 "radio_delay_s": self.radio_delay_s, "neighbour_loss": self.neighbour_loss,
-                "neighbour_plans": self.neighbour_plans}
+                "neighbour_plans": self.neighbour_plans, "fov_search": self.fov_search}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -370,7 +382,8 @@ def task_flight(task: RunTask, config: CampaignConfig
                         noise_shape="uniform" if config.noise_model == "uniform"
                         else "gaussian",
                         inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
-                        core=AgentCoreConfig(rigidity=config.rigidity()),
+                        core=AgentCoreConfig(rigidity=config.rigidity(),
+                                             fov_search=FovSearch(config.fov_search)),
                         prephase_s=PREPHASE_S if prephase else 0.0,
                         fov_deg=config.fov_deg,
                         bearing_frame="yaw" if config.fov_deg is None else "body",
