@@ -73,6 +73,10 @@ class AgentCoreConfig:
     direction, for the field-of-view and separation constraints (AgentCore._unseen_slots,
     docs/math.md item 18); OFF: no slot (the first passes)."""
     unseen_memory_s: float = 1.0
+    shape_max_age_s: float | None = None
+    """DHatMode.SHAPE: how old a bearing (own or published) may be to enter the shape
+    estimate; None: max_measurement_age_s. Longer lets a camera's intermittent bearings
+    fix the shape (docs/math.md item 18), at the price of stale directions."""
     """FovSearch: how old this agent's last own bearing of an unseen neighbour may be to
     predict it from (at most OwnMotionHistory's 1 s span)."""
 
@@ -132,6 +136,9 @@ GUARD_SLOT_WEIGHT = 1e-6
 UNSEEN_SLOT_WEIGHT = GUARD_SLOT_WEIGHT
 """The bearing weight of a slot that carries an unseen neighbour's predicted direction
 (FovSearch): the bearing cost ignores it, the field-of-view and separation entries are in use."""
+SEARCH_YAW_RATE_RAD_S = 1.0
+"""FovSearch: an agent that neither sees a neighbour nor is seen turns in place at this rate
+(a 120 deg camera sweeps the horizon in 6.3 s) until a bearing comes."""
 GUARD_RADIUS_M = 2.5
 """Non-neighbours farther than this (in the shape estimate) are not guarded."""
 
@@ -164,6 +171,9 @@ class AgentCore:
         if config.fov_search not in set(FovSearch):
             raise ValueError(f"fov_search must be one of {[str(m) for m in FovSearch]}, "
                              f"got {config.fov_search!r}")
+        if config.shape_max_age_s is not None and not (
+                math.isfinite(config.shape_max_age_s) and config.shape_max_age_s > 0.0):
+            raise ValueError(f"shape_max_age_s must be > 0 s, got {config.shape_max_age_s!r}")
         if not (0.0 <= config.unseen_memory_s <= 1.0):
             raise ValueError(f"unseen_memory_s must be in [0, 1] s, got {config.unseen_memory_s!r}")
         self.agent_id = agent_id
@@ -395,12 +405,22 @@ class AgentCore:
         reference = self.reference  # None: no bearing is wanted, so none is fresh
         if reference is None or (not bearings and not observed):
             self._forget_plan()
-            return ControlStep(braking_hover_command(self.state, self.params), None,
+            return ControlStep(braking_hover_command(self.state, self.params,
+                                                     self._search_yaw_rate(reference)), None,
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(reference, stamped_state.value, bearings, observed, ages)
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
+
+    def _search_yaw_rate(self, reference: FormationReference | None) -> float:
+        """The yaw rate of a hold for want of data: SEARCH_YAW_RATE_RAD_S when the agent
+        searches with a camera (FovSearch, the field-of-view constraint on) and has
+        neighbours to find, else 0 (docs/math.md item 18)."""
+        searching = (self.config.fov_search != FovSearch.OFF and self.nmpc is not None
+                     and self.nmpc.config.fov_constraint and reference is not None
+                     and bool(reference.out_neighbours(self.agent_id)))
+        return SEARCH_YAW_RATE_RAD_S if searching else 0.0
 
     def _forget_plan(self) -> None:
         """A hold makes the NMPC's plan stale (its warm start is shifted by one period per
@@ -451,8 +471,14 @@ class AgentCore:
         """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""
         if self.config.d_hat_mode != DHatMode.SHAPE:
             return None
-        age = self.config.max_measurement_age_s
+        age = (self.config.max_measurement_age_s if self.config.shape_max_age_s is None
+               else self.config.shape_max_age_s)
         own = {j: b.value for j, b in self._own_bearings.items() if self._fresh(b, now_s, age)}
+        if self.config.shape_max_age_s is not None and len(self._motion_history):
+            # An older own bearing is in the yaw frame of its time: turn it into today's (a
+            # published one is turned by the observer's latest yaw, which may have moved).
+            own = {j: rot_z(self._motion_history.yaw_at(self._own_bearings[j].stamp_s)
+                            - self.own_yaw()) @ beta for j, beta in own.items()}
         others = {key: b.value for key, b in self._measurements_of_others.items()
                   if self._fresh(b, now_s, age)}
         yaws = {k: y.value for k, y in self._neighbour_yaws.items()

@@ -22,8 +22,10 @@ def level_hover_command(state: VehicleState | None, params: VehicleParams) -> Th
     return ThrustRates(params.weight_n / tilt_cos, rates)
 
 
-def braking_hover_command(state: VehicleState | None, params: VehicleParams) -> ThrustRates:
-    """Hold: the velocity and attitude loops driving the vehicle to rest, level, no yaw rate.
+def braking_hover_command(state: VehicleState | None, params: VehicleParams,
+                          yaw_rate_rad_s: float = 0.0) -> ThrustRates:
+    """Hold: the velocity and attitude loops driving the vehicle to rest, level, turning at
+    `yaw_rate_rad_s` (default none: a camera search turns, AgentCore.step).
 
     A moving vehicle brakes instead of drifting on; without a state, a level hover."""
     if state is None or not (np.all(np.isfinite(state.quaternion))
@@ -32,6 +34,6 @@ def braking_hover_command(state: VehicleState | None, params: VehicleParams) -> 
     from formation.cascade import velocity_to_thrust_rates
     from formation.types import VelocityYawRate
 
-    rest = VelocityYawRate(velocity_yaw_m_s=np.zeros(3), yaw_rate_rad_s=0.0)
+    rest = VelocityYawRate(velocity_yaw_m_s=np.zeros(3), yaw_rate_rad_s=float(yaw_rate_rad_s))
     return velocity_to_thrust_rates(rest, state, params)
 
