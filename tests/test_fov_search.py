@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agent.core import AgentCore, AgentCoreConfig
-from agent.modes import FovSearch, StepMode
+from agent.core import SEARCH_YAW_RATE_RAD_S, AgentCore, AgentCoreConfig
+from agent.modes import FovSearch, HoldReason, StepMode
 from agent.nmpc import BearingNmpc, NmpcConfig
 from agent.reference import reference_from_spec
 from formation.spec import FormationSpec
@@ -89,3 +89,21 @@ def test_bad_fov_search_settings_are_refused() -> None:
         AgentCore(0, VehicleParams(), replace(AgentCoreConfig(), fov_search="look"), nmpc)
     with pytest.raises(ValueError, match="unseen_memory_s"):
         AgentCore(0, VehicleParams(), AgentCoreConfig(unseen_memory_s=2.0), nmpc)
+
+
+@pytest.mark.parametrize("search", [FovSearch.OFF, FovSearch.PREDICTED])
+def test_an_agent_that_sees_nobody_turns_in_place_only_when_searching(
+        fov_nmpc: BearingNmpc, search: FovSearch) -> None:
+    """No bearing either way (a camera that sees nobody, seen by nobody): the hold for want of
+    data turns at SEARCH_YAW_RATE_RAD_S with the search, and holds its yaw without it."""
+    core = AgentCore(0, VehicleParams(), AgentCoreConfig(fov_search=search), fov_nmpc)
+    core.set_reference(reference_from_spec(_triangle()))
+    core.on_state(VehicleState(NOW_S, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                               np.zeros(3)))
+    step = core.step(NOW_S)
+    assert step.mode is StepMode.HOLD and step.hold_reason is HoldReason.NO_DATA
+    yaw_rate = float(step.thrust_rates.rates_body_rad_s[2])
+    if search is FovSearch.OFF:
+        assert abs(yaw_rate) < 1e-9
+    else:
+        assert yaw_rate > 0.5 * SEARCH_YAW_RATE_RAD_S, yaw_rate
