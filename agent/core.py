@@ -73,6 +73,9 @@ class AgentCoreConfig:
     direction, for the field-of-view and separation constraints (AgentCore._unseen_slots,
     docs/math.md item 18); OFF: no slot (the first passes)."""
     unseen_memory_s: float = 1.0
+    search_yaw_rate_rad_s: float = 1.0
+    """FovSearch: the yaw rate at which an agent that neither sees a neighbour nor is seen
+    turns in place (a 120 deg camera sweeps the horizon in 6.3 s at 1 rad/s); 0: it holds."""
     shape_max_age_s: float | None = None
     """DHatMode.SHAPE: how old a bearing (own or published) may be to enter the shape
     estimate; None: max_measurement_age_s. Longer lets a camera's intermittent bearings
@@ -136,9 +139,6 @@ GUARD_SLOT_WEIGHT = 1e-6
 UNSEEN_SLOT_WEIGHT = GUARD_SLOT_WEIGHT
 """The bearing weight of a slot that carries an unseen neighbour's predicted direction
 (FovSearch): the bearing cost ignores it, the field-of-view and separation entries are in use."""
-SEARCH_YAW_RATE_RAD_S = 1.0
-"""FovSearch: an agent that neither sees a neighbour nor is seen turns in place at this rate
-(a 120 deg camera sweeps the horizon in 6.3 s) until a bearing comes."""
 GUARD_RADIUS_M = 2.5
 """Non-neighbours farther than this (in the shape estimate) are not guarded."""
 
@@ -174,6 +174,10 @@ class AgentCore:
         if config.shape_max_age_s is not None and not (
                 math.isfinite(config.shape_max_age_s) and config.shape_max_age_s > 0.0):
             raise ValueError(f"shape_max_age_s must be > 0 s, got {config.shape_max_age_s!r}")
+        if not (math.isfinite(config.search_yaw_rate_rad_s)
+                and abs(config.search_yaw_rate_rad_s) <= 3.0):
+            raise ValueError(f"search_yaw_rate_rad_s must be within +-3 rad/s, "
+                             f"got {config.search_yaw_rate_rad_s!r}")
         if not (0.0 <= config.unseen_memory_s <= 1.0):
             raise ValueError(f"unseen_memory_s must be in [0, 1] s, got {config.unseen_memory_s!r}")
         self.agent_id = agent_id
@@ -414,13 +418,13 @@ class AgentCore:
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
 
     def _search_yaw_rate(self, reference: FormationReference | None) -> float:
-        """The yaw rate of a hold for want of data: SEARCH_YAW_RATE_RAD_S when the agent
+        """The yaw rate of a hold for want of data: search_yaw_rate_rad_s when the agent
         searches with a camera (FovSearch, the field-of-view constraint on) and has
         neighbours to find, else 0 (docs/math.md item 18)."""
         searching = (self.config.fov_search != FovSearch.OFF and self.nmpc is not None
                      and self.nmpc.config.fov_constraint and reference is not None
                      and bool(reference.out_neighbours(self.agent_id)))
-        return SEARCH_YAW_RATE_RAD_S if searching else 0.0
+        return self.config.search_yaw_rate_rad_s if searching else 0.0
 
     def _forget_plan(self) -> None:
         """A hold makes the NMPC's plan stale (its warm start is shifted by one period per

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agent.core import SEARCH_YAW_RATE_RAD_S, AgentCore, AgentCoreConfig
+from agent.core import AgentCore, AgentCoreConfig
 from agent.modes import FovSearch, HoldReason, StepMode
 from agent.nmpc import BearingNmpc, NmpcConfig
 from agent.reference import reference_from_spec
@@ -95,7 +95,7 @@ def test_bad_fov_search_settings_are_refused() -> None:
 def test_an_agent_that_sees_nobody_turns_in_place_only_when_searching(
         fov_nmpc: BearingNmpc, search: FovSearch) -> None:
     """No bearing either way (a camera that sees nobody, seen by nobody): the hold for want of
-    data turns at SEARCH_YAW_RATE_RAD_S with the search, and holds its yaw without it."""
+    data turns at search_yaw_rate_rad_s with the search, and holds its yaw without it."""
     core = AgentCore(0, VehicleParams(), AgentCoreConfig(fov_search=search), fov_nmpc)
     core.set_reference(reference_from_spec(_triangle()))
     core.on_state(VehicleState(NOW_S, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
@@ -106,4 +106,4 @@ def test_an_agent_that_sees_nobody_turns_in_place_only_when_searching(
     if search is FovSearch.OFF:
         assert abs(yaw_rate) < 1e-9
     else:
-        assert yaw_rate > 0.5 * SEARCH_YAW_RATE_RAD_S, yaw_rate
+        assert yaw_rate > 0.5 * AgentCoreConfig().search_yaw_rate_rad_s, yaw_rate
