@@ -4,6 +4,7 @@ slot at its predicted direction, and the field-of-view constraint turns the came
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,11 +13,16 @@ from agent.core import AgentCore, AgentCoreConfig
 from agent.modes import FovSearch, HoldReason, StepMode
 from agent.nmpc import BearingNmpc, NmpcConfig
 from agent.reference import reference_from_spec
+from campaign.flight import run_flight
+from campaign.montecarlo import CampaignConfig, RunTask, campaign_nmpc_config, task_flight
+from campaign.solvers import NmpcPool
+from formation.metrics import error_to_angle_deg
 from formation.spec import FormationSpec
 from formation.types import VehicleState
 from formation.vehicle import VehicleParams
 
 NOW_S = 10.0
+CAMERA3 = str(Path(__file__).parent / "data" / "camera3.toml")
 
 
 def _triangle() -> FormationSpec:
@@ -107,3 +113,27 @@ def test_an_agent_that_sees_nobody_turns_in_place_only_when_searching(
         assert abs(yaw_rate) < 1e-9
     else:
         assert yaw_rate > 0.5 * AgentCoreConfig().search_yaw_rate_rad_s, yaw_rate
+
+
+@pytest.mark.parametrize("seed", [5])
+def test_lockstep_search_keeps_more_neighbours_in_view_with_the_yaw_tree(seed: int) -> None:
+    """camera3 (desired bearings inside a 120 deg camera) from the campaign's random start
+    `seed`, yaw tree and tilt bound on (the shipped NMPC), field-of-view constraint on: with
+    the search fewer of the edges' bearings are lost and the formation converges; without
+    it this start leaves an agent blind and the formation stuck (docs/results.md section 5,
+    third pass: 0.71 against 0.16 out of view over 5 s)."""
+    config = CampaignConfig(desired="shipped", formations=(CAMERA3,), controllers=("mpc",),
+                            fov_deg=120.0, fov_constraint=True, duration_s=3.0)
+    desired, positions, yaws, prephase, setup = task_flight(
+        RunTask(seed, 3, "mpc", CAMERA3), config)
+    pool = NmpcPool(config.vehicle(), campaign_nmpc_config(config))
+    results = {}
+    for search in (FovSearch.OFF, FovSearch.PREDICTED):
+        flown = replace(setup, core=replace(setup.core, fov_search=search))
+        results[search] = run_flight(desired, positions, yaws, flown, config.vehicle(), pool,
+                                     prephase)
+        assert results[search].failure is None
+    off, on = results[FovSearch.OFF], results[FovSearch.PREDICTED]
+    assert on.out_of_view_share < off.out_of_view_share - 0.2, (off.out_of_view_share,
+                                                                on.out_of_view_share)
+    assert error_to_angle_deg(on.error_at(3.0)) < 10.0 < error_to_angle_deg(off.error_at(3.0))
