@@ -92,7 +92,8 @@ def test_the_unseen_slot_does_not_steer_the_bearing_cost() -> None:
 def test_bad_fov_search_settings_are_refused() -> None:
     nmpc = BearingNmpc(NmpcConfig())
     with pytest.raises(ValueError, match="fov_search"):
-        AgentCore(0, VehicleParams(), replace(AgentCoreConfig(), fov_search="look"), nmpc)
+        AgentCore(0, VehicleParams(), replace(AgentCoreConfig(), fov_search="look"),  # type: ignore[arg-type]
+                  nmpc)
     with pytest.raises(ValueError, match="unseen_memory_s"):
         AgentCore(0, VehicleParams(), AgentCoreConfig(unseen_memory_s=2.0), nmpc)
 
