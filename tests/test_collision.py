@@ -284,7 +284,8 @@ def test_lockstep_fov_constraint_keeps_more_neighbours_in_view() -> None:
     isolates the constraint. With the yaw tree on the constraint adds nothing measurable
     (docs/math.md item 18: it holds only measured neighbours, and the yaw tree is what
     brings the unseen ones into view), so no yaw-tree-on version of this test can pass
-    without loosening it. The tilt bound is off in both arms too: with the default 35 deg
+    without loosening it; with the search for unseen neighbours (FovSearch) it can:
+    tests/test_fov_search.py. The tilt bound is off in both arms too: with the default 35 deg
     bound the constraint's gain on this seed is smaller (out of view 0.71 without it, 0.64
     with it)."""
     spec = load_formation(resolve_formation("fig4-4"))
