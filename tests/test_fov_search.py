@@ -3,6 +3,9 @@ slot at its predicted direction, and the field-of-view constraint turns the came
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -138,3 +141,17 @@ def test_lockstep_search_keeps_more_neighbours_in_view_with_the_yaw_tree(seed: i
     assert on.out_of_view_share < off.out_of_view_share - 0.2, (off.out_of_view_share,
                                                                 on.out_of_view_share)
     assert error_to_angle_deg(on.error_at(3.0)) < 10.0 < error_to_angle_deg(off.error_at(3.0))
+
+
+def test_fly_cli_takes_fov_search_and_records_it(tmp_path: Path) -> None:
+    out = tmp_path / "fly.json"
+    command = [sys.executable, "-m", "launcher", "fly", "--formation", str(CAMERA3),
+               "--duration", "0.5", "--rate", "30", "--bearing-frame", "body",
+               "--fov-deg", "120", "--fov-constraint", "on", "--json", str(out)]
+    bad = subprocess.run(command + ["--fov-search", "look"], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode == 2 and "--fov-search must be one of" in bad.stdout + bad.stderr
+    good = subprocess.run(command + ["--fov-search", "predicted"], capture_output=True,
+                          text=True, timeout=120)
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert json.loads(out.read_text())["config"]["fov_search"] == "predicted"
