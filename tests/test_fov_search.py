@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import typer
 
+from agent.cli import AgentFlags, resolve_settings
 from agent.core import AgentCore, AgentCoreConfig
 from agent.modes import FovSearch, HoldReason, StepMode
 from agent.nmpc import BearingNmpc, NmpcConfig
@@ -155,3 +157,12 @@ def test_fly_cli_takes_fov_search_and_records_it(tmp_path: Path) -> None:
                           text=True, timeout=120)
     assert good.returncode == 0, good.stdout + good.stderr
     assert json.loads(out.read_text())["config"]["fov_search"] == "predicted"
+
+
+def test_agent_fov_search_flag_reaches_the_core_and_a_bad_one_is_refused() -> None:
+    """`formation agent --fov-search` (in-process: the merged settings)."""
+    settings = resolve_settings(AgentFlags(agent_id=5, fov_search="predicted"), None)
+    assert settings.core.fov_search is FovSearch.PREDICTED
+    assert resolve_settings(AgentFlags(agent_id=5), None).core.fov_search is FovSearch.OFF
+    with pytest.raises(typer.BadParameter, match="--fov-search"):
+        resolve_settings(AgentFlags(agent_id=5, fov_search="look"), None)
