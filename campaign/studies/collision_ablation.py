@@ -63,7 +63,6 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
     "fov120_on_search_nospin": ({"fov_deg": 120.0, "fov_constraint": True},
                                 {"core": {"fov_search": "predicted",
                                           "search_yaw_rate_rad_s": 0.0}}, {}),
-    "fov120_off_search": ({"fov_deg": 120.0}, {"core": {"fov_search": "predicted"}}, {}),
     "fov120_on_search_desired": ({"fov_deg": 120.0, "fov_constraint": True},
                                  {"core": {"fov_search": "desired"}}, {}),
     "fov120_on_margin100": ({"fov_deg": 120.0, "fov_constraint": True}, {}, {"fov_deg": 100.0}),
