@@ -20,7 +20,7 @@ from agent.bearing_age import (
     observed_bearing_brought_to_now,
 )
 from agent.fallback import braking_hover_command, level_hover_command
-from agent.modes import DHatMode, HoldReason, SolverStatus, StepMode
+from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
@@ -68,6 +68,20 @@ class AgentCoreConfig:
     guard_others: bool = True
     """NMPC collision avoidance with DHatMode.SHAPE: also keep d_min from the agents that
     are neither neighbour nor observer (in free own slots, AgentCore._guarded_others)."""
+    fov_search: FovSearch = FovSearch.OFF
+    """NMPC with a camera: give the out-neighbours it does not see a slot at their predicted
+    direction, for the field-of-view and separation constraints (AgentCore._unseen_slots,
+    docs/math.md item 18); OFF: no slot (the first passes)."""
+    unseen_memory_s: float = 1.0
+    search_yaw_rate_rad_s: float = 1.0
+    """FovSearch: the yaw rate at which an agent that neither sees a neighbour nor is seen
+    turns in place (a 120 deg camera sweeps the horizon in 6.3 s at 1 rad/s); 0: it holds."""
+    shape_max_age_s: float | None = None
+    """DHatMode.SHAPE: how old a bearing (own or published) may be to enter the shape
+    estimate; None: max_measurement_age_s. Longer lets a camera's intermittent bearings
+    fix the shape (docs/math.md item 18), at the price of stale directions."""
+    """FovSearch: how old this agent's last own bearing of an unseen neighbour may be to
+    predict it from (at most OwnMotionHistory's 1 s span)."""
 
 
 @dataclass(frozen=True)
@@ -122,6 +136,9 @@ class _Stamped(Generic[T]):
 
 GUARD_SLOT_WEIGHT = 1e-6
 """The bearing weight of a slot that only carries a guarded non-neighbour's separation."""
+UNSEEN_SLOT_WEIGHT = GUARD_SLOT_WEIGHT
+"""The bearing weight of a slot that carries an unseen neighbour's predicted direction
+(FovSearch): the bearing cost ignores it, the field-of-view and separation entries are in use."""
 GUARD_RADIUS_M = 2.5
 """Non-neighbours farther than this (in the shape estimate) are not guarded."""
 
@@ -151,6 +168,18 @@ class AgentCore:
         if config.d_hat_mode not in set(DHatMode):
             raise ValueError(f"d_hat_mode must be one of {[str(m) for m in DHatMode]}, "
                              f"got {config.d_hat_mode!r}")
+        if config.fov_search not in set(FovSearch):
+            raise ValueError(f"fov_search must be one of {[str(m) for m in FovSearch]}, "
+                             f"got {config.fov_search!r}")
+        if config.shape_max_age_s is not None and not (
+                math.isfinite(config.shape_max_age_s) and config.shape_max_age_s > 0.0):
+            raise ValueError(f"shape_max_age_s must be > 0 s, got {config.shape_max_age_s!r}")
+        if not (math.isfinite(config.search_yaw_rate_rad_s)
+                and abs(config.search_yaw_rate_rad_s) <= 3.0):
+            raise ValueError(f"search_yaw_rate_rad_s must be within +-3 rad/s, "
+                             f"got {config.search_yaw_rate_rad_s!r}")
+        if not (0.0 <= config.unseen_memory_s <= 1.0):
+            raise ValueError(f"unseen_memory_s must be in [0, 1] s, got {config.unseen_memory_s!r}")
         self.agent_id = agent_id
         self.params = params
         self.config = config
@@ -380,12 +409,22 @@ class AgentCore:
         reference = self.reference  # None: no bearing is wanted, so none is fresh
         if reference is None or (not bearings and not observed):
             self._forget_plan()
-            return ControlStep(braking_hover_command(self.state, self.params), None,
+            return ControlStep(braking_hover_command(self.state, self.params,
+                                                     self._search_yaw_rate(reference)), None,
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(reference, stamped_state.value, bearings, observed, ages)
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
+
+    def _search_yaw_rate(self, reference: FormationReference | None) -> float:
+        """The yaw rate of a hold for want of data: search_yaw_rate_rad_s when the agent
+        searches with a camera (FovSearch, the field-of-view constraint on) and has
+        neighbours to find, else 0 (docs/math.md item 18)."""
+        searching = (self.config.fov_search != FovSearch.OFF and self.nmpc is not None
+                     and self.nmpc.config.fov_constraint and reference is not None
+                     and bool(reference.out_neighbours(self.agent_id)))
+        return self.config.search_yaw_rate_rad_s if searching else 0.0
 
     def _forget_plan(self) -> None:
         """A hold makes the NMPC's plan stale (its warm start is shifted by one period per
@@ -436,8 +475,14 @@ class AgentCore:
         """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""
         if self.config.d_hat_mode != DHatMode.SHAPE:
             return None
-        age = self.config.max_measurement_age_s
+        age = (self.config.max_measurement_age_s if self.config.shape_max_age_s is None
+               else self.config.shape_max_age_s)
         own = {j: b.value for j, b in self._own_bearings.items() if self._fresh(b, now_s, age)}
+        if self.config.shape_max_age_s is not None and len(self._motion_history):
+            # An older own bearing is in the yaw frame of its time: turn it into today's (a
+            # published one is turned by the observer's latest yaw, which may have moved).
+            own = {j: rot_z(self._motion_history.yaw_at(self._own_bearings[j].stamp_s)
+                            - self.own_yaw()) @ beta for j, beta in own.items()}
         others = {key: b.value for key, b in self._measurements_of_others.items()
                   if self._fresh(b, now_s, age)}
         yaws = {k: y.value for k, y in self._neighbour_yaws.items()
@@ -472,6 +517,48 @@ class AgentCore:
         others.sort(key=lambda item: item[0])
         free = config.slots - len(targets)
         return [(j, direction, distance) for distance, j, direction in others[:free]]
+
+    def _unseen_slots(self, reference: FormationReference, targets: list[int],
+                      observed: list[ObservedBearing], free: int, now_s: float
+                      ) -> list[tuple[int, np.ndarray]]:
+        """(id, predicted direction in the yaw frame) of the out-neighbours without a fresh own
+        bearing, for up to `free` own slots (FovSearch; docs/math.md item 18): the neighbour's
+        fresh measurement of this agent turned by the relative yaw, else the shape's direction,
+        else this agent's last bearing of it brought to now (up to unseen_memory_s old), else
+        (FovSearch.DESIRED) the desired bearing. None known: no slot."""
+        mode = self.config.fov_search
+        if mode == FovSearch.OFF or free <= 0:
+            return []
+        seen_by = {o.observer_id: o for o in observed}
+        turn = self._own_rot_z().T
+        out: list[tuple[int, np.ndarray]] = []
+        for j in reference.out_neighbours(self.agent_id):
+            if j in targets or j in self.departed or len(out) >= free:
+                continue
+            direction: np.ndarray | None = None
+            if j in seen_by:
+                direction = -self._observed_direction_now(
+                    seen_by[j], self._d_hat(reference, j), now_s)
+            elif self._shape is not None and j in self._shape:
+                delta = self._shape[j] - self._shape[self.agent_id]
+                if float(np.linalg.norm(delta)) > 1e-6:
+                    direction = turn @ delta
+            if direction is None:
+                last = self._own_bearings.get(j)
+                if last is not None and self._fresh(last, now_s, self.config.unseen_memory_s) \
+                        and np.all(np.isfinite(last.value)):
+                    direction = bearing_brought_to_now(
+                        last.value, last.stamp_s, now_s, self._d_hat(reference, j),
+                        np.asarray(self.motion.velocity_world, float), self._motion_history,
+                        self.config.unseen_memory_s)
+            if direction is None and mode == FovSearch.DESIRED:
+                direction = np.asarray(reference.desired_bearings[(self.agent_id, j)], float)
+            if direction is None:
+                continue
+            norm = float(np.linalg.norm(direction))
+            if np.isfinite(norm) and norm > 1e-9:
+                out.append((j, direction / norm))
+        return out
 
     def _bearing_now(self, target: int, bearing: np.ndarray, d_hat_m: float,
                      now_s: float) -> np.ndarray:
@@ -578,6 +665,11 @@ class AgentCore:
         for k, (_, direction, distance) in enumerate(guarded, start=len(targets)):
             measured[k] = desired[k] = direction
             d_hat[k], weights[k] = distance, GUARD_SLOT_WEIGHT
+        unseen = self._unseen_slots(reference, targets, observed,
+                                    slots - len(targets) - len(guarded), now_s)
+        for k, (j, direction) in enumerate(unseen, start=len(targets) + len(guarded)):
+            measured[k], desired[k] = direction, reference.desired_bearings[(self.agent_id, j)]
+            d_hat[k], weights[k] = self._d_hat(reference, j), UNSEEN_SLOT_WEIGHT
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
         neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
                                          for b, d in zip(measured, d_hat)])
@@ -592,7 +684,8 @@ class AgentCore:
             yaw_agreement_rad=self._yaw_agreement(reference, now_s),
             yaw_agreement_gain=yaw_agreement_gain(state.quaternion),
             separation_velocities_yaw=self._separation_velocities(
-                nmpc, targets + [j for j, _, _ in guarded], neighbour_velocities, observed,
+                nmpc, targets + [j for j, _, _ in guarded] + [j for j, _ in unseen],
+                neighbour_velocities, observed,
                 observed_slots, state.stamp_s)))
         return ControlStep(
             result.command, None, StepMode.FLYING,
