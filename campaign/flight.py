@@ -4,6 +4,10 @@ No processes, no Zenoh, no wall clock. Every agent sees only what its process wo
 own noisy bearings, its own vehicle's sensed state, its neighbours' published yaws and
 bearings; its vehicle gets what its process would send (thrust and body rates, through the
 one clamp: agent/command.py). Every error reported here comes from the true simulated state.
+One study factor departs from that: with the authors' inner loop (FlightSetup.velocity_loop
+"authors" or "authors-784aa3c") the rigidity baseline's velocity setpoint goes to the
+vehicle's own velocity mode, flown by their loop at the inner-loop rate, as their model
+feeds its velocity mode (apply_command); the NMPC's thrust and rates are unchanged.
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ from formation.metrics import error_to_angle_deg, final_error, frame_error, time
 from formation.quaternion import cos_tilt
 from formation.spec import FormationSpec
 from formation.trivial import TrivialMotion, formation_scale
+from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
+from simulator.modes import VelocityLoop
 from simulator.sensors import emulate_bearings
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
@@ -46,6 +52,11 @@ class FlightSetup:
     bearing_frame: str = "yaw"
     physics_dt_s: float = 1e-3
     inner_loop_hz: float = 200.0
+    velocity_loop: str = "project"
+    """simulator.modes.VelocityLoop: 'project' (the baseline's velocity is converted in the
+    agent by formation/cascade.py, the controller contract) or 'authors' / 'authors-784aa3c'
+    (the velocity goes to the simulated vehicle's velocity mode, flown by the authors' loop,
+    simulator/authors_loop.py)."""
     sample_rate_hz: float = 10.0
     yaw_bias_deg: tuple[float, ...] = ()
     """Per-agent yaw-estimate bias; empty for none."""
@@ -234,7 +245,17 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep, gate: CommandGate
                   ) -> None:
     """The vehicle command through the one clamp, to the simulated rate loop, as the agent
-    process sends it to its vehicle (agent/command.py)."""
+    process sends it to its vehicle (agent/command.py). Under the authors' inner loop
+    (swarm.velocity_loop not 'project') a rigidity step's velocity setpoint goes to the
+    vehicle's velocity mode instead (unbounded, as theirs; a non-finite one becomes a zero
+    velocity and yaw rate); holds and the NMPC still send thrust and rates."""
+    command = step.velocity_yaw_rate
+    if command is not None and swarm.velocity_loop is not VelocityLoop.PROJECT:
+        if not (np.all(np.isfinite(command.velocity_yaw_m_s))
+                and np.isfinite(command.yaw_rate_rad_s)):
+            command = VelocityYawRate(np.zeros(3), 0.0)
+        swarm.command_velocity_yaw_rate(index, command)
+        return
     swarm.command_thrust_rates(index, gate(step.thrust_rates))
 
 
@@ -292,7 +313,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     rng = np.random.default_rng(setup.seed + 7919)
     swarm = SimulatedSwarm(params, desired.n, physics_dt_s=setup.physics_dt_s,
                            inner_loop_hz=setup.inner_loop_hz, seed=setup.seed,
-                           noise=setup.noise, noise_shape=setup.noise_shape)
+                           noise=setup.noise, noise_shape=setup.noise_shape,
+                           velocity_loop=setup.velocity_loop)
     start_positions = np.asarray(start_positions, float).reshape(desired.n, 3)
     swarm.reset_hover(start_positions, np.asarray(start_yaws, float))
     pre_steps = int(round(setup.prephase_s * setup.control_rate_hz)) if prephase else 0

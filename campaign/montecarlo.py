@@ -43,7 +43,7 @@ from simulator.starts import (
 )
 
 NOISE_MODELS = ("gaussian", "authors-std", "uniform")
-INNER_LOOPS = ("project", "authors-approx")
+INNER_LOOPS = ("project", "authors-approx", "authors", "authors-784aa3c")
 DIVERGED_TILT_DEG = 60.0
 DIVERGED_SPEED_M_S = 8.0
 PREPHASE_S = 1.0
@@ -93,8 +93,13 @@ class CampaignConfig:
     or 'uniform' (the authors' shape: uniform noise of those full widths,
     FlightSetup.noise_shape)."""
     inner_loop: str = "project"
-    """'project' (formation/cascade.py with VehicleParams' gains) or 'authors-approx'
-    (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure)."""
+    """'project' (formation/cascade.py with VehicleParams' gains), 'authors-approx'
+    (authors_inner_loop: their gains and no tilt or rate limit, on our loop structure),
+    'authors' (their droneControl.m mode 2 itself, simulator/authors_loop.py, in the
+    simulated vehicle at the inner-loop rate, with the helpers of their last commit 4f4d891)
+    or 'authors-784aa3c' (the same with the helpers it was written against). Under the last
+    two only the baseline's velocity commands change loop: the NMPC's thrust and rates go to
+    the shipped rate loop, so its runs are those of 'project'."""
     collision_avoidance: bool = False
     """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
@@ -202,6 +207,11 @@ class CampaignConfig:
         if self.noise_scale != 1.0:
             params = replace(params, noise_bearing=params.noise_bearing * self.noise_scale)
         return params
+
+    def velocity_loop(self) -> str:
+        """The simulated vehicle's velocity loop (simulator.modes.VelocityLoop)."""
+        return self.inner_loop if self.inner_loop in ("authors", "authors-784aa3c") \
+            else "project"
 
     def group_keys(self) -> list[str]:
         """How the summary groups runs: by formation (shipped) or by agent count."""
@@ -370,6 +380,7 @@ def task_flight(task: RunTask, config: CampaignConfig
                         noise_shape="uniform" if config.noise_model == "uniform"
                         else "gaussian",
                         inner_loop_hz=config.inner_loop_hz, sample_rate_hz=10.0,
+                        velocity_loop=config.velocity_loop(),
                         core=AgentCoreConfig(rigidity=config.rigidity()),
                         prephase_s=PREPHASE_S if prephase else 0.0,
                         fov_deg=config.fov_deg,

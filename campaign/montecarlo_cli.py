@@ -210,7 +210,11 @@ def montecarlo(
     inner_loop: str = typer.Option("project", help=(
         "Study factor. project: formation/cascade.py as shipped; authors-approx: the authors' "
         "velocity-mode gains, no tilt or rate limit, on our loop structure (an approximation: "
-        "see campaign.montecarlo.authors_inner_loop).")),
+        "see campaign.montecarlo.authors_inner_loop); authors: their droneControl.m velocity "
+        "mode itself in the simulated vehicle at the inner-loop rate (simulator/authors_loop.py; "
+        "moments to the mixer, no rate loop), with the helpers of their last commit 4f4d891; "
+        "authors-784aa3c: the same with the helpers it was written against. Under authors* "
+        "the MPC keeps the shipped rate loop.")),
     collision_avoidance: str = _SOFT["collision_avoidance"],
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],

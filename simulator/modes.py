@@ -21,6 +21,23 @@ class CommandMode(StrEnum):
     """The cascade levelling, stopping and descending slowly; rotors at minimum on the ground."""
 
 
+class VelocityLoop(StrEnum):
+    """Which inner loop flies a vehicle's VELOCITY commands (SimulatedSwarm's velocity_loop)."""
+
+    PROJECT = "project"
+    """formation/cascade.py into the PX4-like rate loop (simulator/rate_control.py)."""
+    AUTHORS = "authors"
+    """The authors' droneControl.m mode 2 with the helpers of their last commit, 4f4d891
+    (simulator/authors_loop.py): moments to the mixer, no rate loop."""
+    AUTHORS_784AA3C = "authors-784aa3c"
+    """The same with the helpers droneControl.m was written against (commit 784aa3c)."""
+
+    @property
+    def helpers(self) -> str:
+        """The authors' helper version (simulator.authors_loop.HELPERS); '' for PROJECT."""
+        return {"authors": "4f4d891", "authors-784aa3c": "784aa3c"}.get(self.value, "")
+
+
 class Px4Mode(enum.Enum):
     """(main mode, sub mode) of PX4's custom_mode."""
 

@@ -2,7 +2,9 @@
 
 Each vehicle holds one command mode (simulator/modes.py CommandMode) until it is replaced:
 - thrust_rates:  ThrustRates -> PX4-like rate loop (simulator/rate_control.py);
-- velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (formation/cascade.py);
+- velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (formation/cascade.py), or
+                 with velocity_loop "authors" / "authors-784aa3c" the authors' own loop
+                 (simulator/authors_loop.py: moments straight to the mixer, no rate loop);
 - failsafe hold: the cascade with v_world = (0, 0, -failsafe_descent_m_s), zero yaw rate:
                  levels, stops, descends; at ground contact the rotors go to minimum speed.
 reset_hover() puts every vehicle in velocity mode with a zero command (hold).
@@ -34,8 +36,9 @@ from formation.quaternion import (
 )
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
-from simulator.mixer import hover_rotor_speed_rad_s
-from simulator.modes import CommandMode
+from simulator.authors_loop import AuthorsVelocityLoop
+from simulator.mixer import InverseMixer, hover_rotor_speed_rad_s
+from simulator.modes import CommandMode, VelocityLoop
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
 from simulator.rate_control import RateController
 from simulator.sensors import (
@@ -60,13 +63,17 @@ class SimulatedSwarm:
     def __init__(self, params: VehicleParams, n: int, *, physics_dt_s: float = 1e-3,
                  inner_loop_hz: float = 200.0, seed: int = 0, noise: bool = True,
                  crash_speed_m_s: float = 1.5, failsafe_descent_m_s: float = 0.4,
-                 noise_shape: str = "gaussian") -> None:
+                 noise_shape: str = "gaussian",
+                 velocity_loop: str = VelocityLoop.PROJECT) -> None:
         ratio = 1.0 / (inner_loop_hz * physics_dt_s)
         if n < 1 or physics_dt_s <= 0 or round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-6:
             raise ValueError("need n >= 1 and 1 / inner_loop_hz a multiple of physics_dt_s")
         if noise_shape not in NOISE_SHAPES:
             raise ValueError(f"noise_shape must be one of {NOISE_SHAPES}, got {noise_shape!r}")
         self.params, self.n, self.noise = params, n, noise
+        self.velocity_loop = VelocityLoop(velocity_loop)
+        """Which loop flies VELOCITY commands (the failsafe hold always uses the cascade;
+        THRUST_RATES always the rate loop)."""
         self.noise_shape = noise_shape
         """'gaussian' (the params' noise values are standard deviations) or 'uniform' (full
         widths of uniform noise, as the authors' model)."""
@@ -81,6 +88,9 @@ class SimulatedSwarm:
         self._physics = QuadrotorPhysics(params, n)
         self._rate = RateController(params, n, inner_loop_hz)
         self._cascade = VelocityCascade(params)
+        self._authors = (AuthorsVelocityLoop(params, self.velocity_loop.helpers)
+                         if self.velocity_loop is not VelocityLoop.PROJECT else None)
+        self._mix = InverseMixer(params)
         self._state = self._physics.state
         self._saved = np.zeros((n, STATE_SIZE))
         self._mode = np.full(n, CommandMode.VELOCITY, dtype=object)
@@ -173,6 +183,10 @@ class SimulatedSwarm:
             quat = rotate_quaternions_small(quat, noise[:, 6:9])
         thrust, rates = self._thrust_sp.copy(), self._rates_sp.copy()
         cascaded = self._mode != CommandMode.THRUST_RATES
+        authors = self._authors
+        theirs = self._mode == CommandMode.VELOCITY  # flown by the authors' loop, if set
+        if authors is not None:
+            cascaded &= ~theirs
         if cascaded.any():
             failsafe = self._mode == CommandMode.FAILSAFE
             # yaw (8) = atan2(R10, R00); rotate the yaw-frame setpoint into the world
@@ -190,6 +204,11 @@ class SimulatedSwarm:
             c_thrust, c_rates = self._cascade(v_sp, yaw_rate, velocity, quat, gyro)
             thrust[cascaded], rates[cascaded] = c_thrust[cascaded], c_rates[cascaded]
         omega_cmd = self._rate(thrust, rates, gyro)
+        if authors is not None and theirs.any():
+            a_thrust, a_moments = authors(
+                self._velocity_sp_yaw[theirs], self._yaw_rate_sp[theirs], velocity[theirs],
+                quat[theirs], gyro[theirs])
+            omega_cmd[theirs] = self._mix(np.column_stack([a_thrust, a_moments]))
         idle = self._crashed | ((self._mode == CommandMode.FAILSAFE) & self._on_ground)
         if idle.any():
             omega_cmd[idle] = self.params.rotor_speed_min_rad_s

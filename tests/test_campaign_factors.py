@@ -138,7 +138,24 @@ def test_authors_approx_inner_loop_drops_the_tilt_limit() -> None:
     assert ours.peak_tilt_deg is not None and theirs.peak_tilt_deg is not None
     assert ours.peak_tilt_deg < 36.0 < theirs.peak_tilt_deg  # 35 deg limit vs none
     with pytest.raises(ValueError, match="inner_loop"):
-        CampaignConfig(inner_loop="authors")
+        CampaignConfig(inner_loop="authors-exact")
+
+
+def test_authors_inner_loop_flies_the_baseline_in_the_vehicle_and_keeps_the_mpc() -> None:
+    """--inner-loop authors: the baseline's velocity goes to the simulated vehicle's velocity
+    mode (their loop); the NMPC's thrust and rates keep the rate loop (shown at the simulator,
+    tests/test_authors_loop.py: an NMPC run here would build the solver, minutes)."""
+    config = replace(SHORT, rigidity_gain=2.5, rigidity_limits=False)
+    ours = run_one(TASK, config)
+    records = {loop: run_one(TASK, replace(config, inner_loop=loop))
+               for loop in ("authors", "authors-784aa3c")}
+    assert CampaignConfig(inner_loop="authors").velocity_loop() == "authors"
+    assert CampaignConfig(inner_loop="authors-approx").velocity_loop() == "project"
+    for loop, record in records.items():
+        assert record.factors["inner_loop"] == loop
+        assert record.series_e != ours.series_e
+    assert records["authors"].series_e != records["authors-784aa3c"].series_e
+    assert CampaignConfig(inner_loop="authors").vehicle() == VehicleParams()
 
 
 def test_the_last_error_is_kept_at_25_hz() -> None:
