@@ -1,10 +1,12 @@
 """Arms of one controller on the same draws, each joined from one or more results.json files.
 
+    D1=docs/studies/rigidity-authors D2=docs/studies/rigidity-authors-60
     python -m campaign.studies.inner_loops --controller rigidity --seeds 0-59 \
-        "project=docs/studies/rigidity-authors/inner-project.gain-1/results.json,docs/studies/rigidity-authors-60/inner-project.gain-1/results.json" \
-        "authors=docs/studies/authors-exact/inner-authors.gain-1/results.json"
+        "project=$D1/inner-project.gain-1/results.json,$D2/inner-project.gain-1/results.json" \
+        "authors=docs/studies/rigidity-authors-exact/inner-authors.gain-1/results.json"
 
-Each argument is LABEL=PATH[,PATH...]: the runs of `--controller` in those files (a seed
+Each argument is LABEL=PATH[,PATH...]: the runs of `--controller` in those results.json
+files or runs.jsonl journals (a seed
 range flown in two campaigns is joined; a run flown twice is an error). Only the draws (seed,
 agent count) within --seeds that every arm flew count, so the comparison is paired. Prints a
 Markdown table: runs, failures with the Wilson 95 % interval, failure classes and reasons,
@@ -29,7 +31,10 @@ def load_arm(paths: list[str], controller: str) -> dict[Draw, dict]:
     runs: dict[Draw, dict] = {}
     for path in paths:
         with open(path) as handle:
-            document = json.load(handle)
+            if path.endswith(".jsonl"):  # a journal (a campaign still flying): header, runs
+                document = {"runs": [json.loads(line) for line in handle][1:]}
+            else:
+                document = json.load(handle)
         for run in document["runs"]:
             if run["controller"] != controller:
                 continue
