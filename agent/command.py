@@ -12,6 +12,10 @@
    the swarm; `campaign.flight.apply_command` in `formation fly` and the Monte Carlo): a
    non-finite command becomes hover, anything else is clamped to `CommandBounds`, read from
    `VehicleParams` (20) only. Controllers, fallbacks and backends do not clamp.
+
+One study factor departs from 2 on purpose: the Monte Carlo's `--inner-loop authors` sends the
+rigidity baseline's velocity setpoint to the simulated vehicle's velocity mode, flown by the
+authors' own loop (`campaign.flight.apply_command`, `simulator/authors_loop.py`).
 """
 
 from __future__ import annotations
