@@ -44,3 +44,26 @@ def test_the_undisturbed_campaign_is_every_disturbances_default_level(tmp_path: 
     _write(tmp_path / "two", replace(SHORT, radio_delay_s=0.1, neighbour_loss=0.1))
     with pytest.raises(ValueError, match="more than one disturbance"):
         rows(campaigns(tmp_path))
+
+
+def test_campaigns_of_another_set_up_are_not_levels(tmp_path: Path) -> None:
+    """A level flown before the tilt bound was the default (its results.json has no
+    tilt_limit_deg) is not paired with today's campaigns; fewer seeds from the same first
+    seed still are."""
+    _write(tmp_path / "base", SHORT)
+    document = json.loads((tmp_path / "base" / "results.json").read_text())
+    assert document["config"]["tilt_limit_deg"] == 35.0
+    fewer = json.loads(json.dumps(document))
+    fewer["config"].update(runs=20, radio_delay_s=0.1, wall_time_s=1.0)
+    (tmp_path / "delay-100").mkdir()
+    (tmp_path / "delay-100" / "results.json").write_text(json.dumps(fewer))
+    assert len(rows(campaigns(tmp_path))) == len(DISTURBANCES) + 1
+    old = json.loads(json.dumps(fewer))
+    old["config"].pop("tilt_limit_deg")
+    (tmp_path / "delay-100" / "results.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="tilt_limit_deg 35.0 vs None"):
+        rows(campaigns(tmp_path))
+    old["config"].update(tilt_limit_deg=35.0, seed=20)
+    (tmp_path / "delay-100" / "results.json").write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="seed 0 vs 20"):
+        rows(campaigns(tmp_path))

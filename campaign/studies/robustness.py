@@ -43,12 +43,41 @@ def campaigns(directory: Path) -> list[tuple[str, dict]]:
     return found
 
 
+_NOT_SET_UP = {"runs", "wall_time_s", "complete"}
+"""Config keys that do not make a campaign's set-up: the seed count (a level may have fewer
+seeds than another; the same first seed keeps them paired), the wall time, completeness."""
+
+_ABSENT = {"tilt_limit_deg": None, "neighbour_plans": False}
+"""Config keys that results.json files written before they existed do not hold, and what
+those campaigns flew: no tilt bound (it became the default in session 7), no plans."""
+
+
+def set_up(config: dict) -> dict:
+    """The campaign's set-up: its config without the disturbances and the keys above."""
+    return {**_ABSENT, **{k: v for k, v in config.items()
+                          if k not in DISTURBANCES and k not in _NOT_SET_UP}}
+
+
+def check_paired(found: list[tuple[str, dict]]) -> None:
+    """Every campaign must share one set-up (controllers, agent counts, first seed, tilt
+    bound, ...), so that the levels differ by their disturbance only."""
+    first_name, first = found[0][0], set_up(found[0][1]["config"])
+    for name, document in found[1:]:
+        other = set_up(document["config"])
+        moved = sorted(k for k in set(first) | set(other) if first.get(k) != other.get(k))
+        if moved:
+            raise ValueError(f"{name} and {first_name} differ in more than a disturbance: "
+                             + ", ".join(f"{k} {first.get(k)!r} vs {other.get(k)!r}"
+                                         for k in moved))
+
+
 def _disturbed(config: dict) -> list[str]:
     return [k for k, (_, default, _) in DISTURBANCES.items() if config.get(k, default) != default]
 
 
 def rows(found: list[tuple[str, dict]]) -> list[dict]:
     """One row per disturbance, level and controller (the undisturbed campaign in each)."""
+    check_paired(found)
     out = []
     for name, document in found:
         config = document["config"]
