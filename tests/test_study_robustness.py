@@ -18,15 +18,18 @@ from campaign.studies.robustness import (
     markdown_by_group,
     plot,
     rows,
+    seeds_of,
 )
+from formation.metrics import error_to_angle_deg
 
-SHORT = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=2.0)
+SHORT = CampaignConfig(agents=(3,), runs=1, controllers=("rigidity",), duration_s=2.0, seed=3)
 
 
 def _write(directory: Path, config: CampaignConfig) -> None:
-    record = run_one(RunTask(seed=3, agents=3, controller="rigidity"), config)
+    records = [run_one(RunTask(seed=config.seed + k, agents=3, controller="rigidity"), config)
+               for k in range(config.runs)]
     directory.mkdir(parents=True)
-    (directory / "results.json").write_text(json.dumps(results_document([record], config, 0.0)))
+    (directory / "results.json").write_text(json.dumps(results_document(records, config, 0.0)))
 
 
 def test_the_undisturbed_campaign_is_every_disturbances_default_level(tmp_path: Path) -> None:
@@ -52,7 +55,7 @@ def test_campaigns_of_another_set_up_are_not_levels(tmp_path: Path) -> None:
     seed still are."""
     _write(tmp_path / "base", SHORT)
     document = json.loads((tmp_path / "base" / "results.json").read_text())
-    assert document["config"]["tilt_limit_deg"] == 35.0
+    assert document["config"]["tilt_limit_deg"] == 35.0 and document["config"]["seed"] == 3
     fewer = json.loads(json.dumps(document))
     fewer["config"].update(runs=20, radio_delay_s=0.1, wall_time_s=1.0)
     (tmp_path / "delay-100").mkdir()
@@ -65,5 +68,29 @@ def test_campaigns_of_another_set_up_are_not_levels(tmp_path: Path) -> None:
         rows(campaigns(tmp_path))
     old["config"].update(tilt_limit_deg=35.0, seed=20)
     (tmp_path / "delay-100" / "results.json").write_text(json.dumps(old))
-    with pytest.raises(ValueError, match="seed 0 vs 20"):
+    with pytest.raises(ValueError, match="seed 3 vs 20"):
         rows(campaigns(tmp_path))
+
+
+def test_levels_are_taken_on_the_seeds_every_level_of_the_disturbance_flew(tmp_path: Path
+                                                                          ) -> None:
+    """The undisturbed campaign on seeds 3-4, a delayed one on seed 3: the delay's table
+    has the undisturbed campaign on seed 3 alone (its summary recomputed, as a one-seed
+    campaign's), the other disturbances' tables both seeds."""
+    _write(tmp_path / "base", replace(SHORT, runs=2))
+    _write(tmp_path / "delay-100", replace(SHORT, radio_delay_s=0.1))
+    _write(tmp_path / "one", SHORT)
+    one = json.loads((tmp_path / "one" / "results.json").read_text())
+    (tmp_path / "one" / "results.json").unlink()
+    (tmp_path / "one").rmdir()
+    table = rows(campaigns(tmp_path))
+    base = {r["disturbance"]: r for r in table if r["campaign"] == "base"}
+    assert base["radio_delay_s"]["runs"] == 1 and base["radio_delay_s"]["seeds"] == 1
+    assert base["noise_scale"]["runs"] == 2 and base["noise_scale"]["seeds"] == 2
+    alone = one["summary"]["rigidity"]["all"]
+    assert base["radio_delay_s"]["median_final_deg"] == pytest.approx(
+        float(error_to_angle_deg(alone["median_final_error"])))
+    assert base["noise_scale"]["median_final_deg"] != base["radio_delay_s"]["median_final_deg"]
+    partial = json.loads(json.dumps(one))
+    partial["config"]["agents"] = [3, 4]
+    assert seeds_of(one) == {3} and seeds_of(partial) == set()

@@ -16,14 +16,16 @@ robustness.json (the tables' rows).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from campaign.figures import COLOURS, pyplot
-from campaign.montecarlo import wilson_interval
+from campaign.montecarlo import CampaignConfig, RunRecord, summarise, wilson_interval
 from formation.metrics import error_to_angle_deg
 
 DISTURBANCES = {
@@ -75,17 +77,54 @@ def _disturbed(config: dict) -> list[str]:
     return [k for k, (_, default, _) in DISTURBANCES.items() if config.get(k, default) != default]
 
 
+def seeds_of(document: dict) -> set[int]:
+    """The seeds the campaign flew whole: every agent count by every controller (a campaign
+    reported part-way, `formation montecarlo --report-only`, may end in a partial seed)."""
+    config = document["config"]
+    groups = config["formations"] if config.get("desired") == "shipped" else config["agents"]
+    whole = len(groups) * len(config["controllers"])
+    flown: dict[int, set] = {}
+    for r in document["runs"]:
+        flown.setdefault(r["seed"], set()).add((r["formation"] or r["agents"], r["controller"]))
+    return {seed for seed, runs in flown.items() if len(runs) == whole}
+
+
+def restricted(document: dict, seeds: set[int]) -> dict:
+    """The campaign on the given seeds only, its summary recomputed from its run records
+    (campaign.montecarlo.summarise): a level flown on more seeds than another, paired."""
+    if seeds == seeds_of(document):
+        return document
+    fields = {f.name for f in dataclasses.fields(CampaignConfig)}
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                              for k, v in document["config"].items() if k in fields}
+    config = CampaignConfig(**values)
+    config = dataclasses.replace(config, runs=len(seeds))
+    records = [RunRecord(**r) for r in document["runs"] if r["seed"] in seeds]
+    return {"config": {**document["config"], "runs": len(seeds)}, "runs": document["runs"],
+            "summary": summarise(records, config)}
+
+
 def rows(found: list[tuple[str, dict]]) -> list[dict]:
-    """One row per disturbance, level and controller (the undisturbed campaign in each)."""
+    """One row per disturbance, level and controller (the undisturbed campaign in each).
+    Within a disturbance every level is taken on the seeds all its levels flew (the
+    undisturbed campaign may have more seeds in one disturbance's table than another's)."""
     check_paired(found)
-    out = []
+    levels: dict[str, list[tuple[str, dict]]] = {key: [] for key in DISTURBANCES}
     for name, document in found:
-        config = document["config"]
-        moved = _disturbed(config)
+        moved = _disturbed(document["config"])
         if len(moved) > 1:
             raise ValueError(f"{name}: more than one disturbance ({moved})")
         for key in moved or list(DISTURBANCES):
-            _, default, scale = DISTURBANCES[key]
+            levels[key].append((name, document))
+    out = []
+    for key, campaigns_of_key in levels.items():
+        if not campaigns_of_key:
+            continue
+        common = set.intersection(*(seeds_of(d) for _, d in campaigns_of_key))
+        _, default, scale = DISTURBANCES[key]
+        for name, whole in campaigns_of_key:
+            document = restricted(whole, common)
+            config = document["config"]
             level = round(config.get(key, default) * scale, 6)
             for controller, groups in document["summary"].items():
                 s = groups["all"]
