@@ -6,14 +6,14 @@
 reads every LEVEL/results.json under the directory (one `formation montecarlo` campaign per
 disturbance level: --noise-scale, --yaw-bias-deg, --radio-delay, --neighbour-loss; at most
 one off its default per campaign; the campaign with none is every disturbance's default
-level; every campaign must share one set-up but for its disturbance and its seed count, and
-within a disturbance every level is taken on the seeds all its levels flew whole, so a level
-with more seeds is paired on the common ones), prints one Markdown table per disturbance (failure rate with its Wilson 95 %
-interval, failure classes, median error at 2 s of the converged runs, median time to 5 deg
-and median final error over every run, rotor contacts), draws one figure per disturbance
-(failure rate with the intervals, the median error at 2 s and the median final error, MPC
-against rigidity) and, with --out, copies each campaign's results.json and writes
-robustness.json (the tables' rows).
+level). Every campaign must share one set-up but for its disturbance and its seed count;
+within a disturbance every level is taken on the seeds all its levels flew whole, so a
+level with more seeds is paired on the common ones. Prints one Markdown table per
+disturbance (failure rate with its Wilson 95 % interval, failure classes, median error at
+2 s of the converged runs, median time to 5 deg and median final error over every run,
+rotor contacts), draws one figure per disturbance (failure rate with the intervals, the
+median error at 2 s and the median final error, MPC against rigidity) and, with --out,
+copies each campaign's results.json and writes robustness.json (the tables' rows).
 """
 
 from __future__ import annotations
