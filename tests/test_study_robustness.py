@@ -94,3 +94,17 @@ def test_levels_are_taken_on_the_seeds_every_level_of_the_disturbance_flew(tmp_p
     partial = json.loads(json.dumps(one))
     partial["config"]["agents"] = [3, 4]
     assert seeds_of(one) == {3} and seeds_of(partial) == set()
+    # a campaign reported part-way (--report-only): config runs 60, a partial seed 4
+    base = json.loads((tmp_path / "base" / "results.json").read_text())
+    base["config"]["agents"] = [3, 4]
+    base["runs"].append({**base["runs"][0], "agents": 4})  # seed 3 whole, seed 4 not
+    base["config"]["runs"] = 60
+    (tmp_path / "base" / "results.json").write_text(json.dumps(base))
+    for name in ("delay-100",):
+        other = json.loads((tmp_path / name / "results.json").read_text())
+        other["config"]["agents"] = [3, 4]
+        other["runs"].append({**other["runs"][0], "agents": 4})
+        other["config"]["runs"] = 60
+        (tmp_path / name / "results.json").write_text(json.dumps(other))
+    table = rows(campaigns(tmp_path))
+    assert {(r["seeds"], r["runs"]) for r in table} == {(1, 2)}

@@ -94,7 +94,7 @@ def seeds_of(document: dict) -> set[int]:
 def restricted(document: dict, seeds: set[int]) -> dict:
     """The campaign on the given seeds only, its summary recomputed from its run records
     (campaign.montecarlo.summarise): a level flown on more seeds than another, paired."""
-    if seeds == seeds_of(document):
+    if {r["seed"] for r in document["runs"]} == seeds and document["config"]["runs"] == len(seeds):
         return document
     fields = {f.name for f in dataclasses.fields(CampaignConfig)}
     values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
@@ -137,7 +137,7 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
                 e2 = s["median_error_2s"]
                 out.append({
                     "disturbance": key, "level": level, "campaign": name,
-                    "controller": controller, "seeds": config["runs"], "runs": s["runs"],
+                    "controller": controller, "seeds": len(common), "runs": s["runs"],
                     "failed": s["failed"], "fail_rate": s["fail_rate"],
                     "wilson95": [low, high],
                     "diverged": s["failure_classes"].get("diverged", 0),
