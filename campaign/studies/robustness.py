@@ -6,24 +6,28 @@
 reads every LEVEL/results.json under the directory (one `formation montecarlo` campaign per
 disturbance level: --noise-scale, --yaw-bias-deg, --radio-delay, --neighbour-loss; at most
 one off its default per campaign; the campaign with none is every disturbance's default
-level), prints one Markdown table per disturbance (failure rate with its Wilson 95 %
-interval, failure classes, median error at 2 s of the converged runs, median time to 5 deg
-and median final error over every run, rotor contacts), draws one figure per disturbance
-(failure rate with the intervals, the median error at 2 s and the median final error, MPC
-against rigidity) and, with --out, copies each campaign's results.json and writes
-robustness.json (the tables' rows).
+level). Every campaign must share one set-up but for its disturbance and its seed count;
+within a disturbance every level is taken on the seeds all its levels flew whole, so a
+level with more seeds is paired on the common ones. Prints one Markdown table per
+disturbance (failure rate with its Wilson 95 % interval, failure classes, median error at
+2 s of the converged runs, median time to 5 deg and median final error over every run,
+rotor contacts), draws one figure per disturbance (failure rate with the intervals, the
+median error at 2 s and the median final error, MPC against rigidity) and, with --out,
+copies each campaign's results.json and writes robustness.json (the tables' rows).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from campaign.figures import COLOURS, pyplot
-from campaign.montecarlo import wilson_interval
+from campaign.montecarlo import CampaignConfig, RunRecord, summarise, wilson_interval
 from formation.metrics import error_to_angle_deg
 
 DISTURBANCES = {
@@ -43,20 +47,86 @@ def campaigns(directory: Path) -> list[tuple[str, dict]]:
     return found
 
 
+_NOT_SET_UP = {"runs", "wall_time_s", "complete"}
+"""Config keys that do not make a campaign's set-up: the seed count (a level may have fewer
+seeds than another; the same first seed keeps them paired), the wall time, completeness."""
+
+_ABSENT = {"tilt_limit_deg": None, "neighbour_plans": False}
+"""Config keys that results.json files written before they existed do not hold, and what
+those campaigns flew: no tilt bound (it became the default in session 7), no plans."""
+
+
+def set_up(config: dict) -> dict:
+    """The campaign's set-up: its config without the disturbances and the keys above."""
+    return {**_ABSENT, **{k: v for k, v in config.items()
+                          if k not in DISTURBANCES and k not in _NOT_SET_UP}}
+
+
+def check_paired(found: list[tuple[str, dict]]) -> None:
+    """Every campaign must share one set-up (controllers, agent counts, first seed, tilt
+    bound, ...), so that the levels differ by their disturbance only."""
+    first_name, first = found[0][0], set_up(found[0][1]["config"])
+    for name, document in found[1:]:
+        other = set_up(document["config"])
+        moved = sorted(k for k in set(first) | set(other) if first.get(k) != other.get(k))
+        if moved:
+            raise ValueError(f"{name} and {first_name} differ in more than a disturbance: "
+                             + ", ".join(f"{k} {first.get(k)!r} vs {other.get(k)!r}"
+                                         for k in moved))
+
+
 def _disturbed(config: dict) -> list[str]:
     return [k for k, (_, default, _) in DISTURBANCES.items() if config.get(k, default) != default]
 
 
+def seeds_of(document: dict) -> set[int]:
+    """The seeds the campaign flew whole: every agent count by every controller (a campaign
+    reported part-way, `formation montecarlo --report-only`, may end in a partial seed)."""
+    config = document["config"]
+    groups = config["formations"] if config.get("desired") == "shipped" else config["agents"]
+    whole = len(groups) * len(config["controllers"])
+    flown: dict[int, set] = {}
+    for r in document["runs"]:
+        flown.setdefault(r["seed"], set()).add((r["formation"] or r["agents"], r["controller"]))
+    return {seed for seed, runs in flown.items() if len(runs) == whole}
+
+
+def restricted(document: dict, seeds: set[int]) -> dict:
+    """The campaign on the given seeds only, its summary recomputed from its run records
+    (campaign.montecarlo.summarise): a level flown on more seeds than another, paired."""
+    if {r["seed"] for r in document["runs"]} == seeds and document["config"]["runs"] == len(seeds):
+        return document
+    fields = {f.name for f in dataclasses.fields(CampaignConfig)}
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                              for k, v in document["config"].items() if k in fields}
+    config = CampaignConfig(**values)
+    config = dataclasses.replace(config, runs=len(seeds))
+    records = [RunRecord(**r) for r in document["runs"] if r["seed"] in seeds]
+    return {"config": {**document["config"], "runs": len(seeds)}, "runs": document["runs"],
+            "summary": summarise(records, config)}
+
+
 def rows(found: list[tuple[str, dict]]) -> list[dict]:
-    """One row per disturbance, level and controller (the undisturbed campaign in each)."""
-    out = []
+    """One row per disturbance, level and controller (the undisturbed campaign in each).
+    Within a disturbance every level is taken on the seeds all its levels flew (the
+    undisturbed campaign may have more seeds in one disturbance's table than another's)."""
+    check_paired(found)
+    levels: dict[str, list[tuple[str, dict]]] = {key: [] for key in DISTURBANCES}
     for name, document in found:
-        config = document["config"]
-        moved = _disturbed(config)
+        moved = _disturbed(document["config"])
         if len(moved) > 1:
             raise ValueError(f"{name}: more than one disturbance ({moved})")
         for key in moved or list(DISTURBANCES):
-            _, default, scale = DISTURBANCES[key]
+            levels[key].append((name, document))
+    out = []
+    for key, campaigns_of_key in levels.items():
+        if not campaigns_of_key:
+            continue
+        common = set.intersection(*(seeds_of(d) for _, d in campaigns_of_key))
+        _, default, scale = DISTURBANCES[key]
+        for name, whole in campaigns_of_key:
+            document = restricted(whole, common)
+            config = document["config"]
             level = round(config.get(key, default) * scale, 6)
             for controller, groups in document["summary"].items():
                 s = groups["all"]
@@ -67,7 +137,7 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
                 e2 = s["median_error_2s"]
                 out.append({
                     "disturbance": key, "level": level, "campaign": name,
-                    "controller": controller, "seeds": config["runs"], "runs": s["runs"],
+                    "controller": controller, "seeds": len(common), "runs": s["runs"],
                     "failed": s["failed"], "fail_rate": s["fail_rate"],
                     "wilson95": [low, high],
                     "diverged": s["failure_classes"].get("diverged", 0),
