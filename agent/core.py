@@ -73,6 +73,8 @@ class AgentCoreConfig:
     direction, for the field-of-view and separation constraints (AgentCore._unseen_slots,
     docs/math.md item 18); OFF: no slot (the first passes)."""
     unseen_memory_s: float = 1.0
+    """FovSearch: how old this agent's last own bearing of an unseen neighbour may be to
+    predict it from (at most OwnMotionHistory's 1 s span)."""
     search_yaw_rate_rad_s: float = 1.0
     """FovSearch: the yaw rate at which an agent that neither sees a neighbour nor is seen
     turns in place (a 120 deg camera sweeps the horizon in 6.3 s at 1 rad/s); 0: it holds."""
@@ -80,8 +82,6 @@ class AgentCoreConfig:
     """DHatMode.SHAPE: how old a bearing (own or published) may be to enter the shape
     estimate; None: max_measurement_age_s. Longer lets a camera's intermittent bearings
     fix the shape (docs/math.md item 18), at the price of stale directions."""
-    """FovSearch: how old this agent's last own bearing of an unseen neighbour may be to
-    predict it from (at most OwnMotionHistory's 1 s span)."""
 
 
 @dataclass(frozen=True)
