@@ -53,6 +53,7 @@ from __future__ import annotations
 import numpy as np
 
 from formation.cascade import rotation_matrices
+from formation.quaternion import quat_conjugate, quat_multiply
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
 
 HELPERS = ("4f4d891", "784aa3c")
@@ -124,23 +125,13 @@ def saturate_thrust(accel: np.ndarray, thrust_max_n: float, mass_kg: float,
     return force
 
 
-def _hamilton(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a (x) b for (n, 4) arrays (multiplyQuaternions.m), column by column."""
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.column_stack([aw * bw - ax * bx - ay * by - az * bz,
-                            aw * bx + ax * bw + ay * bz - az * by,
-                            aw * by - ax * bz + ay * bw + az * bx,
-                            aw * bz + ax * by - ay * bx + az * bw])
-
-
 def euler_zyx_quaternion(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     """eul2quat(roll, pitch, yaw, 'zyx'): Qz(yaw) (x) Qy(pitch) (x) Qx(roll), (n, 4)."""
     zeros = np.zeros_like(roll)
     qx = np.column_stack([np.cos(roll / 2), np.sin(roll / 2), zeros, zeros])
     qy = np.column_stack([np.cos(pitch / 2), zeros, np.sin(pitch / 2), zeros])
     qz = np.column_stack([np.cos(yaw / 2), zeros, zeros, np.sin(yaw / 2)])
-    return _hamilton(qz, _hamilton(qy, qx))
+    return quat_multiply(qz, quat_multiply(qy, qx))  # multiplyQuaternions.m: Hamilton
 
 
 def attitude_command(z_des_world: np.ndarray, heading: np.ndarray, helpers: str) -> np.ndarray:
@@ -157,7 +148,7 @@ def attitude_command(z_des_world: np.ndarray, heading: np.ndarray, helpers: str)
 def attitude_moments(q_des: np.ndarray, quaternion: np.ndarray, rates_body: np.ndarray,
                      k_a: float = ATTITUDE_P_GAIN, k_o: float = ATTITUDE_D_GAIN) -> np.ndarray:
     """doAttitudeControl: k_a sign(q_err_w) q_err_xyz - k_o w, q_err = q_d (x) q* (N m)."""
-    q_err = _hamilton(q_des, quaternion * np.array([1.0, -1.0, -1.0, -1.0]))
+    q_err = quat_multiply(q_des, quat_conjugate(quaternion))
     return k_a * np.sign(q_err[:, 0:1]) * q_err[:, 1:4] - k_o * rates_body
 
 
