@@ -195,8 +195,8 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
     now = swarm.time_s
     radio = radio or Radio(0.0)
     biases = np.radians(np.asarray(setup.yaw_bias_deg or [0.0] * desired.n, float))
-    for index, core in enumerate(cores):
-        core.on_state(apply_yaw_bias(swarm.sensed_state(index), float(biases[index])))
+    for index, (core, sensed) in enumerate(zip(cores, swarm.sensed_states(), strict=True)):
+        core.on_state(apply_yaw_bias(sensed, float(biases[index])))
     measurements = emulate_bearings(
         swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
         noise_sigma=params.noise_bearing if setup.noise else 0.0, fov_deg=setup.fov_deg,

@@ -12,6 +12,7 @@ command_timeout_s holds level and descends slowly, as PX4 would; a fresh command
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -88,6 +89,9 @@ class SimProcess:
         self.spec = spec
         self.ids = list(spec.ids)
         self.edges = spec.edges.copy()
+        self._wanted = self._targets_by_observer(self.edges)
+        """Per vehicle index: the ids it should measure (a frame's `missing` are those
+        it did not see), made when the edges change, not per frame."""
         self.bus = bus
         self.params = params
         self.options = options
@@ -161,6 +165,10 @@ class SimProcess:
             self.stats.latencies_ms.append(
                 1e3 * (match.received_s - match.record.source_bearing_s))
 
+    def _targets_by_observer(self, edges: np.ndarray) -> list[tuple[int, ...]]:
+        return [tuple(self.ids[int(j)] for i, j in edges.tolist() if i == index)
+                for index in range(len(self.ids))]
+
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if set(msg.ids) != set(self.ids):
             LOG.warning("formation %r has agents %s, simulating %s", msg.name, msg.ids,
@@ -168,7 +176,8 @@ class SimProcess:
             return
         with self._lock:
             self.edges = np.array([[self.ids.index(i), self.ids.index(j)]
-                                   for i, j in msg.edges], int)
+                                   for i, j in msg.edges], int).reshape(-1, 2)
+            self._wanted = self._targets_by_observer(self.edges)
 
     def apply_commands(self, now: float) -> None:
         with self._lock:
@@ -200,30 +209,34 @@ class SimProcess:
 
     def publish_frames(self, now: float) -> None:
         """One SimBearings per vehicle: its emulated bearings and its onboard state (with the
-        optional yaw-estimate bias), the sensor frame that releases its agent's step."""
+        optional yaw-estimate bias), the sensor frame that releases its agent's step. The
+        states are sensed in one batch (SimulatedSwarm.sensed_states)."""
         o = self.options
         sigma = self.params.noise_bearing if o.bearing_noise is None else o.bearing_noise
         with self._lock:
-            edges = self.edges.copy()
-        measured = emulate_bearings(self.swarm.positions_world, self.swarm.quaternions, edges,
+            edges, wanted = self.edges, self._wanted
+        swarm = self.swarm
+        quaternions = swarm.quaternions
+        measured = emulate_bearings(swarm.positions_world, quaternions, edges,
                                     frame=o.bearing_frame, noise_sigma=sigma if o.noise else 0.0,
                                     dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,
                                     stamp_s=now)
-        crashed = self.swarm.crashed()
+        crashed = swarm.crashed()
         by_observer: dict[int, list] = {}
         for x in measured:
             by_observer.setdefault(x.observer, []).append(x)
-        for index, agent_id in enumerate(self.ids):
-            own = by_observer.get(index, [])
-            wanted = [self.ids[j] for i, j in edges if i == index]
-            targets = tuple(self.ids[x.target] for x in own)
-            state = apply_yaw_bias(self.swarm.sensed_state(index), float(self._biases[index]))
-            self._publishers["bearings"][index].put(
-                agent_id=agent_id, targets=targets,
+        ids, publishers, biases = self.ids, self._publishers["bearings"], self._biases
+        for index, sensed in enumerate(swarm.sensed_states()):
+            own = by_observer.get(index, ())
+            targets = tuple(ids[x.target] for x in own)
+            state = apply_yaw_bias(sensed, float(biases[index]))
+            q = state.quaternion
+            publishers[index].put(
+                agent_id=ids[index], targets=targets,
                 bearings=np.array([x.bearing for x in own]).reshape(-1, 3),
                 frame=o.bearing_frame, measured_stamp_s=now,
-                missing=tuple(t for t in wanted if t not in targets),
-                quaternion=state.quaternion / np.linalg.norm(state.quaternion),
+                missing=tuple(t for t in wanted[index] if t not in targets),
+                quaternion=q / math.sqrt(float(q @ q)),
                 rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
                 accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]))
 

@@ -24,10 +24,11 @@ from formation.types import BearingMeasurement
 NOISE_SHAPES = ("gaussian", "uniform")
 
 
-def draw_noise(rng: np.random.Generator, scale: float, size: tuple[int, ...],
+def draw_noise(rng: np.random.Generator, scale: float | np.ndarray, size: tuple[int, ...],
                shape: str = "gaussian") -> np.ndarray:
     """Zero-mean noise: Gaussian of standard deviation `scale`, or uniform of full width
-    `scale` (standard deviation scale / sqrt(12))."""
+    `scale` (standard deviation scale / sqrt(12)); an array `scale` broadcasts against
+    `size` (the draws are taken in C order, as the same calls one element at a time)."""
     if shape == "gaussian":
         return rng.normal(0.0, scale, size)
     if shape == "uniform":

@@ -24,6 +24,7 @@ modelled as rigid: a collision is counted, the vehicles fly on (a ground crash s
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,21 +32,22 @@ import numpy as np
 from formation.cascade import VelocityCascade
 from formation.quaternion import (
     quat_from_euler,
+    quat_multiply,
     quat_to_rotation,
     yaw_from_quaternion,
 )
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
 from simulator.authors_loop import AuthorsVelocityLoop
-from simulator.mixer import InverseMixer, hover_rotor_speed_rad_s
+from simulator.mixer import InverseMixer, hover_rotor_speed_rad_s, mixer_matrix
 from simulator.modes import CommandMode, VelocityLoop
-from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics, specific_force_body
+from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics
 from simulator.rate_control import RateController
 from simulator.sensors import (
     NOISE_SHAPES,
     draw_noise,
-    perturb_quaternions,
     rotate_quaternions_small,
+    rotation_vector_to_quaternion,
 )
 
 
@@ -85,6 +87,10 @@ class SimulatedSwarm:
         self._loop_rng, self._sensor_rng = loop_rng, sensor_rng
         self._sigma = np.repeat([params.noise_gyro_rad_s, params.noise_velocity_m_s,
                                  params.noise_attitude_rad], 3) if noise else np.zeros(9)
+        self._sensor_sigmas = np.repeat([params.noise_attitude_rad, params.noise_gyro_rad_s,
+                                         params.noise_velocity_m_s, params.noise_accel_m_s2], 3)
+        """sensed_states' draws per vehicle: attitude, gyro, velocity, accelerometer."""
+        self._mixer_thrust_row = mixer_matrix(params)[0]
         self._physics = QuadrotorPhysics(params, n)
         self._rate = RateController(params, n, inner_loop_hz)
         self._cascade = VelocityCascade(params)
@@ -280,23 +286,38 @@ class SimulatedSwarm:
         return list(self._contacts)
 
     def sensed_state(self, index: int) -> VehicleState:
-        """Noisy onboard estimate of vehicle `index` (its own Generator: reading it does not
-        change the simulated trajectory). accel_body_m_s2 is the specific force, body FLU."""
-        p, s, rng = self.params, self._state[index : index + 1], self._sensor_rng
-        on = self.noise
-        rot = quat_to_rotation(s[0, 6:10])
-        if s[0, 2] <= 0.0:
-            accel = rot.T @ np.array([0.0, 0.0, GRAVITY_M_S2])
-        else:
-            accel = specific_force_body(p, s)[0]
-        q = perturb_quaternions(s[:, 6:10], p.noise_attitude_rad if on else 0.0, rng,
-                                self.noise_shape)[0]
+        """Noisy onboard estimate of vehicle `index` (sensed_states([index])[0])."""
+        return self.sensed_states([index])[0]
 
-        def noisy(x: np.ndarray, sigma: float) -> np.ndarray:
-            return x + draw_noise(rng, sigma, (3,), self.noise_shape) if on else x.copy()
+    def sensed_states(self, indices: Sequence[int] | None = None) -> list[VehicleState]:
+        """Noisy onboard estimates of the vehicles `indices` (default: all), in that order,
+        from their own Generator (reading them does not change the simulated trajectory).
+        accel_body_m_s2 is the specific force, body FLU.
 
-        return VehicleState(
-            stamp_s=self.time_s, quaternion=q,
-            rates_body_rad_s=noisy(s[0, 10:13], p.noise_gyro_rad_s),
-            velocity_world_m_s=noisy(s[0, 3:6], p.noise_velocity_m_s),
-            accel_body_m_s2=noisy(accel, p.noise_accel_m_s2))
+        One batch, the same numbers as reading the vehicles one at a time: the draws are
+        taken per vehicle in the order attitude, gyro, velocity, accelerometer (3 each),
+        and each vehicle's thrust is its own (1, 4) @ (4,) product, as a single row's
+        (a batched matmul sums in another order, which changes the last bits)."""
+        rows = np.arange(self.n) if indices is None else np.asarray(indices, int)
+        p, s = self.params, self._state[rows]
+        accel = np.zeros((len(rows), 3))
+        w2 = s[:, OMEGA] * s[:, OMEGA]
+        thrust_row = self._mixer_thrust_row
+        for k in range(len(rows)):
+            accel[k, 2] = (w2[k : k + 1] @ thrust_row)[0] / p.mass_kg
+        grounded = s[:, 2] <= 0.0
+        if grounded.any():  # resting: the specific force is gravity's reaction, R^T e3 g
+            accel[grounded] = quat_to_rotation(s[grounded, 6:10])[:, 2, :] * GRAVITY_M_S2
+        quat, rates = s[:, 6:10].copy(), s[:, 10:13].copy()
+        velocity = s[:, 3:6].copy()
+        if self.noise:
+            noise = draw_noise(self._sensor_rng, self._sensor_sigmas, (len(rows), 12),
+                               self.noise_shape)
+            quat = quat_multiply(quat, rotation_vector_to_quaternion(noise[:, 0:3]))
+            rates += noise[:, 3:6]
+            velocity += noise[:, 6:9]
+            accel += noise[:, 9:12]
+        stamp_s = self.time_s
+        return [VehicleState(stamp_s=stamp_s, quaternion=quat[k], rates_body_rad_s=rates[k],
+                             velocity_world_m_s=velocity[k], accel_body_m_s2=accel[k])
+                for k in range(len(rows))]

@@ -244,3 +244,24 @@ def test_sensed_state_is_true_state_without_noise_and_noisy_with():
     noisy.advance(0.5)
     twin.advance(0.5)
     assert np.array_equal(noisy.positions_world, twin.positions_world)
+
+
+def test_sensed_states_batch_is_the_same_as_one_vehicle_at_a_time():
+    """The simulator senses every vehicle in one batch; the lock-step campaigns' recorded
+    results need the same numbers (and the same draw stream) as reading them one by one."""
+    for shape in ("gaussian", "uniform"):
+        one, batch = (SimulatedSwarm(VehicleParams(), 5, physics_dt_s=5e-3, seed=4,
+                                     noise_shape=shape) for _ in range(2))
+        starts = np.random.default_rng(2).normal(size=(5, 3)) + [0.0, 0.0, 2.0]
+        starts[0, 2] = 0.0  # one resting on the ground: gravity's reaction
+        for swarm in (one, batch):
+            swarm.reset_hover(starts, np.linspace(-1.0, 1.0, 5))
+        for _ in range(5):
+            one.advance(0.02)
+            batch.advance(0.02)
+            singles = [one.sensed_state(i) for i in range(5)]
+            for a, b in zip(singles, batch.sensed_states(), strict=True):
+                for name in ("quaternion", "rates_body_rad_s", "velocity_world_m_s",
+                             "accel_body_m_s2"):
+                    assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert not np.array_equal(singles[1].rates_body_rad_s, one.rates_body[1])  # noisy
