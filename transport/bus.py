@@ -136,8 +136,10 @@ class Bus:
 
         polled: the samples wait in a ring of `capacity` (the oldest dropped) until the
         returned Subscription's drain(), which runs all of the above on the caller's thread
-        (a control loop that reads a stream once per step); else each sample is handled on
-        its subscriber's own Python thread as it arrives.
+        (a control loop that reads a stream once per step); else each sample is handled as
+        it arrives, on the Zenoh thread that received it (`Callback(indirect=False)`: no
+        Python thread per subscriber, so no thread wake-up and GIL hand-off per sample; a
+        callback must therefore be short and never wait on the session).
         """
 
         tracker = SequenceTracker()
@@ -164,7 +166,8 @@ class Bus:
                                                    zenoh.handlers.RingChannel(capacity))
             self._subscribers.append(ring)
             return Subscription(self, ring, key_expr, on_sample)
-        subscriber = self.session.declare_subscriber(key_expr, on_sample)
+        subscriber = self.session.declare_subscriber(
+            key_expr, zenoh.handlers.Callback(on_sample, indirect=False))
         self._subscribers.append(subscriber)
         return Subscription(self, subscriber, key_expr)
 
