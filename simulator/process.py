@@ -3,7 +3,10 @@
 Publishes one sensor frame per vehicle, sim/<id>/bearings (SimBearings, default 50 Hz, the
 agents' control rate: each sample releases a control step): its emulated bearings ((7) or
 camera frame, noise, dropout, field of view) and its onboard state (with the optional
-yaw-estimate bias), so the step a frame releases has both fresh; and
+yaw-estimate bias), so the step a frame releases has both fresh. The vehicles' frames are
+spread over the period (vehicle k at k / n of it, to the physics tick), so the agents' steps
+do not all start at once on a shared machine: each frame is sensed and stamped when it is
+sent. And
 sim/mocap (30 Hz truth, for the ground station only). Takes sim/<id>/command (thrust and
 body rates) for the direct `zenoh` backend. A vehicle whose commands stop for
 command_timeout_s holds level and descends slowly, as PX4 would; a fresh command resumes it.
@@ -37,6 +40,8 @@ from transport.bus import Bus
 from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("simulator")
+FRAME_DUE_TOLERANCE_S = 1e-9
+"""A frame due within this of the physics time is due now (float sums of the period)."""
 
 
 @dataclass(frozen=True)
@@ -207,17 +212,24 @@ class SimProcess:
                         contact.distance_m)
         self._contacts_logged = len(contacts)
 
-    def publish_frames(self, now: float) -> None:
-        """One SimBearings per vehicle: its emulated bearings and its onboard state (with the
-        optional yaw-estimate bias), the sensor frame that releases its agent's step. The
-        states are sensed in one batch (SimulatedSwarm.sensed_states)."""
+    def frame_offsets_s(self) -> np.ndarray:
+        """When in each frame period each vehicle's frame is due: spread evenly over the
+        period (vehicle k at k / n of it), so that the agents' steps, which the frames
+        release, do not all want the CPU at once when the swarm shares a machine."""
+        return np.arange(len(self.ids)) / (len(self.ids) * self.options.bearing_hz)
+
+    def publish_frames(self, indices: np.ndarray) -> None:
+        """One SimBearings per vehicle in `indices`: its emulated bearings and its onboard
+        state (with the optional yaw-estimate bias), the sensor frame that releases its
+        agent's step, stamped when it is built (after the physics it reports)."""
         o = self.options
         sigma = self.params.noise_bearing if o.bearing_noise is None else o.bearing_noise
         with self._lock:
             edges, wanted = self.edges, self._wanted
         swarm = self.swarm
-        quaternions = swarm.quaternions
-        measured = emulate_bearings(swarm.positions_world, quaternions, edges,
+        now = time.time()
+        observing = edges[np.isin(edges[:, 0], indices)]
+        measured = emulate_bearings(swarm.positions_world, swarm.quaternions, observing,
                                     frame=o.bearing_frame, noise_sigma=sigma if o.noise else 0.0,
                                     dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,
                                     stamp_s=now)
@@ -226,7 +238,7 @@ class SimProcess:
         for x in measured:
             by_observer.setdefault(x.observer, []).append(x)
         ids, publishers, biases = self.ids, self._publishers["bearings"], self._biases
-        for index, sensed in enumerate(swarm.sensed_states()):
+        for index, sensed in zip(indices.tolist(), swarm.sensed_states(indices), strict=True):
             own = by_observer.get(index, ())
             targets = tuple(ids[x.target] for x in own)
             state = apply_yaw_bias(sensed, float(biases[index]))
@@ -253,26 +265,30 @@ class SimProcess:
         advanced to the loop's time (a lag beyond max_catch_up_s is dropped and counted in
         the loop's slipped_s, never caught up in one burst) and what is due is published."""
         o = self.options
-        periods = {"bearings": 1 / o.bearing_hz, "mocap": 1 / o.mocap_hz}
-        due = dict.fromkeys(periods, 0.0)
+        frame_period, mocap_period = 1 / o.bearing_hz, 1 / o.mocap_hz
+        frame_due = self.frame_offsets_s()
+        mocap_due = 0.0
 
         def tick() -> bool:
-            now = time.time()
+            nonlocal mocap_due
             if self.endpoint is not None:
                 self.endpoint.pump(time.monotonic())
             else:
-                self.apply_commands(now)
+                self.apply_commands(time.time())
             lag = self.loop.loop_time_s() * o.speed - self.swarm.time_s
             if lag > 0.0:
                 self.swarm.advance(lag)
             t = self.swarm.time_s
-            if t >= due["bearings"]:
+            due = np.flatnonzero(frame_due <= t + FRAME_DUE_TOLERANCE_S)
+            if len(due):
                 self.log_new_crashes()
-                self.publish_frames(now)
-                due["bearings"] = t + periods["bearings"]
-            if t >= due["mocap"]:
+                self.publish_frames(due)
+                frame_due[due] += frame_period
+                behind = np.maximum(np.ceil((t - frame_due) / frame_period), 0.0)
+                frame_due[:] += behind * frame_period  # after a stall: skipped, phases kept
+            if t >= mocap_due:
                 self.publish_mocap()
-                due["mocap"] = t + periods["mocap"]
+                mocap_due = t + mocap_period
             return duration_s is None or t < duration_s
 
         self.loop.run(stop, tick)

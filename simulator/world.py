@@ -289,7 +289,8 @@ class SimulatedSwarm:
         """Noisy onboard estimate of vehicle `index` (sensed_states([index])[0])."""
         return self.sensed_states([index])[0]
 
-    def sensed_states(self, indices: Sequence[int] | None = None) -> list[VehicleState]:
+    def sensed_states(self, indices: Sequence[int] | np.ndarray | None = None
+                      ) -> list[VehicleState]:
         """Noisy onboard estimates of the vehicles `indices` (default: all), in that order,
         from their own Generator (reading them does not change the simulated trajectory).
         accel_body_m_s2 is the specific force, body FLU.

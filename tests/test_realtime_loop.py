@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
 import pytest
 
 from transport.realtime import RealTimeLoop, Trigger
@@ -143,16 +144,32 @@ def test_each_sample_releases_a_step_at_once_and_the_timer_takes_over_when_they_
     assert loop.overruns == 2 and loop.slipped_s == pytest.approx(0.36)
 
 
+def test_a_sensor_at_the_rate_whose_period_jitters_is_rarely_held_back() -> None:
+    # samples at 50 Hz whose every period is 16-24 ms (a random walk around the rate, the
+    # worst case for a bucket at the rate): more than 90 % of the steps start when their
+    # sample arrives (6.5 % held back here; the earlier bucket of 1.5 ticks: 34 %)
+    held_back = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        arrivals = np.cumsum(0.02 + rng.uniform(-0.004, 0.004, 150))
+        loop, started = run_triggered(list(arrivals), 0.002, 140)
+        on_arrival = np.isclose(np.array(started)[:, None], arrivals[None, :], atol=1e-9)
+        held_back += len(started) - int(on_arrival.any(axis=1).sum())
+        assert loop.timer_ticks == 0
+    assert held_back < 0.10 * 20 * 140
+
+
 def test_samples_faster_than_the_rate_run_at_the_rate_and_a_late_step_is_a_miss() -> None:
-    # two samples 5 ms apart after a 20 ms pause: the bucket has 1.5 ticks; the second waits
-    # until it holds one again (0.75 tick at 25 ms: 5 ms more)
+    # two samples 5 ms apart: the second waits for the minimum spacing (0.5 periods)
     loop, started = run_triggered([0.02, 0.025], 0.002, 2)
     assert started == pytest.approx([0.02, 0.03])
     assert loop.timer_ticks == 0 and loop.overruns == 0
-    # a 100 Hz sensor: after the burst credit, the steps run at 50 Hz
-    loop, started = run_triggered([0.005 + 0.01 * k for k in range(1, 41)], 0.002, 20)
-    assert started[:3] == pytest.approx([0.015, 0.025, 0.045])
-    assert started[-1] - started[2] == pytest.approx(0.02 * 17)
+    # a 100 Hz sensor: steps 0.5 periods apart while the bucket's credit lasts, then at
+    # the rate (50 Hz): never faster than the rate for long
+    loop, started = run_triggered([0.005 + 0.01 * k for k in range(1, 81)], 0.002, 30)
+    gaps = np.diff(started)
+    assert gaps.min() >= 0.01 - 1e-9
+    assert gaps[-10:] == pytest.approx([0.02] * 10)
     assert loop.timer_ticks == 0 and loop.overruns == 0
     # a step that ends more than a period after its sample is a deadline miss
     loop, _ = run_triggered([0.02, 0.04], 0.025, 2)

@@ -14,26 +14,43 @@ loop time = wall time since start - slipped_s.
 - tick() returning False ends the loop.
 
 `run_on_trigger(stop, tick, trigger)` is the event-driven form (the agent: a control step per
-new own-bearing sample): tick() runs when `trigger` was set, at most at the loop's rate (a
-token bucket with 1.5 ticks of credit absorbs a sample's jitter), and by the timer fallback
+new own-bearing sample): tick() runs when `trigger` was set, at most at the loop's rate
+(ticks at least 0.5 periods apart, and a token bucket with 4 ticks of credit: a sample's
+jitter does not hold its step back), and by the timer fallback
 when no trigger came within fallback_after_s (1.5 periods) of the previous tick, then every
 period while none comes (counted in `timer_ticks`). A tick that ends more than max_lag_s
 after its deadline adds the lateness to `slipped_s` (a stall). A tick that
 ends more than one period after what released it (the trigger's newest set() since the last
 tick: the sample the tick uses; or the fallback's due time) is an overrun.
+
+Both set the process's GIL switch interval to 0.5 ms (hand_the_gil_over_quickly): the
+callbacks that feed a loop run on Zenoh's threads and must not wait CPython's default 5 ms
+for the loop's thread to let go of the GIL.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable
 
 EARLY_TOLERANCE_S = 1e-6
-BURST_TICKS = 1.5
-"""run_on_trigger's token bucket: at most this many ticks' worth of credit (jitter)."""
 """A tick this close to its due time is the scheduled one (clocks are not exact)."""
+MIN_STEP_SPACING = 0.5
+"""run_on_trigger: a tick starts at least this many periods after the previous one."""
+BURST_TICKS = 4.0
+"""run_on_trigger's token bucket: at most this many ticks' worth of credit."""
+GIL_SWITCH_INTERVAL_S = 5e-4
+"""A process that runs a loop asks CPython to hand the GIL over after 0.5 ms (its default:
+5 ms), so a Zenoh callback (a command at the simulator, a sensor frame at an agent) waits at
+most that long for a busy loop thread (docs/runtime.md, sixth pass)."""
+
+
+def hand_the_gil_over_quickly() -> None:
+    """sys.setswitchinterval(GIL_SWITCH_INTERVAL_S), unless the process asked for less."""
+    sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
 
 
 class Trigger:
@@ -90,6 +107,7 @@ class RealTimeLoop:
             wait: Callable[[float], object] | None = None) -> None:
         """tick() at the rate until stop is set (or tick returns False)."""
         wait = wait or stop.wait
+        hand_the_gil_over_quickly()
         self._start = self._clock()
         due = 0.0
         while not stop.is_set():
@@ -113,16 +131,22 @@ class RealTimeLoop:
         return due
 
     def run_on_trigger(self, stop: threading.Event, tick: Callable[[], bool | None],
-                       trigger: Trigger, *, burst: float = BURST_TICKS,
-                       fallback_after_s: float | None = None,
+                       trigger: Trigger, *, min_spacing: float = MIN_STEP_SPACING,
+                       burst: float = BURST_TICKS, fallback_after_s: float | None = None,
                        wait: Callable[[float], object] | None = None) -> None:
         """tick() on each trigger, at most at the rate, or by the timer when triggers stop.
 
-        The rate limit is a token bucket: a token per period, at most `burst` (1.5) of them,
-        a tick takes one. A sample a little early (jitter) runs at once; samples faster than
-        the rate run at the rate. `wait(timeout_s)` (default stop.wait) is its sleep."""
+        The rate limit has two parts. A tick starts at least `min_spacing` (0.5) periods
+        after the previous one, and takes a token from a bucket that gains one per period
+        and holds at most `burst` (4). A sample on time, or a little early (jitter), so
+        runs at once, whenever the previous step started: a bucket of 1.5, tried before,
+        sat empty at a sensor's own rate and held a third of the steps back by the jitter.
+        Samples faster than the rate run every 0.5 periods until the bucket is empty, then
+        at the rate. `wait(timeout_s)` (default stop.wait) is its sleep."""
         wait = wait or stop.wait
         fallback = 1.5 * self.period_s if fallback_after_s is None else fallback_after_s
+        spacing = min_spacing * self.period_s
+        hand_the_gil_over_quickly()
         self._start = self._clock()
         last = -math.inf
         after = fallback  # the timer's wait after the last tick: 1.5 periods, then 1 period
@@ -133,10 +157,12 @@ class RealTimeLoop:
             fired = trigger.wait(max(due - now, 0.0))
             now = self._clock()
             tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
-            if fired and tokens < 1.0:
-                wait((1.0 - tokens) * self.period_s)
-                now = self._clock()
-                tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
+            if fired:
+                ready_s = max(last + spacing, now + max(1.0 - tokens, 0.0) * self.period_s)
+                if ready_s > now:
+                    wait(ready_s - now)
+                    now = self._clock()
+                    tokens, refilled = min(burst, tokens + (now - refilled) / self.period_s), now
             if stop.is_set():
                 return
             tokens = max(tokens - 1.0, 0.0)
