@@ -94,9 +94,9 @@ class SimProcess:
         self.spec = spec
         self.ids = list(spec.ids)
         self.edges = spec.edges.copy()
-        self._wanted = self._targets_by_observer(self.edges)
-        """Per vehicle index: the ids it should measure (a frame's `missing` are those
-        it did not see), made when the edges change, not per frame."""
+        self._wanted, self._edges_of = self._by_observer(self.edges)
+        """Per vehicle index: the ids it should measure (a frame's `missing` are those it
+        did not see) and its rows of the edges, made when the edges change, not per frame."""
         self.bus = bus
         self.params = params
         self.options = options
@@ -170,9 +170,10 @@ class SimProcess:
             self.stats.latencies_ms.append(
                 1e3 * (match.received_s - match.record.source_bearing_s))
 
-    def _targets_by_observer(self, edges: np.ndarray) -> list[tuple[int, ...]]:
-        return [tuple(self.ids[int(j)] for i, j in edges.tolist() if i == index)
-                for index in range(len(self.ids))]
+    def _by_observer(self, edges: np.ndarray
+                     ) -> tuple[list[tuple[int, ...]], list[np.ndarray]]:
+        rows = [np.flatnonzero(edges[:, 0] == index) for index in range(len(self.ids))]
+        return [tuple(self.ids[int(j)] for j in edges[r, 1]) for r in rows], rows
 
     def _on_formation(self, msg: m.FormationRef, _key: str) -> None:
         if set(msg.ids) != set(self.ids):
@@ -182,7 +183,7 @@ class SimProcess:
         with self._lock:
             self.edges = np.array([[self.ids.index(i), self.ids.index(j)]
                                    for i, j in msg.edges], int).reshape(-1, 2)
-            self._wanted = self._targets_by_observer(self.edges)
+            self._wanted, self._edges_of = self._by_observer(self.edges)
 
     def apply_commands(self, now: float) -> None:
         with self._lock:
@@ -225,10 +226,10 @@ class SimProcess:
         o = self.options
         sigma = self.params.noise_bearing if o.bearing_noise is None else o.bearing_noise
         with self._lock:
-            edges, wanted = self.edges, self._wanted
+            edges, wanted, edges_of = self.edges, self._wanted, self._edges_of
         swarm = self.swarm
         now = time.time()
-        observing = edges[np.isin(edges[:, 0], indices)]
+        observing = edges[np.concatenate([edges_of[i] for i in indices.tolist()])]
         measured = emulate_bearings(swarm.positions_world, swarm.quaternions, observing,
                                     frame=o.bearing_frame, noise_sigma=sigma if o.noise else 0.0,
                                     dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,

@@ -55,16 +55,14 @@ def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.n
     edges = np.asarray(edges, int).reshape(-1, 2)
     if len(edges) == 0:
         return []
-    delta_world = positions[edges[:, 1]] - positions[edges[:, 0]]
-    unit_world = delta_world / np.linalg.norm(delta_world, axis=1, keepdims=True)
-    rot = quat_to_rotation(quaternions[edges[:, 0]])
-    body = np.einsum("eji,ej->ei", rot, unit_world)  # R^T u
-    if frame == "yaw":
-        bearings = edge_bearings(positions, np.asarray(yaw_from_quaternion(quaternions)), edges)
-    else:
+    body = _camera_bearings(positions, quaternions, edges) \
+        if frame == "body" or fov_deg is not None else None  # only for a camera or a cone
+    if frame == "body" and body is not None:
         bearings = body
+    else:
+        bearings = edge_bearings(positions, np.asarray(yaw_from_quaternion(quaternions)), edges)
     keep = np.ones(len(edges), bool)
-    if fov_deg is not None:
+    if fov_deg is not None and body is not None:
         keep &= body[:, 0] >= np.cos(np.radians(fov_deg) / 2.0)
     if noise_sigma > 0.0:
         noise = draw_noise(_require_rng(rng, "bearing noise"), noise_sigma, bearings.shape,
@@ -76,6 +74,14 @@ def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.n
         keep &= _require_rng(rng, "bearing dropout").random(len(edges)) >= dropout
     return [BearingMeasurement(int(i), int(j), bearings[k].copy(), stamp_s, frame)
             for k, (i, j) in enumerate(edges) if keep[k]]
+
+
+def _camera_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.ndarray
+                     ) -> np.ndarray:
+    """What each observer's body-fixed camera sees along `edges`: R(q_i)^T u_ij."""
+    delta_world = positions[edges[:, 1]] - positions[edges[:, 0]]
+    unit_world = delta_world / np.linalg.norm(delta_world, axis=1, keepdims=True)
+    return np.einsum("eji,ej->ei", quat_to_rotation(quaternions[edges[:, 0]]), unit_world)
 
 
 def rotation_vector_to_quaternion(rotation_vector: np.ndarray) -> np.ndarray:
