@@ -34,7 +34,7 @@ from formation.cache import new_run_dir
 from formation.spec import load_formation
 from launcher.estop_probe import measure_estop
 from launcher.report import SwarmObserver
-from launcher.swarm import AGENT_NICE, SwarmPlan, run_swarm
+from launcher.swarm import SwarmPlan, run_swarm
 from launcher.swarm_cli import resolve_swarm_formation
 from transport.lifecycle import stop_on_signals
 
@@ -110,15 +110,13 @@ def _worst_ms(latencies: dict[int, float | None]) -> float | None:
 
 
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
-              stop: threading.Event, zenoh_mode: str = "peer",
-              agent_nice: int = AGENT_NICE) -> dict:
+              stop: threading.Event, zenoh_mode: str = "peer") -> dict:
     log_dir = new_run_dir(f"bench-swarm-{n}")
     path = resolve_swarm_formation(None, n, log_dir)
     plan = SwarmPlan(spec_path=path, spec=load_formation(path), duration_s=duration_s,
                      controller=controller, vehicle=vehicle, log_dir=log_dir,
                      listen=f"tcp/127.0.0.1:{free_tcp_port()}",
-                     mavlink_base_port=30000 + 64 * (n % 100), zenoh_mode=zenoh_mode,
-                     agent_nice=agent_nice)
+                     mavlink_base_port=30000 + 64 * (n % 100), zenoh_mode=zenoh_mode)
     sampler = FlightSampler(log_dir)
     estop: dict[int, float | None] = {}
 
@@ -143,7 +141,6 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
     control_per_agent = sum(control_cpu) / max(len(control_cpu), 1)
     solver_per_agent = sum(solve) / max(len(solve), 1)
     return {"agents": n, "vehicle": vehicle, "zenoh_mode": zenoh_mode, "flight_s": wall,
-            "agent_nice": agent_nice,
             "deadline_misses": misses,
             "missed_share": misses / ticks, "timer_ticks": timer,
             "solve_ms_p50": p50, "solve_ms_p95": p95, "solve_ms_p99": p99,
@@ -197,9 +194,6 @@ def bench_swarm(
                                           "_step_python, _io, _non_solver), "
                                           "received_per_agent_per_s, sim_slip_s, "
                                           "final_error_deg, load_avg_1min, ...) here."),
-    agent_nice: int = typer.Option(AGENT_NICE, min=0, max=19, help="The agents run this "
-                                   "much nicer than the simulator (formation swarm "
-                                   "--agent-nice; 0: the same priority)."),
 ) -> None:
     """Fly headless swarms of each size; print misses, timer steps, solve and latency
     percentiles, CPU per agent (solver + the control step's Python + I/O, and the
@@ -216,7 +210,7 @@ def bench_swarm(
         if stop.is_set():
             break
         console.print(f"flying {n} agents for {duration:.0f} s ...")
-        rows.append(bench_one(n, duration, controller, vehicle, stop, zenoh_mode, agent_nice))
+        rows.append(bench_one(n, duration, controller, vehicle, stop, zenoh_mode))
     console.print(_table(rows, controller, vehicle))
     if json_file:
         json_file.write_text(json.dumps(rows, indent=1))

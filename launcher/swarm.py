@@ -41,8 +41,6 @@ AGENT_GRACE_S = {"zenoh": 4.0, "mavsdk": 35.0}
 """SIGTERM -> exit of an agent. mavsdk: it lands first (PX4 descends at MPC_LAND_SPEED, 0.7 m/s;
 MavsdkConfig.land_timeout_s 30 s covers 20 m), then disarms (disarm_timeout_s 3 s)."""
 SIM_GRACE_S = 4.0
-AGENT_NICE = 5
-"""How much nicer than the simulator the agents run (SwarmPlan.agent_nice)."""
 KILL_WAIT_S = 2.0
 
 
@@ -78,21 +76,6 @@ class SwarmPlan:
     """The ground station runs in the foreground (the pilot's terminal: its input and
     monitor); the flight ends when it exits, when every agent has landed after flying, or
     at the duration."""
-    agent_nice: int = AGENT_NICE
-    """The agents run this much nicer than the simulator and the ground station (0: the
-    same priority). The simulator plays the physical world, which never waits for the
-    computers that fly in it: on a machine the whole swarm shares, a simulator that the
-    agents starve slips (loses time), and the agents fly on a world that stutters."""
-
-
-def _nicer_by(increment: int) -> Callable[[], None] | None:
-    """A Popen preexec_fn lowering the child's priority by `increment` (None for 0)."""
-    if increment <= 0:
-        return None
-    def lower() -> None:
-        os.nice(increment)
-
-    return lower
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -127,10 +110,9 @@ class Swarm:
         log = open(self.log_dir / f"{name.replace('/', '-')}.log", "w")  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         args = [*args, *self._secure_args(name)]
-        nicer = _nicer_by(self.plan.agent_nice if name.startswith("agent-") else 0)
         child = subprocess.Popen(formation_command(*args), stdout=None if foreground else log,
                                  stderr=log if foreground else subprocess.STDOUT,
-                                 env=env, start_new_session=True, preexec_fn=nicer)
+                                 env=env, start_new_session=True)
         self.children[name] = child
         return child
 

@@ -15,7 +15,7 @@ from formation.generate import generated_formation, write_formation
 from formation.metrics import describe_error
 from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmObserver, SwarmReport
-from launcher.swarm import AGENT_NICE, SwarmPlan, run_swarm
+from launcher.swarm import SwarmPlan, run_swarm
 from transport.lifecycle import stop_on_signals
 
 FIG4 = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
@@ -118,10 +118,6 @@ def swarm(
         "runs in this terminal (monitor and keys) until Ctrl-C, until every agent has landed "
         "('l'), or --duration."),
     mapping: Path | None = typer.Option(None, help="Joystick mapping TOML (--input joystick)."),
-    agent_nice: int = typer.Option(
-        AGENT_NICE, min=0, max=19, help="Run the agents this much nicer than the simulator "
-        "(the simulated world must not be starved by the agents that fly in it; 0: the "
-        "same priority)."),
 ) -> None:
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
@@ -162,7 +158,7 @@ def swarm(
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
                      mavlink_base_port=mavlink_base_port, secure_dir=secure,
                      view_args=view_args, piloted=piloted is not None,
-                     zenoh_mode=zenoh_mode, agent_nice=agent_nice)
+                     zenoh_mode=zenoh_mode)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     if view:

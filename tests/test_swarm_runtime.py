@@ -15,7 +15,6 @@ import pytest
 from formation.metrics import THRESHOLD_DEG
 from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmReport
-from launcher.swarm import AGENT_NICE
 from protocol import SCHEMA_VERSION, keys
 from tests.conftest import free_port
 from tests.swarm_observer import flying_swarm, pid_alive
@@ -54,8 +53,6 @@ def test_swarm_converges_survives_garbage_and_a_killed_agent_then_stops_cleanly(
             "--seed", "3")
     with flying_swarm(tmp_path, SPEC, *args, port=free_port()) as (swarm, watcher):
         pids = swarm.pids()
-        nice = {name: os.getpriority(os.PRIO_PROCESS, pid) for name, pid in pids.items()}
-        assert nice["agent-0"] == nice["sim"] + AGENT_NICE == nice["gs"] + AGENT_NICE, nice
         converge_s = watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 15,
                                         "mean error <= 5 deg")
         print(f"converged to 5 deg in {converge_s:.1f} s")
