@@ -9,10 +9,11 @@ system time of each agent process) split into the solver (the status's solve_s: 
 time around each NMPC solve, agent/solver_clock.py), the Python around it in the control
 step (control_cpu_s - solve_s) and the rest (I/O: receiving, sending, publishing, Zenoh's
 threads); "non-solver" is the whole process minus the solver. Also received samples/s per
-agent, the simulator's CPU and slip, the final error, and the load average (other sessions
-may share the machine). After each flight (outside the measured window) it sends one
-`emergency_stop` and prints when the last vehicle's braking command arrived
-(launcher/estop_probe.py).
+agent, the simulator's CPU and slip over the flight (from the stats file it rewrites every
+second; the slip since its start, mostly while the agents start, beside it), the final error,
+and the load average (other sessions may share the machine). After each flight (outside the
+measured window) it sends one `emergency_stop` and prints when the last vehicle's braking
+command arrived (launcher/estop_probe.py).
 """
 
 from __future__ import annotations
@@ -72,6 +73,7 @@ class FlightSampler:
                and (c := _process_cpu_s(pid)) is not None}
         statuses = dict(observer.statuses)
         return {"t": time.monotonic(), "cpu": cpu, "load": os.getloadavg()[0],
+                "sim_slip": _sim_slip_s(self.log_dir / "sim-stats.json"),
                 "misses": {i: s.deadline_misses for i, s in statuses.items()},
                 "control_cpu": {i: s.control_cpu_s for i, s in statuses.items()},
                 "solve": {i: s.solve_s for i, s in statuses.items()},
@@ -84,6 +86,14 @@ class FlightSampler:
         if self.start is None:
             self.start = snap
         self.end = snap
+
+
+def _sim_slip_s(stats_path: Path) -> float | None:
+    """The simulator's slipped time so far, from the stats file it rewrites every second."""
+    try:
+        return float(json.loads(stats_path.read_text())["slipped_s"])
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def _delta(start: dict, end: dict, name: str) -> dict:
@@ -150,11 +160,18 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
             "cpu_per_agent_io": cpu_per_agent - control_per_agent,
             "cpu_per_agent_non_solver": cpu_per_agent - solver_per_agent,
             "received_per_agent_per_s": sum(received) / max(len(received), 1),
-            "sim_cpu": cpu.get("sim", 0.0) / wall, "sim_slip_s": report.sim_slipped_s,
+            "sim_cpu": cpu.get("sim", 0.0) / wall,
+            "sim_slip_s": None if start["sim_slip"] is None or end["sim_slip"] is None
+            else end["sim_slip"] - start["sim_slip"],
+            "sim_slip_since_start_s": report.sim_slipped_s,
             "final_error_deg": report.final_error_deg,
             "estop_ms": {str(i): None if v is None else 1e3 * v for i, v in estop.items()},
             "estop_ms_worst": _worst_ms(estop),
             "load_avg_1min": [start["load"], end["load"]], "cores": psutil.cpu_count()}
+
+
+def _seconds(value: float | None) -> str:
+    return "?" if value is None else f"{value:.2f} s"
 
 
 def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
@@ -162,7 +179,7 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
     for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
                    "latency p50/p99 ms",
                    "CPU/agent solver + step py + I/O = non-solver", "recv/s/agent",
-                   "sim CPU, slip", "final error deg", "e-stop -> all braking ms",
+                   "sim CPU, slip in flight", "final error deg", "e-stop -> all braking ms",
                    "load avg"):
         table.add_column(column, justify="right")
     for r in rows:
@@ -174,7 +191,8 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
             f"{100 * r['cpu_per_agent_solver']:.1f} + {100 * r['cpu_per_agent_step_python']:.1f}"
             f" + {100 * r['cpu_per_agent_io']:.1f} = {100 * r['cpu_per_agent_non_solver']:.1f} %",
             f"{r['received_per_agent_per_s']:.0f}",
-            f"{100 * r['sim_cpu']:.0f} %, {r['sim_slip_s'] or 0:.2f} s",
+            f"{100 * r['sim_cpu']:.0f} %, {_seconds(r['sim_slip_s'])} "
+            f"({r['sim_slip_since_start_s'] or 0:.1f} s since its start)",
             f"{r['final_error_deg'] if r['final_error_deg'] is not None else float('nan'):.2f}",
             "not all" if r["estop_ms_worst"] is None else f"{r['estop_ms_worst']:.0f}",
             f"{r['load_avg_1min'][0]:.1f} -> {r['load_avg_1min'][1]:.1f}")

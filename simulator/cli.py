@@ -94,7 +94,7 @@ def sim(
     process = SimProcess(spec, positions, yaws, bus, params, options)
     log.info("simulating %d vehicles of %s at %.1fx real time", spec.n, spec.name, speed)
     try:
-        process.run(stop, duration)
+        process.run(stop, duration, stats_out)
     finally:
         process.close()
         if stats_out:

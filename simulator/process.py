@@ -40,6 +40,8 @@ from transport.bus import Bus
 from transport.realtime import RealTimeLoop
 
 LOG = logging.getLogger("simulator")
+STATS_EVERY_S = 1.0
+"""SimProcess.run(stats_path=...): how often the stats file is rewritten (loop time)."""
 FRAME_DUE_TOLERANCE_S = 1e-9
 """A frame due within this of the physics time is due now (float sums of the period)."""
 
@@ -259,8 +261,11 @@ class SimProcess:
                                       positions=self.swarm.positions_world.copy(),
                                       yaws=yaws, missing=())
 
-    def run(self, stop: threading.Event, duration_s: float | None = None) -> None:
-        """Advance in real time (x speed) until stop; publish at the configured rates.
+    def run(self, stop: threading.Event, duration_s: float | None = None,
+            stats_path: Path | None = None) -> None:
+        """Advance in real time (x speed) until stop; publish at the configured rates; with
+        a stats_path, write the stats there every STATS_EVERY_S of loop time (a benchmark
+        reads the slip over its own window from them).
 
         One transport.realtime loop: every tick_s the commands are applied, the physics is
         advanced to the loop's time (a lag beyond max_catch_up_s is dropped and counted in
@@ -268,10 +273,10 @@ class SimProcess:
         o = self.options
         frame_period, mocap_period = 1 / o.bearing_hz, 1 / o.mocap_hz
         frame_due = self.frame_offsets_s()
-        mocap_due = 0.0
+        mocap_due = stats_due = 0.0
 
         def tick() -> bool:
-            nonlocal mocap_due
+            nonlocal mocap_due, stats_due
             if self.endpoint is not None:
                 self.endpoint.pump(time.monotonic())
             else:
@@ -290,6 +295,9 @@ class SimProcess:
             if t >= mocap_due:
                 self.publish_mocap()
                 mocap_due = t + mocap_period
+            if stats_path is not None and self.loop.loop_time_s() >= stats_due:
+                self.write_stats(stats_path)
+                stats_due = self.loop.loop_time_s() + STATS_EVERY_S
             return duration_s is None or t < duration_s
 
         self.loop.run(stop, tick)
@@ -313,4 +321,7 @@ class SimProcess:
             overruns=loop.overruns, slipped_s=loop.slipped_s * self.options.speed)
 
     def write_stats(self, path: Path) -> None:
-        path.write_text(self.stats_summary().to_json())
+        """The stats as JSON, replaced atomically (a reader never sees half a file)."""
+        partial = path.with_name(path.name + ".partial")
+        partial.write_text(self.stats_summary().to_json())
+        partial.replace(path)
