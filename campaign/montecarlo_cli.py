@@ -214,7 +214,8 @@ def montecarlo(
         "mode itself in the simulated vehicle at the inner-loop rate (simulator/authors_loop.py; "
         "moments to the mixer, no rate loop), with the helpers of their last commit 4f4d891; "
         "authors-784aa3c: the same with the helpers it was written against. Under authors* "
-        "the MPC keeps the shipped rate loop.")),
+        "the MPC's thrust and body rates go through their rate mode 5 (moments 0.5 (w_d - "
+        "w), to the mixer).")),
     collision_avoidance: str = _SOFT["collision_avoidance"],
     min_distance: float = _SOFT["min_distance"],
     fov_deg: float | None = _SOFT["fov_deg"],

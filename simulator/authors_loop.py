@@ -26,6 +26,10 @@ readable here): thrust clipped to [thrust_min_n, thrust_max_n] = [2.5, 16.2] N a
 moment to +-MOMENT_LIMIT_NM. No tilt limit, no rate loop: the moments go to the mixer
 (simulator/mixer.py) and the rotors, as the moments of their mode 6 do.
 
+A thrust and body-rate command (the MPC's) goes through their mode 5 under the same loop
+(`authors_rate_mode`): moments = 0.5 (omega_d - omega) (control.attitude_rate.kp), saturated
+the same way, straight to the mixer: no filter, no D term, no feed-forward.
+
 Ported as written, with three consequences a reader should know (docs/results.md, "Third
 pass"):
 - `saturateThrust` solves m^2 a^2 + b a + c = 0 with b = -2 m^2 g cos(theta + pi/2) =
@@ -67,6 +71,8 @@ ATTITUDE_D_GAIN = 0.1
 """control.attitude.kd (N m per rad/s; k_o)."""
 YAW_MOMENT_SCALE = 0.1
 """droneControl.m mode 2: moments(3) = 0.1 (moments(3) + k_a (yawrate_d - omega(3)))."""
+RATE_P_GAIN = 0.5
+"""control.attitude_rate.kp (N m per rad/s): their mode 5, moments = kp (omega_d - omega)."""
 
 
 def rz_helper(angle: np.ndarray, helpers: str) -> np.ndarray:
@@ -150,6 +156,16 @@ def attitude_moments(q_des: np.ndarray, quaternion: np.ndarray, rates_body: np.n
     """doAttitudeControl: k_a sign(q_err_w) q_err_xyz - k_o w, q_err = q_d (x) q* (N m)."""
     q_err = quat_multiply(q_des, quat_conjugate(quaternion))
     return k_a * np.sign(q_err[:, 0:1]) * q_err[:, 1:4] - k_o * rates_body
+
+
+def authors_rate_mode(params: VehicleParams, thrust_n: np.ndarray, rates_sp_rad_s: np.ndarray,
+                      gyro_rad_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Their mode 5 ("Thrust/BodyRate - F_B"): thrust as commanded, moments
+    RATE_P_GAIN (omega_d - omega), no feed-forward, no filter, no D term; saturated as their
+    mode 2's ((n,) thrust N, (n, 3) moments N m)."""
+    moments = RATE_P_GAIN * (np.asarray(rates_sp_rad_s, float) - gyro_rad_s)
+    return (np.clip(thrust_n, params.thrust_min_n, params.thrust_max_n),
+            np.clip(moments, -MOMENT_LIMIT_NM, MOMENT_LIMIT_NM))
 
 
 class AuthorsVelocityLoop:

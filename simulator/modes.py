@@ -28,7 +28,8 @@ class VelocityLoop(StrEnum):
     """formation/cascade.py into the PX4-like rate loop (simulator/rate_control.py)."""
     AUTHORS = "authors"
     """The authors' droneControl.m mode 2 with the helpers of their last commit, 4f4d891
-    (simulator/authors_loop.py): moments to the mixer, no rate loop."""
+    (simulator/authors_loop.py): moments to the mixer, no rate loop; THRUST_RATES commands
+    through their mode 5 (moments = 0.5 (omega_d - omega)), also straight to the mixer."""
     AUTHORS_784AA3C = "authors-784aa3c"
     """The same with the helpers droneControl.m was written against (commit 784aa3c)."""
 

@@ -4,7 +4,8 @@ Each vehicle holds one command mode (simulator/modes.py CommandMode) until it is
 - thrust_rates:  ThrustRates -> PX4-like rate loop (simulator/rate_control.py);
 - velocity:      VelocityYawRate (yaw-frame velocity) -> cascade (formation/cascade.py), or
                  with velocity_loop "authors" / "authors-784aa3c" the authors' own loop
-                 (simulator/authors_loop.py: moments straight to the mixer, no rate loop);
+                 (simulator/authors_loop.py: moments straight to the mixer, no rate loop),
+                 and then thrust_rates go through their rate mode 5 too;
 - failsafe hold: the cascade with v_world = (0, 0, -failsafe_descent_m_s), zero yaw rate:
                  levels, stops, descends; at ground contact the rotors go to minimum speed.
 reset_hover() puts every vehicle in velocity mode with a zero command (hold).
@@ -38,7 +39,7 @@ from formation.quaternion import (
 )
 from formation.types import ThrustRates, VehicleState, VelocityYawRate
 from formation.vehicle import GRAVITY_M_S2, VehicleParams
-from simulator.authors_loop import AuthorsVelocityLoop
+from simulator.authors_loop import AuthorsVelocityLoop, authors_rate_mode
 from simulator.mixer import InverseMixer, hover_rotor_speed_rad_s, mixer_matrix
 from simulator.modes import CommandMode, VelocityLoop
 from simulator.physics import OMEGA, STATE_SIZE, QuadrotorPhysics
@@ -210,6 +211,11 @@ class SimulatedSwarm:
             c_thrust, c_rates = self._cascade(v_sp, yaw_rate, velocity, quat, gyro)
             thrust[cascaded], rates[cascaded] = c_thrust[cascaded], c_rates[cascaded]
         omega_cmd = self._rate(thrust, rates, gyro)
+        rate_mode = self._mode == CommandMode.THRUST_RATES
+        if authors is not None and rate_mode.any():  # their mode 5 flies thrust and rates
+            r_thrust, r_moments = authors_rate_mode(self.params, thrust[rate_mode],
+                                                    rates[rate_mode], gyro[rate_mode])
+            omega_cmd[rate_mode] = self._mix(np.column_stack([r_thrust, r_moments]))
         if authors is not None and theirs.any():
             a_thrust, a_moments = authors(
                 self._velocity_sp_yaw[theirs], self._yaw_rate_sp[theirs], velocity[theirs],

@@ -161,19 +161,32 @@ def test_in_the_simulator_the_4f4d891_helpers_turn_the_acceleration() -> None:
     assert level[0] == pytest.approx(level[1], abs=1e-9)
 
 
-def test_thrust_rate_commands_keep_the_rate_loop() -> None:
-    """Under the authors' loop a thrust-and-rates vehicle (the NMPC's) flies as shipped."""
+def test_thrust_rate_commands_go_through_their_rate_mode() -> None:
+    """Under the authors' loop a thrust-and-rates vehicle (the NMPC's) flies their mode 5:
+    the rotors get the mixer of (thrust, 0.5 (omega_d - omega)) clipped, by hand here."""
     from formation.types import ThrustRates
+    from simulator.mixer import InverseMixer
 
+    command = ThrustRates(10.5, np.array([0.05, -0.02, 0.3]))
+    swarm = SimulatedSwarm(PARAMS, 2, physics_dt_s=5e-3, seed=4, noise=False,
+                           velocity_loop="authors")
+    swarm.reset_hover(np.array([[0.0, 0.0, 10.0], [2.0, 0.0, 10.0]]), np.zeros(2))
+    for i in range(2):
+        swarm.command_thrust_rates(i, command)
+    swarm.advance(5e-3)  # one inner-loop tick at rest: omega = 0
+    moments = np.clip(0.5 * command.rates_body_rad_s, -MOMENT_LIMIT_NM, MOMENT_LIMIT_NM)
+    expected = InverseMixer(PARAMS)(np.array([[10.5, *moments]]))[0]
+    assert moments[2] == MOMENT_LIMIT_NM  # the yaw moment saturates
+    assert np.allclose(swarm._physics.rotor_commands_rad_s[0], expected, rtol=1e-12)
     runs = []
     for loop in ("project", "authors"):
-        swarm = SimulatedSwarm(PARAMS, 2, physics_dt_s=5e-3, seed=4, velocity_loop=loop)
-        swarm.reset_hover(np.array([[0.0, 0.0, 10.0], [2.0, 0.0, 10.0]]), np.zeros(2))
+        other = SimulatedSwarm(PARAMS, 2, physics_dt_s=5e-3, seed=4, velocity_loop=loop)
+        other.reset_hover(np.array([[0.0, 0.0, 10.0], [2.0, 0.0, 10.0]]), np.zeros(2))
         for i in range(2):
-            swarm.command_thrust_rates(i, ThrustRates(10.5, np.array([0.2, -0.1, 0.3])))
-        swarm.advance(0.5)
-        runs.append(swarm.positions_world)
-    assert np.array_equal(runs[0], runs[1])
+            other.command_thrust_rates(i, command)
+        other.advance(0.5)
+        runs.append(other.rates_body)
+    assert not np.allclose(runs[0], runs[1], atol=1e-3)  # not the shipped rate loop
     with pytest.raises(ValueError):
         SimulatedSwarm(PARAMS, 1, velocity_loop="authors-approx")
 

@@ -143,8 +143,8 @@ def test_authors_approx_inner_loop_drops_the_tilt_limit() -> None:
 
 def test_authors_inner_loop_flies_the_baseline_in_the_vehicle_and_keeps_the_mpc() -> None:
     """--inner-loop authors: the baseline's velocity goes to the simulated vehicle's velocity
-    mode (their loop); the NMPC's thrust and rates keep the rate loop (shown at the simulator,
-    tests/test_authors_loop.py: an NMPC run here would build the solver, minutes)."""
+    mode (their loop); the NMPC's thrust and rates go through their rate mode 5 (shown at
+    the simulator, tests/test_authors_loop.py: an NMPC run here would build the solver)."""
     config = replace(SHORT, rigidity_gain=2.5, rigidity_limits=False)
     ours = run_one(TASK, config)
     records = {loop: run_one(TASK, replace(config, inner_loop=loop))
