@@ -148,12 +148,15 @@ strongly tilted vehicle's yaw (and the yaw frame its bearings are in) is ill-def
 chasing a parent's yaw then flipped vehicles in a campaign (docs/math.md item 19)."""
 
 
+_YAW_AGREEMENT_COS = tuple(math.cos(math.radians(a)) for a in YAW_AGREEMENT_TILTS_DEG)
+
+
 def yaw_agreement_gain(quaternion: np.ndarray) -> float:
     """1 when level, falling linearly in cos(tilt) to 0 at YAW_AGREEMENT_TILTS_DEG[1]."""
     q = np.asarray(quaternion, float)
     level = float(cos_tilt(q)) / max(float(q @ q), 1e-12)
-    full, off = (math.cos(math.radians(a)) for a in YAW_AGREEMENT_TILTS_DEG)
-    return float(np.clip((level - off) / (full - off), 0.0, 1.0))
+    full, off = _YAW_AGREEMENT_COS
+    return min(max((level - off) / (full - off), 0.0), 1.0)
 
 
 class AgentCore:
@@ -317,7 +320,7 @@ class AgentCore:
         return {j: self._own_bearings[j].value for j in wanted
                 if j not in self.departed and self._fresh(self._own_bearings.get(j), now_s,
                                self.config.max_measurement_age_s)
-                and np.all(np.isfinite(self._own_bearings[j].value))}
+                and all(map(math.isfinite, self._own_bearings[j].value))}
 
     def bearing_stamps(self, targets: list[int]) -> list[float]:
         """When each of these own bearings was measured (for republishing them)."""
@@ -357,7 +360,7 @@ class AgentCore:
             if item is None or not self._fresh(item, now_s, self.config.max_measurement_age_s):
                 continue
             relative = self.relative_yaw(observer, now_s)
-            if relative is None or not np.all(np.isfinite(item.value)):
+            if relative is None or not all(map(math.isfinite, item.value)):
                 continue
             desired = reference.desired_bearings[(observer, self.agent_id)]
             observed.append(ObservedBearing(item.value, desired, relative, observer, item.stamp_s))
@@ -365,12 +368,17 @@ class AgentCore:
 
     def desired_motion_yaw(self) -> tuple[np.ndarray, float, np.ndarray]:
         """(12) for this agent: its yaw-frame velocity, yaw rate, and v_F in its yaw frame."""
+        if self.motion.is_still:
+            return np.zeros(3), self.motion.yaw_rate_rad_s, np.zeros(3)
         v_formation_yaw = self._own_rot_z().T @ np.asarray(self.motion.velocity_world, float)
         return self.trivial_velocity_yaw(np.zeros(3)), self.motion.yaw_rate_rad_s, v_formation_yaw
 
     def trivial_velocity_yaw(self, relative_position_yaw: np.ndarray) -> np.ndarray:
         """(12) at a point `relative_position_yaw` from this agent (its yaw frame): this
-        agent's own velocity at 0, a neighbour's there for the prediction (15)."""
+        agent's own velocity at 0, a neighbour's there for the prediction (15). Zero for a
+        still formation (the same zeros the algebra gives, without it)."""
+        if self.motion.is_still:
+            return np.zeros(3)
         rz = self._own_rot_z()
         if self.reference is None:
             return rz.T @ np.asarray(self.motion.velocity_world, float)
@@ -607,8 +615,8 @@ class AgentCore:
             directions_yaw=directions,
             desired_yaw=np.array([rot_z(o.relative_yaw_rad) @ o.desired_k_yaw for o in chosen]),
             weights=np.full(count, self.config.mpc_observed_weight), d_hat_m=d_hat,
-            velocities_yaw=np.array([self.trivial_velocity_yaw(-o * d)
-                                     for o, d in zip(directions, d_hat)]))
+            velocities_yaw=np.zeros((count, 3)) if self.motion.is_still else
+            np.array([self.trivial_velocity_yaw(-o * d) for o, d in zip(directions, d_hat)]))
 
     def _separation_velocities(self, nmpc: BearingNmpc, targets: list[int],
                                neighbour_velocities: np.ndarray, observed: list[ObservedBearing],
@@ -671,8 +679,8 @@ class AgentCore:
             measured[k], desired[k] = direction, reference.desired_bearings[(self.agent_id, j)]
             d_hat[k], weights[k] = self._d_hat(reference, j), UNSEEN_SLOT_WEIGHT
         velocity_yaw, yaw_rate, v_formation_yaw = self.desired_motion_yaw()
-        neighbour_velocities = np.array([self.trivial_velocity_yaw(b * d)
-                                         for b, d in zip(measured, d_hat)])
+        neighbour_velocities = np.zeros((slots, 3)) if self.motion.is_still else \
+            np.array([self.trivial_velocity_yaw(b * d) for b, d in zip(measured, d_hat)])
         observed_slots = self._observed_slots(nmpc, reference, observed, now_s)
         result = nmpc.solve(NmpcInputs(
             quaternion_world=np.asarray(state.quaternion, float),

@@ -28,7 +28,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -606,7 +606,7 @@ class BearingNmpc:
         raw[sl["sep_velocities"]] = np.asarray(given, float).reshape(-1)
 
     @staticmethod
-    def _fill_native_observed(raw: np.ndarray, sl: dict[str, slice], m: int,
+    def _fill_native_observed(raw: np.ndarray, sl: Mapping[str, slice], m: int,
                               observed: ObservedSlots) -> None:
         weights = np.asarray(observed.weights, float).reshape(-1)
         count = min(weights.size, m)

@@ -17,10 +17,13 @@ BearingNmpc keeps its CasADi path.
 from __future__ import annotations
 
 import ctypes
+import functools
 import logging
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
@@ -93,22 +96,27 @@ class RawLayout:
     slots: int
     observed_slots: int
 
-    def slices(self) -> dict[str, slice]:
-        k, m = self.slots, self.observed_slots
-        sizes = {"q": 4, "v": 3, "bearings": 3 * k, "desired": 3 * k, "weights": k,
-                 "d_hat": k, "v_d": 3, "v_f": 3, "v_n": 3 * k, "yaw_rate": 1,
-                 "obs_weights": m, "obs_directions": 3 * m, "obs_desired": 3 * m,
-                 "obs_d_hat": m, "obs_velocities": 3 * m, "yaw_agreement": 2,
-                 "sep_velocities": 3 * (k + m)}
-        out, offset = {}, 0
-        for name, size in sizes.items():
-            out[name] = slice(offset, offset + size)
-            offset += size
-        return out
+    def slices(self) -> Mapping[str, slice]:
+        """Name -> slice of the buffer (made once per layout, shared and read-only)."""
+        return _slices(self.slots, self.observed_slots)
 
     @property
     def size(self) -> int:
         return 16 + 14 * self.slots + 14 * self.observed_slots
+
+
+@functools.cache
+def _slices(k: int, m: int) -> Mapping[str, slice]:
+    sizes = {"q": 4, "v": 3, "bearings": 3 * k, "desired": 3 * k, "weights": k,
+             "d_hat": k, "v_d": 3, "v_f": 3, "v_n": 3 * k, "yaw_rate": 1,
+             "obs_weights": m, "obs_directions": 3 * m, "obs_desired": 3 * m,
+             "obs_d_hat": m, "obs_velocities": 3 * m, "yaw_agreement": 2,
+             "sep_velocities": 3 * (k + m)}
+    out, offset = {}, 0
+    for name, size in sizes.items():
+        out[name] = slice(offset, offset + size)
+        offset += size
+    return MappingProxyType(out)
 
 
 class NativeStep:
@@ -229,7 +237,7 @@ def build_native_step(ocp: OcpFunctions, settings: StepSettings, options: Compil
 
 def fill_raw(raw: np.ndarray, layout: RawLayout, q: object, v: object, bearings: object,
              desired: object, weights: object, d_hat: object, v_d: object, v_f: object,
-             v_n: object | None, yaw_rate: float) -> dict[str, slice]:
+             v_n: object | None, yaw_rate: float) -> Mapping[str, slice]:
     """Own-slot part of the raw buffer; raises ValueError/TypeError on wrong shapes."""
     sl = layout.slices()
     k = layout.slots

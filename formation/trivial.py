@@ -30,6 +30,12 @@ class TrivialMotion:
     def as_array(self) -> np.ndarray:
         return np.array([*self.velocity_world, self.yaw_rate_rad_s, self.scale_rate_m_s])
 
+    @property
+    def is_still(self) -> bool:
+        """No motion at all: (12) gives every agent zero velocity (agents skip the algebra)."""
+        return self.yaw_rate_rad_s == 0.0 and self.scale_rate_m_s == 0.0 \
+            and all(v == 0.0 for v in self.velocity_world)
+
 
 def formation_scale(positions: np.ndarray) -> float:
     """s_F: the mean distance over all pairs of agents."""

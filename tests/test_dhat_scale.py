@@ -39,3 +39,21 @@ def test_a_motion_message_without_a_scale_means_unknown() -> None:
     assert scale_from_message(decode(encode(sent), m.MotionRef)) == pytest.approx(2.2)
     older = m.MotionRef(np.zeros(3), 0.0, 0.0, sender="gs", seq=0, stamp_s=1.0)
     assert scale_from_message(decode(encode(older), m.MotionRef)) is None
+
+
+def test_a_still_formation_gives_every_agent_the_zero_velocity_the_algebra_gives() -> None:
+    """TrivialMotion.is_still: the agent skips (12) and returns the same zeros."""
+    from formation.trivial import agent_velocity_world
+
+    assert TrivialMotion().is_still
+    for moving in (TrivialMotion((0.0, 1e-9, 0.0)), TrivialMotion(yaw_rate_rad_s=0.1),
+                   TrivialMotion(scale_rate_m_s=-0.2)):
+        assert not moving.is_still
+    offset = np.array([1.3, -0.4, 0.2])
+    assert np.array_equal(agent_velocity_world(TrivialMotion(), offset, 2.0), np.zeros(3))
+    spec = load_formation(resolve_formation("fig4-4"))
+    core = AgentCore(0, VehicleParams(), AgentCoreConfig(controller="rigidity"))
+    core.set_reference(reference_from_spec(spec))
+    assert np.array_equal(core.trivial_velocity_yaw(offset), np.zeros(3))
+    core.set_motion(TrivialMotion(yaw_rate_rad_s=0.5))
+    assert not np.array_equal(core.trivial_velocity_yaw(offset), np.zeros(3))
