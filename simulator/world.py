@@ -51,6 +51,10 @@ from simulator.sensors import (
     rotation_vector_to_quaternion,
 )
 
+_RATES, _VELOCITY, _FAILSAFE = (CommandMode.THRUST_RATES.value, CommandMode.VELOCITY.value,
+                                CommandMode.FAILSAFE.value)
+_MODE_DTYPE = f"U{max(len(mode.value) for mode in CommandMode)}"
+
 
 @dataclass(frozen=True)
 class Contact:
@@ -100,8 +104,9 @@ class SimulatedSwarm:
         self._mix = InverseMixer(params)
         self._state = self._physics.state
         self._saved = np.zeros((n, STATE_SIZE))
-        self._mode = np.full(n, CommandMode.VELOCITY, dtype=object)
-        """(n,) CommandMode, an object array compared elementwise."""
+        self._mode = np.full(n, CommandMode.VELOCITY.value, dtype=_MODE_DTYPE)
+        """(n,) CommandMode values, a string array: compared with _RATES and the others
+        (plain strings) it is one vectorised comparison, not a Python call per vehicle."""
         self._thrust_sp = np.full(n, params.weight_n)
         self._rates_sp = np.zeros((n, 3))
         self._velocity_sp_yaw = np.zeros((n, 3))
@@ -189,13 +194,13 @@ class SimulatedSwarm:
         if self.noise:
             quat = rotate_quaternions_small(quat, noise[:, 6:9])
         thrust, rates = self._thrust_sp.copy(), self._rates_sp.copy()
-        cascaded = self._mode != CommandMode.THRUST_RATES
+        cascaded = self._mode != _RATES
         authors = self._authors
-        theirs = self._mode == CommandMode.VELOCITY  # flown by the authors' loop, if set
+        theirs = self._mode == _VELOCITY  # flown by the authors' loop, if set
         if authors is not None:
             cascaded &= ~theirs
         if cascaded.any():
-            failsafe = self._mode == CommandMode.FAILSAFE
+            failsafe = self._mode == _FAILSAFE
             # yaw (8) = atan2(R10, R00); rotate the yaw-frame setpoint into the world
             r00 = 1.0 - 2.0 * (quat[:, 2] ** 2 + quat[:, 3] ** 2)
             r10 = 2.0 * (quat[:, 0] * quat[:, 3] + quat[:, 1] * quat[:, 2])
@@ -211,7 +216,7 @@ class SimulatedSwarm:
             c_thrust, c_rates = self._cascade(v_sp, yaw_rate, velocity, quat, gyro)
             thrust[cascaded], rates[cascaded] = c_thrust[cascaded], c_rates[cascaded]
         omega_cmd = self._rate(thrust, rates, gyro)
-        rate_mode = self._mode == CommandMode.THRUST_RATES
+        rate_mode = self._mode == _RATES
         if authors is not None and rate_mode.any():  # their mode 5 flies thrust and rates
             r_thrust, r_moments = authors_rate_mode(self.params, thrust[rate_mode],
                                                     rates[rate_mode], gyro[rate_mode])
@@ -221,7 +226,7 @@ class SimulatedSwarm:
                 self._velocity_sp_yaw[theirs], self._yaw_rate_sp[theirs], velocity[theirs],
                 quat[theirs], gyro[theirs])
             omega_cmd[theirs] = self._mix(np.column_stack([a_thrust, a_moments]))
-        idle = self._crashed | ((self._mode == CommandMode.FAILSAFE) & self._on_ground)
+        idle = self._crashed | ((self._mode == _FAILSAFE) & self._on_ground)
         if idle.any():
             omega_cmd[idle] = self.params.rotor_speed_min_rad_s
         self._physics.set_rotor_commands(omega_cmd)
@@ -278,7 +283,7 @@ class SimulatedSwarm:
     @property
     def modes(self) -> list[CommandMode]:
         """Each vehicle's command mode."""
-        return list(self._mode)
+        return [CommandMode(mode) for mode in self._mode]
 
     def landed(self) -> np.ndarray:
         """(n,) bool: resting on the ground (z = 0) at the last step."""
