@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -10,6 +11,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -95,6 +97,62 @@ def journal_records(journal: Path, config: CampaignConfig) -> list[RunRecord]:
     records = [r for r in read_journal(journal, config)
                if (r.seed, r.agents, r.controller) in order]
     return sorted(records, key=lambda r: order[(r.seed, r.agents, r.controller)])
+
+
+def flown_config(document: dict) -> CampaignConfig:
+    """The CampaignConfig a results.json was flown with (its config's CampaignConfig fields;
+    keys a file written before a factor existed does not hold take that factor's default,
+    which is what it flew)."""
+    fields = {f.name for f in dataclasses.fields(CampaignConfig)}
+    values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v
+                              for k, v in document["config"].items() if k in fields}
+    return CampaignConfig(**values)
+
+
+def extend_journal(journal: Path, config: CampaignConfig, results: Path) -> int:
+    """Take the run records of a campaign flown before (its results.json) into `config`'s
+    journal, so that they are not flown again: `--runs 60 --extend OLD/results.json` flies
+    only the seeds OLD did not. OLD must have `config`'s set-up but for its seed count (the
+    journal's header, which leaves out `runs`); a run in both the journal and OLD must be
+    the same record. Returns how many records were taken."""
+    document = json.loads(results.read_text())
+    flown = _journal_header(flown_config(document))
+    if flown != _journal_header(config):
+        mine, theirs = json.loads(_journal_header(config))["config"], json.loads(flown)["config"]
+        moved = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        raise typer.BadParameter(
+            f"{results} was flown with another set-up: " + ", ".join(
+                f"{k} {theirs.get(k)!r} there, {mine.get(k)!r} here" for k in moved))
+    tasks = {(t.seed, t.agents, t.controller) for t in config.tasks()}
+    held = {(r.seed, r.agents, r.controller): r for r in read_journal(journal, config)}
+    taken = []
+    for entry in document["runs"]:
+        record = RunRecord(**entry)
+        key = (record.seed, record.agents, record.controller)
+        if key not in tasks:
+            continue
+        if key in held:
+            if _comparable(held[key]) != _comparable(record):
+                raise typer.BadParameter(f"{results}: seed {key[0]}, {key[1]} agents, "
+                                         f"{key[2]} differs from the journal's record")
+            continue
+        held[key] = record
+        taken.append(record)
+    if not journal.exists():
+        journal.parent.mkdir(parents=True, exist_ok=True)
+        journal.write_text(_journal_header(config) + "\n")
+    with journal.open("a") as handle:
+        for record in taken:
+            handle.write(json.dumps(asdict(record)) + "\n")
+    return len(taken)
+
+
+def _comparable(record: RunRecord) -> dict:
+    """A record as results.json holds it (the error series are journal-only)."""
+    entry = json.loads(json.dumps(asdict(record)))
+    entry.pop("series_t")
+    entry.pop("series_e")
+    return entry
 
 
 def run_campaign(config: CampaignConfig, *, workers: int, executor: str = "local",
@@ -191,6 +249,11 @@ def montecarlo(
         "Shipped formations (names or TOML paths) flown with --desired shipped.")),
     report_only: bool = typer.Option(False, "--report-only", help=(
         "Fly nothing: report the runs already in runs.jsonl (a partial campaign).")),
+    extend: list[Path] = typer.Option([], help=(
+        "A results.json of this campaign flown on fewer seeds (the same set-up but --runs; "
+        "refused otherwise): its runs are taken into --out's runs.jsonl and not flown "
+        "again, so --runs 60 --extend OLD/results.json flies only the seeds OLD lacks. "
+        "Repeatable.")),
     rigidity_yaw_rotation: str = typer.Option("correct", help=(
         "Study factor. correct: the baseline rotates the observed term by Rz(psi_k - psi_i); "
         "authors: by its transpose, as the authors' GradientBearingController.m.")),
@@ -266,6 +329,9 @@ def montecarlo(
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)
+    for results in extend:
+        taken = extend_journal(out / "runs.jsonl", config, results)
+        console.print(f"{taken} runs taken from {results}")
     if report_only:
         records, wall_s = journal_records(out / "runs.jsonl", config), 0.0
     else:

@@ -118,3 +118,44 @@ def test_journal_resumes_and_extends(tmp_path: Path) -> None:
     assert len(journal.read_text().splitlines()) == 1 + 2  # header, two runs: none flown twice
     assert _runs(extended[:1], longer) == _runs(first, config)
     assert _runs(extended, longer) == _runs(run_campaign(longer, workers=1)[0], longer)
+
+
+def test_extend_takes_a_results_json_and_flies_only_the_new_seeds(tmp_path: Path) -> None:
+    """`--extend OLD/results.json`: OLD's runs go into the journal and are not flown again;
+    the extended campaign equals the campaign flown whole; another set-up, or a record that
+    disagrees with the journal's, is refused; a file written before a factor existed (the
+    key absent) counts as that factor's default."""
+    small = ["montecarlo", "--agents", "3", "--controllers", "rigidity", "--duration", "1",
+             "--workers", "1"]
+
+    def fly(out: Path, *extra: str) -> tuple[int, str]:
+        result = CliRunner().invoke(app, [*small, "--out", str(out), *extra])
+        return result.exit_code, " ".join(result.output.split())
+
+    code, output = fly(tmp_path / "old", "--runs", "1")
+    assert code == 0, output
+    old = json.loads((tmp_path / "old" / "results.json").read_text())
+    del old["config"]["fov_search"]  # as files written before --fov-search existed
+    (tmp_path / "old" / "results.json").write_text(json.dumps(old))
+    code, output = fly(tmp_path / "new", "--runs", "2", "--extend",
+                       str(tmp_path / "old" / "results.json"))
+    assert code == 0, output
+    assert "1 runs taken from" in output
+    journal = (tmp_path / "new" / "runs.jsonl").read_text().splitlines()
+    assert len(journal) == 1 + 2  # header, seed 0 taken, seed 1 flown
+    new = json.loads((tmp_path / "new" / "results.json").read_text())
+    assert new["runs"][0] == old["runs"][0]
+    assert new["config"]["complete"] and new["summary"]["rigidity"]["all"]["runs"] == 2
+    code, output = fly(tmp_path / "whole", "--runs", "2")
+    whole = json.loads((tmp_path / "whole" / "results.json").read_text())
+    assert new["runs"] == whole["runs"] and new["summary"] == whole["summary"]
+
+    code, output = fly(tmp_path / "other", "--runs", "2", "--noise-scale", "2", "--extend",
+                       str(tmp_path / "old" / "results.json"))
+    assert code == 2 and "another set-up" in output and "noise_scale" in output
+    assert not (tmp_path / "other" / "runs.jsonl").exists()
+    old["runs"][0]["final_error"] += 1e-3
+    (tmp_path / "old" / "results.json").write_text(json.dumps(old))
+    code, output = fly(tmp_path / "new", "--runs", "2", "--extend",
+                       str(tmp_path / "old" / "results.json"))
+    assert code == 2 and "differs from the journal's record" in output
