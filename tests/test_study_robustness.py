@@ -61,6 +61,14 @@ def test_campaigns_of_another_set_up_are_not_levels(tmp_path: Path) -> None:
     (tmp_path / "delay-100").mkdir()
     (tmp_path / "delay-100" / "results.json").write_text(json.dumps(fewer))
     assert len(rows(campaigns(tmp_path))) == len(DISTURBANCES) + 1
+    before_search = json.loads(json.dumps(fewer))
+    before_search["config"].pop("fov_search")  # flown before --fov-search: it was off
+    (tmp_path / "delay-100" / "results.json").write_text(json.dumps(before_search))
+    assert len(rows(campaigns(tmp_path))) == len(DISTURBANCES) + 1
+    before_search["config"]["fov_search"] = "predicted"
+    (tmp_path / "delay-100" / "results.json").write_text(json.dumps(before_search))
+    with pytest.raises(ValueError, match="fov_search 'off' vs 'predicted'"):
+        rows(campaigns(tmp_path))
     old = json.loads(json.dumps(fewer))
     old["config"].pop("tilt_limit_deg")
     (tmp_path / "delay-100" / "results.json").write_text(json.dumps(old))

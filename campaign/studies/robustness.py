@@ -51,9 +51,11 @@ _NOT_SET_UP = {"runs", "wall_time_s", "complete"}
 """Config keys that do not make a campaign's set-up: the seed count (a level may have fewer
 seeds than another; the same first seed keeps them paired), the wall time, completeness."""
 
-_ABSENT = {"tilt_limit_deg": None, "neighbour_plans": False}
+_ABSENT = {"tilt_limit_deg": None, "neighbour_plans": False, "fov_search": "off"}
 """Config keys that results.json files written before they existed do not hold, and what
-those campaigns flew: no tilt bound (it became the default in session 7), no plans."""
+those campaigns flew: no tilt bound (it became the default in session 7), no plans, no
+search for unseen neighbours (--fov-search, session 8; off is bit-identical to before it:
+seeds 38-39 of the undisturbed campaign flown again in session 9 match field for field)."""
 
 
 def set_up(config: dict) -> dict:
