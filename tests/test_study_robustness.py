@@ -14,6 +14,8 @@ from campaign.montecarlo import CampaignConfig, RunTask, results_document, run_o
 from campaign.studies.robustness import (
     DISTURBANCES,
     campaigns,
+    collision_rows,
+    collisions_markdown,
     markdown,
     markdown_by_group,
     plot,
@@ -44,6 +46,17 @@ def test_the_undisturbed_campaign_is_every_disturbances_default_level(tmp_path: 
     assert by_group[0].endswith("| rigidity 3 |") and by_group[3].startswith("| 100 | ")
     plot(table, "radio_delay_s", tmp_path / "figure.png")
     assert matplotlib.image.imread(tmp_path / "figure.png").shape[2] in (3, 4)
+    close = collision_rows(campaigns(tmp_path))
+    assert [(r["campaign"], r["runs"]) for r in close] == [("base", 1), ("delay-100", 1)]
+    document = json.loads((tmp_path / "base" / "results.json").read_text())
+    gap = document["runs"][0]["min_pair_distance_m"]
+    assert close[0]["min_pair_distance_m_quantiles"][0] == pytest.approx(gap)
+    assert close[0]["below_0_3m"] == int(gap < 0.3)
+    document["runs"][0]["min_pair_distance_m"] = 0.29  # the count is the records'
+    (tmp_path / "base" / "results.json").write_text(json.dumps(document))
+    assert collision_rows(campaigns(tmp_path))[0]["below_0_3m"] == 1
+    assert "| base | rigidity | 1 | 1 | 1 |" in collisions_markdown(
+        collision_rows(campaigns(tmp_path)))
     _write(tmp_path / "two", replace(SHORT, radio_delay_s=0.1, neighbour_loss=0.1))
     with pytest.raises(ValueError, match="more than one disturbance"):
         rows(campaigns(tmp_path))

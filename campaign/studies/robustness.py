@@ -13,7 +13,9 @@ disturbance (failure rate with its Wilson 95 % interval, failure classes, median
 2 s of the converged runs, median time to 5 deg and median final error over every run,
 rotor contacts), draws one figure per disturbance (failure rate with the intervals, the
 median error at 2 s and the median final error, MPC against rigidity) and, with --out,
-copies each campaign's results.json and writes robustness.json (the tables' rows).
+copies each campaign's results.json and writes robustness.json (the tables' rows) and
+collisions.json (per campaign: runs closer than 0.3 m, contacts, the minimum pair distance's
+spread; issue 17 item 4).
 """
 
 from __future__ import annotations
@@ -153,6 +155,41 @@ def rows(found: list[tuple[str, dict]]) -> list[dict]:
     return sorted(out, key=lambda r: (r["disturbance"], r["level"], r["controller"]))
 
 
+CLOSE_M = 0.3
+"""The issue's rotor-to-rotor distance for these 0.17 m arms (item 4); the simulator's
+contacts (`contact runs`) are at two arm lengths, 0.34 m."""
+
+
+def collision_rows(found: list[tuple[str, dict]]) -> list[dict]:
+    """Per campaign and controller, on the seeds it flew whole: runs closer than 0.3 m, the
+    simulator's contact runs, and the minimum pair distance's spread (min, 5 %, 25 %,
+    median over the runs)."""
+    out = []
+    for name, document in found:
+        seeds = seeds_of(document)
+        whole = restricted(document, seeds)
+        for controller, groups in whole["summary"].items():
+            gaps = [r["min_pair_distance_m"] for r in document["runs"]
+                    if r["seed"] in seeds and r["controller"] == controller
+                    and r["min_pair_distance_m"] is not None]
+            s = groups["all"]
+            out.append({"campaign": name, "controller": controller, "seeds": len(seeds),
+                        "runs": s["runs"], "below_0_3m": sum(g < CLOSE_M for g in gaps),
+                        "contact_runs": s["contact_runs"],
+                        "min_pair_distance_m_quantiles": s["min_pair_distance_m_quantiles"]})
+    return out
+
+
+def collisions_markdown(table: list[dict]) -> str:
+    lines = ["| campaign | ctrl | seeds | runs | runs < 0.3 m | contact runs (< 0.34 m) "
+             "| min pair distance: min, 5 %, 25 %, median (m) |", "|---|---|---|---|---|---|---|"]
+    for r in table:
+        q = ", ".join(f"{v:.2f}" for v in r["min_pair_distance_m_quantiles"]) or "-"
+        lines.append(f"| {r['campaign']} | {r['controller']} | {r['seeds']} | {r['runs']} "
+                     f"| {r['below_0_3m']} | {r['contact_runs']} | {q} |")
+    return "\n".join(lines)
+
+
 def _fmt(value: float | None, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
@@ -244,9 +281,13 @@ def main(directory: Path = typer.Argument(..., help="A directory of campaign dir
             print()
             if figures is not None:
                 plot(table_rows, key, figures / f"robust-{key.replace('_', '-')}.png")
+    close = collision_rows(found)
+    print(collisions_markdown(close))
+    print()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "robustness.json").write_text(json.dumps(table_rows, indent=1))
+        (out / "collisions.json").write_text(json.dumps(close, indent=1))
         for name, _ in found:
             (out / name).mkdir(exist_ok=True)
             shutil.copy(directory / name / "results.json", out / name / "results.json")
