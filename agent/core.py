@@ -135,7 +135,8 @@ class _Stamped(Generic[T]):
 
 
 GUARD_SLOT_WEIGHT = 1e-6
-"""The bearing weight of a slot that only carries a guarded non-neighbour's separation."""
+"""The bearing weight of a slot that only carries a guarded non-neighbour's separation (its
+field-of-view flag is 0: the camera constraint does not keep it in view)."""
 UNSEEN_SLOT_WEIGHT = GUARD_SLOT_WEIGHT
 """The bearing weight of a slot that carries an unseen neighbour's predicted direction
 (FovSearch): the bearing cost ignores it, the field-of-view and separation entries are in use."""
@@ -211,6 +212,7 @@ class AgentCore:
         self._shape: dict[int, np.ndarray] | None = None
         """DHatMode.SHAPE: this step's reconstructed positions by id (None: not fixed)."""
         self._shape_stamp_s: float | None = None
+        self._slot_assignment: dict[str, list[tuple[int, float]]] = {}
         """When the shape was last fixed (data_ages' "shape")."""
         self.plans = NeighbourPlans(nmpc.structure.interval_s if nmpc else 0.1)
         """Neighbours' published plans (on_neighbour_plan): the separation constraint's
@@ -436,7 +438,8 @@ class AgentCore:
 
     def _forget_plan(self) -> None:
         """A hold makes the NMPC's plan stale (its warm start is shifted by one period per
-        solve, not by the hold's length): the next solve is a cold start."""
+        solve, not by the hold's length): the next solve is a cold start; no slot is in use."""
+        self._slot_assignment = {}
         if self.nmpc is not None:
             self.nmpc.reset()
 
@@ -474,6 +477,13 @@ class AgentCore:
         return self.config.d_hat_m
 
     @property
+    def slot_assignment(self) -> dict[str, list[tuple[int, float]]]:
+        """The last NMPC step's slots as (agent id, d_hat m) per kind: "own" (measured
+        neighbours), "guarded" (non-neighbours, separation only), "unseen" (FovSearch) and
+        "observed" (in-neighbours); {} before the first NMPC step. For campaigns' traces."""
+        return self._slot_assignment
+
+    @property
     def shape_estimate(self) -> dict[int, np.ndarray] | None:
         """DHatMode.SHAPE's positions of the last step (None: not fixed, or another mode)."""
         return self._shape
@@ -507,11 +517,9 @@ class AgentCore:
         and no observer in a slot, nearest first, within GUARD_RADIUS_M, for the free own
         slots: with DHatMode.SHAPE the shape knows where they are, and collision avoidance
         guards them too (each in a free own slot at a vanishing bearing weight, its desired
-        bearing its current one). Not with the field-of-view constraint (it would keep them
-        in view)."""
+        bearing its current one, and no field-of-view entry: NmpcInputs.fov_slots 0)."""
         config = nmpc.config
-        if self._shape is None or not config.collision_avoidance or config.fov_constraint \
-                or not self.config.guard_others:
+        if self._shape is None or not config.collision_avoidance or not self.config.guard_others:
             return []
         slotted = set(targets) | {o.observer_id for o in observed[: config.observed_slots]}
         own = self._shape[self.agent_id]
@@ -663,6 +671,7 @@ class AgentCore:
         measured = np.tile([1.0, 0.0, 0.0], (slots, 1))
         desired = np.tile([1.0, 0.0, 0.0], (slots, 1))
         weights = np.zeros(slots)
+        fov_slots = np.ones(slots)
         d_hat = np.full(slots, self.config.d_hat_m)
         for k, j in enumerate(targets):
             d_hat[k] = self._d_hat(reference, j)
@@ -672,7 +681,7 @@ class AgentCore:
         guarded = self._guarded_others(nmpc, targets, observed)
         for k, (_, direction, distance) in enumerate(guarded, start=len(targets)):
             measured[k] = desired[k] = direction
-            d_hat[k], weights[k] = distance, GUARD_SLOT_WEIGHT
+            d_hat[k], weights[k], fov_slots[k] = distance, GUARD_SLOT_WEIGHT, 0.0
         unseen = self._unseen_slots(reference, targets, observed,
                                     slots - len(targets) - len(guarded), now_s)
         for k, (j, direction) in enumerate(unseen, start=len(targets) + len(guarded)):
@@ -682,6 +691,13 @@ class AgentCore:
         neighbour_velocities = np.zeros((slots, 3)) if self.motion.is_still else \
             np.array([self.trivial_velocity_yaw(b * d) for b, d in zip(measured, d_hat)])
         observed_slots = self._observed_slots(nmpc, reference, observed, now_s)
+        self._slot_assignment = {
+            "own": [(j, float(d_hat[k])) for k, j in enumerate(targets)],
+            "guarded": [(j, float(d)) for j, _, d in guarded],
+            "unseen": [(j, float(d_hat[k])) for k, (j, _) in
+                       enumerate(unseen, start=len(targets) + len(guarded))],
+            "observed": [] if observed_slots is None else [
+                (o.observer_id, float(d)) for o, d in zip(observed, observed_slots.d_hat_m)]}
         result = nmpc.solve(NmpcInputs(
             quaternion_world=np.asarray(state.quaternion, float),
             velocity_world=np.asarray(state.velocity_world_m_s, float),
@@ -690,7 +706,7 @@ class AgentCore:
             yaw_rate_desired_rad_s=yaw_rate, formation_velocity_yaw=v_formation_yaw,
             neighbour_velocities_yaw=neighbour_velocities, observed=observed_slots,
             yaw_agreement_rad=self._yaw_agreement(reference, now_s),
-            yaw_agreement_gain=yaw_agreement_gain(state.quaternion),
+            yaw_agreement_gain=yaw_agreement_gain(state.quaternion), fov_slots=fov_slots,
             separation_velocities_yaw=self._separation_velocities(
                 nmpc, targets + [j for j, _, _ in guarded] + [j for j, _ in unseen],
                 neighbour_velocities, observed,

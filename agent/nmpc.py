@@ -233,6 +233,10 @@ class NmpcInputs:
     separation_velocities_yaw: np.ndarray | None = None
     """(K + M, 3) own then observed slots' velocities for the separation constraint's
     prediction only (e.g. measured ones), yaw frame; None: the (15) velocities above."""
+    fov_slots: np.ndarray | None = None
+    """(K,) 1 where the field-of-view constraint keeps the slot's neighbour in the camera
+    cone, 0 where the slot carries the separation entry only (a guarded agent that is no
+    neighbour, agent.core); finite and >= 0, > 0 counts as 1. None: every used slot."""
 
 
 @dataclass(frozen=True)
@@ -356,6 +360,19 @@ class InvalidInputs(ValueError):
     pass
 
 
+def fov_slot_flags(given: np.ndarray | None, slots: int) -> np.ndarray:
+    """NmpcInputs.fov_slots as the parameter vector's 0/1 flags; raises InvalidInputs."""
+    if given is None:
+        return np.ones(slots)
+    try:
+        flags = np.asarray(given, float).reshape(slots)
+    except (ValueError, TypeError) as exc:
+        raise InvalidInputs(str(exc)) from None
+    if not (np.all(np.isfinite(flags)) and np.all(flags >= 0)):
+        raise InvalidInputs("field-of-view slot flags must be finite and >= 0")
+    return (flags > 0).astype(float)
+
+
 class BearingNmpc:
     """The shipped NMPC: one solver for any neighbourhood of up to K slots."""
 
@@ -476,11 +493,12 @@ class BearingNmpc:
             raise InvalidInputs(str(exc)) from None
         if not np.all(np.isfinite(separation)):
             raise InvalidInputs("non-finite separation velocity")
+        fov_slots = fov_slot_flags(inputs.fov_slots, k)
         parameters = np.concatenate([x0, bearings.ravel(), desired.ravel(), np.sqrt(weights),
                                      d_hat, v_d, [yaw_rate], v_n.ravel(), observed,
                                      yaw_agreement_parameters(inputs.yaw_agreement_rad,
                                                               inputs.yaw_agreement_gain),
-                                     self._weight_parameters, separation])
+                                     self._weight_parameters, separation, fov_slots])
         return parameters, psi0
 
     def _observed_parameters(self, observed: ObservedSlots | None,
@@ -604,6 +622,8 @@ class BearingNmpc:
             observers[raw[sl["obs_weights"]] <= 0] = raw[sl["v_f"]]
             given = np.concatenate([raw[sl["v_n"]], observers.reshape(-1)])
         raw[sl["sep_velocities"]] = np.asarray(given, float).reshape(-1)
+        raw[sl["fov_flags"]] = (1.0 if inputs.fov_slots is None
+                                else np.asarray(inputs.fov_slots, float).reshape(-1))
 
     @staticmethod
     def _fill_native_observed(raw: np.ndarray, sl: Mapping[str, slice], m: int,
@@ -663,7 +683,8 @@ class BearingNmpc:
             motion_sqrt_weights=np.sqrt(c.motion_weight * np.asarray(c.motion_q)),
             input_sqrt_weights=np.sqrt(np.asarray(c.input_weights)),
             yaw_agreement_sqrt_weight=math.sqrt(c.yaw_agreement_weight),
-            **c.soft_parameters, separation_velocities_yaw=np.zeros(3 * (k + m)))
+            **c.soft_parameters, separation_velocities_yaw=np.zeros(3 * (k + m)),
+            fov_slot_flags=np.ones(k))
         sl = parameter_slices(k, m)
         return full[sl["bearing_sqrt_weight"].start: sl["separation_velocities_yaw"].start]
 

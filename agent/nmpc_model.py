@@ -38,9 +38,11 @@ world attitude and velocity, p(0) = 0).
   The separation's neighbour prediction takes its own velocities
   (separation_velocities_yaw, own then observed slots): by default (15)'s, or each
   neighbour's measured velocity where the agent has one.
-- Field of view (issue 19, off by default): per node and used own slot, the predicted
-  bearing in the body frame keeps the camera cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p||
-  - cos(fov / 2) >= -s, s >= 0 at fov_penalty * s (x_b: body +x in the t0 yaw frame).
+- Field of view (issue 19, off by default): per node and used own slot whose
+  fov_slot_flags entry is > 0, the predicted bearing in the body frame keeps the camera
+  cone, x_b(q(t_n))^T (p_j - p) / ||p_j - p|| - cos(fov / 2) >= -s, s >= 0 at
+  fov_penalty * s (x_b: body +x in the t0 yaw frame). A used slot with flag 0 carries the
+  separation entry only (a guarded agent that is no neighbour, docs/math.md item 17).
 - Tilt (off by default, docs/math.md): per node, the quaternion's (q_x, q_y) inside a
   regular 12-gon inscribed in the disc of radius sin(tilt_max / 2) (tilt: the angle between
   the body z axis and the vertical), each face h = sin(tilt_max / 2) cos(pi / 12) -
@@ -136,6 +138,7 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "tilt_sin_half": 1,
         "tilt_penalty": 1,
         "separation_velocities_yaw": 3 * (slots + observed_slots),
+        "fov_slot_flags": slots,
     }
 
 
@@ -440,8 +443,9 @@ def build_ocp(structure: OcpStructure) -> OcpFunctions:
 
 def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpStructure
                       ) -> list[tuple[Symbolic, Symbolic, Symbolic, Symbolic]]:
-    """Separation entries (every node, own and observed slots), then field-of-view ones, then
-    TILT_FACES tilt entries per node."""
+    """Separation entries (every node, own and observed slots), then field-of-view ones (own
+    slots; in use where the slot is and its fov_slot_flags entry is > 0), then TILT_FACES
+    tilt entries per node."""
     separation_on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
     fov_on = par["fov_penalty"] > 0
     tilt_on = par["tilt_penalty"] > 0
@@ -456,9 +460,10 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
             h = separation_symbolic(x, position, par["separation_min_m"], s.bearing_softening_m)
             entries.append(_soft_entry(h, x, ca.logic_and(separation_on, weight > 0),
                                        par["separation_penalty"]))
-        for position, weight in positions[: s.slots]:
+        for j, (position, weight) in enumerate(positions[: s.slots]):
             h = field_of_view_symbolic(x, position, par["fov_cos_half"], s.bearing_softening_m)
-            fov_entries.append(_soft_entry(h, x, ca.logic_and(fov_on, weight > 0),
+            kept = ca.logic_and(weight > 0, par["fov_slot_flags"][j] > 0)
+            fov_entries.append(_soft_entry(h, x, ca.logic_and(fov_on, kept),
                                            par["fov_penalty"]))
         tilt_entries += [_soft_entry(h, x, tilt_on, par["tilt_penalty"])
                          for h in tilt_faces_symbolic(x, par["tilt_sin_half"])]

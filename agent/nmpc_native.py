@@ -102,7 +102,7 @@ class RawLayout:
 
     @property
     def size(self) -> int:
-        return 16 + 14 * self.slots + 14 * self.observed_slots
+        return 16 + 15 * self.slots + 14 * self.observed_slots
 
 
 @functools.cache
@@ -111,7 +111,7 @@ def _slices(k: int, m: int) -> Mapping[str, slice]:
              "d_hat": k, "v_d": 3, "v_f": 3, "v_n": 3 * k, "yaw_rate": 1,
              "obs_weights": m, "obs_directions": 3 * m, "obs_desired": 3 * m,
              "obs_d_hat": m, "obs_velocities": 3 * m, "yaw_agreement": 2,
-             "sep_velocities": 3 * (k + m)}
+             "sep_velocities": 3 * (k + m), "fov_flags": k}
     out, offset = {}, 0
     for name, size in sizes.items():
         out[name] = slice(offset, offset + size)

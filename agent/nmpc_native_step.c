@@ -36,9 +36,10 @@
 #define NC ((N_ + 1) * NX)
 #define NP_HEAD (NX + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 1 + 3 * K_ + 3 * M_ + 3 * M_ + M_ + M_ + 3 * M_ + 2)
 #define NSEPV (3 * (K_ + M_))
-#define NP (NP_HEAD + NMPC_TAIL + NSEPV) /* [head, configured tail, separation velocities] */
+/* [head, configured tail, separation velocities, field-of-view slot flags (K)] */
+#define NP (NP_HEAD + NMPC_TAIL + NSEPV + K_)
 #define RAW_HEAD (4 + 3 + 3 * K_ + 3 * K_ + K_ + K_ + 3 + 3 + 3 * K_ + 1 + M_ + 3 * M_ + 3 * M_ + M_ + 3 * M_ + 2)
-#define RAW_SIZE (RAW_HEAD + NSEPV)
+#define RAW_SIZE (RAW_HEAD + NSEPV + K_)
 #define OUT_SIZE (8 + 3 * (N_ + 1))
 #define NSEP NMPC_NSEP
 #define NFOV NMPC_NFOV
@@ -405,6 +406,13 @@ static int pack(nmpc_native *self, const double *raw, double *psi0) {
     memcpy(p + NP_HEAD, self->tail, sizeof(double) * NMPC_TAIL);
     if (!all_finite(raw + RAW_HEAD, NSEPV)) return -1;
     memcpy(p + NP_HEAD + NMPC_TAIL, raw + RAW_HEAD, sizeof(double) * NSEPV);
+    /* fov_slot_flags (BearingNmpc fov_slot_flags): finite and >= 0, > 0 counts as 1 */
+    const double *fov = raw + RAW_HEAD + NSEPV;
+    double *pfov = p + NP_HEAD + NMPC_TAIL + NSEPV;
+    for (int k = 0; k < K_; k++) {
+        if (!isfinite(fov[k]) || fov[k] < 0) return -1;
+        pfov[k] = fov[k] > 0 ? 1.0 : 0.0;
+    }
     *psi0 = psi;
     return 0;
 }

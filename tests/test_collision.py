@@ -73,6 +73,7 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
     values: dict[str, np.ndarray | float] = {name: rng.normal(size=size)
                                              for name, size in sizes.items()}
     values["slot_sqrt_weights"] = np.array([1.0, 0.0])  # slot 1 empty: unused
+    values["fov_slot_flags"] = np.array([1.0, 1.0])
     values["observed_sqrt_weights"] = np.array([0.7])
     values["d_hat_m"] = np.array([1.2, 1.0])
     values["observed_d_hat_m"] = np.array([0.9])

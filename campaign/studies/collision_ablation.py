@@ -8,13 +8,16 @@ Each run is a `formation montecarlo --desired shipped --controllers mpc` run (5 
 (VARIANTS). Per run: contacts, the closest approach after the start (t > 0.1 s: the draws
 start 0.5 m apart), the error at 2 s and 5 s. Per contact, from the true states 0.2 s
 before it: the pair's true distance, the shipped d_hat of that edge (desired distance at
-the measured scale, docs/math.md item 16) over the true distance, and the closing speed.
+the measured scale, docs/math.md item 16) over the true distance, and the closing speed;
+and, over those 0.2 s, which slot each of the two held the other in (own, guarded,
+unseen, observed, or none) and the d_hat that slot used over the true distance.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -109,10 +112,12 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     trace: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     shape_steps = [0, 0]
+    slots: list[dict[int, dict[int, tuple[str, float]]]] = []
 
     def record(swarm: SimulatedSwarm, cores: list[AgentCore]) -> None:
         trace.append((swarm.time_s, swarm.positions_world.copy(),
                       swarm.velocities_world.copy()))
+        slots.append({core.agent_id: slot_kinds(core) for core in cores})
         shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
         shape_steps[1] += len(cores)
 
@@ -124,12 +129,50 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     closest = closest_approach(spec, times, trace)
     return {"formation": formation, "seed": seed, "variant": variant,
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
-            "traces": [contact_trace(spec, c, times, trace) for c in result.collisions],
+            "traces": [{**contact_trace(spec, c, times, trace),
+                        "slots": contact_slots(spec, c, times, trace, slots)}
+                       for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
             "out_of_view_share": result.out_of_view_share, "closest": closest,
             "shape_share": shape_steps[0] / max(shape_steps[1], 1),
             "e2_deg": float(error_to_angle_deg(result.error_at(2.0))),
             "e5_deg": float(error_to_angle_deg(result.error_at(5.0)))}
+
+
+def slot_kinds(core: AgentCore) -> dict[int, tuple[str, float]]:
+    """Other agent id -> (slot kind, d_hat m) of the core's last NMPC step (AgentCore.
+    slot_assignment; an agent in an own and an observed slot: the own one)."""
+    out: dict[int, tuple[str, float]] = {}
+    for kind in ("observed", "unseen", "guarded", "own"):
+        for agent_id, d_hat in core.slot_assignment.get(kind, []):
+            out[agent_id] = (kind, d_hat)
+    return out
+
+
+def contact_slots(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
+                  trace: list[tuple[float, np.ndarray, np.ndarray]],
+                  slots: list[dict[int, dict[int, tuple[str, float]]]]) -> dict:
+    """For each side of a contact, over the TRACE_BEFORE_S before it: how many control steps
+    the other agent was in which of its slots ("none": in no slot, so not separated from),
+    and the d_hat each slotted step used over the true distance (min / median / max)."""
+    t_c, a, b = contact
+    window = [k for k, t in enumerate(times) if t_c - TRACE_BEFORE_S <= t <= t_c]
+    out = {}
+    for i, j in ((a, b), (b, a)):
+        kinds: dict[str, int] = {}
+        ratios = []
+        for k in window:
+            kind, d_hat = slots[k].get(i, {}).get(j, ("none", math.nan))
+            kinds[kind] = kinds.get(kind, 0) + 1
+            if kind != "none":
+                positions = trace[k][1]
+                true = float(np.linalg.norm(positions[spec.ids.index(j)]
+                                            - positions[spec.ids.index(i)]))
+                ratios.append(d_hat / true)
+        out[f"{i}->{j}"] = {"steps": kinds, "d_hat_over_true": (
+            [float(np.min(ratios)), float(np.median(ratios)), float(np.max(ratios))]
+            if ratios else None)}
+    return out
 
 
 def closest_approach(spec: Any, times: np.ndarray,
@@ -197,8 +240,21 @@ def summary(rows: list[dict]) -> list[str]:
                 f" ({tr['edge'] or 'no edge'}); {TRACE_BEFORE_S} s before: {tr['distance_m']:.2f}"
                 f" m apart, d_hat {tr['d_hat_m']:.2f} m ({tr['d_hat_over_true']:.1f}x), closing"
                 f" {tr['closing_m_s']:.2f} m/s, speeds {tr['speeds_m_s'][0]:.2f} /"
-                f" {tr['speeds_m_s'][1]:.2f} m/s")
+                f" {tr['speeds_m_s'][1]:.2f} m/s" + slot_summary(tr.get("slots")))
     return lines
+
+
+def slot_summary(slots: dict | None) -> str:
+    """'; slots a->b own 6 none 1 (d_hat/true 1.1-1.4x), b->a ...' (empty for old records)."""
+    if not slots:
+        return ""
+    parts = []
+    for side, info in slots.items():
+        kinds = " ".join(f"{kind} {count}" for kind, count in info["steps"].items())
+        ratio = info["d_hat_over_true"]
+        parts.append(f"{side} {kinds}" + ("" if ratio is None else
+                                          f" (d_hat/true {ratio[0]:.2f}-{ratio[2]:.2f}x)"))
+    return "; slots " + ", ".join(parts)
 
 
 def parse_cases(text: str, formations: list[str]) -> list[tuple[str, int]]:
