@@ -293,3 +293,47 @@ def test_measured_neighbour_velocity_moves_the_separation_prediction() -> None:
     assert np.min(plans["approaching"]) < -0.2
     bad = replace(static, separation_velocities_yaw=np.zeros((2, 3)))
     assert nmpc.solve(bad).status.value != "ok"
+
+
+def test_a_slot_without_its_fov_flag_keeps_the_separation_but_not_the_camera() -> None:
+    """A neighbour ahead in a 90 deg cone (slot 0) and a guarded agent 0.45 m behind (slot
+    1, bearing weight 1e-6, as agent.core gives a non-neighbour): with slot 1's
+    field-of-view flag 0 its separation entries are in use and its camera entries not, so
+    the plan backs away from it and keeps facing ahead; with the flag 1 (None: every used
+    slot) the constraint also keeps the guarded agent in view and the plan turns round to
+    it. A negative or NaN flag is an invalid input."""
+    from formation.quaternion import yaw_from_quaternion
+
+    config = NmpcConfig(collision_avoidance=True, fov_constraint=True, fov_deg=90.0,
+                        tilt_limit_deg=None, cold_start_iterations=20)
+    nmpc = BearingNmpc(config)
+    k, n = config.slots, config.horizon_steps
+    bearings = np.tile([1.0, 0.0, 0.0], (k, 1))
+    bearings[1] = np.array([-1.0, 0.2, 0.0]) / math.hypot(1.0, 0.2)
+    weights = np.zeros(k)
+    weights[:2] = 1.0, 1e-6
+    base = NmpcInputs(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), bearings, bearings.copy(),
+                      weights, np.array([1.5, 0.45, 1.0, 1.0]))
+    turned = {}
+    for flags in (np.array([1.0, 0.0, 1.0, 1.0]), None):
+        inputs = replace(base, fov_slots=flags)
+        nmpc.reset()
+        assert nmpc.solve(inputs).status.value == "ok"
+        plan = nmpc.plan
+        assert plan is not None
+        parameters, _ = nmpc.parameters_for(inputs)
+        used = np.asarray(nmpc.ocp.soft_constraints(merge_variables(plan.states, plan.inputs),
+                                                    parameters)[2]).ravel()
+        count = nmpc.ocp.separation_count
+        separation = used[:count].reshape(n, k + config.observed_slots).sum(axis=0)
+        camera = used[count: count + n * k].reshape(n, k).sum(axis=0)
+        assert separation.tolist()[:2] == [n, n]
+        assert camera.tolist() == ([n, 0, 0, 0] if flags is not None else [n, n, 0, 0])
+        turned[flags is None] = max(abs(math.degrees(yaw_from_quaternion(q)))
+                                    for q in plan.states[:, :4])
+        if flags is not None:
+            assert plan.states[-1, 7] > 0.3  # away from the guarded agent behind
+    assert turned[False] < 45.0 and turned[True] > 60.0, turned
+    for bad in (np.array([1.0, -1.0, 1.0, 1.0]), np.array([1.0, np.nan, 1.0, 1.0]),
+                np.ones(3)):
+        assert nmpc.solve(replace(base, fov_slots=bad)).status.value == "invalid_input"

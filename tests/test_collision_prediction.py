@@ -210,3 +210,54 @@ def test_the_agent_reports_each_neighbours_plan_age_only_when_it_uses_plans() ->
         ages[plans] = core.data_ages(10.25)
     assert ages[True]["plan/3"] == pytest.approx(0.25)
     assert not any(k.startswith("plan/") for k in ages[False]) and "shape" not in ages[True]
+
+
+def test_a_guarded_non_neighbour_is_kept_apart_under_the_camera_constraint() -> None:
+    """Four agents, 0 and 1 no edge either way, 1 0.45 m behind 0 (inside d_min); 0 holds
+    the bearings that fix the shape (its own of 2 and 3, theirs of each other and of 1).
+    With both constraints on, agent 0 guards 1 in a free slot (separation only, no camera
+    entry: before, the guarding was off under the camera constraint) and its plan moves
+    away from 1 while it keeps facing 2 and 3; without the guard it stays."""
+    from agent.core import AgentCore
+    from agent.nmpc import BearingNmpc, NmpcConfig
+    from formation.spec import FormationSpec
+    from formation.types import VehicleState
+
+    positions = np.array([[0.0, 0.0, 2.0], [-0.45, 0.0, 2.0], [1.5, 0.6, 2.0],
+                          [1.5, -0.6, 2.0]])
+    edges = np.array([[0, 2], [2, 0], [0, 3], [3, 0], [2, 3], [3, 2], [1, 2], [2, 1],
+                      [1, 3], [3, 1]])
+    spec = FormationSpec((0, 1, 2, 3), positions, np.zeros(4), edges, "guard-behind")
+    nmpc = BearingNmpc(NmpcConfig(collision_avoidance=True, fov_constraint=True,
+                                  fov_deg=120.0, tilt_limit_deg=None))
+    now = 10.0
+
+    def bearing(i: int, j: int) -> np.ndarray:
+        g = positions[j] - positions[i]
+        return g / np.linalg.norm(g)
+
+    forward = {}
+    for guard in (False, True):
+        core = AgentCore(0, VehicleParams(), AgentCoreConfig(d_hat_mode=DHatMode.SHAPE,
+                                                             guard_others=guard), nmpc)
+        nmpc.reset()
+        core.set_reference(reference_from_spec(spec))
+        core.on_state(VehicleState(now, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3),
+                                   np.zeros(3)))
+        core.on_own_bearings([2, 3], np.array([bearing(0, 2), bearing(0, 3)]), now)
+        for k in (1, 2, 3):
+            core.on_neighbour_yaw(k, 0.0, now)
+            targets = [int(j) for i, j in edges if i == k]
+            core.on_neighbour_bearings(k, targets, np.array([bearing(k, j) for j in targets]),
+                                       [now] * len(targets))
+        step = core.step(now)
+        assert core.shape_estimate is not None
+        assert step.solver_status is not None and not step.solver_status.is_fallback
+        guarded = core.slot_assignment["guarded"]
+        assert [j for j, _ in guarded] == ([1] if guard else [])
+        if guard:
+            assert guarded[0][1] == pytest.approx(0.45, rel=1e-6)
+        assert step.predicted_positions_yaw is not None
+        forward[guard] = float(step.predicted_positions_yaw[-1, 0])
+        assert abs(float(step.thrust_rates.rates_body_rad_s[2])) < 0.3  # no turn to 1
+    assert forward[True] > forward[False] + 0.1, forward
