@@ -12,8 +12,9 @@ each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py
 m), flies the second formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
 (lock-step, 30 Hz, 5 ms physics, noise on: the campaigns' settings). Recorded: contacts
 (time, pair), the closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after
-each switch, failures. A variant changes the collision-avoidance set-up (VARIANTS, as
-campaign.studies.collision_ablation's).
+each switch, failures, and the share of the edges' bearings a camera did not see (0 without
+one: the `fov120_*` variants give a 120 deg camera). A variant changes the
+collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
 """
 
 from __future__ import annotations
@@ -93,13 +94,15 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
     return {"agents": agents, "seed": seed, "variant": variant, "kind": kind,
             "sequence": list(names),
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
-            "min_pair_distance_m": result.min_pair_distance_m, **errors}
+            "min_pair_distance_m": result.min_pair_distance_m,
+            "out_of_view_share": result.out_of_view_share, **errors}
 
 
 def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
     lines = ["| agents | variant | runs | runs with contact | contacts | closest approach: min "
              "/ 5 % / median (m) | runs below d_min - 0.05 m | failed | e 2 s / 5 s after "
-             "switch 1 (deg) | after switch 2 (deg) |", "|---|" + "---|" * 9]
+             "switch 1 (deg) | after switch 2 (deg) | out of view (mean) |",
+             "|---|" + "---|" * 10]
     for agents in sorted({r["agents"] for r in rows}):
         for variant in dict.fromkeys(r["variant"] for r in rows):
             group = [r for r in rows if r["agents"] == agents and r["variant"] == variant]
@@ -120,7 +123,8 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                 f"{int(np.sum(gaps < d_min - 0.05))} | "
                 f"{sum(r['failure'] is not None for r in group)} | "
                 f"{med('e1_2s_deg')} / {med('e1_5s_deg')} | "
-                f"{med('e2_2s_deg')} / {med('e2_5s_deg')} |")
+                f"{med('e2_2s_deg')} / {med('e2_5s_deg')} | "
+                f"{100 * np.mean([r.get('out_of_view_share', 0.0) for r in group]):.1f} % |")
     lines.append("")
     for r in rows:
         for c in r["contacts"]:
