@@ -51,6 +51,34 @@ def test_shape_is_refused_when_the_bearings_do_not_fix_it() -> None:
     assert shape_from_bearings(3, {}, 1.0) is None
 
 
+def test_shape_is_refused_when_noisy_bearings_hide_that_the_graph_is_not_rigid() -> None:
+    """A triangle 1-2-3 and agent 0 held by one line of sight (0->1, 1->0), as a camera
+    leaves it: not rigid (0 slides along the line). With noise (sigma 0.05) the eigenvalue
+    gap alone passed on 23 of 40 draws, with 1, 2, 3 collapsed to within 0.01-0.14 m of one
+    another (a camera4 flight's shape gave d_hat 1e-13 m so, docs/results.md section 5);
+    the rigidity at the recovered positions refuses every draw. With 0-2 too it is kept."""
+    positions = np.array([[0.0, 0.0, 2.0], [1.2, 0.3, 2.0], [2.4, 1.5, 2.2], [2.2, -1.0, 1.8]])
+    line = [(0, 1), (1, 0)]
+    triangle = [(1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2)]
+
+    def noisy(edges: list[tuple[int, int]], rng: np.random.Generator
+              ) -> dict[tuple[int, int], np.ndarray]:
+        out = {}
+        for i, j in edges:
+            g = positions[j] - positions[i]
+            g = g / np.linalg.norm(g) + rng.normal(0.0, 0.05, 3)
+            out[(i, j)] = g / np.linalg.norm(g)
+        return out
+
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        assert shape_from_bearings(4, noisy(triangle + line, rng), 1.5) is None, seed
+        full = shape_from_bearings(4, noisy(triangle + line + [(0, 2), (2, 0)], rng), 1.5)
+        assert full is not None, seed
+        ratio = (_gaps(full) / _gaps(full).mean()) / (_gaps(positions) / _gaps(positions).mean())
+        assert np.all(np.abs(ratio - 1.0) < 0.4), (seed, ratio)  # 0 on two lines: loosely held
+
+
 def test_shape_positions_turn_each_observers_yaw_frame_bearings_to_the_world() -> None:
     """Yaw-frame bearings as the simulator gives them, each agent with its own yaw; agent 0
     holds its own and the others' published ones: the distances are the true ones."""
