@@ -26,7 +26,12 @@ from agent.vehicle_config import (
 from formation.errors import ConfigError
 from formation.vehicle import VehicleParams, load_vehicle_params
 from transport.bus import Bus
-from transport.lifecycle import setup_logging, stop_on_signals
+from transport.lifecycle import (
+    REALTIME_PRIORITY_HELP,
+    realtime_priority_or_exit,
+    setup_logging,
+    stop_on_signals,
+)
 from transport.session import DEFAULT_SWARM, open_bus
 
 VEHICLES = ("mavsdk", "zenoh")
@@ -247,8 +252,10 @@ def agent(
     neighbour_plans: str = typer.Option(AgentFlags.neighbour_plans,
                                         help=soft.NEIGHBOUR_PLANS_HELP),
     fov_search: str = typer.Option(AgentFlags.fov_search, help=soft.FOV_SEARCH_HELP),
+    realtime_priority: int = typer.Option(0, help=REALTIME_PRIORITY_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
+    realtime_priority_or_exit(realtime_priority)
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,

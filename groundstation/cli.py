@@ -22,7 +22,12 @@ from groundstation.monitor import Monitor
 from groundstation.pilot import FlightDirector
 from groundstation.process import GroundStation
 from groundstation.sequence import FormationSequence, load_sequence
-from transport.lifecycle import setup_logging, stop_on_signals
+from transport.lifecycle import (
+    REALTIME_PRIORITY_HELP,
+    realtime_priority_or_exit,
+    setup_logging,
+    stop_on_signals,
+)
 from transport.session import DEFAULT_SWARM, open_bus
 
 
@@ -85,9 +90,11 @@ def gs(
         0, help="Send 'start' once this many agents are alive and ready (hovering in "
                 "offboard with their own bearings; 0: never, wait for a pilot)."),
     duration: float | None = typer.Option(None, help="Stop after this many seconds."),
+    realtime_priority: int = typer.Option(0, help=REALTIME_PRIORITY_HELP),
     log_level: str = typer.Option("WARNING"),
 ) -> None:
     """Publish the formation, M_d and commands from a pilot, a script or a sequence."""
+    realtime_priority_or_exit(realtime_priority)
     setup_logging("gs", log_level)
     console = Console()
     try:

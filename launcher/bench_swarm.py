@@ -35,8 +35,8 @@ from formation.cache import new_run_dir
 from formation.spec import load_formation
 from launcher.estop_probe import measure_estop
 from launcher.report import SwarmObserver
-from launcher.swarm import SwarmPlan, run_swarm
-from launcher.swarm_cli import resolve_swarm_formation
+from launcher.swarm import SWARM_REALTIME_PRIORITY_HELP, SwarmPlan, run_swarm
+from launcher.swarm_cli import exit_unless_realtime_priority_works, resolve_swarm_formation
 from transport.lifecycle import stop_on_signals
 
 RATE_HZ = 50.0
@@ -120,13 +120,15 @@ def _worst_ms(latencies: dict[int, float | None]) -> float | None:
 
 
 def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
-              stop: threading.Event, zenoh_mode: str = "peer") -> dict:
+              stop: threading.Event, zenoh_mode: str = "peer",
+              realtime_priority: int = 0) -> dict:
     log_dir = new_run_dir(f"bench-swarm-{n}")
     path = resolve_swarm_formation(None, n, log_dir)
     plan = SwarmPlan(spec_path=path, spec=load_formation(path), duration_s=duration_s,
                      controller=controller, vehicle=vehicle, log_dir=log_dir,
                      listen=f"tcp/127.0.0.1:{free_tcp_port()}",
-                     mavlink_base_port=30000 + 64 * (n % 100), zenoh_mode=zenoh_mode)
+                     mavlink_base_port=30000 + 64 * (n % 100), zenoh_mode=zenoh_mode,
+                     realtime_priority=realtime_priority)
     sampler = FlightSampler(log_dir)
     estop: dict[int, float | None] = {}
 
@@ -150,7 +152,8 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
     cpu_per_agent = sum(agent_cpu) / max(len(agent_cpu), 1)
     control_per_agent = sum(control_cpu) / max(len(control_cpu), 1)
     solver_per_agent = sum(solve) / max(len(solve), 1)
-    return {"agents": n, "vehicle": vehicle, "zenoh_mode": zenoh_mode, "flight_s": wall,
+    return {"agents": n, "vehicle": vehicle, "zenoh_mode": zenoh_mode,
+            "realtime_priority": realtime_priority, "flight_s": wall,
             "deadline_misses": misses,
             "missed_share": misses / ticks, "timer_ticks": timer,
             "solve_ms_p50": p50, "solve_ms_p95": p95, "solve_ms_p99": p99,
@@ -175,7 +178,10 @@ def _seconds(value: float | None) -> str:
 
 
 def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
-    table = Table(title=f"swarm benchmark ({controller}, {vehicle}, {psutil.cpu_count()} cores)")
+    priority = rows[0]["realtime_priority"] if rows else 0
+    scheduler = f"SCHED_FIFO {priority}" if priority else "normal scheduler"
+    table = Table(title=f"swarm benchmark ({controller}, {vehicle}, {scheduler}, "
+                        f"{psutil.cpu_count()} cores)")
     for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
                    "latency p50/p99 ms",
                    "CPU/agent solver + step py + I/O = non-solver", "recv/s/agent",
@@ -212,6 +218,7 @@ def bench_swarm(
                                           "_step_python, _io, _non_solver), "
                                           "received_per_agent_per_s, sim_slip_s, "
                                           "final_error_deg, load_avg_1min, ...) here."),
+    realtime_priority: int = typer.Option(0, help=SWARM_REALTIME_PRIORITY_HELP),
 ) -> None:
     """Fly headless swarms of each size; print misses, timer steps, solve and latency
     percentiles, CPU per agent (solver + the control step's Python + I/O, and the
@@ -223,12 +230,14 @@ def bench_swarm(
     stop = stop_on_signals(report_slow_shutdown=False)
     if zenoh_mode not in ("peer", "client"):
         raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
+    exit_unless_realtime_priority_works(realtime_priority)
     rows = []
     for n in (int(x) for x in agents.split(",")):
         if stop.is_set():
             break
         console.print(f"flying {n} agents for {duration:.0f} s ...")
-        rows.append(bench_one(n, duration, controller, vehicle, stop, zenoh_mode))
+        rows.append(bench_one(n, duration, controller, vehicle, stop, zenoh_mode,
+                              realtime_priority))
     console.print(_table(rows, controller, vehicle))
     if json_file:
         json_file.write_text(json.dumps(rows, indent=1))

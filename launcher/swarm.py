@@ -76,6 +76,10 @@ class SwarmPlan:
     """The ground station runs in the foreground (the pilot's terminal: its input and
     monitor); the flight ends when it exits, when every agent has landed after flying, or
     at the duration."""
+    realtime_priority: int = 0
+    """SCHED_FIFO for the children (0: the normal scheduler): the agents and the ground
+    station at this priority, the simulator one above (the simulated world must not be
+    starved by the vehicles' controllers); check_realtime_priority first."""
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -155,15 +159,22 @@ class Swarm:
                             "--perturb-yaw-deg", str(p.perturb_yaw_deg),
                             "--stats-out", str(self.stats_path),
                             *(["--random-start"] if p.random_start else []),
-                            "--lift", str(p.lift_m),
+                            "--lift", str(p.lift_m), *self.priority_args(1),
                             *self.vehicle_link_args(), *p.sim_args])
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
-                           "--start-when-alive", str(p.spec.n), *p.gs_args])
+                           "--start-when-alive", str(p.spec.n), *self.priority_args(),
+                           *p.gs_args])
         if p.view_args is not None:
             self._spawn("view", ["view", *self.common(), *p.view_args])
         self.write_pids()
+
+    def priority_args(self, above: int = 0) -> list[str]:
+        """--realtime-priority for a child, `above` the plan's (none when it is 0)."""
+        if self.plan.realtime_priority == 0:
+            return []
+        return ["--realtime-priority", str(self.plan.realtime_priority + above)]
 
     def write_pids(self) -> None:
         """log_dir/pids.json: child name -> pid (for tests and operators)."""
@@ -190,7 +201,8 @@ class Swarm:
         p = self.plan
         return self._spawn(f"agent-{agent_id}", [
             "agent", "--id", str(agent_id), "--controller", p.controller,
-            *self.agent_vehicle_args(agent_id), *self.common(), *p.agent_args])
+            *self.agent_vehicle_args(agent_id), *self.common(), *self.priority_args(),
+            *p.agent_args])
 
     def alive(self) -> dict[str, bool]:
         return {name: child.poll() is None for name, child in self.children.items()}
@@ -231,6 +243,28 @@ class Swarm:
                 os.killpg(child.pid, signum)
             except ProcessLookupError:
                 pass
+
+
+SWARM_REALTIME_PRIORITY_HELP = (
+    "SCHED_FIFO for the swarm's processes: the agents and the ground station at this "
+    "priority (1-98), the simulator one above; 0 (the default): the normal scheduler. Needs "
+    "root or CAP_SYS_NICE; docs/runtime.md, seventh pass.")
+
+
+def realtime_priority_problem(priority: int) -> str | None:
+    """Why a swarm's children cannot run at this --realtime-priority (None: they can)."""
+    if priority == 0:
+        return None
+    if not 1 <= priority <= 98:
+        return (f"--realtime-priority {priority}: expected 0 (off) or 1-98 (the simulator "
+                "runs one above)")
+    from transport.lifecycle import can_use_realtime_priority
+
+    problem = can_use_realtime_priority(priority + 1)
+    if problem is None:
+        return None
+    reason = str(problem).split(": ", 1)[-1]
+    return f"--realtime-priority {priority} (the simulator at {priority + 1}): {reason}"
 
 
 def listen_port(endpoint: str) -> int:

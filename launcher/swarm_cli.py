@@ -15,7 +15,12 @@ from formation.generate import generated_formation, write_formation
 from formation.metrics import describe_error
 from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmObserver, SwarmReport
-from launcher.swarm import SwarmPlan, run_swarm
+from launcher.swarm import (
+    SWARM_REALTIME_PRIORITY_HELP,
+    SwarmPlan,
+    realtime_priority_problem,
+    run_swarm,
+)
 from transport.lifecycle import stop_on_signals
 
 FIG4 = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
@@ -48,6 +53,14 @@ def report_summary(report: SwarmReport) -> str:
             f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
             f"p50 {report.latency_ms_p50 or 0:.2f} ms p99 {report.latency_ms_p99 or 0:.2f} ms; "
             f"simulator slipped {report.sim_slipped_s or 0:.2f} s")
+
+
+def exit_unless_realtime_priority_works(priority: int) -> None:
+    """--realtime-priority that the children could not have: the reason, exit 2."""
+    problem = realtime_priority_problem(priority)
+    if problem is not None:
+        typer.echo(f"error: {problem}", err=True)
+        raise typer.Exit(2)
 
 
 PILOT_INPUTS = ("joystick", "keyboard")
@@ -118,6 +131,7 @@ def swarm(
         "runs in this terminal (monitor and keys) until Ctrl-C, until every agent has landed "
         "('l'), or --duration."),
     mapping: Path | None = typer.Option(None, help="Joystick mapping TOML (--input joystick)."),
+    realtime_priority: int = typer.Option(0, help=SWARM_REALTIME_PRIORITY_HELP),
 ) -> None:
     """Fly a simulated swarm: every vehicle's agent is its own process, over Zenoh."""
     console = Console()
@@ -149,6 +163,7 @@ def swarm(
         view_args = ["--port", str(view_port), *(["--arena", str(arena)] if arena else [])]
     if zenoh_mode not in ("peer", "client"):
         raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
+    exit_unless_realtime_priority_works(realtime_priority)
     default_s = math.inf if piloted else 20.0
     plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or default_s,
                      controller=controller,
@@ -158,7 +173,7 @@ def swarm(
                      agent_args=list(agent_arg), gs_args=gs_args, log_dir=log_dir,
                      mavlink_base_port=mavlink_base_port, secure_dir=secure,
                      view_args=view_args, piloted=piloted is not None,
-                     zenoh_mode=zenoh_mode)
+                     zenoh_mode=zenoh_mode, realtime_priority=realtime_priority)
     console.print(f"swarm {swarm_name!r}: {spec.n} agents of {spec.name}, {controller}, "
                   f"{vehicle} vehicles; listening on {zenoh_listen}; logs in {log_dir}")
     if view:

@@ -13,7 +13,12 @@ from formation.errors import ConfigError
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from mocap.bridge import BridgeOptions, MocapBridge
 from mocap.poses import PoseSource
-from transport.lifecycle import setup_logging, stop_on_signals
+from transport.lifecycle import (
+    REALTIME_PRIORITY_HELP,
+    realtime_priority_or_exit,
+    setup_logging,
+    stop_on_signals,
+)
 from transport.session import DEFAULT_SWARM, open_bus
 
 SOURCES = ("vicon", "qualisys", "optitrack", "vrpn", "nokov", "motionanalysis",
@@ -104,9 +109,11 @@ def mocap(
     duration: float | None = typer.Option(None, help="Stop after this long (s)."),
     status_interval: float = typer.Option(5.0, help="Status line every this many s (0: off)."),
     stats_out: Path | None = typer.Option(None, help="Write the counters JSON here at exit."),
+    realtime_priority: int = typer.Option(0, help=REALTIME_PRIORITY_HELP),
     log_level: str = typer.Option("INFO"),
 ) -> None:
     """Publish bearings and mocap truth from a motion-capture system (or PX4 telemetry)."""
+    realtime_priority_or_exit(realtime_priority)
     log = setup_logging("mocap", log_level)
     stop = stop_on_signals()
     if source not in SOURCES:

@@ -8,7 +8,12 @@ import typer
 
 from formation.cli import load_inputs_or_exit
 from simulator.process import SimOptions, SimProcess
-from transport.lifecycle import setup_logging, stop_on_signals
+from transport.lifecycle import (
+    REALTIME_PRIORITY_HELP,
+    realtime_priority_or_exit,
+    setup_logging,
+    stop_on_signals,
+)
 from transport.session import DEFAULT_SWARM, open_bus
 
 
@@ -58,9 +63,11 @@ def sim(
     mavlink_bind: str | None = typer.Option(None, help="Bind the vehicles' sockets here "
                                             "(default: --mavlink-host)."),
     vehicle_params: Path | None = typer.Option(None, "--vehicle-params"),
+    realtime_priority: int = typer.Option(0, help=REALTIME_PRIORITY_HELP),
     log_level: str = typer.Option("INFO"),
 ) -> None:
     """Simulate the formation's vehicles in real time and emulate their bearings."""
+    realtime_priority_or_exit(realtime_priority)
     log = setup_logging("sim", log_level)
     stop = stop_on_signals()
     spec, params = load_inputs_or_exit(formation, vehicle_params)

@@ -1,10 +1,13 @@
-"""Process lifecycle: a stop event set by SIGINT/SIGTERM, and logging set-up."""
+"""Process lifecycle: a stop event set by SIGINT/SIGTERM, logging set-up, and the
+real-time scheduling a process may ask for (--realtime-priority)."""
 
 from __future__ import annotations
 
 import faulthandler
 import logging
+import os
 import signal
+import sys
 import threading
 from types import FrameType
 
@@ -32,3 +35,59 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
                         format=f"%(asctime)s {name} %(levelname)s %(name)s: %(message)s")
     return logging.getLogger(name)
+
+
+REALTIME_PRIORITY_HELP = (
+    "Run this process under SCHED_FIFO at this priority (1-99; 0, the default: the normal "
+    "scheduler). Needs root or CAP_SYS_NICE (docs/deploy.md); docs/runtime.md, seventh pass.")
+
+
+class RealtimePriorityError(RuntimeError):
+    """SCHED_FIFO was asked for and cannot be had (a bad priority, or no permission)."""
+
+
+def use_realtime_priority(priority: int) -> None:
+    """SCHED_FIFO at `priority` for the calling thread and every thread it starts later:
+    call it first thing in a process, before its Zenoh session opens (Zenoh's threads then
+    inherit it). 0: unchanged. Raises RealtimePriorityError."""
+    if priority == 0:
+        return
+    lowest, highest = (os.sched_get_priority_min(os.SCHED_FIFO),
+                       os.sched_get_priority_max(os.SCHED_FIFO))
+    if not lowest <= priority <= highest:
+        raise RealtimePriorityError(
+            f"--realtime-priority {priority}: expected 0 (off) or {lowest}-{highest}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise RealtimePriorityError(
+            f"--realtime-priority {priority}: SCHED_FIFO needs root or CAP_SYS_NICE "
+            "(systemd: AmbientCapabilities=CAP_SYS_NICE; docs/deploy.md)") from None
+
+
+def realtime_priority_or_exit(priority: int) -> None:
+    """use_realtime_priority for a command line: an error is printed and exits 2."""
+    try:
+        use_realtime_priority(priority)
+    except RealtimePriorityError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def can_use_realtime_priority(priority: int) -> RealtimePriorityError | None:
+    """Whether a process started from this one could run at `priority` (a launcher asks
+    before it starts its children): tried on a short-lived thread of this process, so the
+    caller's own scheduling is unchanged. None: it can."""
+    outcome: list[RealtimePriorityError | None] = []
+
+    def attempt() -> None:
+        try:
+            use_realtime_priority(priority)
+            outcome.append(None)
+        except RealtimePriorityError as exc:
+            outcome.append(exc)
+
+    probe = threading.Thread(target=attempt, name="realtime-priority-probe")
+    probe.start()
+    probe.join()
+    return outcome[0]

@@ -1,0 +1,101 @@
+"""--realtime-priority: SCHED_FIFO for a process and the threads it starts, a clear error
+without the permission, and a swarm whose children (and their Zenoh threads) run under it."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from formation.metrics import THRESHOLD_DEG
+from formation.spec import load_formation, resolve_formation
+from launcher.swarm import realtime_priority_problem
+from tests.conftest import free_port
+from tests.swarm_observer import flying_swarm
+from transport.lifecycle import (
+    RealtimePriorityError,
+    can_use_realtime_priority,
+    use_realtime_priority,
+)
+
+pytestmark = [pytest.mark.serial]
+FORMATION = Path(sys.executable).with_name("formation")
+needs_sched_fifo = pytest.mark.skipif(can_use_realtime_priority(12) is not None,
+                                      reason="this user may not use SCHED_FIFO")
+
+
+def _on_a_thread(work) -> dict:
+    seen: dict = {}
+
+    def run() -> None:
+        try:
+            work(seen)
+        except Exception as exc:  # noqa: BLE001 - reported to the test
+            seen["error"] = exc
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    thread.join()
+    return seen
+
+
+@needs_sched_fifo
+def test_the_thread_and_the_threads_it_starts_run_under_sched_fifo():
+    def work(seen: dict) -> None:
+        use_realtime_priority(7)
+        seen["own"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        child = _on_a_thread(lambda s: s.update(
+            policy=(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)))
+        seen["child"] = child["policy"]
+
+    seen = _on_a_thread(work)
+    assert "error" not in seen
+    assert seen["own"] == (os.SCHED_FIFO, 7)
+    assert seen["child"] == (os.SCHED_FIFO, 7)
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread: unchanged
+
+
+def test_zero_changes_nothing_and_a_bad_priority_is_refused():
+    seen = _on_a_thread(lambda s: (use_realtime_priority(0),
+                                   s.update(policy=os.sched_getscheduler(0))))
+    assert seen["policy"] == os.SCHED_OTHER
+    with pytest.raises(RealtimePriorityError, match="expected 0 .off. or 1-99"):
+        use_realtime_priority(100)
+    assert "1-98" in (realtime_priority_problem(99) or "")
+    assert realtime_priority_problem(0) is None
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None,
+                    reason="needs root and setpriv to drop CAP_SYS_NICE")
+@pytest.mark.parametrize("command", [["agent", "--id", "0", "--vehicle", "zenoh"],
+                                     ["swarm", "--agents", "3", "--vehicle", "zenoh"]])
+def test_without_the_permission_the_command_exits_2_and_says_why(command):
+    done = subprocess.run(
+        ["setpriv", "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", str(FORMATION),
+         *command, "--realtime-priority", "10"],
+        capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert "SCHED_FIFO needs root or CAP_SYS_NICE" in done.stderr
+
+
+@needs_sched_fifo
+def test_a_swarm_flies_with_its_processes_under_sched_fifo(tmp_path):
+    spec = load_formation(resolve_formation("fig4-3"))
+    args = ("--agents", "3", "--duration", "60", "--vehicle", "zenoh",
+            "--realtime-priority", "10")
+    with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
+        pids = swarm.pids()
+        for name, pid in pids.items():
+            wanted = 11 if name == "sim" else 10
+            assert os.sched_getscheduler(pid) == os.SCHED_FIFO, name
+            assert os.sched_getparam(pid).sched_priority == wanted, name
+        agent_threads = [int(t) for t in os.listdir(f"/proc/{pids['agent-0']}/task")]
+        assert len(agent_threads) > 3  # Zenoh's runtime threads among them
+        assert {os.sched_getscheduler(t) for t in agent_threads} == {os.SCHED_FIFO}
+        watcher.wait_until(lambda: watcher.error_deg() <= THRESHOLD_DEG, 20,
+                           "mean error <= 5 deg")
