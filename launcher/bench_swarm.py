@@ -57,8 +57,8 @@ def _process_cpu_s(pid: int) -> float | None:
 
 
 class FlightSampler:
-    """Agent and simulator CPU times and the agents' status counters at the start and the
-    end of the flight (called by run_swarm while the swarm flies)."""
+    """Agent, simulator and ground-station CPU times and the agents' status counters at the
+    start and the end of the flight (called by run_swarm while the swarm flies)."""
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
@@ -69,7 +69,7 @@ class FlightSampler:
     def snapshot(self, observer: SwarmObserver) -> dict:
         pids = json.loads((self.log_dir / "pids.json").read_text())
         cpu = {name: c for name, pid in pids.items()
-               if (name.startswith("agent-") or name == "sim")
+               if (name.startswith("agent-") or name in ("sim", "gs"))
                and (c := _process_cpu_s(pid)) is not None}
         statuses = dict(observer.statuses)
         return {"t": time.monotonic(), "cpu": cpu, "load": os.getloadavg()[0],
@@ -163,7 +163,7 @@ def bench_one(n: int, duration_s: float, controller: str, vehicle: str,
             "cpu_per_agent_io": cpu_per_agent - control_per_agent,
             "cpu_per_agent_non_solver": cpu_per_agent - solver_per_agent,
             "received_per_agent_per_s": sum(received) / max(len(received), 1),
-            "sim_cpu": cpu.get("sim", 0.0) / wall,
+            "sim_cpu": cpu.get("sim", 0.0) / wall, "gs_cpu": cpu.get("gs", 0.0) / wall,
             "sim_slip_s": None if start["sim_slip"] is None or end["sim_slip"] is None
             else end["sim_slip"] - start["sim_slip"],
             "sim_slip_since_start_s": report.sim_slipped_s,
@@ -185,8 +185,8 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
     for column in ("agents", "missed deadlines", "timer steps", "solve p50/p95/p99 ms",
                    "latency p50/p99 ms",
                    "CPU/agent solver + step py + I/O = non-solver", "recv/s/agent",
-                   "sim CPU, slip in flight", "final error deg", "e-stop -> all braking ms",
-                   "load avg"):
+                   "sim CPU, slip in flight", "gs CPU", "final error deg",
+                   "e-stop -> all braking ms", "load avg"):
         table.add_column(column, justify="right")
     for r in rows:
         table.add_row(
@@ -199,6 +199,7 @@ def _table(rows: list[dict], controller: str, vehicle: str) -> Table:
             f"{r['received_per_agent_per_s']:.0f}",
             f"{100 * r['sim_cpu']:.0f} %, {_seconds(r['sim_slip_s'])} "
             f"({r['sim_slip_since_start_s'] or 0:.1f} s since its start)",
+            f"{100 * r['gs_cpu']:.0f} %",
             f"{r['final_error_deg'] if r['final_error_deg'] is not None else float('nan'):.2f}",
             "not all" if r["estop_ms_worst"] is None else f"{r['estop_ms_worst']:.0f}",
             f"{r['load_avg_1min'][0]:.1f} -> {r['load_avg_1min'][1]:.1f}")

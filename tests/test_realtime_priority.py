@@ -3,6 +3,7 @@ without the permission, and a swarm whose children (and their Zenoh threads) run
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -45,24 +46,32 @@ def _on_a_thread(work) -> dict:
 
 
 @needs_sched_fifo
-def test_the_thread_and_the_threads_it_starts_run_under_sched_fifo():
-    def work(seen: dict) -> None:
-        use_realtime_priority(7)
-        seen["own"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-        child = _on_a_thread(lambda s: s.update(
-            policy=(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)))
-        seen["child"] = child["policy"]
-
-    seen = _on_a_thread(work)
-    assert "error" not in seen
-    assert seen["own"] == (os.SCHED_FIFO, 7)
-    assert seen["child"] == (os.SCHED_FIFO, 7)
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread: unchanged
+def test_every_thread_of_a_process_and_those_it_starts_later_run_under_sched_fifo():
+    script = """
+import json, os, threading
+from transport.lifecycle import use_realtime_priority
+ready, done = threading.Event(), threading.Event()
+early = threading.Thread(target=lambda: (ready.set(), done.wait()))
+early.start(); ready.wait()
+use_realtime_priority(9)
+late = threading.Thread(target=done.wait); late.start()
+policies = {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+            for t in os.listdir("/proc/self/task")}
+threads = len(os.listdir("/proc/self/task"))
+done.set(); print(json.dumps({"policies": sorted(policies), "threads": threads}))
+"""
+    out = json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True,
+                                    text=True, timeout=60, check=True).stdout)
+    assert out["policies"] == [[os.SCHED_FIFO, 9]]
+    assert out["threads"] >= 3  # the main thread, one started before and one after
 
 
 def test_zero_changes_nothing_and_a_bad_priority_is_refused():
-    seen = _on_a_thread(lambda s: (use_realtime_priority(0),
-                                   s.update(policy=os.sched_getscheduler(0))))
+    def work(seen: dict) -> None:
+        use_realtime_priority(0)
+        seen["policy"] = os.sched_getscheduler(0)
+
+    seen = _on_a_thread(work)
     assert seen["policy"] == os.SCHED_OTHER
     with pytest.raises(RealtimePriorityError, match="expected 0 .off. or 1-99"):
         use_realtime_priority(100)

@@ -47,18 +47,38 @@ class RealtimePriorityError(RuntimeError):
 
 
 def use_realtime_priority(priority: int) -> None:
-    """SCHED_FIFO at `priority` for the calling thread and every thread it starts later:
-    call it first thing in a process, before its Zenoh session opens (Zenoh's threads then
-    inherit it). 0: unchanged. Raises RealtimePriorityError."""
+    """SCHED_FIFO at `priority` for every thread of this process (numpy's BLAS pool, started
+    at import, among them) and every thread started later, which inherits it: call it first
+    thing in a process, before its Zenoh session opens. 0: unchanged. Raises
+    RealtimePriorityError."""
     if priority == 0:
         return
+    _use_sched_fifo(0, priority)
+    for thread_id in _other_threads():
+        try:
+            _use_sched_fifo(thread_id, priority)
+        except ProcessLookupError:  # it ended meanwhile
+            continue
+
+
+def _other_threads() -> list[int]:
+    """The ids of this process's threads but the calling one (Linux: /proc/self/task)."""
+    try:
+        ids = [int(name) for name in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+    return [i for i in ids if i != threading.get_native_id()]
+
+
+def _use_sched_fifo(thread_id: int, priority: int) -> None:
+    """SCHED_FIFO at `priority` for one thread (0: the calling one)."""
     lowest, highest = (os.sched_get_priority_min(os.SCHED_FIFO),
                        os.sched_get_priority_max(os.SCHED_FIFO))
     if not lowest <= priority <= highest:
         raise RealtimePriorityError(
             f"--realtime-priority {priority}: expected 0 (off) or {lowest}-{highest}")
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError:
         raise RealtimePriorityError(
             f"--realtime-priority {priority}: SCHED_FIFO needs root or CAP_SYS_NICE "
@@ -82,7 +102,7 @@ def can_use_realtime_priority(priority: int) -> RealtimePriorityError | None:
 
     def attempt() -> None:
         try:
-            use_realtime_priority(priority)
+            _use_sched_fifo(0, priority)
             outcome.append(None)
         except RealtimePriorityError as exc:
             outcome.append(exc)
