@@ -79,7 +79,8 @@ class SwarmPlan:
     realtime_priority: int = 0
     """SCHED_FIFO for the children (0: the normal scheduler): the agents and the ground
     station at this priority, the simulator one above (the simulated world must not be
-    starved by the vehicles' controllers); check_realtime_priority first."""
+    starved by the vehicles' controllers); realtime_priority_problem says first whether
+    they can have it (the CLIs put the launcher itself at this priority too)."""
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -246,8 +247,9 @@ class Swarm:
 
 
 SWARM_REALTIME_PRIORITY_HELP = (
-    "SCHED_FIFO for the swarm's processes: the agents and the ground station at this "
-    "priority (1-98), the simulator one above; 0 (the default): the normal scheduler. Needs "
+    "SCHED_FIFO for the swarm's processes: the launcher, the agents and the ground station "
+    "at this priority (1-98), the simulator one above; 0 (the default): the normal "
+    "scheduler. Needs "
     "root or CAP_SYS_NICE; docs/runtime.md, seventh pass.")
 
 

@@ -99,6 +99,9 @@ def test_a_swarm_flies_with_its_processes_under_sched_fifo(tmp_path):
             "--realtime-priority", "10")
     with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
         pids = swarm.pids()
+        launcher = swarm.proc.pid  # its router, observer and probe at the agents' priority
+        assert (os.sched_getscheduler(launcher), os.sched_getparam(launcher).sched_priority) \
+            == (os.SCHED_FIFO, 10)
         for name, pid in pids.items():
             wanted = 11 if name == "sim" else 10
             assert os.sched_getscheduler(pid) == os.SCHED_FIFO, name
