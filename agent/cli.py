@@ -28,9 +28,10 @@ from formation.vehicle import VehicleParams, load_vehicle_params
 from transport.bus import Bus
 from transport.lifecycle import (
     REALTIME_PRIORITY_HELP,
-    realtime_priority_or_exit,
+    check_realtime_priority_or_exit,
     setup_logging,
     stop_on_signals,
+    use_realtime_priority,
 )
 from transport.session import DEFAULT_SWARM, open_bus
 
@@ -255,7 +256,7 @@ def agent(
     realtime_priority: int = typer.Option(0, help=REALTIME_PRIORITY_HELP),
 ) -> None:
     """Run one agent: bearings and neighbours in over Zenoh, NMPC at 50 Hz, commands out."""
-    realtime_priority_or_exit(realtime_priority)
+    check_realtime_priority_or_exit(realtime_priority)
     flags = AgentFlags(agent_id=agent_id, controller=controller, rate=rate, vehicle=vehicle,
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
@@ -269,11 +270,13 @@ def agent(
     except ConfigError as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
-    run_agent(settings, zenoh_connect, security_dir, gs_timeout, autostart, log_level)
+    run_agent(settings, zenoh_connect, security_dir, gs_timeout, autostart, log_level,
+              realtime_priority)
 
 
 def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: Path | None,
-              gs_timeout_s: float, autostart: bool, log_level: str) -> None:
+              gs_timeout_s: float, autostart: bool, log_level: str,
+              realtime_priority: int = 0) -> None:
     log = setup_logging(f"agent/{settings.agent_id}", log_level)
     stop = stop_on_signals()
     core = make_core(settings)
@@ -293,6 +296,7 @@ def run_agent(settings: AgentSettings, zenoh_connect: list[str], security_dir: P
                  "with %s", settings.vehicle, settings.rate_hz, settings.controller)
         process = AgentProcess(core, bus, backend, AgentLoopConfig(
             rate_hz=settings.rate_hz, gs_timeout_s=gs_timeout_s, autostart=autostart))
+        use_realtime_priority(realtime_priority)
         process.run(stop)
         log.info("control loop: %d ticks (%d by the timer fallback), %d deadline misses",
                  process.loop.ticks, process.loop.timer_ticks, process.loop.overruns)

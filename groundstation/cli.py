@@ -24,9 +24,10 @@ from groundstation.process import GroundStation
 from groundstation.sequence import FormationSequence, load_sequence
 from transport.lifecycle import (
     REALTIME_PRIORITY_HELP,
-    realtime_priority_or_exit,
+    check_realtime_priority_or_exit,
     setup_logging,
     stop_on_signals,
+    use_realtime_priority,
 )
 from transport.session import DEFAULT_SWARM, open_bus
 
@@ -94,7 +95,7 @@ def gs(
     log_level: str = typer.Option("WARNING"),
 ) -> None:
     """Publish the formation, M_d and commands from a pilot, a script or a sequence."""
-    realtime_priority_or_exit(realtime_priority)
+    check_realtime_priority_or_exit(realtime_priority)
     setup_logging("gs", log_level)
     console = Console()
     try:
@@ -130,6 +131,7 @@ def gs(
             stop.set()
 
     try:
+        use_realtime_priority(realtime_priority)
         station.run(stop, on_tick)
     finally:
         view.stop()

@@ -247,9 +247,9 @@ class Swarm:
 
 
 SWARM_REALTIME_PRIORITY_HELP = (
-    "SCHED_FIFO for the swarm's processes: the launcher, the agents and the ground station "
-    "at this priority (1-98), the simulator one above; 0 (the default): the normal "
-    "scheduler. Needs "
+    "SCHED_FIFO for the swarm's processes once their loops run (their start-up stays on the "
+    "normal scheduler): the launcher, the agents and the ground station at this priority "
+    "(1-98), the simulator one above; 0 (the default): the normal scheduler. Needs "
     "root or CAP_SYS_NICE; docs/runtime.md, seventh pass.")
 
 

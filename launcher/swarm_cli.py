@@ -58,12 +58,13 @@ def report_summary(report: SwarmReport) -> str:
 def use_swarm_realtime_priority(priority: int) -> None:
     """--realtime-priority: the launcher itself runs at it too (its rendezvous router, the
     observer that makes the report and the emergency-stop probe must not be starved by the
-    children); one the children could not have exits 2 with the reason."""
+    children), but its children start on the normal scheduler and raise themselves when
+    their loops start; one the children could not have exits 2 with the reason."""
     problem = realtime_priority_problem(priority)
     if problem is not None:
         typer.echo(f"error: {problem}", err=True)
         raise typer.Exit(2)
-    use_realtime_priority(priority)
+    use_realtime_priority(priority, reset_on_fork=True)
 
 
 PILOT_INPUTS = ("joystick", "keyboard")

@@ -15,9 +15,10 @@ from mocap.bridge import BridgeOptions, MocapBridge
 from mocap.poses import PoseSource
 from transport.lifecycle import (
     REALTIME_PRIORITY_HELP,
-    realtime_priority_or_exit,
+    check_realtime_priority_or_exit,
     setup_logging,
     stop_on_signals,
+    use_realtime_priority,
 )
 from transport.session import DEFAULT_SWARM, open_bus
 
@@ -113,7 +114,7 @@ def mocap(
     log_level: str = typer.Option("INFO"),
 ) -> None:
     """Publish bearings and mocap truth from a motion-capture system (or PX4 telemetry)."""
-    realtime_priority_or_exit(realtime_priority)
+    check_realtime_priority_or_exit(realtime_priority)
     log = setup_logging("mocap", log_level)
     stop = stop_on_signals()
     if source not in SOURCES:
@@ -136,6 +137,7 @@ def mocap(
     log.info("bridging %s for %d bodies of %s at %.0f Hz (%s frame)", source, spec.n,
              spec.name, rate, frame)
     try:
+        use_realtime_priority(realtime_priority)
         bridge.run(pose_source, stop, duration)
     finally:
         bus.close()

@@ -10,9 +10,10 @@ from formation.cli import load_inputs_or_exit
 from simulator.process import SimOptions, SimProcess
 from transport.lifecycle import (
     REALTIME_PRIORITY_HELP,
-    realtime_priority_or_exit,
+    check_realtime_priority_or_exit,
     setup_logging,
     stop_on_signals,
+    use_realtime_priority,
 )
 from transport.session import DEFAULT_SWARM, open_bus
 
@@ -67,7 +68,7 @@ def sim(
     log_level: str = typer.Option("INFO"),
 ) -> None:
     """Simulate the formation's vehicles in real time and emulate their bearings."""
-    realtime_priority_or_exit(realtime_priority)
+    check_realtime_priority_or_exit(realtime_priority)
     log = setup_logging("sim", log_level)
     stop = stop_on_signals()
     spec, params = load_inputs_or_exit(formation, vehicle_params)
@@ -101,6 +102,7 @@ def sim(
     process = SimProcess(spec, positions, yaws, bus, params, options)
     log.info("simulating %d vehicles of %s at %.1fx real time", spec.n, spec.name, speed)
     try:
+        use_realtime_priority(realtime_priority)
         process.run(stop, duration, stats_out)
     finally:
         process.close()

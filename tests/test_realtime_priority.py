@@ -1,5 +1,6 @@
-"""--realtime-priority: SCHED_FIFO for a process and the threads it starts, a clear error
-without the permission, and a swarm whose children (and their Zenoh threads) run under it."""
+"""--realtime-priority: SCHED_FIFO for a process, its threads and the processes it started,
+a clear error without the permission, and a swarm whose launcher and children (and their
+Zenoh threads) run under it once their loops run."""
 
 from __future__ import annotations
 
@@ -66,6 +67,25 @@ done.set(); print(json.dumps({"policies": sorted(policies), "threads": threads})
     assert out["threads"] >= 3  # the main thread, one started before and one after
 
 
+@needs_sched_fifo
+def test_the_processes_it_started_follow_and_reset_on_fork_starts_later_ones_normal():
+    script = """
+import json, os, subprocess, sys
+from transport.lifecycle import use_realtime_priority
+earlier = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+use_realtime_priority(9, reset_on_fork=True)
+later = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                       capture_output=True, text=True, check=True).stdout.strip()
+mask = ~os.SCHED_RESET_ON_FORK
+print(json.dumps({"earlier": os.sched_getscheduler(earlier.pid) & mask, "later": int(later),
+                  "own": os.sched_getscheduler(0) & mask}))
+earlier.kill()
+"""
+    out = json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True,
+                                    text=True, timeout=60, check=True).stdout)
+    assert out == {"earlier": os.SCHED_FIFO, "later": os.SCHED_OTHER, "own": os.SCHED_FIFO}
+
+
 def test_zero_changes_nothing_and_a_bad_priority_is_refused():
     def work(seen: dict) -> None:
         use_realtime_priority(0)
@@ -100,8 +120,8 @@ def test_a_swarm_flies_with_its_processes_under_sched_fifo(tmp_path):
     with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
         pids = swarm.pids()
         launcher = swarm.proc.pid  # its router, observer and probe at the agents' priority
-        assert (os.sched_getscheduler(launcher), os.sched_getparam(launcher).sched_priority) \
-            == (os.SCHED_FIFO, 10)
+        assert os.sched_getscheduler(launcher) == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+        assert os.sched_getparam(launcher).sched_priority == 10
         for name, pid in pids.items():
             wanted = 11 if name == "sim" else 10
             assert os.sched_getscheduler(pid) == os.SCHED_FIFO, name

@@ -38,60 +38,74 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
 
 
 REALTIME_PRIORITY_HELP = (
-    "Run this process under SCHED_FIFO at this priority (1-99; 0, the default: the normal "
-    "scheduler). Needs root or CAP_SYS_NICE (docs/deploy.md); docs/runtime.md, seventh pass.")
+    "Run the real-time loop under SCHED_FIFO at this priority (1-99; 0, the default: the "
+    "normal scheduler); the start-up before it stays on the normal scheduler. Needs root or "
+    "CAP_SYS_NICE (docs/deploy.md); docs/runtime.md, seventh pass.")
 
 
 class RealtimePriorityError(RuntimeError):
     """SCHED_FIFO was asked for and cannot be had (a bad priority, or no permission)."""
 
 
-def use_realtime_priority(priority: int) -> None:
-    """SCHED_FIFO at `priority` for every thread of this process (numpy's BLAS pool, started
-    at import, among them) and every thread started later, which inherits it: call it first
-    thing in a process, before its Zenoh session opens. 0: unchanged. Raises
-    RealtimePriorityError."""
+def use_realtime_priority(priority: int, *, reset_on_fork: bool = False) -> None:
+    """SCHED_FIFO at `priority` for every thread of this process (Zenoh's runtime, numpy's
+    BLAS pool) and of the processes it started (an agent's `mavsdk_server`), and for every
+    thread started later, which inherits it. A process calls it when its real-time loop
+    starts, after its start-up (imports, the NMPC library, the session), so that a swarm's
+    start-up, every process at once, does not run at real-time priority. reset_on_fork: the
+    processes this one starts later begin on the normal scheduler (a launcher: each child
+    raises itself when its own loop starts). 0: unchanged. Raises RealtimePriorityError."""
     if priority == 0:
         return
-    _use_sched_fifo(0, priority)
-    for thread_id in _other_threads():
+    flags = os.SCHED_RESET_ON_FORK if reset_on_fork else 0
+    _use_sched_fifo(0, priority, flags)
+    for thread_id in _threads_here_and_in_children():
         try:
-            _use_sched_fifo(thread_id, priority)
+            _use_sched_fifo(thread_id, priority, flags)
         except ProcessLookupError:  # it ended meanwhile
             continue
 
 
-def _other_threads() -> list[int]:
-    """The ids of this process's threads but the calling one (Linux: /proc/self/task)."""
+def _threads_here_and_in_children() -> list[int]:
+    """The ids of this process's threads but the calling one, and of every thread of its
+    child processes (Linux: /proc/<pid>/task)."""
+    import psutil
+
     try:
-        ids = [int(name) for name in os.listdir("/proc/self/task")]
-    except OSError:
-        return []
+        children = [child.pid for child in psutil.Process().children(recursive=True)]
+    except psutil.Error:
+        children = []
+    ids: list[int] = []
+    for pid in ["self", *children]:
+        try:
+            ids += [int(name) for name in os.listdir(f"/proc/{pid}/task")]
+        except OSError:  # a child that ended meanwhile
+            continue
     return [i for i in ids if i != threading.get_native_id()]
 
 
-def _use_sched_fifo(thread_id: int, priority: int) -> None:
-    """SCHED_FIFO at `priority` for one thread (0: the calling one)."""
+def _use_sched_fifo(thread_id: int, priority: int, flags: int = 0) -> None:
+    """SCHED_FIFO (with `flags`) at `priority` for one thread (0: the calling one)."""
     lowest, highest = (os.sched_get_priority_min(os.SCHED_FIFO),
                        os.sched_get_priority_max(os.SCHED_FIFO))
     if not lowest <= priority <= highest:
         raise RealtimePriorityError(
             f"--realtime-priority {priority}: expected 0 (off) or {lowest}-{highest}")
     try:
-        os.sched_setscheduler(thread_id, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(thread_id, os.SCHED_FIFO | flags, os.sched_param(priority))
     except PermissionError:
         raise RealtimePriorityError(
             f"--realtime-priority {priority}: SCHED_FIFO needs root or CAP_SYS_NICE "
             "(systemd: AmbientCapabilities=CAP_SYS_NICE; docs/deploy.md)") from None
 
 
-def realtime_priority_or_exit(priority: int) -> None:
-    """use_realtime_priority for a command line: an error is printed and exits 2."""
-    try:
-        use_realtime_priority(priority)
-    except RealtimePriorityError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
+def check_realtime_priority_or_exit(priority: int) -> None:
+    """A command line's --realtime-priority, checked at its start (can_use_realtime_priority;
+    the loop raises itself later): one this process could not have is printed, exit 2."""
+    problem = can_use_realtime_priority(priority) if priority else None
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        raise SystemExit(2)
 
 
 def can_use_realtime_priority(priority: int) -> RealtimePriorityError | None:
