@@ -36,7 +36,7 @@ from formation.spec import load_formation
 from launcher.estop_probe import measure_estop
 from launcher.report import SwarmObserver
 from launcher.swarm import SWARM_REALTIME_PRIORITY_HELP, SwarmPlan, run_swarm
-from launcher.swarm_cli import resolve_swarm_formation, use_swarm_realtime_priority
+from launcher.swarm_cli import check_swarm_realtime_priority, resolve_swarm_formation
 from transport.lifecycle import stop_on_signals
 
 RATE_HZ = 50.0
@@ -231,7 +231,7 @@ def bench_swarm(
     stop = stop_on_signals(report_slow_shutdown=False)
     if zenoh_mode not in ("peer", "client"):
         raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
-    use_swarm_realtime_priority(realtime_priority)
+    check_swarm_realtime_priority(realtime_priority)
     rows = []
     for n in (int(x) for x in agents.split(",")):
         if stop.is_set():

@@ -77,10 +77,11 @@ class SwarmPlan:
     monitor); the flight ends when it exits, when every agent has landed after flying, or
     at the duration."""
     realtime_priority: int = 0
-    """SCHED_FIFO for the children (0: the normal scheduler): the agents and the ground
-    station at this priority, the simulator one above (the simulated world must not be
-    starved by the vehicles' controllers); realtime_priority_problem says first whether
-    they can have it (the CLIs put the launcher itself at this priority too)."""
+    """SCHED_FIFO once every agent flies (0: the normal scheduler; the start-up, every
+    process at once, stays on it): the launcher, the agents (with their MAVSDK servers) and
+    the ground station at this priority, the simulator one above (the simulated world must
+    not be starved by the vehicles' controllers); realtime_priority_problem says first
+    whether they can have it."""
 
 
 def takeoff_heights(plan: SwarmPlan) -> list[float]:
@@ -160,22 +161,30 @@ class Swarm:
                             "--perturb-yaw-deg", str(p.perturb_yaw_deg),
                             "--stats-out", str(self.stats_path),
                             *(["--random-start"] if p.random_start else []),
-                            "--lift", str(p.lift_m), *self.priority_args(1),
+                            "--lift", str(p.lift_m),
                             *self.vehicle_link_args(), *p.sim_args])
         for agent_id in p.spec.ids:
             self.start_agent(agent_id)
         self._spawn("gs", ["gs", "--formation", str(p.spec_path), *self.common(),
-                           "--start-when-alive", str(p.spec.n), *self.priority_args(),
-                           *p.gs_args])
+                           "--start-when-alive", str(p.spec.n), *p.gs_args])
         if p.view_args is not None:
             self._spawn("view", ["view", *self.common(), *p.view_args])
         self.write_pids()
 
-    def priority_args(self, above: int = 0) -> list[str]:
-        """--realtime-priority for a child, `above` the plan's (none when it is 0)."""
-        if self.plan.realtime_priority == 0:
-            return []
-        return ["--realtime-priority", str(self.plan.realtime_priority + above)]
+    def use_realtime_priority(self) -> None:
+        """The plan's SCHED_FIFO for the launcher and every running child (the simulator
+        one above); a child started later (a rejoining agent) stays on the normal
+        scheduler."""
+        priority = self.plan.realtime_priority
+        if priority == 0:
+            return
+        from transport.lifecycle import use_realtime_priority
+
+        use_realtime_priority(priority, reset_on_fork=True)
+        for name, child in self.children.items():
+            if child.poll() is None:
+                above = 1 if name == "sim" else 0
+                use_realtime_priority(priority + above, pid=child.pid)
 
     def write_pids(self) -> None:
         """log_dir/pids.json: child name -> pid (for tests and operators)."""
@@ -202,8 +211,7 @@ class Swarm:
         p = self.plan
         return self._spawn(f"agent-{agent_id}", [
             "agent", "--id", str(agent_id), "--controller", p.controller,
-            *self.agent_vehicle_args(agent_id), *self.common(), *self.priority_args(),
-            *p.agent_args])
+            *self.agent_vehicle_args(agent_id), *self.common(), *p.agent_args])
 
     def alive(self) -> dict[str, bool]:
         return {name: child.poll() is None for name, child in self.children.items()}
@@ -247,7 +255,7 @@ class Swarm:
 
 
 SWARM_REALTIME_PRIORITY_HELP = (
-    "SCHED_FIFO for the swarm's processes once their loops run (their start-up stays on the "
+    "SCHED_FIFO for the swarm's processes once every agent flies (the start-up stays on the "
     "normal scheduler): the launcher, the agents and the ground station at this priority "
     "(1-98), the simulator one above; 0 (the default): the normal scheduler. Needs "
     "root or CAP_SYS_NICE; docs/runtime.md, seventh pass.")
@@ -345,6 +353,7 @@ def run_swarm(plan: SwarmPlan, stop: threading.Event,
         observer = SwarmObserver(observer_bus(), plan.spec)
         swarm.start()
         observer.wait_for_start(stop, timeout_s=120.0, expected=plan.spec.n)
+        swarm.use_realtime_priority()
         t0 = time.monotonic()
         while not stop.is_set() and time.monotonic() - t0 < plan.duration_s:
             if on_progress:

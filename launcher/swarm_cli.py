@@ -21,7 +21,7 @@ from launcher.swarm import (
     realtime_priority_problem,
     run_swarm,
 )
-from transport.lifecycle import stop_on_signals, use_realtime_priority
+from transport.lifecycle import stop_on_signals
 
 FIG4 = {3: "fig4-3", 4: "fig4-4", 5: "fig4-5"}
 
@@ -55,16 +55,13 @@ def report_summary(report: SwarmReport) -> str:
             f"simulator slipped {report.sim_slipped_s or 0:.2f} s")
 
 
-def use_swarm_realtime_priority(priority: int) -> None:
-    """--realtime-priority: the launcher itself runs at it too (its rendezvous router, the
-    observer that makes the report and the emergency-stop probe must not be starved by the
-    children), but its children start on the normal scheduler and raise themselves when
-    their loops start; one the children could not have exits 2 with the reason."""
+def check_swarm_realtime_priority(priority: int) -> None:
+    """--realtime-priority that the swarm's processes could not have: the reason, exit 2
+    (run_swarm applies it once every agent flies)."""
     problem = realtime_priority_problem(priority)
     if problem is not None:
         typer.echo(f"error: {problem}", err=True)
         raise typer.Exit(2)
-    use_realtime_priority(priority, reset_on_fork=True)
 
 
 PILOT_INPUTS = ("joystick", "keyboard")
@@ -167,7 +164,7 @@ def swarm(
         view_args = ["--port", str(view_port), *(["--arena", str(arena)] if arena else [])]
     if zenoh_mode not in ("peer", "client"):
         raise typer.BadParameter(f"--zenoh-mode {zenoh_mode!r}: peer or client")
-    use_swarm_realtime_priority(realtime_priority)
+    check_swarm_realtime_priority(realtime_priority)
     default_s = math.inf if piloted else 20.0
     plan = SwarmPlan(spec_path=path, spec=spec, duration_s=duration or default_s,
                      controller=controller,

@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -112,6 +113,12 @@ def test_without_the_permission_the_command_exits_2_and_says_why(command):
     assert "SCHED_FIFO needs root or CAP_SYS_NICE" in done.stderr
 
 
+def _wait_until_fifo(pid: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while os.sched_getscheduler(pid) != os.SCHED_FIFO and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
 @needs_sched_fifo
 def test_a_swarm_flies_with_its_processes_under_sched_fifo(tmp_path):
     spec = load_formation(resolve_formation("fig4-3"))
@@ -119,6 +126,7 @@ def test_a_swarm_flies_with_its_processes_under_sched_fifo(tmp_path):
             "--realtime-priority", "10")
     with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
         pids = swarm.pids()
+        _wait_until_fifo(pids["gs"])  # the launcher raises them, the gs last, once all fly
         launcher = swarm.proc.pid  # its router, observer and probe at the agents' priority
         assert os.sched_getscheduler(launcher) == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
         assert os.sched_getparam(launcher).sched_priority == 10

@@ -47,41 +47,44 @@ class RealtimePriorityError(RuntimeError):
     """SCHED_FIFO was asked for and cannot be had (a bad priority, or no permission)."""
 
 
-def use_realtime_priority(priority: int, *, reset_on_fork: bool = False) -> None:
-    """SCHED_FIFO at `priority` for every thread of this process (Zenoh's runtime, numpy's
-    BLAS pool) and of the processes it started (an agent's `mavsdk_server`), and for every
-    thread started later, which inherits it. A process calls it when its real-time loop
-    starts, after its start-up (imports, the NMPC library, the session), so that a swarm's
-    start-up, every process at once, does not run at real-time priority. reset_on_fork: the
-    processes this one starts later begin on the normal scheduler (a launcher: each child
-    raises itself when its own loop starts). 0: unchanged. Raises RealtimePriorityError."""
+def use_realtime_priority(priority: int, *, pid: int | None = None,
+                          reset_on_fork: bool = False) -> None:
+    """SCHED_FIFO at `priority` for every thread of this process (or of process `pid`) and
+    of the processes it started (an agent's `mavsdk_server`): Zenoh's runtime and numpy's
+    BLAS pool among them, and every thread they start later, which inherits it. A process
+    calls it when its real-time loop starts, after its start-up (imports, the NMPC library,
+    the session); a swarm's launcher calls it on its children once they all fly.
+    reset_on_fork: the processes started later begin on the normal scheduler. 0: unchanged.
+    Raises RealtimePriorityError."""
     if priority == 0:
         return
     flags = os.SCHED_RESET_ON_FORK if reset_on_fork else 0
-    _use_sched_fifo(0, priority, flags)
-    for thread_id in _threads_here_and_in_children():
+    if pid is None:
+        _use_sched_fifo(0, priority, flags)
+    for thread_id in _threads_of(pid):
         try:
             _use_sched_fifo(thread_id, priority, flags)
         except ProcessLookupError:  # it ended meanwhile
             continue
 
 
-def _threads_here_and_in_children() -> list[int]:
-    """The ids of this process's threads but the calling one, and of every thread of its
-    child processes (Linux: /proc/<pid>/task)."""
+def _threads_of(pid: int | None) -> list[int]:
+    """The thread ids of process `pid` (None: this one, but the calling thread) and of every
+    process it started (Linux: /proc/<pid>/task)."""
     import psutil
 
     try:
-        children = [child.pid for child in psutil.Process().children(recursive=True)]
-    except psutil.Error:
-        children = []
+        root = psutil.Process(pid)
+        pids = [root.pid, *(child.pid for child in root.children(recursive=True))]
+    except psutil.Error:  # it ended meanwhile
+        return []
     ids: list[int] = []
-    for pid in ["self", *children]:
+    for each in pids:
         try:
-            ids += [int(name) for name in os.listdir(f"/proc/{pid}/task")]
+            ids += [int(name) for name in os.listdir(f"/proc/{each}/task")]
         except OSError:  # a child that ended meanwhile
             continue
-    return [i for i in ids if i != threading.get_native_id()]
+    return [i for i in ids if pid is not None or i != threading.get_native_id()]
 
 
 def _use_sched_fifo(thread_id: int, priority: int, flags: int = 0) -> None:
