@@ -172,17 +172,17 @@ class Swarm:
         self.write_pids()
 
     def use_realtime_priority(self) -> None:
-        """The plan's SCHED_FIFO for the launcher and every running child (the simulator
-        one above); a child started later (a rejoining agent) stays on the normal
-        scheduler."""
+        """The plan's SCHED_FIFO for the launcher and the running simulator (one above),
+        agents and ground station (not the viewer: it serves people, not vehicles); a child
+        started later (a rejoining agent) stays on the normal scheduler."""
         priority = self.plan.realtime_priority
         if priority == 0:
             return
         from transport.lifecycle import use_realtime_priority
 
-        use_realtime_priority(priority, reset_on_fork=True)
+        use_realtime_priority(priority, reset_on_fork=True, children=False)
         for name, child in self.children.items():
-            if child.poll() is None:
+            if child.poll() is None and name != "view":
                 above = 1 if name == "sim" else 0
                 use_realtime_priority(priority + above, pid=child.pid)
 

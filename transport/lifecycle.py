@@ -48,34 +48,35 @@ class RealtimePriorityError(RuntimeError):
 
 
 def use_realtime_priority(priority: int, *, pid: int | None = None,
-                          reset_on_fork: bool = False) -> None:
+                          reset_on_fork: bool = False, children: bool = True) -> None:
     """SCHED_FIFO at `priority` for every thread of this process (or of process `pid`) and
     of the processes it started (an agent's `mavsdk_server`): Zenoh's runtime and numpy's
     BLAS pool among them, and every thread they start later, which inherits it. A process
     calls it when its real-time loop starts, after its start-up (imports, the NMPC library,
     the session); a swarm's launcher calls it on its children once they all fly.
-    reset_on_fork: the processes started later begin on the normal scheduler. 0: unchanged.
-    Raises RealtimePriorityError."""
+    reset_on_fork: the processes started later begin on the normal scheduler; children=False:
+    not the processes it started. 0: unchanged. Raises RealtimePriorityError."""
     if priority == 0:
         return
     flags = os.SCHED_RESET_ON_FORK if reset_on_fork else 0
     if pid is None:
         _use_sched_fifo(0, priority, flags)
-    for thread_id in _threads_of(pid):
+    for thread_id in _threads_of(pid, children):
         try:
             _use_sched_fifo(thread_id, priority, flags)
         except ProcessLookupError:  # it ended meanwhile
             continue
 
 
-def _threads_of(pid: int | None) -> list[int]:
-    """The thread ids of process `pid` (None: this one, but the calling thread) and of every
-    process it started (Linux: /proc/<pid>/task)."""
+def _threads_of(pid: int | None, children: bool) -> list[int]:
+    """The thread ids of process `pid` (None: this one, but the calling thread) and, with
+    children, of every process it started (Linux: /proc/<pid>/task)."""
     import psutil
 
     try:
         root = psutil.Process(pid)
-        pids = [root.pid, *(child.pid for child in root.children(recursive=True))]
+        pids = [root.pid, *(child.pid for child in root.children(recursive=True)
+                            if children)]
     except psutil.Error:  # it ended meanwhile
         return []
     ids: list[int] = []
