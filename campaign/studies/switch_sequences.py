@@ -11,10 +11,14 @@ in an order the seed picks. Each run starts hovering at the first formation's de
 each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20
 m), flies the second formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
 (lock-step, 30 Hz, 5 ms physics, noise on: the campaigns' settings). Recorded: contacts
-(time, pair), the closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after
+(time, pair), the closest approach (with its time and pair, the start's closest pair, and
+each flown formation's closest desired pair at the flown scale: the formation's true mean
+pair distance when it is left), the error 2 s and 5 s (the first switch: 4.9 s) after
 each switch, failures, and the share of the edges' bearings a camera did not see (0 without
 one: the `fov120_*` variants give a 120 deg camera). A variant changes the
 collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
+Two processes on disjoint seed ranges write two files; `--merge A.json B.json --out C.json`
+joins them (one row per kind, agents, seed and variant) and prints the report.
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ from campaign.montecarlo import (
 from campaign.studies.collision_ablation import VARIANTS, with_changes
 from formation.metrics import error_to_angle_deg
 from formation.spec import FormationSpec, load_formation, resolve_formation
+from formation.trivial import formation_scale
 from simulator.starts import initial_poses, random_desired
+from simulator.world import SimulatedSwarm
 
 SEQUENCES = {3: ("fig4-3", "triangle", "vertical3"), 4: ("fig4-4", "square", "tetra4"),
              5: ("fig4-5", "pyramid")}
@@ -65,6 +71,30 @@ def random_sequence(agents: int, seed: int) -> list[FormationSpec]:
     return [replace(random_desired(graph, rng), name=f"random{k}") for k in range(3)]
 
 
+def closest_pair(positions: np.ndarray) -> tuple[float, int, int]:
+    """The smallest pair distance and its pair (indices)."""
+    i, j = np.triu_indices(len(positions), 1)
+    gaps = np.linalg.norm(positions[i] - positions[j], axis=1)
+    k = int(np.argmin(gaps))
+    return float(gaps[k]), int(i[k]), int(j[k])
+
+
+def desired_gap_m(spec: FormationSpec, scale_m: float) -> float:
+    """The desired formation's closest pair at a flown scale (mean pair distance scale_m)."""
+    return closest_pair(spec.positions)[0] * scale_m / formation_scale(spec.positions)
+
+
+def merge_rows(*row_lists: list[dict]) -> list[dict]:
+    """Rows of several outputs, one per (kind, agents, seed, variant): the first one wins."""
+    merged: dict[tuple, dict] = {}
+    for rows in row_lists:
+        for r in rows:
+            merged.setdefault((r.get("kind", "shipped"), r["agents"], r["seed"], r["variant"]),
+                              r)
+    return sorted(merged.values(), key=lambda r: (r.get("kind", "shipped"), r["seed"],
+                                                   r["variant"], r["agents"]))
+
+
 def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
     if kind == "random":
@@ -83,8 +113,22 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
                                     lift_m=config.lift_m)
     params = config.vehicle()
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
-    result = run_flight(specs[1], positions, yaws, setup, params, pool,
+    track: dict = {"closest": (np.inf, 0.0, 0, 0), "scales": {}}
+    switch_step = int(round(SEGMENT_S * setup.control_rate_hz))
+
+    def observe(swarm: SimulatedSwarm, _cores: list) -> None:
+        p = swarm.positions_world
+        gap, i, j = closest_pair(p)
+        track.setdefault("start", gap)
+        if gap < track["closest"][0]:
+            track["closest"] = (gap, swarm.time_s, i, j)
+        step = int(round(swarm.time_s * setup.control_rate_hz))
+        track["scales"][1 if step < switch_step else 2] = formation_scale(p)
+
+    result = run_flight(specs[1], positions, yaws, setup, params, pool, on_step=observe,
                         switches=[(SEGMENT_S, specs[2])])
+    gap, t_gap, i, j = track["closest"]
+    ids = specs[0].ids
     errors = {}
     for segment, start in ((1, 0.0), (2, SEGMENT_S)):
         for after in (2.0, 5.0):
@@ -95,7 +139,11 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
             "sequence": list(names),
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "min_pair_distance_m": result.min_pair_distance_m,
-            "out_of_view_share": result.out_of_view_share, **errors}
+            "out_of_view_share": result.out_of_view_share,
+            "closest_t_s": float(t_gap), "closest_pair": [ids[i], ids[j]],
+            "start_gap_m": float(track.get("start", np.nan)),
+            "desired_gap_m": [desired_gap_m(specs[k], track["scales"].get(k, np.nan))
+                              for k in (1, 2)], **errors}
 
 
 def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
@@ -130,6 +178,15 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
         for c in r["contacts"]:
             lines.append(f"- {r['variant']}, {r['agents']} agents, seed {r['seed']} "
                          f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}")
+    lines.append("")
+    for r in rows:
+        if r["variant"] != "off" and r["min_pair_distance_m"] < d_min - 0.05:
+            where = (f" at {r['closest_t_s']:.2f} s, {r['closest_pair'][0]}-"
+                     f"{r['closest_pair'][1]}; start {r['start_gap_m']:.2f} m, desired "
+                     + " / ".join(f"{g:.2f}" for g in r["desired_gap_m"]) + " m"
+                     if "closest_t_s" in r else "")
+            lines.append(f"- below d_min - 0.05 m: {r['variant']}, {r['agents']} agents, "
+                         f"seed {r['seed']}: {r['min_pair_distance_m']:.2f} m{where}")
     return lines
 
 
@@ -142,8 +199,14 @@ def main() -> None:
     parser.add_argument("--kind", default="shipped", choices=("shipped", "random"),
                         help="shipped formations, or random desired ones on the Fig. 4 graphs")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--merge", type=Path, nargs="+", default=(),
+                        help="join these outputs into --out, then report (no flight)")
     args = parser.parse_args()
     first, end = map(int, args.seeds.split(":"))
+    if args.merge:
+        args.out.write_text(json.dumps(merge_rows(*(json.loads(f.read_text())
+                                                    for f in args.merge)), indent=1))
+        args.report_only = True
     rows = json.loads(args.out.read_text()) if args.out.exists() else []
     rows = [r for r in rows if r.get("kind", "shipped") == args.kind]
     others = [r for r in (json.loads(args.out.read_text()) if args.out.exists() else [])

@@ -1,0 +1,37 @@
+"""campaign.studies.switch_sequences: the merge of two seed ranges and the report's parts."""
+
+import numpy as np
+
+from campaign.studies.switch_sequences import closest_pair, merge_rows, summary
+
+
+def row(seed: int, variant: str, agents: int = 3, gap: float = 1.0, **extra) -> dict:
+    return {"agents": agents, "seed": seed, "variant": variant, "kind": "random",
+            "sequence": ["random0", "random1", "random2"], "failure": None, "contacts": [],
+            "min_pair_distance_m": gap, "out_of_view_share": 0.0, "e1_2s_deg": 2.0,
+            "e1_5s_deg": 1.0, "e2_2s_deg": 3.0, "e2_5s_deg": 1.0, **extra}
+
+
+def test_merge_keeps_one_row_per_run_and_sorts_by_seed():
+    a = [row(1, "off"), row(0, "off")]
+    b = [row(0, "off", gap=0.1), row(2, "off"), dict(row(0, "off"), kind="shipped")]
+    merged = merge_rows(a, b)
+    assert [(r["kind"], r["seed"]) for r in merged] == [("random", 0), ("random", 1),
+                                                         ("random", 2), ("shipped", 0)]
+    assert merged[0]["min_pair_distance_m"] == 1.0  # the first file's row wins
+
+
+def test_closest_pair():
+    positions = np.array([[0.0, 0, 0], [3.0, 0, 0], [3.0, 0.4, 0]])
+    gap, i, j = closest_pair(positions)
+    assert (i, j) == (1, 2) and np.isclose(gap, 0.4)
+
+
+def test_summary_lists_guarded_runs_below_d_min():
+    rows = [row(0, "off", gap=0.2), row(0, "on_shape_plans_guards", gap=0.5, closest_t_s=0.0,
+                                         closest_pair=[1, 2], start_gap_m=0.5,
+                                         desired_gap_m=[0.9, 0.7])]
+    lines = summary(rows)
+    below = [line for line in lines if line.startswith("- below")]
+    assert below == ["- below d_min - 0.05 m: on_shape_plans_guards, 3 agents, seed 0: "
+                     "0.50 m at 0.00 s, 1-2; start 0.50 m, desired 0.90 / 0.70 m"]
