@@ -35,3 +35,14 @@ def test_summary_lists_guarded_runs_below_d_min():
     below = [line for line in lines if line.startswith("- below")]
     assert below == ["- below d_min - 0.05 m: on_shape_plans_guards, 3 agents, seed 0: "
                      "0.50 m at 0.00 s, 1-2; start 0.50 m, desired 0.90 / 0.70 m"]
+
+
+def test_summary_lists_a_contact_with_its_trace():
+    trace = {"edge": "0->1", "distance_m": 0.9, "closing_m_s": 2.5,
+             "slots": {"0->1": {"steps": {"own": 6}, "d_hat_over_true": [1.0, 1.1, 1.2]},
+                       "1->0": {"steps": {"none": 6}, "d_hat_over_true": None}}}
+    rows = [row(0, "on_shape_plans_guards", gap=0.3, contacts=[[1.5, 0, 1]], traces=[trace])]
+    contact = [line for line in summary(rows) if line.startswith("- on_")]
+    assert contact == ["- on_shape_plans_guards, 3 agents, seed 0 (random0 -> random1 -> "
+                       "random2): 1.50 s, 0-1 (0->1); 0.2 s before: 0.90 m apart, closing "
+                       "2.50 m/s; slots 0->1 own 6 (d_hat/true 1.00-1.20x), 1->0 none 6"]

@@ -15,7 +15,11 @@ m), flies the second formation's bearings for SEGMENT_S and then the third's for
 each flown formation's closest desired pair at the flown scale: the formation's true mean
 pair distance when it is left), the error 2 s and 5 s (the first switch: 4.9 s) after
 each switch, failures, and the share of the edges' bearings a camera did not see (0 without
-one: the `fov120_*` variants give a 120 deg camera). A variant changes the
+one: the `fov120_*` variants give a 120 deg camera). For every contact and for the closest
+approach, campaign.studies.collision_ablation's trace on the formation flown then: whether
+the pair is an edge, distance and closing speed 0.2 s before, and over those 0.2 s which
+slot each agent held the other in and its d_hat over the true distance; and the share of
+steps with a shape estimate. A variant changes the
 collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
 Two processes on disjoint seed ranges write two files; `--merge A.json B.json --out C.json`
 joins them (one row per kind, agents, seed and variant) and prints the report.
@@ -40,7 +44,15 @@ from campaign.montecarlo import (
     campaign_nmpc_config,
     task_flight,
 )
-from campaign.studies.collision_ablation import VARIANTS, with_changes
+from campaign.studies.collision_ablation import (
+    TRACE_BEFORE_S,
+    VARIANTS,
+    contact_slots,
+    contact_trace,
+    slot_kinds,
+    slot_summary,
+    with_changes,
+)
 from formation.metrics import error_to_angle_deg
 from formation.spec import FormationSpec, load_formation, resolve_formation
 from formation.trivial import formation_scale
@@ -115,9 +127,16 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
     track: dict = {"closest": (np.inf, 0.0, 0, 0), "scales": {}}
     switch_step = int(round(SEGMENT_S * setup.control_rate_hz))
+    trace: list[tuple[float, np.ndarray, np.ndarray]] = []
+    slots: list[dict] = []
+    shape_steps = [0, 0]
 
-    def observe(swarm: SimulatedSwarm, _cores: list) -> None:
+    def observe(swarm: SimulatedSwarm, cores: list) -> None:
         p = swarm.positions_world
+        trace.append((swarm.time_s, p.copy(), swarm.velocities_world.copy()))
+        slots.append({core.agent_id: slot_kinds(core) for core in cores})
+        shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
+        shape_steps[1] += len(cores)
         gap, i, j = closest_pair(p)
         track.setdefault("start", gap)
         if gap < track["closest"][0]:
@@ -129,6 +148,13 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
                         switches=[(SEGMENT_S, specs[2])])
     gap, t_gap, i, j = track["closest"]
     ids = specs[0].ids
+    times = np.array([t for t, _, _ in trace])
+
+    def traced(event: tuple[float, int, int]) -> dict:
+        """collision_ablation's contact trace and slots, on the formation flown then."""
+        spec = specs[1] if event[0] < SEGMENT_S else specs[2]
+        return {**contact_trace(spec, event, times, trace),
+                "slots": contact_slots(spec, event, times, trace, slots)}
     errors = {}
     for segment, start in ((1, 0.0), (2, SEGMENT_S)):
         for after in (2.0, 5.0):
@@ -140,7 +166,10 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "min_pair_distance_m": result.min_pair_distance_m,
             "out_of_view_share": result.out_of_view_share,
+            "traces": [traced(tuple(c)) for c in result.collisions],
             "closest_t_s": float(t_gap), "closest_pair": [ids[i], ids[j]],
+            "closest_trace": traced((float(t_gap), ids[i], ids[j])),
+            "shape_share": shape_steps[0] / max(shape_steps[1], 1),
             "start_gap_m": float(track.get("start", np.nan)),
             "desired_gap_m": [desired_gap_m(specs[k], track["scales"].get(k, np.nan))
                               for k in (1, 2)], **errors}
@@ -175,9 +204,11 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                 f"{100 * np.mean([r.get('out_of_view_share', 0.0) for r in group]):.1f} % |")
     lines.append("")
     for r in rows:
-        for c in r["contacts"]:
+        for k, c in enumerate(r["contacts"]):
+            tr = r["traces"][k] if "traces" in r else None
             lines.append(f"- {r['variant']}, {r['agents']} agents, seed {r['seed']} "
-                         f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}")
+                         f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}"
+                         + trace_text(tr))
     lines.append("")
     for r in rows:
         if r["variant"] != "off" and r["min_pair_distance_m"] < d_min - 0.05:
@@ -186,8 +217,18 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                      + " / ".join(f"{g:.2f}" for g in r["desired_gap_m"]) + " m"
                      if "closest_t_s" in r else "")
             lines.append(f"- below d_min - 0.05 m: {r['variant']}, {r['agents']} agents, "
-                         f"seed {r['seed']}: {r['min_pair_distance_m']:.2f} m{where}")
+                         f"seed {r['seed']}: {r['min_pair_distance_m']:.2f} m{where}"
+                         + trace_text(r.get("closest_trace")))
     return lines
+
+
+def trace_text(tr: dict | None) -> str:
+    """' (edge 0->1); 0.2 s before: 0.90 m apart, closing 2.10 m/s; slots ...' or ''."""
+    if tr is None:
+        return ""
+    return (f" ({tr['edge'] or 'no edge'}); {TRACE_BEFORE_S} s before: "
+            f"{tr['distance_m']:.2f} m apart, closing {tr['closing_m_s']:.2f} m/s"
+            + slot_summary(tr.get("slots")))
 
 
 def main() -> None:
