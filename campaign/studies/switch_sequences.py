@@ -166,7 +166,7 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "min_pair_distance_m": result.min_pair_distance_m,
             "out_of_view_share": result.out_of_view_share,
-            "traces": [traced(tuple(c)) for c in result.collisions],
+            "traces": [traced((float(c[0]), int(c[1]), int(c[2]))) for c in result.collisions],
             "closest_t_s": float(t_gap), "closest_pair": [ids[i], ids[j]],
             "closest_trace": traced((float(t_gap), ids[i], ids[j])),
             "shape_share": shape_steps[0] / max(shape_steps[1], 1),
