@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from campaign.studies.switch_sequences import closest_pair, merge_rows, summary
+from campaign.studies.switch_sequences import closest_pair, merge_rows, parse_seeds, summary
 
 
 def row(seed: int, variant: str, agents: int = 3, gap: float = 1.0, **extra) -> dict:
@@ -46,3 +46,8 @@ def test_summary_lists_a_contact_with_its_trace():
     assert contact == ["- on_shape_plans_guards, 3 agents, seed 0 (random0 -> random1 -> "
                        "random2): 1.50 s, 0-1 (0->1); 0.2 s before: 0.90 m apart, closing "
                        "2.50 m/s; slots 0->1 own 6 (d_hat/true 1.00-1.20x), 1->0 none 6"]
+
+
+def test_parse_seeds_takes_several_ranges():
+    assert parse_seeds("0:3") == [0, 1, 2]
+    assert parse_seeds("0:2,50:52") == [0, 1, 50, 51]

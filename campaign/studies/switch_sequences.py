@@ -21,8 +21,9 @@ the pair is an edge, distance and closing speed 0.2 s before, and over those 0.2
 slot each agent held the other in and its d_hat over the true distance; and the share of
 steps with a shape estimate. A variant changes the
 collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
-Two processes on disjoint seed ranges write two files; `--merge A.json B.json --out C.json`
-joins them (one row per kind, agents, seed and variant) and prints the report.
+Two processes on disjoint seed ranges write two files; `--merge A.json B.json --out C.json
+--seeds 0:40,50:89` joins them (one row per kind, agents, seed and variant, only the seeds
+given: campaigns stopped mid-range keep their whole seeds) and prints the report.
 """
 
 from __future__ import annotations
@@ -105,6 +106,12 @@ def merge_rows(*row_lists: list[dict]) -> list[dict]:
                               r)
     return sorted(merged.values(), key=lambda r: (r.get("kind", "shipped"), r["seed"],
                                                    r["variant"], r["agents"]))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0:40,50:89' -> the seeds 0-39 and 50-88, in order."""
+    return [seed for part in text.split(",")
+            for seed in range(*map(int, part.split(":")))]
 
 
 def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
@@ -234,7 +241,8 @@ def trace_text(tr: dict | None) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", default="3,4,5")
-    parser.add_argument("--seeds", default="0:10", help="first:end")
+    parser.add_argument("--seeds", default="0:10",
+                        help="first:end, or several: 0:40,50:89 (a merge keeps only these)")
     parser.add_argument("--variants", default="off,on_shape_plans")
     parser.add_argument("--out", type=Path, default=Path("runs/switch-sequences.json"))
     parser.add_argument("--kind", default="shipped", choices=("shipped", "random"),
@@ -243,10 +251,10 @@ def main() -> None:
     parser.add_argument("--merge", type=Path, nargs="+", default=(),
                         help="join these outputs into --out, then report (no flight)")
     args = parser.parse_args()
-    first, end = map(int, args.seeds.split(":"))
+    seeds = parse_seeds(args.seeds)
     if args.merge:
-        args.out.write_text(json.dumps(merge_rows(*(json.loads(f.read_text())
-                                                    for f in args.merge)), indent=1))
+        merged = merge_rows(*(json.loads(f.read_text()) for f in args.merge))
+        args.out.write_text(json.dumps([r for r in merged if r["seed"] in seeds], indent=1))
         args.report_only = True
     rows = json.loads(args.out.read_text()) if args.out.exists() else []
     rows = [r for r in rows if r.get("kind", "shipped") == args.kind]
@@ -257,7 +265,7 @@ def main() -> None:
     variants = args.variants.split(",")
     agent_counts = [int(a) for a in args.agents.split(",")]
     if not args.report_only:
-        for seed in range(first, end):
+        for seed in seeds:
             for variant in variants:
                 for agents in agent_counts:
                     if (agents, seed, variant) in done:
@@ -266,7 +274,7 @@ def main() -> None:
                     args.out.write_text(json.dumps(others + rows, indent=1))
                     print(variant, agents, seed, rows[-1]["contacts"], flush=True)
     print("\n".join(summary([r for r in rows if r["variant"] in variants
-                             and first <= r["seed"] < end and r["agents"] in agent_counts])))
+                             and r["seed"] in seeds and r["agents"] in agent_counts])))
 
 
 if __name__ == "__main__":
