@@ -11,10 +11,19 @@ in an order the seed picks. Each run starts hovering at the first formation's de
 each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20
 m), flies the second formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
 (lock-step, 30 Hz, 5 ms physics, noise on: the campaigns' settings). Recorded: contacts
-(time, pair), the closest approach, the error 2 s and 5 s (the first switch: 4.9 s) after
+(time, pair), the closest approach (with its time and pair, the start's closest pair, and
+each flown formation's closest desired pair at the flown scale: the formation's true mean
+pair distance when it is left), the error 2 s and 5 s (the first switch: 4.9 s) after
 each switch, failures, and the share of the edges' bearings a camera did not see (0 without
-one: the `fov120_*` variants give a 120 deg camera). A variant changes the
+one: the `fov120_*` variants give a 120 deg camera). For every contact and for the closest
+approach, campaign.studies.collision_ablation's trace on the formation flown then: whether
+the pair is an edge, distance and closing speed 0.2 s before, and over those 0.2 s which
+slot each agent held the other in and its d_hat over the true distance; and the share of
+steps with a shape estimate. A variant changes the
 collision-avoidance set-up (VARIANTS, as campaign.studies.collision_ablation's).
+Two processes on disjoint seed ranges write two files; `--merge A.json B.json --out C.json
+--seeds 0:40,50:89` joins them (one row per kind, agents, seed and variant, only the seeds
+given: campaigns stopped mid-range keep their whole seeds) and prints the report.
 """
 
 from __future__ import annotations
@@ -36,10 +45,20 @@ from campaign.montecarlo import (
     campaign_nmpc_config,
     task_flight,
 )
-from campaign.studies.collision_ablation import VARIANTS, with_changes
+from campaign.studies.collision_ablation import (
+    TRACE_BEFORE_S,
+    VARIANTS,
+    contact_slots,
+    contact_trace,
+    slot_kinds,
+    slot_summary,
+    with_changes,
+)
 from formation.metrics import error_to_angle_deg
 from formation.spec import FormationSpec, load_formation, resolve_formation
+from formation.trivial import formation_scale
 from simulator.starts import initial_poses, random_desired
+from simulator.world import SimulatedSwarm
 
 SEQUENCES = {3: ("fig4-3", "triangle", "vertical3"), 4: ("fig4-4", "square", "tetra4"),
              5: ("fig4-5", "pyramid")}
@@ -65,6 +84,36 @@ def random_sequence(agents: int, seed: int) -> list[FormationSpec]:
     return [replace(random_desired(graph, rng), name=f"random{k}") for k in range(3)]
 
 
+def closest_pair(positions: np.ndarray) -> tuple[float, int, int]:
+    """The smallest pair distance and its pair (indices)."""
+    i, j = np.triu_indices(len(positions), 1)
+    gaps = np.linalg.norm(positions[i] - positions[j], axis=1)
+    k = int(np.argmin(gaps))
+    return float(gaps[k]), int(i[k]), int(j[k])
+
+
+def desired_gap_m(spec: FormationSpec, scale_m: float) -> float:
+    """The desired formation's closest pair at a flown scale (mean pair distance scale_m)."""
+    return closest_pair(spec.positions)[0] * scale_m / formation_scale(spec.positions)
+
+
+def merge_rows(*row_lists: list[dict]) -> list[dict]:
+    """Rows of several outputs, one per (kind, agents, seed, variant): the first one wins."""
+    merged: dict[tuple, dict] = {}
+    for rows in row_lists:
+        for r in rows:
+            merged.setdefault((r.get("kind", "shipped"), r["agents"], r["seed"], r["variant"]),
+                              r)
+    return sorted(merged.values(), key=lambda r: (r.get("kind", "shipped"), r["seed"],
+                                                   r["variant"], r["agents"]))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0:40,50:89' -> the seeds 0-39 and 50-88, in order."""
+    return [seed for part in text.split(",")
+            for seed in range(*map(int, part.split(":")))]
+
+
 def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
     if kind == "random":
@@ -83,8 +132,36 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
                                     lift_m=config.lift_m)
     params = config.vehicle()
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
-    result = run_flight(specs[1], positions, yaws, setup, params, pool,
+    track: dict = {"closest": (np.inf, 0.0, 0, 0), "scales": {}}
+    switch_step = int(round(SEGMENT_S * setup.control_rate_hz))
+    trace: list[tuple[float, np.ndarray, np.ndarray]] = []
+    slots: list[dict] = []
+    shape_steps = [0, 0]
+
+    def observe(swarm: SimulatedSwarm, cores: list) -> None:
+        p = swarm.positions_world
+        trace.append((swarm.time_s, p.copy(), swarm.velocities_world.copy()))
+        slots.append({core.agent_id: slot_kinds(core) for core in cores})
+        shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
+        shape_steps[1] += len(cores)
+        gap, i, j = closest_pair(p)
+        track.setdefault("start", gap)
+        if gap < track["closest"][0]:
+            track["closest"] = (gap, swarm.time_s, i, j)
+        step = int(round(swarm.time_s * setup.control_rate_hz))
+        track["scales"][1 if step < switch_step else 2] = formation_scale(p)
+
+    result = run_flight(specs[1], positions, yaws, setup, params, pool, on_step=observe,
                         switches=[(SEGMENT_S, specs[2])])
+    gap, t_gap, i, j = track["closest"]
+    ids = specs[0].ids
+    times = np.array([t for t, _, _ in trace])
+
+    def traced(event: tuple[float, int, int]) -> dict:
+        """collision_ablation's contact trace and slots, on the formation flown then."""
+        spec = specs[1] if event[0] < SEGMENT_S else specs[2]
+        return {**contact_trace(spec, event, times, trace),
+                "slots": contact_slots(spec, event, times, trace, slots)}
     errors = {}
     for segment, start in ((1, 0.0), (2, SEGMENT_S)):
         for after in (2.0, 5.0):
@@ -95,7 +172,14 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
             "sequence": list(names),
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "min_pair_distance_m": result.min_pair_distance_m,
-            "out_of_view_share": result.out_of_view_share, **errors}
+            "out_of_view_share": result.out_of_view_share,
+            "traces": [traced((float(c[0]), int(c[1]), int(c[2]))) for c in result.collisions],
+            "closest_t_s": float(t_gap), "closest_pair": [ids[i], ids[j]],
+            "closest_trace": traced((float(t_gap), ids[i], ids[j])),
+            "shape_share": shape_steps[0] / max(shape_steps[1], 1),
+            "start_gap_m": float(track.get("start", np.nan)),
+            "desired_gap_m": [desired_gap_m(specs[k], track["scales"].get(k, np.nan))
+                              for k in (1, 2)], **errors}
 
 
 def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
@@ -127,23 +211,51 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                 f"{100 * np.mean([r.get('out_of_view_share', 0.0) for r in group]):.1f} % |")
     lines.append("")
     for r in rows:
-        for c in r["contacts"]:
+        for k, c in enumerate(r["contacts"]):
+            tr = r["traces"][k] if "traces" in r else None
             lines.append(f"- {r['variant']}, {r['agents']} agents, seed {r['seed']} "
-                         f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}")
+                         f"({' -> '.join(r['sequence'])}): {c[0]:.2f} s, {c[1]}-{c[2]}"
+                         + trace_text(tr))
+    lines.append("")
+    for r in rows:
+        if r["variant"] != "off" and r["min_pair_distance_m"] < d_min - 0.05:
+            where = (f" at {r['closest_t_s']:.2f} s, {r['closest_pair'][0]}-"
+                     f"{r['closest_pair'][1]}; start {r['start_gap_m']:.2f} m, desired "
+                     + " / ".join(f"{g:.2f}" for g in r["desired_gap_m"]) + " m"
+                     if "closest_t_s" in r else "")
+            lines.append(f"- below d_min - 0.05 m: {r['variant']}, {r['agents']} agents, "
+                         f"seed {r['seed']}: {r['min_pair_distance_m']:.2f} m{where}"
+                         + trace_text(r.get("closest_trace")))
     return lines
+
+
+def trace_text(tr: dict | None) -> str:
+    """' (edge 0->1); 0.2 s before: 0.90 m apart, closing 2.10 m/s; slots ...' or ''."""
+    if tr is None:
+        return ""
+    return (f" ({tr['edge'] or 'no edge'}); {TRACE_BEFORE_S} s before: "
+            f"{tr['distance_m']:.2f} m apart, closing {tr['closing_m_s']:.2f} m/s"
+            + slot_summary(tr.get("slots")))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--agents", default="3,4,5")
-    parser.add_argument("--seeds", default="0:10", help="first:end")
+    parser.add_argument("--seeds", default="0:10",
+                        help="first:end, or several: 0:40,50:89 (a merge keeps only these)")
     parser.add_argument("--variants", default="off,on_shape_plans")
     parser.add_argument("--out", type=Path, default=Path("runs/switch-sequences.json"))
     parser.add_argument("--kind", default="shipped", choices=("shipped", "random"),
                         help="shipped formations, or random desired ones on the Fig. 4 graphs")
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument("--merge", type=Path, nargs="+", default=(),
+                        help="join these outputs into --out, then report (no flight)")
     args = parser.parse_args()
-    first, end = map(int, args.seeds.split(":"))
+    seeds = parse_seeds(args.seeds)
+    if args.merge:
+        merged = merge_rows(*(json.loads(f.read_text()) for f in args.merge))
+        args.out.write_text(json.dumps([r for r in merged if r["seed"] in seeds], indent=1))
+        args.report_only = True
     rows = json.loads(args.out.read_text()) if args.out.exists() else []
     rows = [r for r in rows if r.get("kind", "shipped") == args.kind]
     others = [r for r in (json.loads(args.out.read_text()) if args.out.exists() else [])
@@ -153,7 +265,7 @@ def main() -> None:
     variants = args.variants.split(",")
     agent_counts = [int(a) for a in args.agents.split(",")]
     if not args.report_only:
-        for seed in range(first, end):
+        for seed in seeds:
             for variant in variants:
                 for agents in agent_counts:
                     if (agents, seed, variant) in done:
@@ -162,7 +274,7 @@ def main() -> None:
                     args.out.write_text(json.dumps(others + rows, indent=1))
                     print(variant, agents, seed, rows[-1]["contacts"], flush=True)
     print("\n".join(summary([r for r in rows if r["variant"] in variants
-                             and first <= r["seed"] < end and r["agents"] in agent_counts])))
+                             and r["seed"] in seeds and r["agents"] in agent_counts])))
 
 
 if __name__ == "__main__":
