@@ -19,11 +19,15 @@ from __future__ import annotations
 import numpy as np
 
 from formation.spec import FormationSpec
+from formation.vehicle import VehicleParams
 
 MIN_SEPARATION_M = 0.5
 INITIAL_BOX = (np.array([-2.0, -2.0, 1.0]), np.array([2.0, 2.0, 5.0]))
 DESIRED_BOX = (np.array([-1.5, -1.5, 1.0]), np.array([1.5, 1.5, 4.0]))
 YAW_RANGE_RAD = np.radians(30.0)
+START_CLEARANCE_M = VehicleParams().contact_distance_m
+"""A perturbed start keeps its pairs out of contact (two arm lengths; before session 11: 0.3
+m, so that 1.7 % of the random switch study's starts began in contact)."""
 DRAWS = ("project", "authors")
 
 
@@ -63,14 +67,26 @@ def authors_desired(spec: FormationSpec, rng: np.random.Generator) -> FormationS
     return spec.with_poses(positions, rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, spec.n))
 
 
+def closest_gap_m(points: np.ndarray) -> float:
+    """The smallest distance between two of the points (inf for fewer than two)."""
+    if len(points) < 2:
+        return float("inf")
+    gaps = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    return float(np.min(gaps[np.triu_indices(len(points), 1)]))
+
+
 def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: float,
-                    perturb_yaw_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """The desired formation perturbed by a seeded normal draw (keeps 0.3 m clearance)."""
+                    perturb_yaw_deg: float, min_gap_m: float = START_CLEARANCE_M
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The desired formation perturbed by a seeded normal draw, redrawn until no pair starts
+    closer than min_gap_m (default: the vehicles' contact distance, two arm lengths)."""
     for _ in range(1000):
         positions = spec.positions + rng.normal(0.0, perturb_m, spec.positions.shape)
-        gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-        if spec.n < 2 or np.min(gaps[np.triu_indices(spec.n, 1)]) >= 0.3:
+        if closest_gap_m(positions) >= min_gap_m:
             break
+    else:
+        raise RuntimeError(f"could not perturb {spec.name!r} by {perturb_m} m keeping pairs "
+                           f"{min_gap_m} m apart")
     yaws = spec.yaws_rad + rng.normal(0.0, np.radians(perturb_yaw_deg), spec.n)
     return positions, yaws
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from dataclasses import replace
 from itertools import permutations
 from pathlib import Path
@@ -114,7 +115,9 @@ def parse_seeds(text: str) -> list[int]:
             for seed in range(*map(int, part.split(":")))]
 
 
-def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
+def fly(agents: int, seed: int, variant: str, kind: str = "shipped",
+        probe: Callable[[SimulatedSwarm, list], None] | None = None) -> dict:
+    """One run's row; `probe(swarm, cores)` is called after every step (contact_probe)."""
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
     if kind == "random":
         specs = random_sequence(agents, seed)
@@ -150,6 +153,8 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped") -> dict:
             track["closest"] = (gap, swarm.time_s, i, j)
         step = int(round(swarm.time_s * setup.control_rate_hz))
         track["scales"][1 if step < switch_step else 2] = formation_scale(p)
+        if probe is not None:
+            probe(swarm, cores)
 
     result = run_flight(specs[1], positions, yaws, setup, params, pool, on_step=observe,
                         switches=[(SEGMENT_S, specs[2])])

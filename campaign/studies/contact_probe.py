@@ -1,0 +1,168 @@
+"""Why did a pair touch? One switch-sequence run, step by step, for one pair.
+
+    python -m campaign.studies.contact_probe --kind random --agents 5 --seed 18 \\
+        --variant on_shape_plans_guards --pair 0,2 --from 0.0 --to 0.6
+
+For every control step in [from, to]: the pair's true distance and closing speed, and for
+each of the two agents the slot it held the other in, that slot's d_hat over the true
+distance, and its NMPC plan's separation margins (predicted distance minus d_min) against
+the other: at the first node (what the next 0.1 s promises) and the smallest over the
+horizon, both as the agent predicted the other (its model (15) or the other's plan), and
+the smallest distance between the agent's predicted path and the other's *true* path over
+the same horizon (what the plan was worth). A plan margin >= 0 with a true-path distance
+below d_min says the prediction of the other was wrong; a negative plan margin says the
+optimiser traded the L1 slack for cost (the penalty below the constraint's multiplier).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+import numpy as np
+
+from agent.nmpc import BearingNmpc, IpoptReference, NmpcInputs, NmpcResult
+from agent.nmpc_model import merge_variables
+from campaign.studies.collision_ablation import slot_kinds
+from campaign.studies.switch_sequences import fly
+from simulator.world import SimulatedSwarm
+
+
+class PlanRecorder:
+    """Wraps BearingNmpc.solve: keeps each solver's last parameters, yaw and plan."""
+
+    def __init__(self) -> None:
+        self.last: dict[int, tuple[np.ndarray, float]] = {}
+        self._original = BearingNmpc.solve
+
+    def __enter__(self) -> PlanRecorder:
+        recorder, original = self, self._original
+
+        def solve(nmpc: BearingNmpc, inputs: NmpcInputs) -> NmpcResult:
+            parameters, psi0 = nmpc.parameters_for(inputs)
+            result = original(nmpc, inputs)
+            recorder.last[id(nmpc)] = (parameters, psi0)
+            return result
+        BearingNmpc.solve = solve  # type: ignore[method-assign]
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        BearingNmpc.solve = self._original  # type: ignore[method-assign]
+
+
+def slot_index(core: Any, other: int) -> int | None:
+    """The NMPC slot holding `other` (own, guarded, unseen slots first, then observed)."""
+    assignment = core.slot_assignment
+    own = [j for kind in ("own", "guarded", "unseen") for j, _ in assignment.get(kind, [])]
+    if other in own:
+        return own.index(other)
+    observed = [j for j, _ in assignment.get("observed", [])]
+    if other in observed:
+        return core.nmpc.config.slots + observed.index(other)
+    return None
+
+
+def plan_margins(core: Any, recorder: PlanRecorder, other: int,
+                 references: dict[int, IpoptReference] | None = None) -> tuple[float, float]:
+    """(first-node, smallest) separation margin of the core's plan against `other`'s slot;
+    with `references`, of ipopt's converged solution of the same step instead (warm-started
+    from the plan)."""
+    nmpc = core.nmpc
+    index = slot_index(core, other)
+    if index is None or nmpc.plan is None or id(nmpc) not in recorder.last:
+        return math.nan, math.nan
+    parameters, _ = recorder.last[id(nmpc)]
+    w = merge_variables(nmpc.plan.states, nmpc.plan.inputs)
+    if references is not None:
+        reference = references.setdefault(id(nmpc), IpoptReference(nmpc))
+        w = reference.solve(parameters, w).w
+    h = np.asarray(nmpc.ocp.soft_constraints(w, parameters)[0]).ravel()
+    width = nmpc.config.slots + nmpc.config.observed_slots
+    per_node = h[: nmpc.ocp.separation_count].reshape(-1, width)[:, index]
+    return float(per_node[0]), float(np.min(per_node))
+
+
+def predicted_world_path(core: Any, recorder: PlanRecorder, position: np.ndarray
+                         ) -> np.ndarray | None:
+    """The core's plan's positions in the world frame (nodes 0..Np)."""
+    nmpc = core.nmpc
+    if nmpc.plan is None or id(nmpc) not in recorder.last:
+        return None
+    psi0 = recorder.last[id(nmpc)][1]
+    c, s = math.cos(psi0), math.sin(psi0)
+    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return position + nmpc.plan.states[:, 7:10] @ turn.T
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kind", default="random", choices=("shipped", "random"))
+    parser.add_argument("--agents", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=18)
+    parser.add_argument("--variant", default="on_shape_plans_guards")
+    parser.add_argument("--pair", default="0,2")
+    parser.add_argument("--from", dest="start", type=float, default=0.0)
+    parser.add_argument("--to", dest="end", type=float, default=1.0)
+    parser.add_argument("--ipopt", action="store_true",
+                        help="also print ipopt's converged margins of each step in range")
+    args = parser.parse_args()
+    a, b = (int(v) for v in args.pair.split(","))
+    steps: list[dict] = []
+    recorder = PlanRecorder()
+    references: dict[int, IpoptReference] = {}
+
+    def probe(swarm: SimulatedSwarm, cores: list) -> None:
+        p, v = swarm.positions_world, swarm.velocities_world
+        ids = [core.agent_id for core in cores]
+        ia, ib = ids.index(a), ids.index(b)
+        row: dict = {"t": swarm.time_s, "p": p.copy(), "ia": ia, "ib": ib,
+                     "d": float(np.linalg.norm(p[ia] - p[ib])),
+                     "closing": float(-(p[ia] - p[ib]) @ (v[ia] - v[ib])
+                                      / max(np.linalg.norm(p[ia] - p[ib]), 1e-9))}
+        for side, (i, j) in (("a", (ia, b)), ("b", (ib, a))):
+            core = cores[i]
+            kind, d_hat = slot_kinds(core).get(j, ("none", math.nan))
+            row[side] = {"kind": kind, "ratio": d_hat / row["d"],
+                         "margins": plan_margins(core, recorder, j),
+                         "ipopt": (plan_margins(core, recorder, j, references)
+                                   if args.ipopt and args.start <= swarm.time_s <= args.end
+                                   else (math.nan, math.nan)),
+                         "path": predicted_world_path(core, recorder, p[i]),
+                         "horizon": (core.nmpc.structure.horizon_steps,
+                                     core.nmpc.structure.interval_s,
+                                     core.nmpc.config.min_distance_m)}
+        steps.append(row)
+
+    with recorder:
+        result = fly(args.agents, args.seed, args.variant, args.kind, probe=probe)
+    print(f"contacts {result['contacts']}; closest {result['min_pair_distance_m']:.2f} m at "
+          f"{result['closest_t_s']:.2f} s {result['closest_pair']}")
+    times = np.array([s["t"] for s in steps])
+    print(f"pair {a}-{b}: t  d  closing | {a}: slot d_hat/d node1 min true-path | {b}: ...")
+    for k, row in enumerate(steps):
+        if not args.start <= row["t"] <= args.end:
+            continue
+        cells = []
+        for side, other in (("a", "ib"), ("b", "ia")):
+            s = row[side]
+            path = s["path"]
+            true_gap = math.nan
+            if path is not None:
+                horizon, interval, d_min = s["horizon"]
+                dt = (times[1] - times[0]) if len(times) > 1 else 1.0
+                gaps = []
+                for n in range(1, horizon + 1):
+                    future = k + int(round(n * interval / dt))
+                    if future < len(steps):
+                        gaps.append(np.linalg.norm(path[n] - steps[future]["p"][row[other]]))
+                true_gap = min(gaps) - d_min if gaps else math.nan
+            first, least = s["margins"]
+            ipopt = (" ipopt {:+.2f} {:+.2f}".format(*s["ipopt"]) if args.ipopt else "")
+            cells.append(f"{s['kind']:8s} {s['ratio']:5.2f} {first:+.2f} {least:+.2f} "
+                         f"{true_gap:+.2f}{ipopt}")
+        print(f"{row['t']:5.2f} {row['d']:.2f} {row['closing']:+.2f} | " + " | ".join(cells))
+
+
+if __name__ == "__main__":
+    main()
