@@ -44,11 +44,11 @@ class PlanRecorder:
             result = original(nmpc, inputs)
             recorder.last[id(nmpc)] = (parameters, psi0)
             return result
-        BearingNmpc.solve = solve  # type: ignore[method-assign]
+        setattr(BearingNmpc, "solve", solve)  # noqa: B010 (restored on exit)
         return self
 
     def __exit__(self, *_: object) -> None:
-        BearingNmpc.solve = self._original  # type: ignore[method-assign]
+        setattr(BearingNmpc, "solve", self._original)  # noqa: B010
 
 
 def slot_index(core: Any, other: int) -> int | None:
