@@ -4,14 +4,17 @@
         --variant on_shape_plans_guards --pair 0,2 --from 0.0 --to 0.6
 
 For every control step in [from, to]: the pair's true distance and closing speed, and for
-each of the two agents the slot it held the other in, that slot's d_hat over the true
-distance, and its NMPC plan's separation margins (predicted distance minus d_min) against
-the other: at the first node (what the next 0.1 s promises) and the smallest over the
-horizon, both as the agent predicted the other (its model (15) or the other's plan), and
-the smallest distance between the agent's predicted path and the other's *true* path over
-the same horizon (what the plan was worth). A plan margin >= 0 with a true-path distance
-below d_min says the prediction of the other was wrong; a negative plan margin says the
-optimiser traded the L1 slack for cost (the penalty below the constraint's multiplier).
+each of the two agents the slot it held the other in, whether its shape estimate was fixed
+that step, that slot's d_hat over the true distance, and its NMPC plan's separation
+margins (predicted distance minus d_min) against the other: at the first node (what the
+next 0.1 s promises) and the smallest over the horizon, both as the agent predicted the
+other (its model (15) or the other's plan), and the smallest distance between the agent's
+predicted path and the other's *true* path over the same horizon (what the plan was worth).
+`--ipopt` adds the margins of ipopt's converged solution of the same step. A plan margin
+>= 0 with a true-path margin below 0 says the prediction of the other was wrong; a
+negative plan margin that ipopt shares says the optimum trades the L1 slack for cost (the
+penalty below the constraint's multiplier), one that ipopt does not, that the RTI step
+had not converged.
 """
 
 from __future__ import annotations
@@ -124,6 +127,7 @@ def main() -> None:
             core = cores[i]
             kind, d_hat = slot_kinds(core).get(j, ("none", math.nan))
             row[side] = {"kind": kind, "ratio": d_hat / row["d"],
+                         "shape": core.shape_estimate is not None,
                          "margins": plan_margins(core, recorder, j),
                          "ipopt": (plan_margins(core, recorder, j, references)
                                    if args.ipopt and args.start <= swarm.time_s <= args.end
@@ -139,7 +143,8 @@ def main() -> None:
     print(f"contacts {result['contacts']}; closest {result['min_pair_distance_m']:.2f} m at "
           f"{result['closest_t_s']:.2f} s {result['closest_pair']}")
     times = np.array([s["t"] for s in steps])
-    print(f"pair {a}-{b}: t  d  closing | {a}: slot d_hat/d node1 min true-path | {b}: ...")
+    print(f"pair {a}-{b}: t  d  closing | {a}: slot, shape fixed, d_hat/d, plan margin at "
+          f"node 1 and smallest, smallest true-path margin | {b}: the same")
     for k, row in enumerate(steps):
         if not args.start <= row["t"] <= args.end:
             continue
@@ -159,7 +164,8 @@ def main() -> None:
                 true_gap = min(gaps) - d_min if gaps else math.nan
             first, least = s["margins"]
             ipopt = (" ipopt {:+.2f} {:+.2f}".format(*s["ipopt"]) if args.ipopt else "")
-            cells.append(f"{s['kind']:8s} {s['ratio']:5.2f} {first:+.2f} {least:+.2f} "
+            shape = "shape" if s["shape"] else "  -  "
+            cells.append(f"{s['kind']:8s} {shape} {s['ratio']:5.2f} {first:+.2f} {least:+.2f} "
                          f"{true_gap:+.2f}{ipopt}")
         print(f"{row['t']:5.2f} {row['d']:.2f} {row['closing']:+.2f} | " + " | ".join(cells))
 
