@@ -116,8 +116,10 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def fly(agents: int, seed: int, variant: str, kind: str = "shipped",
-        probe: Callable[[SimulatedSwarm, list], None] | None = None) -> dict:
-    """One run's row; `probe(swarm, cores)` is called after every step (contact_probe)."""
+        probe: Callable[[SimulatedSwarm, list], None] | None = None,
+        until_s: float | None = None) -> dict:
+    """One run's row; `probe(swarm, cores)` is called after every step (contact_probe);
+    `until_s` stops the run early (tests)."""
     config_changes, setup_changes, nmpc_changes = VARIANTS[variant]
     if kind == "random":
         specs = random_sequence(agents, seed)
@@ -131,6 +133,8 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped",
     _, _, _, _, setup = task_flight(RunTask(seed, agents, "mpc", FIG4_FORMATIONS[agents]),
                                     config)
     setup = with_changes(setup, setup_changes)
+    if until_s is not None:
+        setup = replace(setup, duration_s=until_s)
     positions, yaws = initial_poses(specs[0], seed, perturb_m=PERTURB_M,
                                     lift_m=config.lift_m)
     params = config.vehicle()
