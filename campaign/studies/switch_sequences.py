@@ -193,8 +193,8 @@ def fly(agents: int, seed: int, variant: str, kind: str = "shipped",
 
 def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
     lines = ["| agents | variant | runs | runs with contact | contacts | closest approach: min "
-             "/ 5 % / median (m) | runs below d_min - 0.05 m | failed | e 2 s / 5 s after "
-             "switch 1 (deg) | after switch 2 (deg) | out of view (mean) |",
+             "/ 5 % / median (m) | runs below d_min - 0.05 m (in flight) | failed | e 2 s / 5 "
+             "s after switch 1 (deg) | after switch 2 (deg) | out of view (mean) |",
              "|---|" + "---|" * 10]
     for agents in sorted({r["agents"] for r in rows}):
         for variant in dict.fromkeys(r["variant"] for r in rows):
@@ -213,7 +213,7 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                 f"| {agents} | {variant} | {len(group)} | "
                 f"{sum(bool(r['contacts']) for r in group)} | "
                 f"{sum(len(r['contacts']) for r in group)} | {q} | "
-                f"{int(np.sum(gaps < d_min - 0.05))} | "
+                f"{int(np.sum(gaps < d_min - 0.05))} ({in_flight_below(group, d_min)}) | "
                 f"{sum(r['failure'] is not None for r in group)} | "
                 f"{med('e1_2s_deg')} / {med('e1_5s_deg')} | "
                 f"{med('e2_2s_deg')} / {med('e2_5s_deg')} | "
@@ -236,6 +236,12 @@ def summary(rows: list[dict], d_min: float = 0.6) -> list[str]:
                          f"seed {r['seed']}: {r['min_pair_distance_m']:.2f} m{where}"
                          + trace_text(r.get("closest_trace")))
     return lines
+
+
+def in_flight_below(rows: list[dict], d_min: float) -> int:
+    """Runs whose closest approach is below d_min - 0.05 m after the start (t > 0)."""
+    return sum(r["min_pair_distance_m"] < d_min - 0.05 and r.get("closest_t_s", 1.0) > 0.0
+               for r in rows)
 
 
 def trace_text(tr: dict | None) -> str:
