@@ -36,6 +36,11 @@ _QUIET.propagate = False  # the rejections are the point here, not news
 
 def _samples() -> dict[str, Callable[[Stamper], Message]]:
     bearings = np.tile([0.6, 0.8, 0.0], (3, 1))
+    frame: dict[str, Any] = {
+        "agent_id": 1, "targets": (0, 2, 3), "bearings": bearings, "frame": "yaw",
+        "measured_stamp_s": STAMP, "missing": (), "quaternion": np.array([1.0, 0.0, 0.0, 0.0]),
+        "rates_body": np.zeros(3), "velocity_world": np.zeros(3), "accel_body": np.zeros(3),
+        "armed": True}
     return {
         "AgentBearings": lambda s: m.AgentBearings(
             agent_id=1, yaw_rad=0.1, yaw_rate_rad_s=0.0, targets=(0, 2, 3), bearings=bearings,
@@ -43,11 +48,9 @@ def _samples() -> dict[str, Callable[[Stamper], Message]]:
         "VehicleCommand": lambda s: m.VehicleCommand(
             agent_id=1, thrust_n=10.0, rates_body=np.zeros(3), built_stamp_s=STAMP,
             source_bearing_stamp_s=STAMP, **s.header()),
-        "SimBearings": lambda s: m.SimBearings(  # the simulator's: bearings and state
-            agent_id=1, targets=(0, 2, 3), bearings=bearings, frame="yaw",
-            measured_stamp_s=STAMP, missing=(), quaternion=np.array([1.0, 0.0, 0.0, 0.0]),
-            rates_body=np.zeros(3), velocity_world=np.zeros(3), accel_body=np.zeros(3),
-            armed=True, **s.header()),
+        "SimBearings": lambda s: m.SimBearings(**frame, **s.header()),  # checked when built
+        "SimBearings, trusted": lambda s: m.SimBearings.trusted(  # the simulator's build
+            **frame, **s.header()),
         "SimBearings, no state": lambda s: m.SimBearings(  # the mocap bridge's
             agent_id=1, targets=(0, 2, 3), bearings=bearings, frame="yaw",
             measured_stamp_s=STAMP, missing=(), **s.header()),

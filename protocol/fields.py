@@ -41,6 +41,11 @@ class Spec:
     def to_wire(self, value: Any) -> Any:
         return value
 
+    def adopt(self, value: Any) -> Any:
+        """The value normalised as check() would return a valid one, without checking it:
+        Message.trusted's one call per field. Here, a spec without its own: checked."""
+        return self.check(value, f"{type(self).__name__}.adopt")
+
     def decode(self, raw: Any, where: str) -> Any:
         """check(from_wire(raw)), the decoder's one call per field: here from_wire is the
         identity; a spec with another wire form (Array) overrides both."""
@@ -68,6 +73,9 @@ class Float(Spec):
         if isinstance(value, bool) or not isinstance(value, Real):
             raise ProtocolError(f"{where}: expected a number, got {type(value).__name__}")
         return self._in_range(float(value), where)
+
+    def adopt(self, value: Any) -> float:
+        return float(value)
 
     def _in_range(self, x: float, where: str) -> float:
         if not math.isfinite(x):
@@ -104,6 +112,9 @@ class Int(Spec):
             raise ProtocolError(f"{where}: {n} outside [{self.lo}, {self.hi}]")
         return n
 
+    def adopt(self, value: Any) -> int:
+        return int(value)
+
 
 ID = Int(0, MAX_ID)
 _DIM = Int(0, 1024)
@@ -115,6 +126,9 @@ class Bool(Spec):
     def check(self, value: Any, where: str) -> bool:
         if not isinstance(value, bool | np.bool_):
             raise ProtocolError(f"{where}: expected a bool, got {type(value).__name__}")
+        return bool(value)
+
+    def adopt(self, value: Any) -> bool:
         return bool(value)
 
 
@@ -138,6 +152,9 @@ class Str(Spec):
             raise ProtocolError(f"{where}: contains non-printable characters")
         return value
 
+    def adopt(self, value: Any) -> str:
+        return str(value)
+
 
 @dataclass(frozen=True)
 class Ids(Spec):
@@ -156,6 +173,9 @@ class Ids(Spec):
         if len(set(ids)) != len(ids):
             raise ProtocolError(f"{where}: duplicate ids")
         return ids
+
+    def adopt(self, value: Any) -> tuple[int, ...]:
+        return tuple(value)
 
     def to_wire(self, value: tuple[int, ...]) -> list[int]:
         return list(value)
@@ -234,6 +254,11 @@ class Array(Spec):
             arr.setflags(write=False)  # a valid small array (decode's one pass)
             return arr
         return self._checked(arr, where)
+
+    def adopt(self, value: Any) -> np.ndarray:
+        arr = np.array(value, dtype=np.float64)
+        arr.setflags(write=False)
+        return arr
 
     def _checked(self, arr: np.ndarray, where: str) -> np.ndarray:
         """The checks of a float64 array this spec owns; it is made read-only."""

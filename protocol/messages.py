@@ -16,8 +16,8 @@ import itertools
 import math
 import re
 import time
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -97,6 +97,7 @@ def _a(spec: Array) -> Any:
     return field(metadata={"spec": spec}, repr=False)
 
 
+_M = TypeVar("_M", bound="Message")
 MESSAGE_TYPES: dict[str, type[Message]] = {}
 """Type tag (the class name) -> class."""
 
@@ -153,6 +154,35 @@ class Message:
         msg.__dict__.update(values)  # frozen: what __init__ does through object.__setattr__
         msg._validate()
         return msg
+
+    @classmethod
+    def trusted(cls: type[_M], **values: Any) -> _M:
+        """The message built without its field and cross-field checks, for a sender that
+        makes every value itself and whose receivers check every field anyway (decode):
+        the simulator's sensor frames, the hottest message it builds. The values are only
+        normalised (Spec.adopt: read-only float64 arrays, tuples, plain scalars); defaults
+        are filled; an unknown or missing field is a TypeError, as for the constructor. An
+        invalid value is not refused here: it goes on the wire, and each receiver counts
+        and drops it (tests/test_protocol.py)."""
+        unknown = values.keys() - cls.field_names()
+        if unknown:
+            raise TypeError(f"{cls.__name__}.trusted: unknown fields {sorted(unknown)}")
+        msg = cls.__new__(cls)
+        out = msg.__dict__  # frozen: what __init__ does through object.__setattr__
+        for name, spec in cls.field_specs():
+            out[name] = spec.adopt(values[name] if name in values else cls._default(name))
+        return msg
+
+    @classmethod
+    def _default(cls, name: str) -> Any:
+        """The dataclass default of a field (TypeError when it has none)."""
+        for f in fields(cls):
+            if f.name == name:
+                if f.default is not MISSING:
+                    return f.default
+                if f.default_factory is not MISSING:
+                    return f.default_factory()
+        raise TypeError(f"{cls.__name__}.trusted: missing field {name!r}")
 
     @classmethod
     def check_plan(cls) -> tuple[tuple[str, Spec, str], ...]:

@@ -246,7 +246,7 @@ class SimProcess:
             targets = tuple(ids[x.target] for x in own)
             state = apply_yaw_bias(sensed, float(biases[index]))
             q = state.quaternion
-            publishers[index].put(
+            publishers[index].put_trusted(  # its receiver checks every field (decode)
                 agent_id=ids[index], targets=targets,
                 bearings=np.array([x.bearing for x in own]).reshape(-1, 3),
                 frame=o.bearing_frame, measured_stamp_s=now,

@@ -9,6 +9,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -94,6 +95,40 @@ def test_every_message_round_trips_exactly(msg):
     back = decode(encode(msg), type(msg))
     assert back == msg
     assert encode(back) == encode(msg)
+
+
+@pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)
+def test_a_trusted_build_of_valid_values_is_the_checked_message(msg):
+    """Message.trusted (the simulator's sensor frames) gives the message the checked
+    constructor gives, to the byte on the wire, and read-only float64 arrays."""
+    values = {name: getattr(msg, name) for name, _ in type(msg).field_specs()}
+    lists = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in values.items()}
+    trusted = type(msg).trusted(**lists)
+    assert trusted == msg and encode(trusted) == encode(msg)
+    for value in vars(trusted).values():
+        if isinstance(value, np.ndarray):
+            assert value.dtype == np.float64 and not value.flags.writeable
+
+
+def test_a_trusted_build_is_unchecked_and_its_receiver_refuses_what_is_wrong():
+    """Nothing is checked at a trusted build: a NaN bearing, a non-unit quaternion and a
+    target that is also missing go on the wire, and decode refuses each; unknown and
+    missing fields are still a TypeError."""
+    good = {name: getattr(SAMPLES[3], name) for name, _ in SimBearings.field_specs()}
+    bad: list[dict[str, Any]] = [{"bearings": np.full((1, 3), np.nan)},
+                                 {"quaternion": np.array([2.0, 0, 0, 0])}, {"missing": (1,)}]
+    for change in bad:
+        payload = encode(SimBearings.trusted(**{**good, **change}))
+        with pytest.raises(ProtocolError):
+            decode(payload, SimBearings)
+    with pytest.raises(TypeError, match="unknown fields"):
+        SimBearings.trusted(**good, colour="red")
+    with pytest.raises(TypeError, match="missing field 'agent_id'"):
+        SimBearings.trusted(**{k: v for k, v in good.items() if k != "agent_id"})
+    defaults = {k: v for k, v in good.items() if k not in ("quaternion", "rates_body",
+                                                            "velocity_world", "accel_body",
+                                                            "armed")}
+    assert SimBearings.trusted(**defaults) == SimBearings(**defaults)
 
 
 def test_every_message_type_has_a_sample_and_a_key():

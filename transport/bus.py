@@ -55,6 +55,14 @@ class TypedPublisher(Generic[M]):
             self._publisher.put(encode(msg))
         return msg
 
+    def put_trusted(self, **fields: Any) -> M:
+        """put() with the message built by Message.trusted (no sender-side checks): for a
+        sender that makes every value itself; the receivers validate each field."""
+        with self._lock:
+            msg = self.message_type.trusted(**fields, **self._stamper.header())
+            self._publisher.put(encode(msg))
+        return msg
+
     def undeclare(self) -> None:
         self._publisher.undeclare()
 
