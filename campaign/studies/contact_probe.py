@@ -27,8 +27,8 @@ import numpy as np
 
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcInputs, NmpcResult
 from agent.nmpc_model import merge_variables
-from campaign.studies.collision_ablation import slot_kinds
-from campaign.studies.switch_sequences import fly
+from campaign.studies.collision_ablation import VARIANTS, slot_kinds
+from campaign.studies.switch_sequences import SEQUENCES, fly
 from simulator.world import SimulatedSwarm
 
 
@@ -110,7 +110,16 @@ def main() -> None:
     parser.add_argument("--ipopt", action="store_true",
                         help="also print ipopt's converged margins of each step in range")
     args = parser.parse_args()
-    a, b = (int(v) for v in args.pair.split(","))
+    try:
+        a, b = (int(v) for v in args.pair.split(","))
+    except ValueError:
+        parser.error(f"--pair must be two agent ids, i,j; got {args.pair!r}")
+    if args.agents not in SEQUENCES:
+        parser.error(f"--agents must be one of {sorted(SEQUENCES)}")
+    if a == b or not (0 <= a < args.agents and 0 <= b < args.agents):
+        parser.error(f"--pair: two different ids in 0..{args.agents - 1}, got {args.pair!r}")
+    if args.variant not in VARIANTS:
+        parser.error(f"--variant {args.variant!r}: one of {', '.join(VARIANTS)}")
     steps: list[dict] = []
     recorder = PlanRecorder()
     references: dict[int, IpoptReference] = {}
