@@ -278,6 +278,9 @@ def main() -> None:
     done = {(r["agents"], r["seed"], r["variant"]) for r in rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     variants = args.variants.split(",")
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        parser.error(f"--variants: unknown {unknown}; known: {', '.join(VARIANTS)}")
     agent_counts = [int(a) for a in args.agents.split(",")]
     if not args.report_only:
         for seed in seeds:
