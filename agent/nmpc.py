@@ -115,11 +115,12 @@ class NmpcConfig:
     Riccati QP solver."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """d_min of the separation constraint (centre to centre)."""
-    collision_penalty: float = 1e4
+    collision_penalty: float = 3000.0
     """Cost per metre of separation violation per node: the L1 penalty is exact (the
-    constrained optimum) wherever it exceeds the constraint's multiplier. Ten times the tilt
-    bound's, so that braking away from a neighbour may exceed the tilt bound a little
-    rather than close in (docs/math.md item 17, session 11)."""
+    constrained optimum) wherever it exceeds the constraint's multiplier. Three times the
+    tilt bound's, so that braking away from a neighbour may exceed the tilt bound a little
+    rather than close in; 1e4 made the Riccati IPM fail on a cold start (docs/math.md item
+    17, session 11)."""
     fov_constraint: bool = False
     """Soft field-of-view constraint (docs/math.md): at every node each measured neighbour's
     predicted bearing stays inside the camera cone of fov_deg about body +x. Off: the
