@@ -364,7 +364,7 @@ def test_separation_penalty_outweighs_the_tilt_bound_in_a_close_swap() -> None:
     """Random switches, five agents, seed 18 (session 11): agents 0 and 2 start 0.53 m
     apart and are asked to swap sides. At the old penalty (1e3, the tilt bound's) the plans
     sat 0.3-0.4 m inside d_min (ipopt's too) and the pair touched at 0.41 s; at the
-    default (1e4) it stays apart."""
+    default (3e3) it stays apart."""
     from campaign.studies.switch_sequences import fly
 
     old = fly(5, 18, "on_shape_plans_guards_rho1e3", "random", until_s=0.6)
