@@ -27,7 +27,7 @@ from agent.reference import reference_from_spec
 from formation.metrics import error_to_angle_deg, final_error, frame_error, time_to_threshold
 from formation.quaternion import cos_tilt
 from formation.spec import FormationSpec
-from formation.trivial import TrivialMotion, formation_scale
+from formation.trivial import TrivialMotion, closest_pair, formation_scale
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator.modes import VelocityLoop
@@ -276,10 +276,7 @@ class Extremes:
         self.speed = max(self.speed, float(np.max(np.linalg.norm(swarm.velocities_world,
                                                                    axis=1))))
         self.tilt_cos = min(self.tilt_cos, float(np.min(cos_tilt(swarm.quaternions))))
-        positions = swarm.positions_world
-        if len(positions) > 1:
-            gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-            self.gap = min(self.gap, float(np.min(gaps[np.triu_indices(len(positions), 1)])))
+        self.gap = min(self.gap, closest_pair(swarm.positions_world)[0])
 
     @property
     def tilt_deg(self) -> float:

@@ -7,6 +7,7 @@ mean inter-agent distance changes at exactly s_F'.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,18 @@ def formation_scale(positions: np.ndarray) -> float:
         return 1.0
     i, j = np.triu_indices(n, 1)
     return float(np.mean(np.linalg.norm(positions[i] - positions[j], axis=1)))
+
+
+def closest_pair(positions: np.ndarray) -> tuple[float, int, int]:
+    """The smallest distance between two of the positions, and that pair's indices (inf,
+    0, 0 for fewer than two)."""
+    positions = np.asarray(positions, float)
+    if len(positions) < 2:
+        return math.inf, 0, 0
+    i, j = np.triu_indices(len(positions), 1)
+    gaps = np.linalg.norm(positions[i] - positions[j], axis=1)
+    k = int(np.argmin(gaps))
+    return float(gaps[k]), int(i[k]), int(j[k])
 
 
 def agent_velocity_world(

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from formation.spec import FormationSpec
+from formation.trivial import closest_pair
 from formation.vehicle import VehicleParams
 
 MIN_SEPARATION_M = 0.5
@@ -37,8 +38,7 @@ def separated_uniform(n: int, box: tuple[np.ndarray, np.ndarray], rng: np.random
     low, high = box
     for _ in range(10_000):
         points = rng.uniform(low, high, (n, 3))
-        gaps = np.linalg.norm(points[:, None] - points[None], axis=-1)
-        if np.all(gaps[np.triu_indices(n, 1)] >= min_separation_m):
+        if closest_pair(points)[0] >= min_separation_m:
             return points
     raise RuntimeError("could not place agents with the minimum separation")
 
@@ -67,14 +67,6 @@ def authors_desired(spec: FormationSpec, rng: np.random.Generator) -> FormationS
     return spec.with_poses(positions, rng.uniform(-YAW_RANGE_RAD, YAW_RANGE_RAD, spec.n))
 
 
-def closest_gap_m(points: np.ndarray) -> float:
-    """The smallest distance between two of the points (inf for fewer than two)."""
-    if len(points) < 2:
-        return float("inf")
-    gaps = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    return float(np.min(gaps[np.triu_indices(len(points), 1)]))
-
-
 def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: float,
                     perturb_yaw_deg: float, min_gap_m: float = START_CLEARANCE_M
                     ) -> tuple[np.ndarray, np.ndarray]:
@@ -82,7 +74,7 @@ def perturbed_start(spec: FormationSpec, rng: np.random.Generator, perturb_m: fl
     closer than min_gap_m (default: the vehicles' contact distance, two arm lengths)."""
     for _ in range(1000):
         positions = spec.positions + rng.normal(0.0, perturb_m, spec.positions.shape)
-        if closest_gap_m(positions) >= min_gap_m:
+        if closest_pair(positions)[0] >= min_gap_m:
             break
     else:
         raise RuntimeError(f"could not perturb {spec.name!r} by {perturb_m} m keeping pairs "

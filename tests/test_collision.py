@@ -343,16 +343,17 @@ def test_perturbed_starts_never_begin_in_contact() -> None:
     """The switch study's random sequences drew 5 starts in 300 inside two arm lengths
     (session 10); the start draw now redraws them, and says so when it cannot."""
     from campaign.studies.switch_sequences import PERTURB_M, random_sequence
-    from simulator.starts import closest_gap_m, perturbed_start
+    from formation.trivial import closest_pair
+    from simulator.starts import perturbed_start
 
     contact = VehicleParams().contact_distance_m
     for agents, seed in ((4, 57), (4, 80), (4, 92), (5, 66), (5, 72)):
         spec = random_sequence(agents, seed)[0]
         rng = np.random.default_rng(seed)
         first_draw = spec.positions + rng.normal(0.0, PERTURB_M, spec.positions.shape)
-        assert closest_gap_m(first_draw) < contact  # the draw that began in contact
+        assert closest_pair(first_draw)[0] < contact  # the draw that began in contact
         positions, _ = initial_poses(spec, seed, perturb_m=PERTURB_M)
-        assert closest_gap_m(positions) >= contact
+        assert closest_pair(positions)[0] >= contact
     graph = load_formation(resolve_formation("fig4-3"))
     tight = graph.with_poses(np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [2.0, 0.0, 1.0]]),
                              np.zeros(3))

@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from campaign.studies.switch_sequences import closest_pair, merge_rows, parse_seeds, summary
+from campaign.studies.switch_sequences import merge_rows, parse_seeds, summary
+from formation.trivial import closest_pair
 
 
 def row(seed: int, variant: str, agents: int = 3, gap: float = 1.0, **extra) -> dict:

@@ -24,6 +24,7 @@ import numpy as np
 from campaign.montecarlo import RunTask, campaign_draw
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
+from formation.trivial import closest_pair
 
 SLACK_TOLERANCE_M = 0.05
 """How far below d_min a run's closest approach may go before it is counted."""
@@ -52,8 +53,7 @@ def start_gap(run: dict) -> float:
     """The smallest pair distance of the run's random start (the campaign's draw)."""
     spec = load_formation(resolve_formation(run["formation"]))
     _, positions, _ = campaign_draw(RunTask(run["seed"], spec.n, "mpc", run["formation"]))
-    gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-    return float(gaps[np.triu_indices(spec.n, 1)].min())
+    return closest_pair(positions)[0]
 
 
 def rows(document: dict, label: str = "") -> list[str]:

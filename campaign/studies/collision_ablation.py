@@ -35,7 +35,7 @@ from campaign.montecarlo import (
 )
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
-from formation.trivial import formation_scale
+from formation.trivial import closest_pair, formation_scale
 from simulator.world import SimulatedSwarm
 
 VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
@@ -139,8 +139,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
 
     result = run_flight(desired, positions, yaws, setup, params, pool, prephase, record)
     times = np.array([t for t, _, _ in trace])
-    gaps = [np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(spec.n, 1)].min()
-            for _, p, _ in trace]
+    gaps = [closest_pair(p)[0] for _, p, _ in trace]
     later = [g for t, g in zip(times, gaps) if t > 0.1]
     closest = closest_approach(spec, times, trace)
     return {"formation": formation, "seed": seed, "variant": variant,

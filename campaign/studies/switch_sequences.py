@@ -57,7 +57,7 @@ from campaign.studies.collision_ablation import (
 )
 from formation.metrics import error_to_angle_deg
 from formation.spec import FormationSpec, load_formation, resolve_formation
-from formation.trivial import formation_scale
+from formation.trivial import closest_pair, formation_scale
 from simulator.starts import initial_poses, random_desired
 from simulator.world import SimulatedSwarm
 
@@ -83,14 +83,6 @@ def random_sequence(agents: int, seed: int) -> list[FormationSpec]:
     graph = load_formation(resolve_formation(FIG4_FORMATIONS[agents]))
     rng = np.random.default_rng([seed, agents, 19])
     return [replace(random_desired(graph, rng), name=f"random{k}") for k in range(3)]
-
-
-def closest_pair(positions: np.ndarray) -> tuple[float, int, int]:
-    """The smallest pair distance and its pair (indices)."""
-    i, j = np.triu_indices(len(positions), 1)
-    gaps = np.linalg.norm(positions[i] - positions[j], axis=1)
-    k = int(np.argmin(gaps))
-    return float(gaps[k]), int(i[k]), int(j[k])
 
 
 def desired_gap_m(spec: FormationSpec, scale_m: float) -> float:
