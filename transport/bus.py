@@ -50,16 +50,16 @@ class TypedPublisher(Generic[M]):
         self._lock = threading.Lock()
 
     def put(self, **fields: Any) -> M:
-        with self._lock:
-            msg = self.message_type(**fields, **self._stamper.header())
-            self._publisher.put(encode(msg))
-        return msg
+        return self._put(self.message_type, fields)
 
     def put_trusted(self, **fields: Any) -> M:
         """put() with the message built by Message.trusted (no sender-side checks): for a
         sender that makes every value itself; the receivers validate each field."""
+        return self._put(self.message_type.trusted, fields)
+
+    def _put(self, build: Callable[..., M], fields: dict[str, Any]) -> M:
         with self._lock:
-            msg = self.message_type.trusted(**fields, **self._stamper.header())
+            msg = build(**fields, **self._stamper.header())
             self._publisher.put(encode(msg))
         return msg
 

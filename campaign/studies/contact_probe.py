@@ -29,6 +29,7 @@ from agent.nmpc import BearingNmpc, IpoptReference, NmpcInputs, NmpcResult
 from agent.nmpc_model import merge_variables
 from campaign.studies.collision_ablation import VARIANTS, slot_kinds
 from campaign.studies.switch_sequences import SEQUENCES, fly
+from formation.quaternion import rot_z
 from simulator.world import SimulatedSwarm
 
 
@@ -93,9 +94,7 @@ def predicted_world_path(core: Any, recorder: PlanRecorder, position: np.ndarray
     if nmpc.plan is None or id(nmpc) not in recorder.last:
         return None
     psi0 = recorder.last[id(nmpc)][1]
-    c, s = math.cos(psi0), math.sin(psi0)
-    turn = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return position + nmpc.plan.states[:, 7:10] @ turn.T
+    return position + nmpc.plan.states[:, 7:10] @ rot_z(psi0).T
 
 
 def main() -> None:
