@@ -8,8 +8,9 @@
 least), otherwise (`shipped`) per agent count, a sequence of three shipped formations (3:
 fig4-3, triangle, vertical3; 4: fig4-4, square, tetra4; 5: fig4-5, pyramid, fig4-5 again),
 in an order the seed picks. Each run starts hovering at the first formation's desired poses,
-each agent moved by up to 0.3 m (the seed's perturbed start, simulator/starts.py, lifted 20
-m), flies the second formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
+each agent moved by a normal draw of 0.3 m per axis, redrawn until no pair is in contact
+(the seed's perturbed start, simulator/starts.py, lifted 20 m), flies the second
+formation's bearings for SEGMENT_S and then the third's for SEGMENT_S
 (lock-step, 30 Hz, 5 ms physics, noise on: the campaigns' settings). Recorded: contacts
 (time, pair), the closest approach (with its time and pair, the start's closest pair, and
 each flown formation's closest desired pair at the flown scale: the formation's true mean
