@@ -58,6 +58,7 @@ class FoxgloveClient:
                 time.sleep(0.3)
         self.channels: dict[int, dict[str, Any]] = {}
         self.server_info: dict[str, Any] = {}
+        self.notices: list[dict[str, Any]] = []  # other ops (status...), for failure messages
         self._subscriptions: dict[int, int] = {}
         self._decoders: dict[int, Any] = {}
 
@@ -68,6 +69,8 @@ class FoxgloveClient:
         elif op["op"] == "advertise":
             for channel in op["channels"]:
                 self.channels[channel["id"]] = channel
+        else:
+            self.notices.append(op)
 
     def wait_for_topics(self, topics: set[str], timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
