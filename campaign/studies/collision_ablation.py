@@ -100,6 +100,31 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
                                  "collision_avoidance": True, "d_hat": "shape",
                                  "neighbour_plans": True},
                                 {"core": {"shape_max_age_s": 1.0}}, {}),
+    # Session 12: fly where the camera looks (NmpcConfig.fov_lookahead, docs/math.md item 19)
+    "fov120_on_avoid_look": ({"fov_deg": 120.0, "fov_constraint": True,
+                              "collision_avoidance": True, "d_hat": "shape",
+                              "neighbour_plans": True}, {}, {"fov_lookahead": True}),
+    "fov120_on_avoid_search_look": ({"fov_deg": 120.0, "fov_constraint": True,
+                                     "collision_avoidance": True, "d_hat": "shape",
+                                     "neighbour_plans": True},
+                                    {"core": {"fov_search": "predicted"}},
+                                    {"fov_lookahead": True}),
+    "fov120_on_avoid_look_ranges": ({"fov_deg": 120.0, "fov_constraint": True,
+                                     "collision_avoidance": True, "d_hat": "measured",
+                                     "neighbour_plans": True}, {"ranging_velocities": False},
+                                    {"fov_lookahead": True}),
+    "fov120_on_avoid_look_p100": ({"fov_deg": 120.0, "fov_constraint": True,
+                                   "collision_avoidance": True, "d_hat": "shape",
+                                   "neighbour_plans": True}, {},
+                                  {"fov_lookahead": True, "fov_lookahead_penalty": 100.0}),
+    "fov120_on_avoid_search_ranges": ({"fov_deg": 120.0, "fov_constraint": True,
+                                       "collision_avoidance": True, "d_hat": "measured",
+                                       "neighbour_plans": True},
+                                      {"ranging_velocities": False,
+                                       "core": {"fov_search": "predicted"}}, {}),
+    "fov120_on_avoid_ranges": ({"fov_deg": 120.0, "fov_constraint": True,
+                                "collision_avoidance": True, "d_hat": "measured",
+                                "neighbour_plans": True}, {"ranging_velocities": False}, {}),
     "on_dmin08": ({"collision_avoidance": True, "min_distance_m": 0.8}, {}, {}),
     "on_plans_dmin08": ({"collision_avoidance": True, "neighbour_plans": True,
                          "min_distance_m": 0.8}, {}, {}),
@@ -126,6 +151,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     params = config.vehicle()
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
     trace: list[tuple[float, np.ndarray, np.ndarray]] = []
+    yaws_trace: list[np.ndarray] = []
 
     shape_steps = [0, 0]
     slots: list[dict[int, dict[int, tuple[str, float]]]] = []
@@ -133,6 +159,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     def record(swarm: SimulatedSwarm, cores: list[AgentCore]) -> None:
         trace.append((swarm.time_s, swarm.positions_world.copy(),
                       swarm.velocities_world.copy()))
+        yaws_trace.append(swarm.yaws_rad.copy())
         slots.append({core.agent_id: slot_kinds(core) for core in cores})
         shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
         shape_steps[1] += len(cores)
@@ -144,7 +171,7 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     closest = closest_approach(spec, times, trace)
     return {"formation": formation, "seed": seed, "variant": variant,
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
-            "traces": [{**contact_trace(spec, c, times, trace),
+            "traces": [{**contact_trace(spec, c, times, trace, yaws_trace),
                         "slots": contact_slots(spec, c, times, trace, slots)}
                        for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
@@ -211,8 +238,36 @@ def closest_approach(spec: Any, times: np.ndarray,
             "before": out}
 
 
+def closing_sides(positions: np.ndarray, velocities: np.ndarray, yaws: np.ndarray, i: int,
+                  j: int) -> list[dict]:
+    """Per side of a pair (row i, then j): its velocity's component towards the other (its
+    share of the closing speed), its horizontal speed, and how far off its camera axis
+    (body +x, level) its horizontal velocity and the other lie (deg, 0-180)."""
+    out = []
+    for me, other in ((i, j), (j, i)):
+        towards = positions[other] - positions[me]
+        towards /= max(float(np.linalg.norm(towards)), 1e-9)
+        axis = np.array([math.cos(yaws[me]), math.sin(yaws[me])])
+        velocity = velocities[me][:2]
+        speed = float(np.linalg.norm(velocity))
+        out.append({"closing_m_s": float(velocities[me] @ towards), "speed_xy_m_s": speed,
+                    "velocity_off_axis_deg": _off_axis_deg(axis, velocity),
+                    "other_off_axis_deg": _off_axis_deg(axis, towards[:2])})
+    return out
+
+
+def _off_axis_deg(axis: np.ndarray, direction: np.ndarray) -> float:
+    norm = float(np.linalg.norm(direction))
+    if norm < 1e-9:
+        return 0.0
+    return math.degrees(math.acos(float(np.clip(axis @ direction / norm, -1.0, 1.0))))
+
+
 def contact_trace(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
-                  trace: list[tuple[float, np.ndarray, np.ndarray]]) -> dict:
+                  trace: list[tuple[float, np.ndarray, np.ndarray]],
+                  yaws: list[np.ndarray] | None = None) -> dict:
+    """The pair TRACE_BEFORE_S before the contact: distance, the shipped d_hat, closing speed,
+    speeds, and (given the yaws) closing_sides."""
     t_c, a, b = contact
     i, j = spec.ids.index(a), spec.ids.index(b)
     k = int(np.argmin(np.abs(times - max(t_c - TRACE_BEFORE_S, 0.0))))
@@ -229,7 +284,9 @@ def contact_trace(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
             "t_s": float(times[k]), "distance_m": distance, "d_hat_m": float(d_hat),
             "d_hat_over_true": float(d_hat / distance), "closing_m_s": closing,
             "speeds_m_s": [float(np.linalg.norm(velocities[i])),
-                           float(np.linalg.norm(velocities[j]))]}
+                           float(np.linalg.norm(velocities[j]))],
+            **({} if yaws is None else
+               {"sides": closing_sides(positions, velocities, yaws[k], i, j)})}
 
 
 def summary(rows: list[dict]) -> list[str]:
@@ -255,8 +312,19 @@ def summary(rows: list[dict]) -> list[str]:
                 f" ({tr['edge'] or 'no edge'}); {TRACE_BEFORE_S} s before: {tr['distance_m']:.2f}"
                 f" m apart, d_hat {tr['d_hat_m']:.2f} m ({tr['d_hat_over_true']:.1f}x), closing"
                 f" {tr['closing_m_s']:.2f} m/s, speeds {tr['speeds_m_s'][0]:.2f} /"
-                f" {tr['speeds_m_s'][1]:.2f} m/s" + slot_summary(tr.get("slots")))
+                f" {tr['speeds_m_s'][1]:.2f} m/s" + sides_summary(c, tr.get("sides"))
+                + slot_summary(tr.get("slots")))
     return lines
+
+
+def sides_summary(contact: list, sides: list[dict] | None) -> str:
+    """'; closing: a 2.59 m/s flying 171 deg off its camera axis (b at 147 deg), b ...'."""
+    if not sides:
+        return ""
+    parts = [f"{me} {side['closing_m_s']:.2f} m/s flying {side['velocity_off_axis_deg']:.0f}"
+             f" deg off its camera axis ({other} at {side['other_off_axis_deg']:.0f} deg)"
+             for side, me, other in zip(sides, contact[1:3], contact[2:0:-1])]
+    return "; closing: " + ", ".join(parts)
 
 
 def slot_summary(slots: dict | None) -> str:
