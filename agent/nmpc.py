@@ -42,7 +42,6 @@ from agent.nmpc_cache import CompileOptions, compile_cached
 from agent.nmpc_model import (
     INPUT_SIZE,
     STATE_SIZE,
-    TILT_FACES,
     OcpFunctions,
     OcpStructure,
     build_ocp,
@@ -139,21 +138,10 @@ class NmpcConfig:
     tilt_penalty: float = 1000.0
     """Cost per unit of the quaternion's (q_x, q_y) beyond each face of the bound's polygon
     per node (L1, like collision_penalty; sin(tilt / 2) is about tilt / 2 in rad)."""
-    fov_lookahead: bool = False
-    """Soft look-ahead constraint (docs/math.md item 19): at every node the predicted
-    horizontal velocity stays inside the fov_deg camera cone about body +x, up to
-    fov_blind_speed_m_s, so that the agent sees where it flies. Off: the paper's problem.
-    Needs the native step with the Riccati QP solver."""
-    fov_blind_speed_m_s: float = 0.5
-    """The look-ahead's allowance v_b (m/s): an agent may fly v_b / (1 + cos(fov / 2))
-    straight back, v_b / cos(fov / 2) sideways."""
-    fov_lookahead_penalty: float = 1000.0
-    """Cost per m/s of look-ahead violation per node (L1, like collision_penalty)."""
 
     def __post_init__(self) -> None:
         checks = {"collision_avoidance": ("min_distance_m", "collision_penalty"),
-                  "fov_constraint": ("fov_deg", "fov_penalty"),
-                  "fov_lookahead": ("fov_deg", "fov_blind_speed_m_s", "fov_lookahead_penalty")}
+                  "fov_constraint": ("fov_deg", "fov_penalty")}
         for switch, names in checks.items():
             if not getattr(self, switch):
                 continue
@@ -163,7 +151,7 @@ class NmpcConfig:
                     raise ValueError(f"NmpcConfig.{name} must be finite and > 0, got {value!r}")
             if not self.native or self.qp_solver != "riccati":
                 raise ValueError(f"{switch} needs the native step with qp_solver 'riccati'")
-        if (self.fov_constraint or self.fov_lookahead) and self.fov_deg >= 360.0:
+        if self.fov_constraint and self.fov_deg >= 360.0:
             raise ValueError(f"NmpcConfig.fov_deg must be below 360, got {self.fov_deg!r}")
         if self.tilt_limit_deg is not None:
             self._check_tilt_limit()
@@ -181,10 +169,8 @@ class NmpcConfig:
 
     @property
     def soft_constraints(self) -> bool:
-        """Collision avoidance, the field-of-view or look-ahead constraint or the tilt bound
-        is on."""
-        return (self.collision_avoidance or self.fov_constraint or self.fov_lookahead
-                or self.tilt_limit_deg is not None)
+        """Collision avoidance, the field-of-view constraint or the tilt bound is on."""
+        return self.collision_avoidance or self.fov_constraint or self.tilt_limit_deg is not None
 
     @property
     def soft_parameters(self) -> dict[str, float]:
@@ -195,9 +181,7 @@ class NmpcConfig:
                 "fov_cos_half": math.cos(math.radians(self.fov_deg) / 2.0),
                 "fov_penalty": self.fov_penalty if self.fov_constraint else 0.0,
                 "tilt_sin_half": math.sin(math.radians(self.tilt_limit_deg or 90.0) / 2.0),
-                "tilt_penalty": 0.0 if self.tilt_limit_deg is None else self.tilt_penalty,
-                "lookahead_blind_speed_m_s": self.fov_blind_speed_m_s,
-                "lookahead_penalty": self.fov_lookahead_penalty if self.fov_lookahead else 0.0}
+                "tilt_penalty": 0.0 if self.tilt_limit_deg is None else self.tilt_penalty}
 
     def structure(self, params: VehicleParams) -> OcpStructure:
         return OcpStructure(horizon_steps=self.horizon_steps, horizon_s=self.horizon_s,
@@ -408,8 +392,7 @@ class BearingNmpc:
         native = build_native_step(self.ocp, self._step_settings(),
                                    self.config.compile_options(), self.config.cache_dir) \
             if self.config.native else None
-        if native is None and (self.config.collision_avoidance or self.config.fov_constraint
-                               or self.config.fov_lookahead):
+        if native is None and (self.config.collision_avoidance or self.config.fov_constraint):
             raise RuntimeError("collision avoidance and the field-of-view constraint need "
                                "the native NMPC step, which could not be built here (a C "
                                "compiler and the casadi wheel's HPIPM headers)")
@@ -590,22 +573,12 @@ class BearingNmpc:
     def tilt_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
         """Smallest distance of (q_x, q_y) inside the bound's polygon faces over the nodes
         (inf when the bound is off)."""
-        return self._soft_margin(w, parameters, slice(self._fov_end, self._tilt_end))
-
-    def lookahead_margin(self, w: np.ndarray, parameters: np.ndarray) -> float:
-        """Smallest look-ahead h (m/s: the horizontal velocity's cone margin plus the blind
-        speed) over the nodes (inf when the constraint is off)."""
-        return self._soft_margin(w, parameters, slice(self._tilt_end, None))
+        return self._soft_margin(w, parameters, slice(self._fov_end, None))
 
     @property
     def _fov_end(self) -> int:
         """Where the field-of-view entries of nmpc_soft end and the tilt entries start."""
         return self.ocp.separation_count + self.structure.horizon_steps * self.structure.slots
-
-    @property
-    def _tilt_end(self) -> int:
-        """Where the tilt entries end and the look-ahead entries (one per node) start."""
-        return self._fov_end + self.structure.horizon_steps * TILT_FACES
 
     def _soft_margin(self, w: np.ndarray, parameters: np.ndarray, part: slice) -> float:
         h, _, used, _ = (np.asarray(v).ravel()[part]

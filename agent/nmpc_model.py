@@ -47,13 +47,8 @@ world attitude and velocity, p(0) = 0).
   regular 12-gon inscribed in the disc of radius sin(tilt_max / 2) (tilt: the angle between
   the body z axis and the vertical), each face h = sin(tilt_max / 2) cos(pi / 12) -
   n^T (q_x, q_y) >= -s, s >= 0 at tilt_penalty * s.
-- Look-ahead (issue 19, off by default, docs/math.md item 19): per node, the predicted
-  horizontal velocity keeps the camera cone except for a blind speed v_b,
-  x_b,xy^T v_xy - cos(fov / 2) sqrt(||v_xy||^2 + eps^2) + v_b >= -s, s >= 0 at
-  lookahead_penalty * s: the agent flies where its camera looks (backwards at most
-  v_b / (1 + cos(fov / 2)), sideways v_b / cos(fov / 2)).
 - `soft_constraints` gives every such h (separation entries first, then field of view,
-  then tilt, then look-ahead, each node-major), its gradient with respect to x_n, which entries are in use and their
+  then tilt, each node-major), its gradient with respect to x_n, which entries are in use and their
   penalties; the QP solvers take them as soft linear constraints on each stage's state.
 
 Decision variables are ordered [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N] and
@@ -142,8 +137,6 @@ def parameter_sizes(slots: int, observed_slots: int = 0) -> dict[str, int]:
         "fov_penalty": 1,
         "tilt_sin_half": 1,
         "tilt_penalty": 1,
-        "lookahead_blind_speed_m_s": 1,
-        "lookahead_penalty": 1,
         "separation_velocities_yaw": 3 * (slots + observed_slots),
         "fov_slot_flags": slots,
     }
@@ -306,20 +299,6 @@ def field_of_view_symbolic(x: Symbolic, other_position: Symbolic, cos_half: Symb
     return ca.dot(body_x, delta) / ca.sqrt(ca.sumsqr(delta) + softening_m**2) - cos_half
 
 
-LOOKAHEAD_SOFTENING_M_S = 0.05
-"""eps of the look-ahead entry's speed sqrt(||v_xy||^2 + eps^2) (smooth at hover)."""
-
-
-def lookahead_symbolic(x: Symbolic, cos_half: Symbolic, blind_speed: Symbolic) -> Symbolic:
-    """x_b,xy^T v_xy - cos(fov / 2) ||v_xy|| + v_b: >= 0 while the horizontal velocity is in
-    the camera's cone, or slower than the blind speed allows."""
-    qw, qx, qy, qz = x[0], x[1], x[2], x[3]
-    heading = ca.vertcat(1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qw * qz))
-    velocity = x[4:6]
-    speed = ca.sqrt(ca.sumsqr(velocity) + LOOKAHEAD_SOFTENING_M_S**2)
-    return ca.dot(heading, velocity) - cos_half * speed + blind_speed
-
-
 TILT_FACES = 12
 """Faces of the tilt bound's polygon in the quaternion's (q_x, q_y) plane."""
 
@@ -466,12 +445,11 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
                       ) -> list[tuple[Symbolic, Symbolic, Symbolic, Symbolic]]:
     """Separation entries (every node, own and observed slots), then field-of-view ones (own
     slots; in use where the slot is and its fov_slot_flags entry is > 0), then TILT_FACES
-    tilt entries per node, then one look-ahead entry per node."""
+    tilt entries per node."""
     separation_on = ca.logic_and(par["separation_penalty"] > 0, par["separation_min_m"] > 0)
     fov_on = par["fov_penalty"] > 0
     tilt_on = par["tilt_penalty"] > 0
-    lookahead_on = par["lookahead_penalty"] > 0
-    entries, fov_entries, tilt_entries, lookahead_entries = [], [], [], []
+    entries, fov_entries, tilt_entries = [], [], []
     for n in range(1, s.horizon_steps + 1):
         x = states[n]
         t = n * s.interval_s
@@ -489,9 +467,7 @@ def _soft_constraints(par: dict[str, Symbolic], states: list[Symbolic], s: OcpSt
                                            par["fov_penalty"]))
         tilt_entries += [_soft_entry(h, x, tilt_on, par["tilt_penalty"])
                          for h in tilt_faces_symbolic(x, par["tilt_sin_half"])]
-        h = lookahead_symbolic(x, par["fov_cos_half"], par["lookahead_blind_speed_m_s"])
-        lookahead_entries.append(_soft_entry(h, x, lookahead_on, par["lookahead_penalty"]))
-    return entries + fov_entries + tilt_entries + lookahead_entries
+    return entries + fov_entries + tilt_entries
 
 
 def _neighbour_positions(par: dict[str, Symbolic], slots: int, observed: int, t: float,

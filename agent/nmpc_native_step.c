@@ -44,9 +44,7 @@
 #define NSEP NMPC_NSEP
 #define NFOV NMPC_NFOV
 #define NTILT_FACES 12 /* agent/nmpc_model.py TILT_FACES */
-#define NTILT (NTILT_FACES * N_)
-/* separation, field of view, tilt, look-ahead (one per node) */
-#define NSOFT (NMPC_NSEP + NMPC_NFOV + NTILT + N_)
+#define NSOFT (NMPC_NSEP + NMPC_NFOV + NTILT_FACES * N_) /* separation, field of view, tilt */
 
 enum { SOLVER_HPIPM = 0, SOLVER_RICCATI = 1 };
 enum { ST_OK = 0, ST_SHIFTED = 1, ST_HOVER = 2, ST_INVALID = 3 };
@@ -631,8 +629,7 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
 /* ------------------------------------------------------------------ soft constraints
  *
  * Entry i of nmpc_soft (separation entries first, node n = 1 + i / (K + M), then field of
- * view, n = 1 + (i - NSEP) / K, then tilt, n = 1 + (i - NSEP - NFOV) / NTILT_FACES, then
- * look-ahead, n = 1 + (i - NSEP - NFOV - NTILT)): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
+ * view, n = 1 + (i - NSEP) / K, then tilt, n = 1 + (i - NSEP - NFOV) / NTILT_FACES): h_i + G_i^T dx_n + s_i = t_i, t_i >= 0 (dual z1),
  * s_i >= 0 (dual z2), cost penalty_i * s_i: an exact L1 penalty on the violation of the
  * linearised constraint. Eliminating s, t and the duals from the Newton system leaves, per
  * entry, De G G^T on Q_n (De = D1 D2 / (D1 + D2), D1 = z1 / t, D2 = z2 / s) and a linear
@@ -642,8 +639,7 @@ static void ric_project(nmpc_native *self, ric_ws *r, const double *x0) {
 static int sep_stage(int i) {
     if (i < NSEP) return 1 + i / (K_ + M_);
     if (i < NSEP + NFOV) return 1 + (i - NSEP) / K_;
-    if (i < NSEP + NFOV + NTILT) return 1 + (i - NSEP - NFOV) / NTILT_FACES;
-    return 1 + (i - NSEP - NFOV - NTILT);
+    return 1 + (i - NSEP - NFOV) / NTILT_FACES;
 }
 
 static double sep_value(const nmpc_native *self, const double *x, int i) {
@@ -1060,10 +1056,9 @@ void *nmpc_native_create(const double *config) {
     self->solver = (int)config[21];
     memcpy(self->tail, config + 22, sizeof(double) * NMPC_TAIL);
     /* the tail ends with separation_min_m, separation_penalty, fov_cos_half, fov_penalty,
-     * tilt_sin_half, tilt_penalty, lookahead_blind_speed_m_s, lookahead_penalty
-     * (agent/nmpc_model.py parameter_sizes) */
-    const double *soft = self->tail + NMPC_TAIL - 8;
-    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0 || soft[5] > 0 || soft[7] > 0;
+     * tilt_sin_half, tilt_penalty (agent/nmpc_model.py parameter_sizes) */
+    const double *soft = self->tail + NMPC_TAIL - 6;
+    self->sep_on = (soft[0] > 0 && soft[1] > 0) || soft[3] > 0 || soft[5] > 0;
     if (map_hessian(self) || map_jacobian(self) || map_vectors(self) || alloc_casadi_work(self)
         || create_hpipm(self, mode, iter_max, ric_alg)) {
         free(self->h_nz); free(self->h_dest); free(self->a_nz); free(self->a_dest);

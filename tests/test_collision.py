@@ -63,7 +63,7 @@ def test_sim_stats_carry_collisions_through_json() -> None:
 
 # ---------------------------------------------------------------------------- the NMPC
 
-@pytest.mark.parametrize("family", ["separation", "fov", "tilt", "lookahead"])
+@pytest.mark.parametrize("family", ["separation", "fov", "tilt"])
 def test_soft_constraint_gradients_match_finite_differences(family: str) -> None:
     """nmpc_soft's G against central differences of its h over the node's whole state."""
     structure = OcpStructure(horizon_steps=4, slots=2, observed_slots=1)
@@ -78,8 +78,8 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
     values["d_hat_m"] = np.array([1.2, 1.0])
     values["observed_d_hat_m"] = np.array([0.9])
     values["separation_min_m"], values["fov_cos_half"] = 0.6, 0.7
-    values["tilt_sin_half"], values["lookahead_blind_speed_m_s"] = 0.3, 0.5
-    penalties = {"separation": 100.0, "fov": 10.0, "tilt": 50.0, "lookahead": 1000.0}
+    values["tilt_sin_half"] = 0.3
+    penalties = {"separation": 100.0, "fov": 10.0, "tilt": 50.0}
     for name in penalties:
         values[f"{name}_penalty"] = penalties[name] if name == family else 0.0
     p = pack_parameters(2, 1, **values)
@@ -87,17 +87,14 @@ def test_soft_constraint_gradients_match_finite_differences(family: str) -> None
     h, g, used, penalty = (np.asarray(v) for v in ocp.soft_constraints(w, p))
     h, used, penalty = h.ravel(), used.ravel(), penalty.ravel()
     sep, fov = ocp.separation_count, ocp.separation_count + 4 * 2
-    tilt = fov + 4 * 12
-    families = {"separation": [1.0, 0.0, 1.0] * 4, "fov": [1.0, 0.0] * 4, "tilt": [1.0] * 48,
-                "lookahead": [1.0] * 4}
+    families = {"separation": [1.0, 0.0, 1.0] * 4, "fov": [1.0, 0.0] * 4, "tilt": [1.0] * 48}
     assert used.tolist() == sum((families[name] if name == family
                                  else [0.0] * len(families[name]) for name in families), [])
     assert np.all(h[used == 0] == SOFT_UNUSED) and np.all(g[:, used == 0] == 0)
     assert np.all(penalty[used > 0] == penalties[family])
     stage, step = STATE_SIZE + 4, 1e-6
     for i in np.flatnonzero(used):
-        node = 1 + (i // 3 if i < sep else (i - sep) // 2 if i < fov
-                    else (i - fov) // 12 if i < tilt else i - tilt)
+        node = 1 + (i // 3 if i < sep else (i - sep) // 2 if i < fov else (i - fov) // 12)
         for c in range(STATE_SIZE):
             plus, minus = w.copy(), w.copy()
             plus[node * stage + c] += step
