@@ -124,21 +124,17 @@ D_HAT_SOURCE_HELP = (
     "The NMPC's neighbour distance d_hat. desired (default): the edge's desired distance at "
     "the measured scale; shape: the distance in the formation's current shape, "
     "reconstructed from every agent's published bearings at the measured scale (the agent "
-    "then subscribes to every agent's bearings; docs/math.md item 17 (d)); motion: "
-    "triangulated from the bearings as the pair moves (needs --neighbour-plans on), else "
-    "shape's (docs/math.md item 21).")
-D_HAT_SOURCES_REALTIME = ("desired", "shape", "motion")
+    "then subscribes to every agent's bearings; docs/math.md item 17 (d)).")
+D_HAT_SOURCES_REALTIME = ("desired", "shape")
 """`formation agent --d-hat-source`'s choices (a process has no true ranges)."""
-D_HAT_SOURCES_LOCKSTEP = ("desired", "measured", "shape", "motion")
+D_HAT_SOURCES_LOCKSTEP = ("desired", "measured", "shape")
 """`formation fly / montecarlo --d-hat`'s choices (CampaignConfig.d_hat,
 FlightSetup.with_prediction)."""
 D_HAT_LOCKSTEP_HELP = (
     "The NMPC's neighbour distance d_hat. desired (default): the edge's desired distance at "
     "the measured scale; measured: every agent gets its true ranges (as from a ranging "
     "sensor or the mocap); shape: the formation's shape reconstructed from every agent's "
-    "bearings, at the measured scale (docs/math.md item 17 (d)); motion: triangulated from "
-    "the bearings as the pair moves (needs --neighbour-plans on), else shape's (docs/math.md "
-    "item 21).")
+    "bearings, at the measured scale (docs/math.md item 17 (d)).")
 
 
 def parse_d_hat_source(value: str, flag: str, sources: tuple[str, ...]) -> str:

@@ -21,7 +21,6 @@ from agent.bearing_age import (
 )
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
-from agent.motion_range import MotionRanging
 from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
 from agent.relative_yaw import relative_yaw_from_mutual_bearings
@@ -135,8 +134,6 @@ class _Stamped(Generic[T]):
     stamp_s: float
 
 
-MIN_RANGING_NOISE_RAD = 0.005
-"""DHatMode.MOTION's bearing noise when the vehicle's is below it (noise off)."""
 GUARD_SLOT_WEIGHT = 1e-6
 """The bearing weight of a slot that only carries a guarded non-neighbour's separation (its
 field-of-view flag is 0: the camera constraint does not keep it in view)."""
@@ -217,9 +214,6 @@ class AgentCore:
         self._shape_stamp_s: float | None = None
         self._slot_assignment: dict[str, list[tuple[int, float]]] = {}
         """When the shape was last fixed (data_ages' "shape")."""
-        self._motion_ranging = MotionRanging(bearing_noise_rad=max(params.noise_bearing,
-                                                                   MIN_RANGING_NOISE_RAD))
-        """DHatMode.MOTION's triangulation (fed each NMPC step)."""
         self.plans = NeighbourPlans(nmpc.structure.interval_s if nmpc else 0.1)
         """Neighbours' published plans (on_neighbour_plan): the separation constraint's
         prediction where no velocity is measured."""
@@ -471,14 +465,9 @@ class AgentCore:
             if measured is not None and self._state is not None and self._fresh(
                     measured, self._state.stamp_s, self.config.max_measurement_age_s):
                 return measured.value
-        if self.config.d_hat_mode == DHatMode.MOTION and self._state is not None:
-            fix = self._motion_ranging.fix(target, self._state.stamp_s)
-            if fix is not None:
-                return fix.distance_m
-        shaped = (DHatMode.SHAPE, DHatMode.MOTION)
-        if self.config.d_hat_mode in shaped and self._shape is not None and target in self._shape:
+        if self.config.d_hat_mode == DHatMode.SHAPE and self._shape is not None:
             return float(np.linalg.norm(self._shape[target] - self._shape[self.agent_id]))
-        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED, *shaped):
+        if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED, DHatMode.SHAPE):
             distance = reference.desired_distance(self.agent_id, target)
             if self.formation_scale_m is None:
                 return distance
@@ -501,9 +490,8 @@ class AgentCore:
 
     def _estimate_shape(self, reference: FormationReference, now_s: float
                         ) -> dict[int, np.ndarray] | None:
-        """DHatMode.SHAPE's (and MOTION's) positions from the fresh bearings and yaws (None
-        otherwise)."""
-        if self.config.d_hat_mode not in (DHatMode.SHAPE, DHatMode.MOTION):
+        """DHatMode.SHAPE's positions from the fresh bearings and yaws (None otherwise)."""
+        if self.config.d_hat_mode != DHatMode.SHAPE:
             return None
         age = (self.config.max_measurement_age_s if self.config.shape_max_age_s is None
                else self.config.shape_max_age_s)
@@ -521,39 +509,6 @@ class AgentCore:
                  else reference.desired_scale())
         return shape_positions(reference, self.agent_id, self.own_yaw(), own, others, yaws,
                                scale)
-
-    def _feed_motion_ranging(self, state: VehicleState, observed: list[ObservedBearing],
-                             now_s: float) -> None:
-        """DHatMode.MOTION: each fresh direction to a neighbour whose velocity it knows (its
-        own bearing of it, or its bearing of this agent turned by their relative yaw) into
-        the triangulation, in the world frame, with the relative velocity now."""
-        if self.config.d_hat_mode != DHatMode.MOTION:
-            return
-        own_velocity = np.asarray(state.velocity_world_m_s, float)
-        age = self.config.max_measurement_age_s
-        for j, beta in self._own_bearings.items():
-            velocity = self._known_velocity_world(j, now_s)
-            if velocity is not None and self._fresh(beta, now_s, age):
-                yaw = self._motion_history.yaw_at(beta.stamp_s) if len(self._motion_history) \
-                    else self.own_yaw()
-                self._motion_ranging.add(j, beta.stamp_s, rot_z(yaw) @ beta.value,
-                                         velocity - own_velocity)
-        for o in observed:
-            velocity = self._known_velocity_world(o.observer_id, now_s)
-            if velocity is not None and o.measured_s is not None:
-                from_observer = rot_z(self.own_yaw() + o.relative_yaw_rad) @ o.bearing_k_yaw
-                self._motion_ranging.add(o.observer_id, o.measured_s, -from_observer,
-                                         velocity - own_velocity)
-
-    def _known_velocity_world(self, agent_id: int, now_s: float) -> np.ndarray | None:
-        """Another agent's fresh measured velocity (on_ranges), else its published plan's
-        (with neighbour plans on), else None."""
-        measured = self._velocities.get(agent_id)
-        if measured is not None and self._fresh(measured, now_s,
-                                                self.config.max_measurement_age_s):
-            return np.asarray(measured.value, float)
-        return self.plans.velocity_world(agent_id, now_s) if self.config.neighbour_plans \
-            else None
 
     def _guarded_others(self, nmpc: BearingNmpc, targets: list[int],
                         observed: list[ObservedBearing]
@@ -709,7 +664,6 @@ class AgentCore:
         if nmpc is None:
             raise RuntimeError("the mpc controller has no BearingNmpc")  # __init__ refuses
         slots = nmpc.config.slots
-        self._feed_motion_ranging(state, observed, now_s)
         self._shape = self._estimate_shape(reference, now_s)
         if self._shape is not None:
             self._shape_stamp_s = now_s

@@ -101,12 +101,6 @@ class DHatMode(StrEnum):
     fresh bearing the agent holds (its own, the others' published ones with their yaws) at
     the measured scale s_F (agent/shape_estimate.py, docs/math.md item 17 (d)); DESIRED's
     value when the bearings do not fix the shape."""
-    MOTION = "motion"
-    """The neighbour's distance triangulated from the directions between the two over the
-    last 0.6 s as both move (its own bearings of it and its bearings of this agent; this
-    agent's velocity and the neighbour's published plan: needs neighbour plans;
-    agent/motion_range.py, docs/math.md item 21); SHAPE's value when that motion does not
-    fix it (a constant bearing)."""
 
 
 class FovSearch(StrEnum):

@@ -233,7 +233,7 @@ class AgentProcess:
         reference = reference_from_message(msg)
         with self._lock:
             self.core.set_reference(reference)
-        if self.core.config.d_hat_mode in (DHatMode.SHAPE, DHatMode.MOTION):  # every bearing
+        if self.core.config.d_hat_mode == DHatMode.SHAPE:  # the shape needs every bearing
             self._neighbours = frozenset(msg.ids) - {self.id}
         else:
             self._neighbours = frozenset(reference.out_neighbours(self.id)

@@ -101,22 +101,13 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
                                  "neighbour_plans": True},
                                 {"core": {"shape_max_age_s": 1.0}}, {}),
     # Session 12 (docs/results.md section 5, seventh pass): true ranges under the camera.
-    # The look-ahead variants (fov120_on_avoid_look*) need commit 1d81dcc's NmpcConfig.
+    # The look-ahead variants (fov120_on_avoid_look*) need commit 1d81dcc's NmpcConfig, the
+    # triangulated ranges (fov120_on_avoid*_motion*) commit 5d97fb7's DHatMode.MOTION.
     "fov120_on_avoid_search_ranges": ({"fov_deg": 120.0, "fov_constraint": True,
                                        "collision_avoidance": True, "d_hat": "measured",
                                        "neighbour_plans": True},
                                       {"ranging_velocities": False,
                                        "core": {"fov_search": "predicted"}}, {}),
-    "fov120_on_avoid_motion": ({"fov_deg": 120.0, "fov_constraint": True,
-                                "collision_avoidance": True, "d_hat": "motion",
-                                "neighbour_plans": True}, {}, {}),
-    "fov120_on_avoid_search_motion": ({"fov_deg": 120.0, "fov_constraint": True,
-                                       "collision_avoidance": True, "d_hat": "motion",
-                                       "neighbour_plans": True},
-                                      {"core": {"fov_search": "predicted"}}, {}),
-    "fov120_on_avoid_motion_true_velocities": ({"fov_deg": 120.0, "fov_constraint": True,
-                                                "collision_avoidance": True, "d_hat": "motion",
-                                                "neighbour_plans": True}, {"ranging": True}, {}),
     "fov120_on_avoid_ranges": ({"fov_deg": 120.0, "fov_constraint": True,
                                 "collision_avoidance": True, "d_hat": "measured",
                                 "neighbour_plans": True}, {"ranging_velocities": False}, {}),
