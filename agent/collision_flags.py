@@ -171,6 +171,22 @@ def parse_fov_search(value: str) -> str:
     return value
 
 
+CAMERA_DETECTIONS_HELP = (
+    "With --fov-deg: on: each camera also reports every vehicle inside its cone (not only "
+    "its out-neighbours) with a range from the vehicle's apparent size (10 % noise), and "
+    "each agent shares its ranges: a detected or detecting neighbour's d_hat is that range, "
+    "and with --collision-avoidance on a detected vehicle in no slot is kept at --min-distance "
+    "too (docs/math.md item 21); off (default): bearings of out-neighbours only.")
+
+
+def camera_detections_option() -> Any:
+    """--camera-detections (the default for `def cmd(camera_detections=...)`), one definition
+    for `formation fly / montecarlo`."""
+    import typer
+
+    return typer.Option("off", help=CAMERA_DETECTIONS_HELP)
+
+
 def fov_search_option() -> Any:
     """--fov-search (the default for `def cmd(fov_search=...)`), one definition for
     `formation fly / montecarlo / agent`."""

@@ -207,6 +207,10 @@ class AgentCore:
         self._departed_at_s: dict[int, float] = {}
         self._ranges: dict[int, _Stamped[float]] = {}
         """Measured distances to other agents (DHatMode.MEASURED)."""
+        self._detections: dict[int, _Stamped[tuple[np.ndarray, float]]] = {}
+        """The camera's detections of any vehicle (on_detections): direction (yaw frame), m."""
+        self._ranges_seen_by: dict[int, _Stamped[float]] = {}
+        """Other cameras' ranges of this agent (on_neighbour_detection_ranges), by observer."""
         self._velocities: dict[int, _Stamped[np.ndarray]] = {}
         """Measured world velocities of other agents (the separation constraint's prediction)."""
         self._shape: dict[int, np.ndarray] | None = None
@@ -266,6 +270,32 @@ class AgentCore:
             bearings = body_to_yaw_frame(bearings, self._state.value.quaternion)
         for target, beta in zip(targets, bearings):
             self._own_bearings[int(target)] = _Stamped(beta, stamp_s)
+
+    def on_detections(self, targets: list[int], bearings_body: np.ndarray,
+                      distances_m: list[float], stamp_s: float) -> None:
+        """Every vehicle this agent's camera sees (simulator.sensors.emulate_detections):
+        body-frame bearings, re-projected (6), and ranges from their apparent size. A fresh
+        one gives a slotted neighbour's d_hat and guards a vehicle in no slot."""
+        if self._state is None:
+            return
+        directions = body_to_yaw_frame(np.asarray(bearings_body, float).reshape(-1, 3),
+                                       self._state.value.quaternion)
+        for target, direction, distance in zip(targets, directions, distances_m):
+            if np.all(np.isfinite(direction)) and math.isfinite(distance) and distance > 0:
+                self._detections[int(target)] = _Stamped((direction, float(distance)), stamp_s)
+
+    def fresh_detection_ranges(self, now_s: float) -> dict[int, tuple[float, float]]:
+        """Target -> (range m, stamp s) of this camera's fresh detections, to publish: a
+        range is the same from both ends, so the detected agent may use it too."""
+        return {j: (d.value[1], d.stamp_s) for j, d in self._detections.items()
+                if self._fresh(d, now_s, self.config.max_measurement_age_s)}
+
+    def on_neighbour_detection_ranges(self, observer: int, ranges: dict[int, tuple[float, float]]
+                                      ) -> None:
+        """Another camera's ranges (fresh_detection_ranges): the one of this agent is kept."""
+        mine = ranges.get(self.agent_id)
+        if mine is not None and math.isfinite(mine[0]) and mine[0] > 0:
+            self._ranges_seen_by[observer] = _Stamped(float(mine[0]), mine[1])
 
     def on_neighbour_yaw(self, agent_id: int, yaw_rad: float, stamp_s: float) -> None:
         self._rejoin_if_newer(agent_id, stamp_s)
@@ -465,6 +495,10 @@ class AgentCore:
             if measured is not None and self._state is not None and self._fresh(
                     measured, self._state.stamp_s, self.config.max_measurement_age_s):
                 return measured.value
+        if self.config.d_hat_mode not in (DHatMode.ONE, DHatMode.CONSTANT):
+            camera = self._camera_range(target)
+            if camera is not None:  # a range a camera measures now beats an estimate
+                return camera
         if self.config.d_hat_mode == DHatMode.SHAPE and self._shape is not None:
             return float(np.linalg.norm(self._shape[target] - self._shape[self.agent_id]))
         if self.config.d_hat_mode in (DHatMode.DESIRED, DHatMode.MEASURED, DHatMode.SHAPE):
@@ -515,24 +549,56 @@ class AgentCore:
                         ) -> list[tuple[int, np.ndarray, float]]:
         """(id, direction in the yaw frame, distance) of the agents that are no neighbour
         and no observer in a slot, nearest first, within GUARD_RADIUS_M, for the free own
-        slots: with DHatMode.SHAPE the shape knows where they are, and collision avoidance
-        guards them too (each in a free own slot at a vanishing bearing weight, its desired
-        bearing its current one, and no field-of-view entry: NmpcInputs.fov_slots 0)."""
+        slots: those the camera detects now (on_detections), and with DHatMode.SHAPE those the
+        shape places; collision avoidance guards them (each in a free own slot at a
+        vanishing bearing weight, its desired bearing its current one, and no field-of-view
+        entry: NmpcInputs.fov_slots 0)."""
         config = nmpc.config
-        if self._shape is None or not config.collision_avoidance or not self.config.guard_others:
+        if not config.collision_avoidance or not self.config.guard_others:
             return []
         slotted = set(targets) | {o.observer_id for o in observed[: config.observed_slots]}
-        own = self._shape[self.agent_id]
-        turn = rot_z(self.own_yaw()).T
-        others = []
-        for j, position in self._shape.items():
-            distance = float(np.linalg.norm(position - own))
-            if j != self.agent_id and j not in slotted and j not in self.departed \
-                    and 0.0 < distance <= GUARD_RADIUS_M:
-                others.append((distance, j, turn @ (position - own) / distance))
-        others.sort(key=lambda item: item[0])
+        found: dict[int, tuple[float, np.ndarray]] = {}
+        if self._shape is not None:
+            own = self._shape[self.agent_id]
+            turn = rot_z(self.own_yaw()).T
+            for j, position in self._shape.items():
+                distance = float(np.linalg.norm(position - own))
+                if j != self.agent_id and distance > 0.0:
+                    found[j] = (distance, turn @ (position - own) / distance)
+        now_s = self._state.stamp_s if self._state is not None else -math.inf
+        for j in self._detections:
+            detected = self._detected(j, now_s)
+            if detected is not None:  # measured now: before the shape's estimate
+                found[j] = (detected[1], detected[0])
+        others = sorted((distance, j, direction) for j, (distance, direction) in found.items()
+                        if j not in slotted and j not in self.departed
+                        and distance <= GUARD_RADIUS_M)
         free = config.slots - len(targets)
         return [(j, direction, distance) for distance, j, direction in others[:free]]
+
+    def _camera_range(self, target: int) -> float | None:
+        """This camera's fresh range of `target`, else the one `target`'s camera measured of
+        this agent (the same distance from both ends), else None (on_detections,
+        on_neighbour_detection_ranges)."""
+        if self._state is None:
+            return None
+        now_s = self._state.stamp_s
+        detected = self._detected(target, now_s)
+        if detected is not None:
+            return detected[1]
+        seen_by = self._ranges_seen_by.get(target)
+        if seen_by is not None and self._fresh(seen_by, now_s, self.config.max_measurement_age_s):
+            return seen_by.value
+        return None
+
+    def _detected(self, target: int, now_s: float) -> tuple[np.ndarray, float] | None:
+        """The camera's fresh detection of `target` (on_detections): (direction in the yaw
+        frame, range m), or None."""
+        detection = self._detections.get(target)
+        if detection is None or not self._fresh(detection, now_s,
+                                                self.config.max_measurement_age_s):
+            return None
+        return detection.value
 
     def _unseen_slots(self, reference: FormationReference, targets: list[int],
                       observed: list[ObservedBearing], free: int, now_s: float

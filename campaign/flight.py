@@ -31,7 +31,7 @@ from formation.trivial import TrivialMotion, closest_pair, formation_scale
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator.modes import VelocityLoop
-from simulator.sensors import emulate_bearings
+from simulator.sensors import DETECTION_RANGE_NOISE, emulate_bearings, emulate_detections
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
 
@@ -82,6 +82,11 @@ class FlightSetup:
     fov_deg: float | None = None
     """The camera cone (full angle about body +x; simulator/sensors.py): a neighbour outside
     it gives no bearing. None: 360 deg."""
+    camera_detections: bool = False
+    """With fov_deg: every agent's camera also reports each vehicle inside its cone (not only
+    its out-neighbours), with a range from its apparent size (simulator.sensors.
+    emulate_detections, AgentCore.on_detections), over the radio like its bearings; drawn
+    from its own generator, so the bearings' noise is the same with and without it."""
     neighbour_loss: float = 0.0
     """Probability that a neighbour's message (its yaw and bearings, one packet per
     publisher, receiver and control step) is lost; drawn from its own generator seeded by
@@ -188,7 +193,8 @@ class Radio:
 def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                          setup: FlightSetup, params: VehicleParams,
                          rng: np.random.Generator, radio: Radio | None = None,
-                         loss_rng: np.random.Generator | None = None) -> int:
+                         loss_rng: np.random.Generator | None = None,
+                         detection_rng: np.random.Generator | None = None) -> int:
     """Feed every core what its process would receive at this instant; returns how many
     edges' bearings the camera did not see. With a `loss_rng`, each neighbour message is
     lost with probability setup.neighbour_loss."""
@@ -209,6 +215,9 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         radio.send(now, partial(core.on_own_bearings, [desired.ids[m.target] for m in own],
                                 np.array([m.bearing for m in own]).reshape(-1, 3), now,
                                 setup.bearing_frame))
+    if setup.camera_detections and setup.fov_deg is not None:
+        deliver_detections(cores, swarm, desired, setup, params, radio,
+                           detection_rng or np.random.default_rng(setup.seed))
     if setup.ranging:
         positions, velocities = swarm.positions_world, swarm.velocities_world
         for index, core in enumerate(cores):
@@ -231,15 +240,37 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
                 else None)
+        ranges = publisher.fresh_detection_ranges(now) if setup.camera_detections else None
         for other, core in enumerate(cores):
             if other == index or (lost is not None and lost[other]):
                 continue
             radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
             radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,
                                     bearings, stamps))
+            if ranges is not None:
+                radio.send(now, partial(core.on_neighbour_detection_ranges, publisher.agent_id,
+                                        ranges))
     if radio.delay_s == 0.0:
         radio.deliver_due(now)
     return len(desired.edges) - len(measurements)
+
+
+def deliver_detections(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
+                       setup: FlightSetup, params: VehicleParams, radio: Radio,
+                       rng: np.random.Generator) -> None:
+    """Each camera's detections of every vehicle in its cone (FlightSetup.camera_detections)."""
+    if setup.fov_deg is None:
+        return
+    now = swarm.time_s
+    detections = emulate_detections(
+        swarm.positions_world, swarm.quaternions, setup.fov_deg,
+        noise_sigma=params.noise_bearing if setup.noise else 0.0,
+        range_noise=DETECTION_RANGE_NOISE if setup.noise else 0.0, rng=rng, stamp_s=now)
+    for index, core in enumerate(cores):
+        seen = [d for d in detections if d.observer == index]
+        radio.send(now, partial(core.on_detections, [desired.ids[d.target] for d in seen],
+                                np.array([d.bearing_body for d in seen]).reshape(-1, 3),
+                                [d.distance_m for d in seen], now))
 
 
 def apply_command(swarm: SimulatedSwarm, index: int, step: ControlStep, gate: CommandGate
@@ -329,6 +360,8 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
     radio = Radio(setup.radio_delay_s)
     loss_rng = (np.random.default_rng([setup.seed, 104729]) if setup.neighbour_loss > 0.0
                 else None)
+    detection_rng = np.random.default_rng([setup.seed, 1019]) if setup.camera_detections \
+        else None
     gates = [CommandGate(params) for _ in cores]
     extremes = Extremes()
     extremes.update(swarm)
@@ -346,7 +379,7 @@ def run_flight(desired: FormationSpec, start_positions: np.ndarray, start_yaws: 
             for core in cores:
                 core.set_reference(reference)
         unseen = deliver_measurements(cores, swarm, desired, setup, params, rng, radio,
-                                      loss_rng)
+                                      loss_rng, detection_rng)
         if k > 0:
             view_counts += (unseen, len(desired.edges))
         try:

@@ -97,7 +97,8 @@ def flight_config(setup: FlightSetup, nmpc_config: NmpcConfig) -> dict:
             "tilt_limit_deg": nmpc_config.tilt_limit_deg,
             "d_hat": str(setup.core.d_hat_mode), "ranging": setup.ranging,
             "neighbour_plans": setup.core.neighbour_plans, "share_plans": setup.share_plans,
-            "fov_search": str(setup.core.fov_search)}
+            "fov_search": str(setup.core.fov_search),
+            "camera_detections": setup.camera_detections}
 
 
 def fly(
@@ -128,6 +129,7 @@ def fly(
     d_hat: str = _PREDICTION["d_hat"],
     neighbour_plans: str = _PREDICTION["neighbour_plans"],
     fov_search: str = soft.fov_search_option(),
+    camera_detections: str = soft.camera_detections_option(),
 ) -> None:
     """Fly a formation in the in-process simulator (lock-step, no Zenoh)."""
     console = Console()
@@ -141,6 +143,9 @@ def fly(
         d_hat_source = soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP)
         plans = soft.parse_on_off(neighbour_plans, "--neighbour-plans")
         search = FovSearch(soft.parse_fov_search(fov_search))
+        detections = soft.parse_on_off(camera_detections, "--camera-detections")
+        if detections and flags.fov_deg is None:
+            raise ValueError("--camera-detections on needs --fov-deg (a camera)")
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     nmpc_config = replace(lockstep_nmpc_config(rate), **flags.nmpc_changes())
@@ -148,7 +153,8 @@ def fly(
     start = initial_poses(spec, seed, perturb, perturb_yaw_deg, random_start_, lift_m)
     setup = FlightSetup(controller=controller, duration_s=duration, control_rate_hz=rate,
                         seed=seed, noise=noise, bearing_frame=bearing_frame,
-                        fov_deg=flags.fov_deg).with_prediction(d_hat_source, plans)
+                        fov_deg=flags.fov_deg, camera_detections=detections
+                        ).with_prediction(d_hat_source, plans)
     setup = replace(setup, core=replace(setup.core, fov_search=search))
     factory = None
     if controller == "mpc":

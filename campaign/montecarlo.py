@@ -140,6 +140,9 @@ class CampaignConfig:
     fov_search: str = "off"
     """AgentCoreConfig.fov_search (agent.modes.FovSearch): what the NMPC does about a
     neighbour the camera does not see."""
+    camera_detections: bool = False
+    """FlightSetup.camera_detections: each camera reports every vehicle in its cone with a
+    range (needs fov_deg)."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (("rigidity_yaw_rotation", self.rigidity_yaw_rotation,
@@ -159,6 +162,8 @@ class CampaignConfig:
         if self.fov_search not in FOV_SEARCHES:
             raise ValueError(f"fov_search must be one of {FOV_SEARCHES}, "
                              f"got {self.fov_search!r}")
+        if self.camera_detections and self.fov_deg is None:
+            raise ValueError("camera_detections needs fov_deg (a camera)")
         if self.desired not in DESIRED_KINDS:
             raise ValueError(f"desired must be one of {DESIRED_KINDS}, got {self.desired!r}")
         if self.desired == "shipped" and not self.formations:
@@ -203,7 +208,8 @@ class CampaignConfig:
                 "tilt_limit_deg": self.tilt_limit_deg,
                 "noise_scale": self.noise_scale, "yaw_bias_deg": self.yaw_bias_deg,
                 "radio_delay_s": self.radio_delay_s, "neighbour_loss": self.neighbour_loss,
-                "neighbour_plans": self.neighbour_plans, "fov_search": self.fov_search}
+                "neighbour_plans": self.neighbour_plans, "fov_search": self.fov_search,
+                "camera_detections": self.camera_detections}
 
     def rigidity(self) -> RigidityConfig:
         return RigidityConfig(gain=self.rigidity_gain, yaw_gain=self.rigidity_gain,
@@ -396,7 +402,7 @@ def task_flight(task: RunTask, config: CampaignConfig
                         core=AgentCoreConfig(rigidity=config.rigidity(),
                                              fov_search=FovSearch(config.fov_search)),
                         prephase_s=PREPHASE_S if prephase else 0.0,
-                        fov_deg=config.fov_deg,
+                        fov_deg=config.fov_deg, camera_detections=config.camera_detections,
                         bearing_frame="yaw" if config.fov_deg is None else "body",
                         yaw_bias_deg=config.yaw_biases(desired.n),
                         radio_delay_s=config.radio_delay_s,

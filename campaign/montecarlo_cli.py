@@ -70,7 +70,7 @@ _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
     "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
     "d_hat", "tilt_limit_deg", "noise_scale", "yaw_bias_deg", "radio_delay_s",
-    "neighbour_loss", "neighbour_plans", "fov_search")}
+    "neighbour_loss", "neighbour_plans", "fov_search", "camera_detections")}
 
 
 def _journal_header(config: CampaignConfig) -> str:
@@ -287,6 +287,7 @@ def montecarlo(
     d_hat: str = _PREDICTION["d_hat"],
     neighbour_plans: str = _PREDICTION["neighbour_plans"],
     fov_search: str = soft.fov_search_option(),
+    camera_detections: str = soft.camera_detections_option(),
     # --- Disturbances (issue 17 item 3; docs/results.md "Beyond the paper"). ---
     noise_scale: float = typer.Option(1.0, help=(
         "Disturbance: the camera bearing noise's sigma times this (0: noiseless bearings).")),
@@ -325,7 +326,8 @@ def montecarlo(
             noise_scale=noise_scale, yaw_bias_deg=yaw_bias_deg, radio_delay_s=radio_delay,
             neighbour_loss=neighbour_loss,
             neighbour_plans=soft.parse_on_off(neighbour_plans, "--neighbour-plans"),
-            fov_search=soft.parse_fov_search(fov_search))
+            fov_search=soft.parse_fov_search(fov_search),
+            camera_detections=soft.parse_on_off(camera_detections, "--camera-detections"))
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from None
     out.mkdir(parents=True, exist_ok=True)

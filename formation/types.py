@@ -39,6 +39,18 @@ class VelocityYawRate:
 
 
 @dataclass(frozen=True)
+class Detection:
+    """Agent `observer`'s camera sees agent `target`: a body-frame unit bearing and a range
+    from its apparent size (simulator.sensors.emulate_detections)."""
+
+    observer: int
+    target: int
+    bearing_body: np.ndarray = field(repr=False)
+    distance_m: float
+    stamp_s: float
+
+
+@dataclass(frozen=True)
 class BearingMeasurement:
     """Agent `observer` measures unit bearing `bearing` to agent `target` at stamp_s."""
 

@@ -11,6 +11,11 @@ renormalised. Each measurement is
 dropped with probability `dropout`. With fov_deg set, the camera looks along body +x (FLU
 forward) and sees j only when the angle between body +x and the true body-frame bearing is at
 most fov_deg / 2 (a cone of full angle fov_deg), whatever the frame of the output.
+
+Detections (emulate_detections): what the camera itself sees, every vehicle inside its cone
+and within DETECTION_RANGE_M, not only the formation's out-neighbours: a body-frame bearing
+with the bearings' noise and a range from the vehicle's apparent size, the true distance
+times (1 + DETECTION_RANGE_NOISE * N(0, 1)).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import numpy as np
 
 from formation.bearings import edge_bearings
 from formation.quaternion import quat_multiply, quat_to_rotation, wrap_angle, yaw_from_quaternion
-from formation.types import BearingMeasurement
+from formation.types import BearingMeasurement, Detection
 
 NOISE_SHAPES = ("gaussian", "uniform")
 
@@ -74,6 +79,35 @@ def emulate_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.n
         keep &= _require_rng(rng, "bearing dropout").random(len(edges)) >= dropout
     return [BearingMeasurement(int(i), int(j), bearings[k].copy(), stamp_s, frame)
             for k, (i, j) in enumerate(edges) if keep[k]]
+
+
+DETECTION_RANGE_M = 6.0
+"""How far the camera detects a vehicle (its image is then a few pixels)."""
+DETECTION_RANGE_NOISE = 0.1
+"""Relative standard deviation of a detection's range from the vehicle's apparent size."""
+
+
+def emulate_detections(positions: np.ndarray, quaternions: np.ndarray, fov_deg: float, *,
+                       noise_sigma: float = 0.0, range_noise: float = DETECTION_RANGE_NOISE,
+                       rng: np.random.Generator | None = None, stamp_s: float = 0.0
+                       ) -> list[Detection]:
+    """Every vehicle inside each observer's camera cone and within DETECTION_RANGE_M: its
+    body-frame bearing (emulate_bearings' noise) and a range from its apparent size."""
+    positions = np.asarray(positions, float)
+    n = len(positions)
+    pairs = np.array([(i, j) for i in range(n) for j in range(n) if i != j], int).reshape(-1, 2)
+    seen = emulate_bearings(positions, quaternions, pairs, frame="body", fov_deg=fov_deg,
+                            noise_sigma=noise_sigma, rng=rng, stamp_s=stamp_s)
+    out = []
+    for m in seen:
+        distance = float(np.linalg.norm(positions[m.target] - positions[m.observer]))
+        if distance > DETECTION_RANGE_M:
+            continue
+        if range_noise > 0.0:
+            distance *= max(1.0 + range_noise * float(
+                _require_rng(rng, "detection range noise").normal()), 0.1)
+        out.append(Detection(m.observer, m.target, m.bearing, distance, stamp_s))
+    return out
 
 
 def _camera_bearings(positions: np.ndarray, quaternions: np.ndarray, edges: np.ndarray

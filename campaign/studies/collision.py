@@ -42,6 +42,10 @@ def _variant(config: dict) -> str:
     if config.get("fov_deg") is not None:
         parts.append(f"camera {config['fov_deg']:.0f} deg, fov constraint "
                      f"{'on' if config.get('fov_constraint') else 'off'}")
+    if config.get("fov_search", "off") != "off":
+        parts.append(f"search {config['fov_search']}")
+    if config.get("camera_detections"):
+        parts.append("camera detections")
     return ", ".join(parts)
 
 
