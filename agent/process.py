@@ -192,6 +192,9 @@ class AgentProcess:
         with self._lock:
             self.core.on_own_bearings(list(msg.targets), np.asarray(msg.bearings),
                                       msg.measured_stamp_s, msg.frame)
+            if msg.detected:
+                self.core.on_detections(list(msg.detected), np.asarray(msg.detected_bearings),
+                                        msg.detected_ranges_m.tolist(), msg.measured_stamp_s)
         self.bearing_trigger.set()
 
     def _neighbour_sender(self, msg: m.AgentBearings | m.AgentTrajectory, key: str,
@@ -216,6 +219,10 @@ class AgentProcess:
             self.core.on_neighbour_bearings(agent_id, list(msg.targets),
                                             np.asarray(msg.bearings),
                                             list(msg.measured_stamp_s))
+            if msg.ranges_of:
+                self.core.on_neighbour_detection_ranges(agent_id, {
+                    j: (float(r), float(t)) for j, r, t in
+                    zip(msg.ranges_of, msg.ranges_m, msg.ranges_stamp_s)})
 
     def _on_neighbour_plan(self, msg: m.AgentTrajectory, key: str) -> None:
         """A neighbour's NMPC plan, stamped when it was published (the solve's time)."""
@@ -422,11 +429,15 @@ class AgentProcess:
             targets = tuple(sorted(bearings))
             with self._lock:
                 stamps = self.core.bearing_stamps(list(targets))
+                ranges = self.core.fresh_detection_ranges(now)
+            ranges_of = tuple(sorted(ranges))
             self._publish["bearings"].put(
                 agent_id=self.id, yaw_rad=yaw_rad,
                 yaw_rate_rad_s=float(state.rates_body_rad_s[2]), targets=targets,
                 bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
-                measured_stamp_s=np.array(stamps, float))
+                measured_stamp_s=np.array(stamps, float), ranges_of=ranges_of,
+                ranges_m=np.array([ranges[j][0] for j in ranges_of]),
+                ranges_stamp_s=np.array([ranges[j][1] for j in ranges_of]))
         every_status = max(int(self.config.rate_hz / self.config.status_hz), 1)
         if self.steps % every_status == 0:
             self.publish_status(now, step, bearings, reference)

@@ -23,7 +23,9 @@ M = TypeVar("M", bound=Message)
 _ENVELOPE = frozenset({"v", "type"})
 _VERSION_HINT = {4: "schema 4 sent a vehicle's state and bearings as two messages "
                     "(VehicleStateMsg on sim/<id>/state, SimBearings); schema 5 sends one "
-                    "SimBearings with the state"}
+                    "SimBearings with the state",
+                5: "schema 5 had no camera detections (SimBearings.detected*, "
+                   "AgentBearings.ranges*); schema 6 adds them, empty unless in use"}
 
 
 def encode(msg: Message) -> bytes:

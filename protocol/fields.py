@@ -257,6 +257,8 @@ class Array(Spec):
 
     def adopt(self, value: Any) -> np.ndarray:
         arr = np.array(value, dtype=np.float64)
+        if arr.size == 0 and len(self.shape) > 1:  # [] for no rows: (0, 3), as checked
+            arr = arr.reshape(0, *(d or 0 for d in self.shape[1:]))
         arr.setflags(write=False)
         return arr
 

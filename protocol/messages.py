@@ -24,7 +24,7 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
 loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
 agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
@@ -95,6 +95,19 @@ def _f(spec: Spec, **kwargs: Any) -> Any:
 
 def _a(spec: Array) -> Any:
     return field(metadata={"spec": spec}, repr=False)
+
+
+def _empty(spec: Array) -> Any:
+    """An optional 1-d array field, empty by default."""
+    return field(metadata={"spec": spec}, repr=False, default_factory=_empty_values)
+
+
+def _empty_values() -> np.ndarray:
+    return EMPTY_VALUES
+
+
+EMPTY_VALUES = np.zeros(0)
+EMPTY_VALUES.setflags(write=False)
 
 
 _M = TypeVar("_M", bound="Message")
@@ -258,10 +271,18 @@ class AgentBearings(Message):
     targets: tuple[int, ...] = _f(Ids(MAX_AGENTS))
     bearings: np.ndarray = _a(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
     measured_stamp_s: np.ndarray = _a(Array((None,), limit=1e10, lo=0.0, max_rows=MAX_AGENTS))
+    ranges_of: tuple[int, ...] = _f(Ids(MAX_AGENTS), default=())
+    """Schema 6: the agents its camera detects (SimBearings.detected), with ranges_m[k] (m,
+    > 0) measured at ranges_stamp_s[k]; a range is the same from both ends, so the detected
+    agent may use it as its own d_hat (docs/math.md item 21). Empty without detections."""
+    ranges_m: np.ndarray = _empty(Array((None,), limit=POSITION, max_rows=MAX_AGENTS))
+    ranges_stamp_s: np.ndarray = _empty(Array((None,), limit=1e10, lo=0.0, max_rows=MAX_AGENTS))
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings", "measured_stamp_s")
-        if self.agent_id in self.targets:
+        _lengths(self, "ranges_of", "ranges_m", "ranges_stamp_s")
+        _positive(self, "ranges_m")
+        if self.agent_id in self.targets or self.agent_id in self.ranges_of:
             raise ProtocolError("AgentBearings: an agent cannot measure itself")
 
 
@@ -330,17 +351,27 @@ class AgentTrajectory(Message):
 
 # ---------------------------------------------------------------------------- sim/...
 
-def _no_state() -> np.ndarray:
-    return NO_STATE
-
-
-NO_STATE = np.zeros(0)
+NO_STATE = EMPTY_VALUES
 """SimBearings' state fields when the sender has no onboard state (the mocap bridge)."""
-NO_STATE.setflags(write=False)
+_state = _empty
 
 
-def _state(spec: Array) -> Any:
-    return field(metadata={"spec": spec}, repr=False, default_factory=_no_state)
+NO_ROWS = np.zeros((0, 3))
+"""An empty (None, 3) array field's default (no detections)."""
+NO_ROWS.setflags(write=False)
+
+
+def _no_rows() -> np.ndarray:
+    return NO_ROWS
+
+
+def _rows(spec: Array) -> Any:
+    return field(metadata={"spec": spec}, repr=False, default_factory=_no_rows)
+
+
+def _positive(msg: Message, name: str) -> None:
+    if np.any(np.asarray(getattr(msg, name)) <= 0.0):
+        raise ProtocolError(f"{type(msg).__name__}: {name} must be > 0")
 
 
 @dataclass(frozen=True, eq=False)
@@ -373,6 +404,13 @@ class SimBearings(Message):
     velocity_world: np.ndarray = _state(Array((None,), limit=VELOCITY, max_rows=3))
     accel_body: np.ndarray = _state(Array((None,), limit=ACCEL, max_rows=3))
     armed: bool = _f(Bool(), default=True)
+    detected: tuple[int, ...] = _f(Ids(MAX_AGENTS), default=())
+    """Schema 6: every vehicle its camera sees (any agent, not only `targets`), with
+    detected_bearings[k] (unit, body frame) and detected_ranges_m[k] (m, > 0, from the
+    vehicle's apparent size), measured at measured_stamp_s; empty unless the simulator
+    runs with --camera-detections on (docs/math.md item 21)."""
+    detected_bearings: np.ndarray = _rows(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
+    detected_ranges_m: np.ndarray = _empty(Array((None,), limit=POSITION, max_rows=MAX_AGENTS))
 
     @property
     def has_state(self) -> bool:
@@ -380,8 +418,11 @@ class SimBearings(Message):
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings")
+        _lengths(self, "detected", "detected_bearings", "detected_ranges_m")
+        _positive(self, "detected_ranges_m")
         _disjoint(self, "targets", "missing")
-        if self.agent_id in self.targets or self.agent_id in self.missing:
+        if self.agent_id in self.targets or self.agent_id in self.missing \
+                or self.agent_id in self.detected:
             raise ProtocolError("SimBearings: an agent cannot measure itself")
         sizes = (len(self.quaternion), len(self.rates_body), len(self.velocity_world),
                  len(self.accel_body))

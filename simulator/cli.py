@@ -43,6 +43,9 @@ def sim(
     bearing_noise: float | None = typer.Option(None, help="Bearing noise (default: vehicle's)."),
     dropout: float = typer.Option(0.0, help="Probability that a bearing is missing."),
     fov_deg: float | None = typer.Option(None, help="Camera field of view (deg), none = 360."),
+    camera_detections: str = typer.Option("off", help=(
+        "With --fov-deg: on: each sensor frame also carries every vehicle the camera sees, "
+        "with a range from its apparent size (10 % noise; docs/math.md item 21).")),
     yaw_bias_deg: str = typer.Option("", help="Yaw-estimate bias: one value or one per agent."),
     perturb: float = typer.Option(0.5),
     perturb_yaw_deg: float = typer.Option(20.0),
@@ -95,6 +98,7 @@ def sim(
     options = SimOptions(mavlink=endpoint, speed=speed, bearing_hz=bearing_rate,
                          bearing_frame=bearing_frame,
                          bearing_noise=bearing_noise, dropout=dropout, fov_deg=fov_deg,
+                         camera_detections=_camera_detections(camera_detections, fov_deg),
                          yaw_bias_deg=parse_biases(yaw_bias_deg, spec.n),
                          command_timeout_s=command_timeout, noise=noise, seed=seed,
                          physics_dt_s=physics_dt)
@@ -112,3 +116,13 @@ def sim(
         summary = process.stats_summary()
         log.info("stopped (real-time loop: %d overruns, %.2f s slipped)", summary.overruns,
                  summary.slipped_s)
+
+
+def _camera_detections(switch: str, fov_deg: float | None) -> bool:
+    """--camera-detections on|off, which needs --fov-deg."""
+    if switch not in ("on", "off"):
+        raise typer.BadParameter(f"must be on or off, got {switch!r}",
+                                 param_hint="--camera-detections")
+    if switch == "on" and fov_deg is None:
+        raise typer.BadParameter("needs --fov-deg (a camera)", param_hint="--camera-detections")
+    return switch == "on"

@@ -31,7 +31,7 @@ from protocol import keys
 from protocol import messages as m
 from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
 from simulator.px4_modes import RateSetpoint
-from simulator.sensors import emulate_bearings
+from simulator.sensors import DETECTION_RANGE_NOISE, emulate_bearings, emulate_detections
 from simulator.setpoint_match import CommandRecord, Match, Setpoint, SetpointMatcher
 from simulator.stats import SimStats, percentile
 from simulator.world import SimulatedSwarm
@@ -58,6 +58,9 @@ class SimOptions:
     """None: the vehicle's noise_bearing."""
     dropout: float = 0.0
     fov_deg: float | None = None
+    camera_detections: bool = False
+    """With fov_deg: each frame also carries every vehicle the camera sees, with a range
+    from its apparent size (SimBearings.detected*, simulator.sensors.emulate_detections)."""
     yaw_bias_deg: tuple[float, ...] = ()
     command_timeout_s: float = 0.5
     max_catch_up_s: float = 0.05
@@ -106,6 +109,8 @@ class SimProcess:
                                     seed=options.seed, noise=options.noise)
         self.swarm.reset_hover(start_positions, start_yaws)
         self.rng = np.random.default_rng(options.seed + 1)
+        self.detection_rng = np.random.default_rng([options.seed, 1019])
+        """The detections' own noise stream: the bearings' stays the same with them on."""
         self.stats = CommandStats()
         self.loop = RealTimeLoop(options.tick_s / options.speed,
                                  max_lag_s=options.max_catch_up_s / options.speed)
@@ -240,6 +245,7 @@ class SimProcess:
         by_observer: dict[int, list] = {}
         for x in measured:
             by_observer.setdefault(x.observer, []).append(x)
+        detected = self._detections(indices, sigma if o.noise else 0.0, now)
         ids, publishers, biases = self.ids, self._publishers["bearings"], self._biases
         for index, sensed in zip(indices.tolist(), swarm.sensed_states(indices), strict=True):
             own = by_observer.get(index, ())
@@ -253,7 +259,30 @@ class SimProcess:
                 missing=tuple(t for t in wanted[index] if t not in targets),
                 quaternion=q / math.sqrt(float(q @ q)),
                 rates_body=state.rates_body_rad_s, velocity_world=state.velocity_world_m_s,
-                accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]))
+                accel_body=state.accel_body_m_s2, armed=not bool(crashed[index]),
+                **detected.get(index, {}))
+
+    def _detections(self, indices: np.ndarray, sigma: float, now: float
+                    ) -> dict[int, dict[str, object]]:
+        """SimBearings' detection fields per observer in `indices` (none unless
+        camera_detections with a camera)."""
+        o = self.options
+        if not o.camera_detections or o.fov_deg is None:
+            return {}
+        swarm, ids = self.swarm, self.ids
+        seen = emulate_detections(swarm.positions_world, swarm.quaternions, o.fov_deg,
+                                  noise_sigma=sigma,
+                                  range_noise=DETECTION_RANGE_NOISE if o.noise else 0.0,
+                                  rng=self.detection_rng, stamp_s=now,
+                                  observers=indices)
+        out: dict[int, dict[str, object]] = {}
+        for index in indices.tolist():
+            mine = [d for d in seen if d.observer == index]
+            out[index] = {"detected": tuple(ids[d.target] for d in mine),
+                          "detected_bearings": np.array([d.bearing_body for d in mine]
+                                                        ).reshape(-1, 3),
+                          "detected_ranges_m": np.array([d.distance_m for d in mine])}
+        return out
 
     def publish_mocap(self) -> None:
         yaws = np.asarray(yaw_from_quaternion(self.swarm.quaternions), float)

@@ -89,13 +89,15 @@ DETECTION_RANGE_NOISE = 0.1
 
 def emulate_detections(positions: np.ndarray, quaternions: np.ndarray, fov_deg: float, *,
                        noise_sigma: float = 0.0, range_noise: float = DETECTION_RANGE_NOISE,
-                       rng: np.random.Generator | None = None, stamp_s: float = 0.0
-                       ) -> list[Detection]:
-    """Every vehicle inside each observer's camera cone and within DETECTION_RANGE_M: its
-    body-frame bearing (emulate_bearings' noise) and a range from its apparent size."""
+                       rng: np.random.Generator | None = None, stamp_s: float = 0.0,
+                       observers: np.ndarray | None = None) -> list[Detection]:
+    """Every vehicle inside each observer's camera cone (all of them, or the rows
+    `observers`) and within DETECTION_RANGE_M: its body-frame bearing (emulate_bearings'
+    noise) and a range from its apparent size."""
     positions = np.asarray(positions, float)
     n = len(positions)
-    pairs = np.array([(i, j) for i in range(n) for j in range(n) if i != j], int).reshape(-1, 2)
+    rows = range(n) if observers is None else np.asarray(observers, int).tolist()
+    pairs = np.array([(i, j) for i in rows for j in range(n) if i != j], int).reshape(-1, 2)
     seen = emulate_bearings(positions, quaternions, pairs, frame="body", fov_deg=fov_deg,
                             noise_sigma=noise_sigma, rng=rng, stamp_s=stamp_s)
     out = []

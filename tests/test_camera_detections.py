@@ -97,13 +97,13 @@ def test_a_detected_range_is_d_hat_and_a_detected_stranger_is_guarded(
         avoiding_nmpc: BearingNmpc) -> None:
     core = _core(avoiding_nmpc)
     assert core.step(NOW_S).mode is StepMode.FLYING
-    assert core.slot_assignment["own"] == [(1, pytest.approx(2.0))]  # the desired distance
+    assert core.slot_assignment["own"] == [(1, 2.0)]  # the desired distance
     assert core.slot_assignment["guarded"] == []  # no shape, nothing detected
     stranger = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
     core.on_detections([1, 2], np.array([[1.0, 0.0, 0.0], stranger]), [1.3, 0.9], NOW_S)
     assert core.step(NOW_S).mode is StepMode.FLYING
-    assert core.slot_assignment["own"] == [(1, pytest.approx(1.3))]
-    assert core.slot_assignment["guarded"] == [(2, pytest.approx(0.9))]
+    assert core.slot_assignment["own"] == [(1, 1.3)]
+    assert core.slot_assignment["guarded"] == [(2, 0.9)]
     core.on_detections([2], np.array([[1.0, 0.0, 0.0]]), [0.5], NOW_S - 1.0)  # stale: none
     assert core.step(NOW_S).mode is StepMode.FLYING
     assert core.slot_assignment["guarded"] == []
@@ -115,10 +115,10 @@ def test_the_range_a_neighbours_camera_measured_is_used_both_ways(
     core = _core(avoiding_nmpc)
     core.on_neighbour_detection_ranges(1, {0: (1.6, NOW_S), 2: (4.0, NOW_S)})
     assert core.step(NOW_S).mode is StepMode.FLYING
-    assert core.slot_assignment["own"] == [(1, pytest.approx(1.6))]
+    assert core.slot_assignment["own"] == [(1, 1.6)]
     core.on_neighbour_detection_ranges(1, {0: (math.nan, NOW_S)})  # refused, the last kept
     core.step(NOW_S)
-    assert core.slot_assignment["own"] == [(1, pytest.approx(1.6))]
+    assert core.slot_assignment["own"] == [(1, 1.6)]
 
 
 def test_camera_detections_need_a_camera(tmp_path: Path) -> None:
@@ -135,3 +135,6 @@ def test_camera_detections_need_a_camera(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=300)
     assert good.returncode in (0, 1), good.stdout + good.stderr
     assert json.loads(out.read_text())["config"]["camera_detections"] is True
+    sim = subprocess.run([sys.executable, "-m", "launcher", "sim", "--camera-detections", "on",
+                          "--duration", "0.1"], capture_output=True, text=True, timeout=120)
+    assert sim.returncode == 2 and "--fov-deg" in sim.stdout + sim.stderr

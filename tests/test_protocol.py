@@ -68,6 +68,11 @@ SAMPLES: list[Message] = [
     AgentTrajectory(3, np.linspace(0, 1, 30).reshape(10, 3), 0.3, **hdr()),
     SimBearings(3, (1,), unit(1, 1, 0)[None], "yaw", T0, (2,), unit(1, 0, 0, 0.1),
                 [0.1, 0.2, 0.3], [1.0, 0, 0], [0, 0, 9.81], **hdr("sim")),
+    SimBearings(3, (1,), unit(1, 1, 0)[None], "body", T0, (2,), unit(1, 0, 0, 0.1),
+                [0.1, 0.2, 0.3], [1.0, 0, 0], [0, 0, 9.81], True, (1, 5),
+                np.stack([unit(1, 1, 0), unit(1, -0.2, 0.1)]), [1.3, 4.0], **hdr("sim")),
+    AgentBearings(3, 0.3, -0.1, (1,), unit(1, 0, 0)[None], [T0 - 0.02], (1, 5), [1.3, 4.0],
+                  [T0 - 0.02, T0 - 0.02], **hdr()),
     VehicleCommand(3, 14.7, [0.0, 0.1, -0.2], T0, T0 - 0.02, **hdr()),
     MocapFrame((0, 1), [[0, 0, 1.5], [1, 0, 1.5]], [0.0, 1.0], (2,), **hdr("sim")),
     FormationRef(2, "triangle", (0, 1, 2), ((0, 1), (1, 2), (2, 0)),
@@ -95,6 +100,24 @@ def test_every_message_round_trips_exactly(msg):
     back = decode(encode(msg), type(msg))
     assert back == msg
     assert encode(back) == encode(msg)
+
+
+@pytest.mark.parametrize("changes", [
+    {"detected": (1,)}, {"detected_ranges_m": [1.3, 0.0]}, {"detected_ranges_m": [1.3, -2.0]},
+    {"detected": (3, 5)}, {"detected_bearings": [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]},
+    {"detected_ranges_m": [1.3, float("nan")]}])
+def test_bad_detections_are_refused(changes: dict) -> None:
+    """Schema 6's detections: one bearing and one positive range per detected agent, unit
+    bearings, finite, never the agent itself; the same for an agent's shared ranges."""
+    good = next(m for m in SAMPLES if isinstance(m, SimBearings) and m.detected)
+    values = {name: getattr(good, name) for name, _ in SimBearings.field_specs()}
+    with pytest.raises(ProtocolError):
+        SimBearings(**{**values, **changes})
+    shared = next(m for m in SAMPLES if isinstance(m, AgentBearings) and m.ranges_of)
+    values = {name: getattr(shared, name) for name, _ in AgentBearings.field_specs()}
+    for bad in ({"ranges_of": (3, 5)}, {"ranges_m": [1.3, 0.0]}, {"ranges_stamp_s": [T0]}):
+        with pytest.raises(ProtocolError):
+            AgentBearings(**{**values, **bad})
 
 
 @pytest.mark.parametrize("msg", SAMPLES, ids=lambda m: type(m).__name__)

@@ -144,3 +144,51 @@ def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
         assert report.collisions == () and report.crashed == (), (report.collisions,
                                                                   report.crashed)
         assert set(report.exit_codes.values()) == {0}, report.exit_codes
+
+
+def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
+    """camera4 with a 120 deg body camera, both constraints, the search and
+    `--camera-detections on` in the simulator (docs/math.md item 21): its sensor frames
+    carry detections with ranges near the true distances, every agent shares ranges in its
+    AgentBearings, and the formation flies without a contact. About 40 s (a 15 s flight)."""
+    from protocol import messages as m
+
+    spec = load_formation(resolve_formation("tests/data/camera4.toml"))
+    agent = ["--collision-avoidance", "on", "--d-hat-source", "shape", "--neighbour-plans", "on",
+             "--fov-constraint", "on", "--fov-deg", "120", "--fov-search", "predicted"]
+    sim = ["--fov-deg", "120", "--bearing-frame", "body", "--camera-detections", "on"]
+    args = ("--formation", "tests/data/camera4.toml", "--duration", "15", "--vehicle", "zenoh",
+            *[f"--agent-arg={flag}" for flag in agent], *[f"--sim-arg={flag}" for flag in sim])
+    frames: list[m.SimBearings] = []
+    shared: list[m.AgentBearings] = []
+    ratios: list[float] = []
+    truth: dict[int, np.ndarray] = {}
+
+    def on_mocap(msg: m.MocapFrame, _key: str) -> None:
+        truth.update(zip(msg.ids, np.asarray(msg.positions)))
+
+    def on_frame(msg: m.SimBearings, _key: str) -> None:
+        frames.append(msg)
+        if msg.agent_id in truth:
+            ratios.extend(r / float(np.linalg.norm(truth[j] - truth[msg.agent_id]))
+                          for j, r in zip(msg.detected, msg.detected_ranges_m) if j in truth)
+
+    with flying_swarm(tmp_path, spec, *args, port=free_port()) as (swarm, watcher):
+        watcher.bus.subscribe(keys.sim_mocap("default"), m.MocapFrame, on_mocap)
+        for i in spec.ids:
+            watcher.bus.subscribe(keys.sim_bearings("default", i), m.SimBearings, on_frame)
+            watcher.bus.subscribe(keys.agent_bearings("default", i), m.AgentBearings,
+                                  lambda msg, _k: shared.append(msg))
+        watcher.wait_until(lambda: len(frames) > 200 and len(shared) > 200, 10,
+                           "sensor frames and agents' bearings")
+        swarm.proc.wait(90)
+        report = SwarmReport.from_json(swarm.report.read_text())
+    with_detections = [f for f in frames if f.detected]
+    assert len(with_detections) > len(frames) // 4, (len(with_detections), len(frames))
+    assert all(f.frame == "body" and np.all(f.detected_ranges_m > 0) for f in with_detections)
+    assert len(ratios) > 100 and 0.9 < float(np.median(ratios)) < 1.1  # 10 % noise, 30 Hz truth
+    assert {msg.agent_id for msg in shared if msg.ranges_of} == set(spec.ids)
+    assert report.collisions == () and report.crashed == (), (report.collisions,
+                                                              report.crashed)
+    assert set(report.exit_codes.values()) == {0}, report.exit_codes
+    assert report.final_error_deg is not None and report.final_error_deg <= THRESHOLD_DEG
