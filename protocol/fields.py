@@ -27,6 +27,16 @@ _WIRE_FLOAT = np.dtype("<f8")
 """The wire's float: little-endian float64."""
 SMALL_ARRAY = 64
 """Arrays of at most this many values are checked on Python floats (Array._check_small)."""
+_EMPTY_ARRAYS: dict[tuple[int, ...], np.ndarray] = {}
+
+
+def _empty_array(shape: tuple[int, ...]) -> np.ndarray:
+    """One shared read-only empty float64 array per shape ((0,) or (0, width))."""
+    if shape not in _EMPTY_ARRAYS:
+        empty = np.zeros(shape)
+        empty.setflags(write=False)
+        _EMPTY_ARRAYS[shape] = empty
+    return _EMPTY_ARRAYS[shape]
 
 
 class Spec:
@@ -243,6 +253,9 @@ class Array(Spec):
     lo: float | None = None
 
     def check(self, value: Any, where: str) -> np.ndarray:
+        if type(value) is np.ndarray and value.size == 0 and not value.flags.writeable \
+                and list(value.shape) == self._wire_dims(0):
+            return value  # an optional field's read-only empty default: nothing to check
         if isinstance(value, str | bytes | dict):
             raise ProtocolError(f"{where}: expected an array, got {type(value).__name__}")
         try:
@@ -289,7 +302,9 @@ class Array(Spec):
             if type(data) is bytes and type(shape) is list and shape \
                     and type(shape[0]) is int and shape == self._wire_dims(len(data)):
                 size = len(data) >> 3
-                if 0 < size <= SMALL_ARRAY and self._small_ok(
+                if size == 0:  # an optional field left empty: nothing to check
+                    return _empty_array(tuple(shape))
+                if size <= SMALL_ARRAY and self._small_ok(
                         struct.unpack(f"<{size}d", data), shape[-1]):
                     flat = np.frombuffer(data, dtype=_WIRE_FLOAT)
                     return flat if len(shape) == 1 else flat.reshape(shape)

@@ -129,6 +129,7 @@ class Message:
     _names: ClassVar[frozenset[str]] = frozenset()
     _plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
     _check_plan: ClassVar[tuple[tuple[str, Spec, str], ...]] = ()
+    _defaults: ClassVar[dict[str, tuple[Any, Any]]] = {}
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -189,13 +190,13 @@ class Message:
     @classmethod
     def _default(cls, name: str) -> Any:
         """The dataclass default of a field (TypeError when it has none)."""
-        for f in fields(cls):
-            if f.name == name:
-                if f.default is not MISSING:
-                    return f.default
-                if f.default_factory is not MISSING:
-                    return f.default_factory()
-        raise TypeError(f"{cls.__name__}.trusted: missing field {name!r}")
+        if "_defaults" not in cls.__dict__:  # once per class: trusted builds are hot
+            cls._defaults = {f.name: (f.default, f.default_factory) for f in fields(cls)
+                             if f.default is not MISSING or f.default_factory is not MISSING}
+        if name not in cls._defaults:
+            raise TypeError(f"{cls.__name__}.trusted: missing field {name!r}")
+        default, factory = cls._defaults[name]
+        return default if default is not MISSING else factory()
 
     @classmethod
     def check_plan(cls) -> tuple[tuple[str, Spec, str], ...]:
@@ -280,8 +281,9 @@ class AgentBearings(Message):
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings", "measured_stamp_s")
-        _lengths(self, "ranges_of", "ranges_m", "ranges_stamp_s")
-        _positive(self, "ranges_m")
+        if self.ranges_of or len(self.ranges_m) or len(self.ranges_stamp_s):
+            _lengths(self, "ranges_of", "ranges_m", "ranges_stamp_s")
+            _positive(self, "ranges_m")
         if self.agent_id in self.targets or self.agent_id in self.ranges_of:
             raise ProtocolError("AgentBearings: an agent cannot measure itself")
 
@@ -370,7 +372,8 @@ def _rows(spec: Array) -> Any:
 
 
 def _positive(msg: Message, name: str) -> None:
-    if np.any(np.asarray(getattr(msg, name)) <= 0.0):
+    values = getattr(msg, name)
+    if len(values) and float(values.min()) <= 0.0:  # empty (not in use): nothing to look at
         raise ProtocolError(f"{type(msg).__name__}: {name} must be > 0")
 
 
@@ -418,8 +421,9 @@ class SimBearings(Message):
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings")
-        _lengths(self, "detected", "detected_bearings", "detected_ranges_m")
-        _positive(self, "detected_ranges_m")
+        if self.detected or len(self.detected_bearings) or len(self.detected_ranges_m):
+            _lengths(self, "detected", "detected_bearings", "detected_ranges_m")
+            _positive(self, "detected_ranges_m")
         _disjoint(self, "targets", "missing")
         if self.agent_id in self.targets or self.agent_id in self.missing \
                 or self.agent_id in self.detected:
