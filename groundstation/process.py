@@ -1,7 +1,8 @@
 """The ground station process: references out, membership and formation error in.
 
 Publishes gs/formation (on change and at 1 Hz for late joiners, with a version number),
-gs/motion (M_d at motion_hz, zero unless an input source says otherwise), gs/command
+gs/motion (M_d, zero unless an input source says otherwise: checked at motion_hz and sent
+when it or the measured scale changes, else at motion_keepalive_hz), gs/command
 (events; the latest mode command is repeated at 1 Hz so late joiners follow, an emergency
 stop at once and never rate-limited) and gs/heartbeat (5 Hz). Watches agent liveliness and
 computes the formation's bearing error from the mocap truth.
@@ -36,9 +37,19 @@ READY_MODES = frozenset({"hover", "hold", "flying"})
 """Agent status modes from which 'start' flies the formation (agent/mode_machine.py)."""
 
 
+SCALE_CHANGE = 0.005
+"""A measured formation scale within this fraction of the last one sent is not news (the
+agents' d_hat moves with it: 0.5 % of a distance)."""
+
+
 @dataclass(frozen=True)
 class GsOptions:
     motion_hz: float = 50.0
+    """How often the motion source is read (and a changed motion sent)."""
+    motion_keepalive_hz: float = 10.0
+    """An unchanged motion and scale are sent again at this rate (agents zero the motion
+    after motion_timeout_s, 0.5 s, without one); every agent receives each MotionRef, so
+    50 Hz of unchanged references were a fifth of what an agent receives."""
     heartbeat_hz: float = 5.0
     formation_repeat_s: float = 1.0
     command_repeat_s: float = 1.0
@@ -78,6 +89,8 @@ class GroundStation:
         self.version = 0
         self.motion = TrivialMotion()
         self.motion_source: Callable[[float], TrivialMotion] | None = None
+        self._last_motion: tuple[tuple[tuple[float, ...], float, float], float] | None = None
+        """What publish_motion last sent: (velocity, yaw rate, scale rate), scale."""
         self.last_mode_command: str | None = None
         self.loop = RealTimeLoop(1.0 / self.options.motion_hz)
         """The motion-rate loop of run(): overruns and slip."""
@@ -149,13 +162,24 @@ class GroundStation:
         if target == "all" and name in ("start", "hold", "land", "emergency_stop", "takeoff"):
             self.last_mode_command = name
 
-    def publish_motion(self, now: float) -> None:
+    def publish_motion(self, now: float, force: bool = True) -> bool:
+        """Send the motion reference (M_d and the measured scale); with force False only
+        when it differs from the last one sent (the scale by more than SCALE_CHANGE).
+        Returns whether it was sent."""
         motion = self.motion_source(now) if self.motion_source else self.motion
         self.motion = motion
-        self._pub["motion"].put(velocity_world=np.asarray(motion.velocity_world, float),
-                                yaw_rate_rad_s=float(motion.yaw_rate_rad_s),
-                                scale_rate_m_s=float(motion.scale_rate_m_s),
-                                scale_m=self.measured_scale(now))
+        sent = (tuple(np.asarray(motion.velocity_world, float).tolist()),
+                float(motion.yaw_rate_rad_s), float(motion.scale_rate_m_s))
+        scale = self.measured_scale(now)
+        last = self._last_motion
+        if not force and last is not None and last[0] == sent and (
+                scale == last[1] or (scale > 0 and last[1] > 0
+                                     and abs(scale - last[1]) <= SCALE_CHANGE * last[1])):
+            return False
+        self._pub["motion"].put(velocity_world=np.asarray(sent[0]), yaw_rate_rad_s=sent[1],
+                                scale_rate_m_s=sent[2], scale_m=scale)
+        self._last_motion = (sent, scale)
+        return True
 
     def measured_scale(self, now: float) -> float:
         """s_F of the newest mocap frame (formation.trivial.formation_scale), -1.0 when there
@@ -173,13 +197,15 @@ class GroundStation:
         (a transport.realtime loop at motion_hz: overruns and slip in self.loop)."""
         o = self.options
         self.publish_formation()
-        last = {"formation": time.monotonic(), "heartbeat": 0.0, "command": time.monotonic()}
+        last = {"formation": time.monotonic(), "heartbeat": 0.0, "command": time.monotonic(),
+                "motion": 0.0}
 
         def tick() -> None:
             mono, now = time.monotonic(), time.time()
             if on_tick:
                 on_tick(now)
-            self.publish_motion(now)
+            if self.publish_motion(now, force=mono - last["motion"] >= 1.0 / o.motion_keepalive_hz):
+                last["motion"] = mono
             if mono - last["heartbeat"] >= 1.0 / o.heartbeat_hz:
                 self._pub["heartbeat"].put()
                 last["heartbeat"] = mono
