@@ -19,6 +19,7 @@ from agent.bearing_age import (
     bearing_brought_to_now,
     observed_bearing_brought_to_now,
 )
+from agent.detections import CameraDetections
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
@@ -207,10 +208,8 @@ class AgentCore:
         self._departed_at_s: dict[int, float] = {}
         self._ranges: dict[int, _Stamped[float]] = {}
         """Measured distances to other agents (DHatMode.MEASURED)."""
-        self._detections: dict[int, _Stamped[tuple[np.ndarray, float]]] = {}
-        """The camera's detections of any vehicle (on_detections): direction (yaw frame), m."""
-        self._ranges_seen_by: dict[int, _Stamped[float]] = {}
-        """Other cameras' ranges of this agent (on_neighbour_detection_ranges), by observer."""
+        self.detections = CameraDetections(config.max_measurement_age_s)
+        """The camera's detections and the other cameras' ranges of this agent."""
         self._velocities: dict[int, _Stamped[np.ndarray]] = {}
         """Measured world velocities of other agents (the separation constraint's prediction)."""
         self._shape: dict[int, np.ndarray] | None = None
@@ -280,22 +279,12 @@ class AgentCore:
             return
         directions = body_to_yaw_frame(np.asarray(bearings_body, float).reshape(-1, 3),
                                        self._state.value.quaternion)
-        for target, direction, distance in zip(targets, directions, distances_m):
-            if np.all(np.isfinite(direction)) and math.isfinite(distance) and distance > 0:
-                self._detections[int(target)] = _Stamped((direction, float(distance)), stamp_s)
-
-    def fresh_detection_ranges(self, now_s: float) -> dict[int, tuple[float, float]]:
-        """Target -> (range m, stamp s) of this camera's fresh detections, to publish: a
-        range is the same from both ends, so the detected agent may use it too."""
-        return {j: (d.value[1], d.stamp_s) for j, d in self._detections.items()
-                if self._fresh(d, now_s, self.config.max_measurement_age_s)}
+        self.detections.add(targets, directions, distances_m, stamp_s)
 
     def on_neighbour_detection_ranges(self, observer: int, ranges: dict[int, tuple[float, float]]
                                       ) -> None:
-        """Another camera's ranges (fresh_detection_ranges): the one of this agent is kept."""
-        mine = ranges.get(self.agent_id)
-        if mine is not None and math.isfinite(mine[0]) and mine[0] > 0:
-            self._ranges_seen_by[observer] = _Stamped(float(mine[0]), mine[1])
+        """Another camera's ranges (CameraDetections.fresh_ranges of its agent)."""
+        self.detections.add_seen_by(observer, self.agent_id, ranges)
 
     def on_neighbour_yaw(self, agent_id: int, yaw_rad: float, stamp_s: float) -> None:
         self._rejoin_if_newer(agent_id, stamp_s)
@@ -495,8 +484,9 @@ class AgentCore:
             if measured is not None and self._state is not None and self._fresh(
                     measured, self._state.stamp_s, self.config.max_measurement_age_s):
                 return measured.value
-        if self.config.d_hat_mode not in (DHatMode.ONE, DHatMode.CONSTANT):
-            camera = self._camera_range(target)
+        if self.config.d_hat_mode not in (DHatMode.ONE, DHatMode.CONSTANT) \
+                and self._state is not None:
+            camera = self.detections.range_of(target, self._state.stamp_s)
             if camera is not None:  # a range a camera measures now beats an estimate
                 return camera
         if self.config.d_hat_mode == DHatMode.SHAPE and self._shape is not None:
@@ -566,8 +556,8 @@ class AgentCore:
                 if j != self.agent_id and distance > 0.0:
                     found[j] = (distance, turn @ (position - own) / distance)
         now_s = self._state.stamp_s if self._state is not None else -math.inf
-        for j in self._detections:
-            detected = self._detected(j, now_s)
+        for j in self.detections.fresh_targets(now_s):
+            detected = self.detections.detected(j, now_s)
             if detected is not None:  # measured now: before the shape's estimate
                 found[j] = (detected[1], detected[0])
         others = sorted((distance, j, direction) for j, (distance, direction) in found.items()
@@ -575,30 +565,6 @@ class AgentCore:
                         and distance <= GUARD_RADIUS_M)
         free = config.slots - len(targets)
         return [(j, direction, distance) for distance, j, direction in others[:free]]
-
-    def _camera_range(self, target: int) -> float | None:
-        """This camera's fresh range of `target`, else the one `target`'s camera measured of
-        this agent (the same distance from both ends), else None (on_detections,
-        on_neighbour_detection_ranges)."""
-        if self._state is None:
-            return None
-        now_s = self._state.stamp_s
-        detected = self._detected(target, now_s)
-        if detected is not None:
-            return detected[1]
-        seen_by = self._ranges_seen_by.get(target)
-        if seen_by is not None and self._fresh(seen_by, now_s, self.config.max_measurement_age_s):
-            return seen_by.value
-        return None
-
-    def _detected(self, target: int, now_s: float) -> tuple[np.ndarray, float] | None:
-        """The camera's fresh detection of `target` (on_detections): (direction in the yaw
-        frame, range m), or None."""
-        detection = self._detections.get(target)
-        if detection is None or not self._fresh(detection, now_s,
-                                                self.config.max_measurement_age_s):
-            return None
-        return detection.value
 
     def _unseen_slots(self, reference: FormationReference, targets: list[int],
                       observed: list[ObservedBearing], free: int, now_s: float

@@ -429,7 +429,7 @@ class AgentProcess:
             targets = tuple(sorted(bearings))
             with self._lock:
                 stamps = self.core.bearing_stamps(list(targets))
-                ranges = self.core.fresh_detection_ranges(now)
+                ranges = self.core.detections.fresh_ranges(now)
             ranges_of = tuple(sorted(ranges))
             self._publish["bearings"].put(
                 agent_id=self.id, yaw_rad=yaw_rad,

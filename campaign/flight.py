@@ -240,7 +240,7 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
                 else None)
-        ranges = publisher.fresh_detection_ranges(now) if setup.camera_detections else None
+        ranges = publisher.detections.fresh_ranges(now) if setup.camera_detections else None
         for other, core in enumerate(cores):
             if other == index or (lost is not None and lost[other]):
                 continue
