@@ -191,7 +191,10 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
         router.close()
     got = [json.loads(line) for line in list(lines.queue)]
     motions = [(g["t"], g["v"][0], g["v"][1]) for g in got if g["kind"] == "motion"]
-    assert len(motions) > 150   # 50 Hz for 7.5 s
+    # a changed motion goes at once, an unchanged one at the 10 Hz keep-alive (GsOptions):
+    # never as long a gap as the agents' motion timeout (0.5 s), after which they would stop
+    gaps = np.diff([t for t, _, _ in motions])
+    assert len(motions) > 50 and float(np.max(gaps)) < 0.5, (len(motions), np.max(gaps))
 
     def window(a: str, b: str) -> list[tuple[float, float]]:
         return [(vx, vy) for t, vx, vy in motions if marks[a] + 0.2 < t < marks[b]]
@@ -203,7 +206,8 @@ def test_joystick_reaches_the_agents_motion_reference_in_another_process():
     assert window("unplug", "replug") and all(v == (0.0, 0.0) for v in window("unplug",
                                                                               "replug"))
     assert "DISCONNECTED" in screens[0]
-    assert all(vx == pytest.approx(-2.5, abs=1e-3) for vx, _ in window("replug", "takeoff"))
+    replugged = window("replug", "takeoff")
+    assert replugged and all(vx == pytest.approx(-2.5, abs=1e-3) for vx, _ in replugged)
     commands = [g["command"] for g in got if g["kind"] == "command"]
     assert commands[:1] == ["takeoff"]
     formations = [(g["name"], g["version"]) for g in got if g["kind"] == "formation"]
