@@ -556,10 +556,8 @@ class AgentCore:
                 if j != self.agent_id and distance > 0.0:
                     found[j] = (distance, turn @ (position - own) / distance)
         now_s = self._state.stamp_s if self._state is not None else -math.inf
-        for j in self.detections.fresh_targets(now_s):
-            detected = self.detections.detected(j, now_s)
-            if detected is not None:  # measured now: before the shape's estimate
-                found[j] = (detected[1], detected[0])
+        for j, (direction, distance, _) in self.detections.fresh(now_s).items():
+            found[j] = (distance, direction)  # measured now: before the shape's estimate
         others = sorted((distance, j, direction) for j, (distance, direction) in found.items()
                         if j not in slotted and j not in self.departed
                         and distance <= GUARD_RADIUS_M)

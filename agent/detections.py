@@ -41,9 +41,13 @@ class CameraDetections:
         if mine is not None and math.isfinite(mine[0]) and mine[0] > 0:
             self.seen_by[observer] = (float(mine[0]), float(mine[1]))
 
+    def fresh(self, now_s: float) -> dict[int, tuple[np.ndarray, float, float]]:
+        """Target -> (direction in the yaw frame, range m, stamp s) of the fresh detections."""
+        return {j: entry for j, entry in self.seen.items() if self._fresh(entry[2], now_s)}
+
     def fresh_ranges(self, now_s: float) -> dict[int, tuple[float, float]]:
         """Target -> (range m, stamp s) of this camera's fresh detections, to publish."""
-        return {j: (d, t) for j, (_, d, t) in self.seen.items() if self._fresh(t, now_s)}
+        return {j: (d, t) for j, (_, d, t) in self.fresh(now_s).items()}
 
     def detected(self, target: int, now_s: float) -> tuple[np.ndarray, float] | None:
         """This camera's fresh detection of `target`: (direction in the yaw frame, range)."""
@@ -60,9 +64,6 @@ class CameraDetections:
             return detected[1]
         by = self.seen_by.get(target)
         return by[0] if by is not None and self._fresh(by[1], now_s) else None
-
-    def fresh_targets(self, now_s: float) -> list[int]:
-        return [j for j, (_, _, t) in self.seen.items() if self._fresh(t, now_s)]
 
     def _fresh(self, stamp_s: float, now_s: float) -> bool:
         return now_s - stamp_s <= self.max_age_s

@@ -215,7 +215,7 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         radio.send(now, partial(core.on_own_bearings, [desired.ids[m.target] for m in own],
                                 np.array([m.bearing for m in own]).reshape(-1, 3), now,
                                 setup.bearing_frame))
-    if setup.camera_detections and setup.fov_deg is not None:
+    if setup.camera_detections:
         deliver_detections(cores, swarm, desired, setup, params, radio,
                            detection_rng or np.random.default_rng(setup.seed))
     if setup.ranging:
@@ -258,7 +258,8 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
 def deliver_detections(cores: list[AgentCore], swarm: SimulatedSwarm, desired: FormationSpec,
                        setup: FlightSetup, params: VehicleParams, radio: Radio,
                        rng: np.random.Generator) -> None:
-    """Each camera's detections of every vehicle in its cone (FlightSetup.camera_detections)."""
+    """Each camera's detections of every vehicle in its cone (FlightSetup.camera_detections;
+    without a camera there is nothing to detect with)."""
     if setup.fov_deg is None:
         return
     now = swarm.time_s
