@@ -61,6 +61,9 @@ class FoxgloveClient:
         self.notices: list[dict[str, Any]] = []  # other ops (status...), for failure messages
         self._subscriptions: dict[int, int] = {}
         self._decoders: dict[int, Any] = {}
+        self._wanted: set[str] = set()
+        self._heard: set[int] = set()
+        """Channel ids a message arrived on."""
 
     def _handle_json(self, text: str) -> None:
         op = json.loads(text)
@@ -69,8 +72,12 @@ class FoxgloveClient:
         elif op["op"] == "advertise":
             for channel in op["channels"]:
                 self.channels[channel["id"]] = channel
+            if self._wanted:  # as a viewer does: a wanted topic advertised later is taken too
+                self.subscribe(self._wanted)
         else:
             self.notices.append(op)
+            if op["op"] == "status" and "unknown channel" in str(op.get("message", "")):
+                self._resubscribe_unheard()  # the server had not registered it yet: again
 
     def wait_for_topics(self, topics: set[str], timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -81,12 +88,25 @@ class FoxgloveClient:
                 self._handle_json(frame)
 
     def subscribe(self, topics: set[str]) -> None:
+        """Subscribe to every advertised channel of `topics` not subscribed yet (and to the
+        ones advertised later)."""
+        self._wanted |= set(topics)
+        taken = set(self._subscriptions.values())
+        self._send_subscriptions([channel_id for channel_id, channel in self.channels.items()
+                                  if channel["topic"] in topics and channel_id not in taken])
+
+    def _resubscribe_unheard(self) -> None:
+        self._send_subscriptions(sorted({c for c in self._subscriptions.values()
+                                         if c not in self._heard and c in self.channels}))
+
+    def _send_subscriptions(self, channel_ids: list[int]) -> None:
+        if not channel_ids:
+            return
         subs = []
-        for channel_id, channel in self.channels.items():
-            if channel["topic"] in topics:
-                sub_id = len(self._subscriptions) + 1
-                self._subscriptions[sub_id] = channel_id
-                subs.append({"id": sub_id, "channelId": channel_id})
+        for channel_id in channel_ids:
+            sub_id = len(self._subscriptions) + 1
+            self._subscriptions[sub_id] = channel_id
+            subs.append({"id": sub_id, "channelId": channel_id})
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
     def decode(self, channel_id: int, payload: bytes) -> Any:
@@ -125,6 +145,7 @@ class FoxgloveClient:
             assert frame[0] == MESSAGE_DATA
             sub_id, stamp_ns = struct.unpack_from("<IQ", frame, 1)
             channel_id = self._subscriptions[sub_id]
+            self._heard.add(channel_id)
             out[self.channels[channel_id]["topic"]].append(
                 (stamp_ns, self.decode(channel_id, bytes(frame[13:]))))
         return out

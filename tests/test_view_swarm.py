@@ -61,8 +61,9 @@ def test_swarm_view_and_record_give_a_live_scene_and_a_foxglove_recording(tmp_pa
     assert {e.frame_id for e in live["/scene/vehicles"][-1][1].entities} == \
         {"agent/0", "agent/1", "agent/2"}
     assert len(live["/scene/bearings"][-1][1].entities) >= 3
-    assert live["/scene/trajectories"] and live["/plot/swarm"], (
-        {t: len(v) for t, v in live.items()}, client.notices if client else [], out[-3000:])
+    if not (live["/scene/trajectories"] and live["/plot/swarm"]):  # in full, not truncated
+        pytest.fail(f"counts {({t: len(v) for t, v in live.items()})}; the server's other ops "
+                    f"{client.notices if client else []}; swarm output: {out[-3000:]}")
     check_recording(recording)
 
 
