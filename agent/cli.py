@@ -63,6 +63,7 @@ class AgentFlags:
     fov_deg: float | None = None
     tilt_limit_deg: str | None = None
     """--tilt-limit-deg as given (degrees or off; None: not given)."""
+    collision_penalty: float = soft.DEFAULT_COLLISION_PENALTY
     d_hat_source: str = "desired"
     neighbour_plans: str = "off"
     fov_search: str = "off"
@@ -164,7 +165,7 @@ def resolve_settings(flags: AgentFlags, config_path: Path | None) -> AgentSettin
     try:
         soft_constraints = soft.SoftConstraintFlags.parse(
             flags.collision_avoidance, flags.min_distance, flags.fov_constraint, flags.fov_deg,
-            tilt_limit)
+            tilt_limit, flags.collision_penalty)
         neighbour_plans = soft.parse_on_off(flags.neighbour_plans, "--neighbour-plans")
         fov_search = FovSearch(soft.parse_fov_search(flags.fov_search))
         soft.parse_d_hat_source(flags.d_hat_source, "--d-hat-source",
@@ -243,6 +244,8 @@ def agent(
     collision_avoidance: str = typer.Option(AgentFlags.collision_avoidance,
                                             help=soft.COLLISION_AVOIDANCE_HELP),
     min_distance: float = typer.Option(AgentFlags.min_distance, help=soft.MIN_DISTANCE_HELP),
+    collision_penalty: float = typer.Option(AgentFlags.collision_penalty,
+                                            help=soft.COLLISION_PENALTY_HELP),
     fov_constraint: str = typer.Option(AgentFlags.fov_constraint,
                                        help=soft.FOV_CONSTRAINT_HELP),
     fov_deg: float | None = typer.Option(AgentFlags.fov_deg, help=(
@@ -261,7 +264,8 @@ def agent(
                        mavsdk_url=mavsdk_url, takeoff_height=takeoff_height, swarm=swarm,
                        zenoh_config=zenoh_config, vehicle_params=vehicle_params,
                        max_age=max_age, d_hat=d_hat, collision_avoidance=collision_avoidance,
-                       min_distance=min_distance, fov_constraint=fov_constraint,
+                       min_distance=min_distance, collision_penalty=collision_penalty,
+                       fov_constraint=fov_constraint,
                        fov_deg=fov_deg, tilt_limit_deg=tilt_limit_deg,
                        d_hat_source=d_hat_source, neighbour_plans=neighbour_plans,
                        fov_search=fov_search)

@@ -18,6 +18,14 @@ COLLISION_AVOIDANCE_HELP = (
 DEFAULT_FOV_DEG = 90.0
 """NmpcConfig.fov_deg's default (used only with the field-of-view constraint on)."""
 MIN_DISTANCE_HELP = "Collision avoidance's minimum centre distance d_min (m)."
+DEFAULT_COLLISION_PENALTY = 3000.0
+"""NmpcConfig.collision_penalty's default: the L1 cost per metre of separation slack and
+node (1000 before session 11; docs/results.md section 5, sixth pass, says why 3000)."""
+COLLISION_PENALTY_HELP = (
+    "Collision avoidance's L1 penalty per metre of separation slack and node (default 3000; "
+    "1000 flies the campaigns of docs/results.md section 5 before its sixth pass). Above "
+    "the tilt bound's 1000 the optimum gives up tilt before separation; 1e4 makes the "
+    "native step fall back more often (docs/math.md item 17).")
 
 
 def parse_collision_flags(switch: str, min_distance_m: float) -> tuple[bool, float]:
@@ -27,6 +35,13 @@ def parse_collision_flags(switch: str, min_distance_m: float) -> tuple[bool, flo
     if not (math.isfinite(min_distance_m) and min_distance_m > 0):
         raise ValueError(f"--min-distance must be > 0, got {min_distance_m!r}")
     return switch == "on", float(min_distance_m)
+
+
+def parse_collision_penalty(penalty: float) -> float:
+    """--collision-penalty: finite and > 0; raises ValueError."""
+    if not (math.isfinite(penalty) and penalty > 0):
+        raise ValueError(f"--collision-penalty must be > 0, got {penalty!r}")
+    return float(penalty)
 
 
 FOV_DEG_HELP = ("Camera field of view (full cone about body +x, deg): a neighbour outside it "
@@ -82,27 +97,31 @@ class SoftConstraintFlags:
     """The camera's cone (None: no camera, 360 deg)."""
     tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
     """The NMPC's soft tilt bound (None: none)."""
+    collision_penalty: float = DEFAULT_COLLISION_PENALTY
+    """The separation slack's L1 penalty (used with collision_avoidance)."""
 
     @classmethod
     def parse(cls, collision_avoidance: str, min_distance_m: float, fov_constraint: str,
-              fov_deg: float | None, tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG
-              ) -> SoftConstraintFlags:
-        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg and the
-        tilt bound (parse_tilt_limit's); raises ValueError."""
+              fov_deg: float | None, tilt_limit_deg: float | None = DEFAULT_TILT_MAX_DEG,
+              collision_penalty: float = DEFAULT_COLLISION_PENALTY) -> SoftConstraintFlags:
+        """From --collision-avoidance, --min-distance, --fov-constraint, --fov-deg, the
+        tilt bound (parse_tilt_limit's) and --collision-penalty; raises ValueError."""
         avoidance, d_min = parse_collision_flags(collision_avoidance, min_distance_m)
         fov_on, fov = parse_fov_flags(fov_constraint, fov_deg)
-        return cls(avoidance, d_min, fov_on, fov, tilt_limit_deg)
+        return cls(avoidance, d_min, fov_on, fov, tilt_limit_deg,
+                   parse_collision_penalty(collision_penalty))
 
     def nmpc_changes(self) -> dict[str, Any]:
         """NmpcConfig fields (dataclasses.replace keywords)."""
         return {"collision_avoidance": self.collision_avoidance,
                 "min_distance_m": self.min_distance_m, "fov_constraint": self.fov_constraint,
                 "fov_deg": DEFAULT_FOV_DEG if self.fov_deg is None else self.fov_deg,
-                "tilt_limit_deg": self.tilt_limit_deg}
+                "tilt_limit_deg": self.tilt_limit_deg,
+                "collision_penalty": self.collision_penalty}
 
 
 def typer_options(camera_note: str) -> dict[str, Any]:
-    """The five typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
+    """The six typer options (defaults for `def cmd(collision_avoidance=..., ...)`), one
     definition for every command that has them; `camera_note` ends --fov-deg's help."""
     import typer
 
@@ -112,6 +131,8 @@ def typer_options(camera_note: str) -> dict[str, Any]:
         "fov_deg": typer.Option(None, help=f"{FOV_DEG_HELP} {camera_note}"),
         "fov_constraint": typer.Option("off", help=FOV_CONSTRAINT_HELP),
         "tilt_limit_deg": typer.Option(None, help=TILT_LIMIT_HELP),
+        "collision_penalty": typer.Option(DEFAULT_COLLISION_PENALTY,
+                                          help=COLLISION_PENALTY_HELP),
     }
 
 

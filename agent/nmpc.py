@@ -35,7 +35,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from agent.collision_flags import DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
+from agent.collision_flags import DEFAULT_COLLISION_PENALTY, DEFAULT_FOV_DEG, DEFAULT_MIN_DISTANCE_M
 from agent.command import CommandBounds
 from agent.modes import SolverStatus
 from agent.nmpc_cache import CompileOptions, compile_cached
@@ -115,7 +115,7 @@ class NmpcConfig:
     Riccati QP solver."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """d_min of the separation constraint (centre to centre)."""
-    collision_penalty: float = 3000.0
+    collision_penalty: float = DEFAULT_COLLISION_PENALTY
     """Cost per metre of separation violation per node: the L1 penalty is exact (the
     constrained optimum) wherever it exceeds the constraint's multiplier. Three times the
     tilt bound's, so that braking away from a neighbour may exceed the tilt bound a little

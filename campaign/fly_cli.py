@@ -93,6 +93,7 @@ def flight_config(setup: FlightSetup, nmpc_config: NmpcConfig) -> dict:
             "bearing_frame": setup.bearing_frame, "fov_deg": setup.fov_deg,
             "collision_avoidance": nmpc_config.collision_avoidance,
             "min_distance_m": nmpc_config.min_distance_m,
+            "collision_penalty": nmpc_config.collision_penalty,
             "fov_constraint": nmpc_config.fov_constraint,
             "tilt_limit_deg": nmpc_config.tilt_limit_deg,
             "d_hat": str(setup.core.d_hat_mode), "ranging": setup.ranging,
@@ -126,6 +127,7 @@ def fly(
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
     tilt_limit_deg: str | None = _SOFT["tilt_limit_deg"],
+    collision_penalty: float = _SOFT["collision_penalty"],
     d_hat: str = _PREDICTION["d_hat"],
     neighbour_plans: str = _PREDICTION["neighbour_plans"],
     fov_search: str = soft.fov_search_option(),
@@ -139,7 +141,8 @@ def fly(
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
                                                fov_constraint, fov_deg,
-                                               soft.parse_tilt_limit(tilt_limit_deg))
+                                               soft.parse_tilt_limit(tilt_limit_deg),
+                                               collision_penalty)
         d_hat_source = soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP)
         plans = soft.parse_on_off(neighbour_plans, "--neighbour-plans")
         search = FovSearch(soft.parse_fov_search(fov_search))

@@ -26,6 +26,7 @@ import numpy as np
 
 from agent.collision_flags import (
     D_HAT_SOURCES_LOCKSTEP,
+    DEFAULT_COLLISION_PENALTY,
     DEFAULT_FOV_DEG,
     DEFAULT_MIN_DISTANCE_M,
     FOV_SEARCHES,
@@ -110,6 +111,8 @@ class CampaignConfig:
     """The NMPC's soft separation constraint (NmpcConfig.collision_avoidance)."""
     min_distance_m: float = DEFAULT_MIN_DISTANCE_M
     """Its d_min."""
+    collision_penalty: float = DEFAULT_COLLISION_PENALTY
+    """Its slack's L1 penalty (NmpcConfig.collision_penalty)."""
     d_hat: str = "desired"
     """The NMPC's d_hat: 'desired' (the shipped DHatMode.DESIRED) or 'measured' (each
     agent gets its true ranges, FlightSetup.ranging, DHatMode.MEASURED) or 'shape' (the
@@ -203,7 +206,8 @@ class CampaignConfig:
                 "draws": self.draws, "noise_model": self.noise_model,
                 "inner_loop": self.inner_loop, "rate_hz": self.rate_hz,
                 "collision_avoidance": self.collision_avoidance,
-                "min_distance_m": self.min_distance_m, "fov_deg": self.fov_deg,
+                "min_distance_m": self.min_distance_m,
+                "collision_penalty": self.collision_penalty, "fov_deg": self.fov_deg,
                 "fov_constraint": self.fov_constraint, "d_hat": self.d_hat,
                 "tilt_limit_deg": self.tilt_limit_deg,
                 "noise_scale": self.noise_scale, "yaw_bias_deg": self.yaw_bias_deg,
@@ -363,7 +367,9 @@ def campaign_nmpc_config(config: CampaignConfig) -> NmpcConfig:
     (with the campaign's collision-avoidance switch)."""
     return replace(lockstep_nmpc_config(config.rate_hz),
                    collision_avoidance=config.collision_avoidance,
-                   min_distance_m=config.min_distance_m, fov_constraint=config.fov_constraint,
+                   min_distance_m=config.min_distance_m,
+                   collision_penalty=config.collision_penalty,
+                   fov_constraint=config.fov_constraint,
                    fov_deg=DEFAULT_FOV_DEG if config.fov_deg is None else config.fov_deg,
                    tilt_limit_deg=config.tilt_limit_deg)
 

@@ -68,7 +68,8 @@ def run_dask(tasks: list[RunTask], config: CampaignConfig, scheduler: str | None
 
 _FACTOR_DEFAULTS = {name: getattr(CampaignConfig(), name) for name in (
     "rigidity_yaw_rotation", "rigidity_limits", "rigidity_gain", "draws", "noise_model",
-    "inner_loop", "collision_avoidance", "min_distance_m", "fov_deg", "fov_constraint",
+    "inner_loop", "collision_avoidance", "min_distance_m", "collision_penalty", "fov_deg",
+    "fov_constraint",
     "d_hat", "tilt_limit_deg", "noise_scale", "yaw_bias_deg", "radio_delay_s",
     "neighbour_loss", "neighbour_plans", "fov_search", "camera_detections")}
 
@@ -284,6 +285,7 @@ def montecarlo(
     fov_deg: float | None = _SOFT["fov_deg"],
     fov_constraint: str = _SOFT["fov_constraint"],
     tilt_limit_deg: str | None = _SOFT["tilt_limit_deg"],
+    collision_penalty: float = _SOFT["collision_penalty"],
     d_hat: str = _PREDICTION["d_hat"],
     neighbour_plans: str = _PREDICTION["neighbour_plans"],
     fov_search: str = soft.fov_search_option(),
@@ -309,7 +311,8 @@ def montecarlo(
     try:
         flags = soft.SoftConstraintFlags.parse(collision_avoidance, min_distance,
                                                fov_constraint, fov_deg,
-                                               soft.parse_tilt_limit(tilt_limit_deg))
+                                               soft.parse_tilt_limit(tilt_limit_deg),
+                                               collision_penalty)
         config = CampaignConfig(
             agents=_parse_list(agents), runs=runs, controllers=_parse_list(controllers, str),
             duration_s=duration, rate_hz=rate, seed=seed, physics_dt_s=physics_dt,
@@ -319,7 +322,8 @@ def montecarlo(
             rigidity_limits=soft.parse_on_off(rigidity_limits, "--rigidity-limits"),
             rigidity_gain=rigidity_gain, draws=draws, noise_model=noise, inner_loop=inner_loop,
             collision_avoidance=flags.collision_avoidance,
-            min_distance_m=flags.min_distance_m, fov_deg=flags.fov_deg,
+            min_distance_m=flags.min_distance_m, collision_penalty=flags.collision_penalty,
+            fov_deg=flags.fov_deg,
             fov_constraint=flags.fov_constraint,
             d_hat=soft.parse_d_hat_source(d_hat, "--d-hat", soft.D_HAT_SOURCES_LOCKSTEP),
             tilt_limit_deg=flags.tilt_limit_deg,

@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import agent.collision_flags as soft
 from agent.nmpc import BearingNmpc, IpoptReference, NmpcConfig, NmpcInputs
 from agent.nmpc_model import (
     SOFT_UNUSED,
@@ -189,11 +190,16 @@ def test_fly_cli_collision_avoidance_flags(tmp_path) -> None:
     bad = subprocess.run(command + ["--collision-avoidance", "maybe"], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "on or off" in bad.stdout + bad.stderr
-    good = subprocess.run(command + ["--collision-avoidance", "on", "--min-distance", "0.8"],
+    nan = subprocess.run(command + ["--collision-avoidance", "on", "--collision-penalty", "nan"],
+                         capture_output=True, text=True, timeout=120)
+    assert nan.returncode == 2 and "--collision-penalty must be > 0" in nan.stdout + nan.stderr
+    good = subprocess.run(command + ["--collision-avoidance", "on", "--min-distance", "0.8",
+                                     "--collision-penalty", "1000"],
                           capture_output=True, text=True, timeout=120)
     assert good.returncode == 0, good.stdout + good.stderr
     summary = json.loads(out.read_text())
     assert summary["collisions"] == [] and summary["min_pair_distance_m"] > 0.34
+    assert summary["config"]["collision_penalty"] == 1000.0  # read back from the NmpcConfig
     assert "vehicle collisions 0" in good.stdout
 
 
@@ -373,3 +379,21 @@ def test_separation_penalty_outweighs_the_tilt_bound_in_a_close_swap() -> None:
     shipped = fly(5, 18, "on_shape_plans_guards", "random", until_s=0.6)
     assert shipped["contacts"] == []
     assert shipped["min_pair_distance_m"] > 0.5
+
+
+def test_collision_penalty_reaches_the_nmpc_of_a_campaign_and_an_agent() -> None:
+    """--collision-penalty: CampaignConfig.collision_penalty is the campaign's NMPC's (and a
+    recorded study factor), the agent's flag its NmpcConfig's; 3000 by default."""
+    from agent.cli import AgentFlags, resolve_settings
+    from campaign.montecarlo import CampaignConfig, campaign_nmpc_config
+
+    assert NmpcConfig().collision_penalty == soft.DEFAULT_COLLISION_PENALTY == 3000.0
+    campaign = CampaignConfig(collision_avoidance=True, collision_penalty=1000.0)
+    assert campaign_nmpc_config(campaign).collision_penalty == 1000.0
+    assert campaign.factors()["collision_penalty"] == 1000.0
+    settings = resolve_settings(AgentFlags(agent_id=1, vehicle="zenoh", collision_avoidance="on",
+                                           collision_penalty=1e4), None)
+    assert settings.soft_constraints.nmpc_changes()["collision_penalty"] == 1e4
+    for bad in (0.0, -1.0, math.inf):
+        with pytest.raises(ValueError, match="--collision-penalty must be > 0"):
+            soft.SoftConstraintFlags.parse("on", 0.6, "off", None, collision_penalty=bad)

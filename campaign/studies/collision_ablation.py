@@ -36,6 +36,7 @@ from campaign.montecarlo import (
 from formation.metrics import error_to_angle_deg
 from formation.spec import load_formation, resolve_formation
 from formation.trivial import closest_pair, formation_scale
+from simulator.sensors import emulate_detections
 from simulator.world import SimulatedSwarm
 
 VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any], dict[str, Any]]] = {
@@ -146,15 +147,18 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     pool = _nmpc_pool(params, replace(campaign_nmpc_config(config), **nmpc_changes))
     trace: list[tuple[float, np.ndarray, np.ndarray]] = []
     yaws_trace: list[np.ndarray] = []
+    quaternions_trace: list[np.ndarray] = []
 
     shape_steps = [0, 0]
-    slots: list[dict[int, dict[int, tuple[str, float]]]] = []
+    slots: list[dict[int, dict[int, tuple[str, float]] | None]] = []
 
     def record(swarm: SimulatedSwarm, cores: list[AgentCore]) -> None:
         trace.append((swarm.time_s, swarm.positions_world.copy(),
                       swarm.velocities_world.copy()))
         yaws_trace.append(swarm.yaws_rad.copy())
-        slots.append({core.agent_id: slot_kinds(core) for core in cores})
+        quaternions_trace.append(swarm.quaternions.copy())
+        slots.append({core.agent_id: slot_kinds(core) if core.slot_assignment else None
+                      for core in cores})  # None: a hold (AgentCore._forget_plan)
         shape_steps[0] += sum(core.shape_estimate is not None for core in cores)
         shape_steps[1] += len(cores)
 
@@ -166,7 +170,10 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     return {"formation": formation, "seed": seed, "variant": variant,
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "traces": [{**contact_trace(spec, c, times, trace, yaws_trace),
-                        "slots": contact_slots(spec, c, times, trace, slots)}
+                        "slots": contact_slots(spec, c, times, trace, slots),
+                        **({"sightings": contact_sightings(spec, c, times, trace,
+                                                           quaternions_trace, config.fov_deg)}
+                           if config.fov_deg is not None else {})}
                        for c in result.collisions],
             "min_gap_after_start_m": float(min(later)) if later else None,
             "out_of_view_share": result.out_of_view_share, "closest": closest,
@@ -187,10 +194,11 @@ def slot_kinds(core: AgentCore) -> dict[int, tuple[str, float]]:
 
 def contact_slots(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
                   trace: list[tuple[float, np.ndarray, np.ndarray]],
-                  slots: list[dict[int, dict[int, tuple[str, float]]]]) -> dict:
+                  slots: list[dict[int, dict[int, tuple[str, float]] | None]]) -> dict:
     """For each side of a contact, over the TRACE_BEFORE_S before it: how many control steps
-    the other agent was in which of its slots ("none": in no slot, so not separated from),
-    and the d_hat each slotted step used over the true distance (min / median / max)."""
+    the other agent was in which of its slots ("none": in no slot, so not separated from;
+    "hold": the agent held, braking without the NMPC, for want of data), and the d_hat each
+    slotted step used over the true distance (min / median / max)."""
     t_c, a, b = contact
     window = [k for k, t in enumerate(times) if t_c - TRACE_BEFORE_S <= t <= t_c]
     out = {}
@@ -198,9 +206,11 @@ def contact_slots(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
         kinds: dict[str, int] = {}
         ratios = []
         for k in window:
-            kind, d_hat = slots[k].get(i, {}).get(j, ("none", math.nan))
+            assignment = slots[k].get(i, {})
+            kind, d_hat = ("hold", math.nan) if assignment is None else \
+                assignment.get(j, ("none", math.nan))
             kinds[kind] = kinds.get(kind, 0) + 1
-            if kind != "none":
+            if kind not in ("none", "hold"):
                 positions = trace[k][1]
                 true = float(np.linalg.norm(positions[spec.ids.index(j)]
                                             - positions[spec.ids.index(i)]))
@@ -209,6 +219,27 @@ def contact_slots(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
             [float(np.min(ratios)), float(np.median(ratios)), float(np.max(ratios))]
             if ratios else None)}
     return out
+
+
+def contact_sightings(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
+                      trace: list[tuple[float, np.ndarray, np.ndarray]],
+                      quaternions: list[np.ndarray], fov_deg: float) -> dict[str, int]:
+    """Over the TRACE_BEFORE_S before a contact, in how many steps each camera saw what of the
+    pair (true geometry, no noise: the cone and DETECTION_RANGE_M of emulate_detections):
+    "a_sees_b", "b_sees_a", and "third_sees_both" (some other vehicle's camera had both in
+    view: what a relay of its detections could tell them), out of "steps"."""
+    t_c, a, b = contact
+    i, j = spec.ids.index(a), spec.ids.index(b)
+    window = [k for k, t in enumerate(times) if t_c - TRACE_BEFORE_S <= t <= t_c]
+    counts = {"steps": len(window), "a_sees_b": 0, "b_sees_a": 0, "third_sees_both": 0}
+    for k in window:
+        seen = {(d.observer, d.target) for d in emulate_detections(
+            trace[k][1], quaternions[k], fov_deg, range_noise=0.0)}
+        counts["a_sees_b"] += (i, j) in seen
+        counts["b_sees_a"] += (j, i) in seen
+        counts["third_sees_both"] += any((o, i) in seen and (o, j) in seen
+                                         for o in range(spec.n) if o not in (i, j))
+    return counts
 
 
 def closest_approach(spec: Any, times: np.ndarray,
@@ -307,8 +338,16 @@ def summary(rows: list[dict]) -> list[str]:
                 f" m apart, d_hat {tr['d_hat_m']:.2f} m ({tr['d_hat_over_true']:.1f}x), closing"
                 f" {tr['closing_m_s']:.2f} m/s, speeds {tr['speeds_m_s'][0]:.2f} /"
                 f" {tr['speeds_m_s'][1]:.2f} m/s" + sides_summary(c, tr.get("sides"))
-                + slot_summary(tr.get("slots")))
+                + slot_summary(tr.get("slots")) + sightings_summary(tr.get("sightings")))
     return lines
+
+
+def sightings_summary(sightings: dict[str, int] | None) -> str:
+    """'; seen in steps: a->b 0, b->a 0, by a third 4 of 6' (empty without a camera)."""
+    if not sightings:
+        return ""
+    return (f"; seen in steps: a->b {sightings['a_sees_b']}, b->a {sightings['b_sees_a']},"
+            f" by a third {sightings['third_sees_both']} of {sightings['steps']}")
 
 
 def sides_summary(contact: list, sides: list[dict] | None) -> str:
