@@ -48,7 +48,7 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def _process_cpu_s(pid: int) -> float | None:
+def process_cpu_s(pid: int) -> float | None:
     try:
         times = psutil.Process(pid).cpu_times()
     except psutil.Error:
@@ -70,7 +70,7 @@ class FlightSampler:
         pids = json.loads((self.log_dir / "pids.json").read_text())
         cpu = {name: c for name, pid in pids.items()
                if (name.startswith("agent-") or name in ("sim", "gs"))
-               and (c := _process_cpu_s(pid)) is not None}
+               and (c := process_cpu_s(pid)) is not None}
         statuses = dict(observer.statuses)
         return {"t": time.monotonic(), "cpu": cpu, "load": os.getloadavg()[0],
                 "sim_slip": _sim_slip_s(self.log_dir / "sim-stats.json"),
