@@ -167,6 +167,9 @@ def fly(formation: str, seed: int, variant: str) -> dict:
     gaps = [closest_pair(p)[0] for _, p, _ in trace]
     later = [g for t, g in zip(times, gaps) if t > 0.1]
     closest = closest_approach(spec, times, trace)
+    if closest is not None:  # which slots the pair held each other in, up to that moment
+        closest["slots"] = contact_slots(spec, (closest["t_s"], *closest["pair"]), times,
+                                         trace, slots)
     return {"formation": formation, "seed": seed, "variant": variant,
             "failure": result.failure, "contacts": [list(c) for c in result.collisions],
             "traces": [{**contact_trace(spec, c, times, trace, yaws_trace),
