@@ -59,6 +59,8 @@ class SwarmObserver:
         self.solve_ms: dict[int, list[float]] = defaultdict(list)
         self.modes: dict[int, str] = {}
         self.errors: list[tuple[float, float]] = []
+        self.commands: list[tuple[float, str, str]] = []
+        """(wall time received, command, target) of every ground-station command."""
         self.start_s: float | None = None
         self.end_s: float | None = None
         """When the flight ended (the launcher began stopping the swarm)."""
@@ -68,6 +70,7 @@ class SwarmObserver:
         bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus, self._status)
         bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._mocap)
         bus.subscribe(keys.gs_formation(swarm), m.FormationRef, self._formation)
+        bus.subscribe(keys.gs_command(swarm), m.Command, self._command)
 
     def _formation(self, msg: m.FormationRef, _key: str) -> None:
         """The ground station republishes its formation at 1 Hz; rebuild on a new revision."""
@@ -76,6 +79,21 @@ class SwarmObserver:
         target = FormationTarget.of(msg)
         with self._lock:
             self.target, self._formation_version = target, msg.version
+
+    def _command(self, msg: m.Command, _key: str) -> None:
+        with self._lock:
+            self.commands.append((time.time(), msg.command, str(msg.target)))
+
+    def flight_commands(self) -> list[tuple[float, str, str]]:
+        """(t since start, command, target) of the ground station's commands from the start
+        to the end of the flight, its own `start`s left out: a hold or a landing in flight."""
+        with self._lock:
+            if self.start_s is None:
+                return []
+            end = self.end_s or float("inf")
+            return [(round(t - self.start_s, 3), command, target)
+                    for t, command, target in self.commands
+                    if self.start_s <= t <= end and command != "start"]
 
     def _join(self, key: str) -> None:
         self.alive.add(keys.agent_id_in_key(key, self.bus.swarm))
@@ -168,6 +186,9 @@ class SwarmReport:
     sim_slipped_s: float | None = None
     error_series: tuple[tuple[float, float], ...] = ()
     """(t since every agent flew, error) at 10 Hz, from the mocap truth."""
+    gs_commands: tuple[tuple[float, str, str], ...] = ()
+    """(t since every agent flew, command, target) of every command the ground station sent
+    in flight but `start`: an arena hold shows here, with its time."""
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     logs: str = ""
 
@@ -177,6 +198,7 @@ class SwarmReport:
         out["collisions"] = None if self.collisions is None else [list(c)
                                                                    for c in self.collisions]
         out["error_series"] = [list(sample) for sample in self.error_series]
+        out["gs_commands"] = [list(command) for command in self.gs_commands]
         return out
 
     def to_json(self) -> str:
@@ -190,6 +212,8 @@ class SwarmReport:
         values["per_agent"] = {k: AgentReport(**v) for k, v in raw.get("per_agent", {}).items()}
         values["error_series"] = tuple((float(t), float(e))
                                        for t, e in raw.get("error_series", []))
+        values["gs_commands"] = tuple((float(t), str(c), str(target))
+                                      for t, c, target in raw.get("gs_commands", []))
         if values.get("crashed") is not None:
             values["crashed"] = tuple(values["crashed"])
         if values.get("collisions") is not None:
@@ -232,4 +256,5 @@ def build_report(observer: SwarmObserver | None, plan: SwarmPlan, sim: SimStats 
         collisions=sim.collisions if sim else None,
         sim_overruns=sim.overruns if sim else None, sim_slipped_s=sim.slipped_s if sim else None,
         error_series=tuple((t, e) for t, e in series),
+        gs_commands=tuple(observer.flight_commands()) if observer else (),
         exit_codes=dict(exit_codes or {}), logs=logs)

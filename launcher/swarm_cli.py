@@ -52,7 +52,9 @@ def report_summary(report: SwarmReport) -> str:
     return (f"final error {describe_error(report.final_error)} (mean of the last second); "
             f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
             f"p50 {report.latency_ms_p50 or 0:.2f} ms p99 {report.latency_ms_p99 or 0:.2f} ms; "
-            f"simulator slipped {report.sim_slipped_s or 0:.2f} s")
+            f"simulator slipped {report.sim_slipped_s or 0:.2f} s"
+            + "".join(f"; ground station: {command} ({target}) at {t:.2f} s"
+                      for t, command, target in report.gs_commands))
 
 
 def check_swarm_realtime_priority(priority: int) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 from formation.spec import load_formation, resolve_formation
 from launcher.report import AgentReport, SwarmReport, build_report
 from launcher.swarm import SwarmPlan
+from launcher.swarm_cli import report_summary
 from simulator.stats import SimStats
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "runtime.md"
@@ -43,7 +44,8 @@ def test_swarm_report_round_trip_and_documented_keys():
     assert report.crashed == (2,) and report.sim_slipped_s == 0.25
     assert SwarmReport.from_json(report.to_json()) == report
     full = SwarmReport(**{**report.__dict__, "final_error": 0.05, "final_error_deg": 2.9,
-                          "time_to_5deg": 3.1, "error_series": ((0.0, 0.5), (0.1, 0.05))})
+                          "time_to_5deg": 3.1, "error_series": ((0.0, 0.5), (0.1, 0.05)),
+                          "gs_commands": ((0.45, "hold", "all"),)})
     assert SwarmReport.from_json(full.to_json()) == full
     raw = json.loads(full.to_json())
     per_agent = set(raw["per_agent"]["0"])
@@ -52,6 +54,8 @@ def test_swarm_report_round_trip_and_documented_keys():
     missing = {k for k in documented if k not in raw and k not in per_agent}
     assert not missing, f"documented keys not in the report: {missing}"
     assert raw["error_series"] == [[0.0, 0.5], [0.1, 0.05]]
+    assert raw["gs_commands"] == [[0.45, "hold", "all"]]
+    assert "ground station: hold (all) at 0.45 s" in report_summary(full)
 
 
 def test_a_report_without_simulator_stats_has_no_sim_numbers():
