@@ -31,7 +31,12 @@ from formation.trivial import TrivialMotion, closest_pair, formation_scale
 from formation.types import VelocityYawRate
 from formation.vehicle import VehicleParams
 from simulator.modes import VelocityLoop
-from simulator.sensors import DETECTION_RANGE_NOISE, emulate_bearings, emulate_detections
+from simulator.sensors import (
+    DETECTION_RANGE_NOISE,
+    by_observer,
+    emulate_bearings,
+    emulate_detections,
+)
 from simulator.world import SimulatedSwarm
 from simulator.yaw_bias import apply_yaw_bias
 
@@ -207,11 +212,9 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         swarm.positions_world, swarm.quaternions, desired.edges, frame=setup.bearing_frame,
         noise_sigma=params.noise_bearing if setup.noise else 0.0, fov_deg=setup.fov_deg,
         rng=rng, stamp_s=now, noise_shape=setup.noise_shape)
-    by_observer: dict[int, list] = {}
-    for m in measurements:
-        by_observer.setdefault(m.observer, []).append(m)
+    own_of = by_observer(measurements)
     for index, core in enumerate(cores):
-        own = by_observer.get(index, [])
+        own = own_of.get(index, [])
         radio.send(now, partial(core.on_own_bearings, [desired.ids[m.target] for m in own],
                                 np.array([m.bearing for m in own]).reshape(-1, 3), now,
                                 setup.bearing_frame))
@@ -267,8 +270,9 @@ def deliver_detections(cores: list[AgentCore], swarm: SimulatedSwarm, desired: F
         swarm.positions_world, swarm.quaternions, setup.fov_deg,
         noise_sigma=params.noise_bearing if setup.noise else 0.0,
         range_noise=DETECTION_RANGE_NOISE if setup.noise else 0.0, rng=rng, stamp_s=now)
+    seen_by = by_observer(detections)
     for index, core in enumerate(cores):
-        seen = [d for d in detections if d.observer == index]
+        seen = seen_by.get(index, [])
         radio.send(now, partial(core.on_detections, [desired.ids[d.target] for d in seen],
                                 np.array([d.bearing_body for d in seen]).reshape(-1, 3),
                                 [d.distance_m for d in seen], now))

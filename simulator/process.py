@@ -31,7 +31,12 @@ from protocol import keys
 from protocol import messages as m
 from simulator.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
 from simulator.px4_modes import RateSetpoint
-from simulator.sensors import DETECTION_RANGE_NOISE, emulate_bearings, emulate_detections
+from simulator.sensors import (
+    DETECTION_RANGE_NOISE,
+    by_observer,
+    emulate_bearings,
+    emulate_detections,
+)
 from simulator.setpoint_match import CommandRecord, Match, Setpoint, SetpointMatcher
 from simulator.stats import SimStats, percentile
 from simulator.world import SimulatedSwarm
@@ -242,13 +247,11 @@ class SimProcess:
                                     dropout=o.dropout, fov_deg=o.fov_deg, rng=self.rng,
                                     stamp_s=now)
         crashed = swarm.crashed()
-        by_observer: dict[int, list] = {}
-        for x in measured:
-            by_observer.setdefault(x.observer, []).append(x)
+        own_of = by_observer(measured)
         detected = self._detections(indices, sigma if o.noise else 0.0, now)
         ids, publishers, biases = self.ids, self._publishers["bearings"], self._biases
         for index, sensed in zip(indices.tolist(), swarm.sensed_states(indices), strict=True):
-            own = by_observer.get(index, ())
+            own = own_of.get(index, [])
             targets = tuple(ids[x.target] for x in own)
             state = apply_yaw_bias(sensed, float(biases[index]))
             q = state.quaternion
@@ -276,8 +279,9 @@ class SimProcess:
                                   rng=self.detection_rng, stamp_s=now,
                                   observers=indices)
         out: dict[int, dict[str, object]] = {}
+        seen_by = by_observer(seen)
         for index in indices.tolist():
-            mine = [d for d in seen if d.observer == index]
+            mine = seen_by.get(index, [])
             out[index] = {"detected": tuple(ids[d.target] for d in mine),
                           "detected_bearings": np.array([d.bearing_body for d in mine]
                                                         ).reshape(-1, 3),

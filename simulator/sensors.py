@@ -20,6 +20,9 @@ times (1 + DETECTION_RANGE_NOISE * N(0, 1)).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Protocol, TypeVar
+
 import numpy as np
 
 from formation.bearings import edge_bearings
@@ -27,6 +30,23 @@ from formation.quaternion import quat_multiply, quat_to_rotation, wrap_angle, ya
 from formation.types import BearingMeasurement, Detection
 
 NOISE_SHAPES = ("gaussian", "uniform")
+
+
+class _Observed(Protocol):
+    @property
+    def observer(self) -> int: ...
+
+
+_O = TypeVar("_O", bound=_Observed)
+
+
+def by_observer(measurements: Iterable[_O]) -> dict[int, list[_O]]:
+    """Bearings or detections grouped by their observer's row, each group in the order
+    given (an observer with none has no entry)."""
+    groups: dict[int, list[_O]] = {}
+    for measurement in measurements:
+        groups.setdefault(measurement.observer, []).append(measurement)
+    return groups
 
 
 def draw_noise(rng: np.random.Generator, scale: float | np.ndarray, size: tuple[int, ...],

@@ -92,3 +92,18 @@ def test_yaw_estimates_add_per_agent_bias():
                                atol=1e-12)
     noisy = yaw_estimates(QUATERNIONS, bias, noise_sigma_rad=0.01, rng=np.random.default_rng(2))
     assert 0.0 < np.abs(noisy - got).max() < 0.05
+
+
+def test_by_observer_groups_bearings_and_detections_in_their_order() -> None:
+    from simulator.sensors import by_observer, emulate_bearings, emulate_detections
+
+    positions = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.1, 1.0], [0.0, 1.0, 1.0]])
+    quaternions = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    edges = np.array([[0, 1], [2, 0], [0, 3], [2, 1]])
+    measured = emulate_bearings(positions, quaternions, edges)
+    groups = by_observer(measured)
+    assert sorted(groups) == [0, 2]
+    assert [m.target for m in groups[0]] == [1, 3] and [m.target for m in groups[2]] == [0, 1]
+    seen = emulate_detections(positions, quaternions, 120.0, range_noise=0.0)
+    assert by_observer(seen) == {o: [d for d in seen if d.observer == o]
+                                 for o in dict.fromkeys(d.observer for d in seen)}
