@@ -281,10 +281,11 @@ class AgentCore:
                                        self._state.value.quaternion)
         self.detections.add(targets, directions, distances_m, stamp_s)
 
-    def on_neighbour_detection_ranges(self, observer: int, ranges: dict[int, tuple[float, float]]
-                                      ) -> None:
-        """Another camera's ranges (CameraDetections.fresh_ranges of its agent)."""
-        self.detections.add_seen_by(observer, self.agent_id, ranges)
+    def on_neighbour_detections(self, observer: int,
+                                seen: dict[int, tuple[np.ndarray, float, float]]) -> None:
+        """Another camera's fresh detections (CameraDetections.fresh of its agent: target ->
+        (direction in its yaw frame, range, stamp))."""
+        self.detections.add_observer(observer, self.agent_id, seen)
 
     def on_neighbour_yaw(self, agent_id: int, yaw_rad: float, stamp_s: float) -> None:
         self._rejoin_if_newer(agent_id, stamp_s)
@@ -556,6 +557,14 @@ class AgentCore:
                 if j != self.agent_id and distance > 0.0:
                     found[j] = (distance, turn @ (position - own) / distance)
         now_s = self._state.stamp_s if self._state is not None else -math.inf
+        if self.detections.relayed:  # what another camera sees of this agent and of j
+            turns = {k: t for k in self.detections.relayed
+                     if (t := self.relative_yaw(k, now_s)) is not None}
+            for j, offset in self.detections.relayed_offsets(self.agent_id, turns,
+                                                             now_s).items():
+                distance = float(np.linalg.norm(offset))
+                if distance > 0.0:
+                    found[j] = (distance, offset / distance)
         for j, (direction, distance, _) in self.detections.fresh(now_s).items():
             found[j] = (distance, direction)  # measured now: before the shape's estimate
         others = sorted((distance, j, direction) for j, (distance, direction) in found.items()

@@ -1,9 +1,11 @@
 """The camera's detections (docs/math.md item 21): every vehicle the agent's camera sees,
-with a range from its apparent size, and the ranges other cameras measured of this agent.
+with a range from its apparent size, and what the other cameras detect.
 
 AgentCore owns one; the agent process (SimBearings.detected*, AgentBearings.ranges*) and
 the lock-step flight (campaign/flight.py) feed it. A range is the same from both ends, so
-a neighbour's camera's range of this agent serves as this agent's range of it.
+a neighbour's camera's range of this agent serves as this agent's range of it. And a camera
+that sees this agent and another vehicle places that vehicle relative to this one (the
+relay, `relayed_offsets`), though neither of the two sees the other.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ class CameraDetections:
     """Target -> (direction in the yaw frame, range m, stamp s) of this camera."""
     seen_by: dict[int, tuple[float, float]] = field(default_factory=dict)
     """Observer -> (range m, stamp s) of this agent by that agent's camera."""
+    relayed: dict[int, dict[int, tuple[np.ndarray, float, float]]] = field(default_factory=dict)
+    """Observer k -> its camera's fresh detections as it published them: target ->
+    (direction in k's yaw frame, range m, stamp s)."""
 
     def add(self, targets: list[int], directions_yaw: np.ndarray, distances_m: list[float],
             stamp_s: float) -> None:
@@ -33,21 +38,42 @@ class CameraDetections:
                 self.seen[int(target)] = (np.asarray(direction, float), float(distance),
                                           stamp_s)
 
-    def add_seen_by(self, observer: int, own_id: int,
-                    ranges: dict[int, tuple[float, float]]) -> None:
-        """Another camera's ranges (`fresh_ranges` of its agent): the one of `own_id` is
-        kept; a non-finite or non-positive one is refused (the last one stays)."""
-        mine = ranges.get(own_id)
-        if mine is not None and math.isfinite(mine[0]) and mine[0] > 0:
-            self.seen_by[observer] = (float(mine[0]), float(mine[1]))
+    def add_observer(self, observer: int, own_id: int,
+                     seen: dict[int, tuple[np.ndarray, float, float]]) -> None:
+        """Another camera's detections (`fresh` of its agent): its range of `own_id` is kept
+        as this agent's range of it, and all of them for the relay. A non-finite or
+        non-positive range is refused (for its range: the last one stays)."""
+        valid = {int(j): (np.asarray(d, float), float(r), float(t))
+                 for j, (d, r, t) in seen.items()
+                 if math.isfinite(r) and r > 0 and np.all(np.isfinite(d))}
+        if own_id in valid:
+            self.seen_by[observer] = valid[own_id][1:]
+        self.relayed[observer] = valid
+
+    def relayed_offsets(self, own_id: int, relative_yaw: dict[int, float], now_s: float
+                        ) -> dict[int, np.ndarray]:
+        """Target -> its position minus this agent's, in this agent's yaw frame, from an
+        observer k whose camera sees both (fresh): Rz(psi_k - psi_i) (d_kj b_kj - d_ki b_ki),
+        with b the directions in k's yaw frame and psi_k - psi_i from `relative_yaw`. The
+        first observer that places a target is kept."""
+        from formation.quaternion import rot_z
+
+        out: dict[int, np.ndarray] = {}
+        for k, seen in self.relayed.items():
+            mine = seen.get(own_id)
+            turn = relative_yaw.get(k)
+            if mine is None or turn is None or not self._fresh(mine[2], now_s):
+                continue
+            me_from_k = mine[0] * mine[1]
+            for j, (direction, distance, stamp) in seen.items():
+                if j == own_id or not self._fresh(stamp, now_s):
+                    continue
+                out.setdefault(j, rot_z(turn) @ (direction * distance - me_from_k))
+        return out
 
     def fresh(self, now_s: float) -> dict[int, tuple[np.ndarray, float, float]]:
         """Target -> (direction in the yaw frame, range m, stamp s) of the fresh detections."""
         return {j: entry for j, entry in self.seen.items() if self._fresh(entry[2], now_s)}
-
-    def fresh_ranges(self, now_s: float) -> dict[int, tuple[float, float]]:
-        """Target -> (range m, stamp s) of this camera's fresh detections, to publish."""
-        return {j: (d, t) for j, (_, d, t) in self.fresh(now_s).items()}
 
     def detected(self, target: int, now_s: float) -> tuple[np.ndarray, float] | None:
         """This camera's fresh detection of `target`: (direction in the yaw frame, range)."""

@@ -220,9 +220,10 @@ class AgentProcess:
                                             np.asarray(msg.bearings),
                                             list(msg.measured_stamp_s))
             if msg.ranges_of:
-                self.core.on_neighbour_detection_ranges(agent_id, {
-                    j: (float(r), float(t)) for j, r, t in
-                    zip(msg.ranges_of, msg.ranges_m, msg.ranges_stamp_s)})
+                self.core.on_neighbour_detections(agent_id, {
+                    j: (direction, float(r), float(t)) for j, direction, r, t in
+                    zip(msg.ranges_of, msg.ranges_directions, msg.ranges_m,
+                        msg.ranges_stamp_s)})
 
     def _on_neighbour_plan(self, msg: m.AgentTrajectory, key: str) -> None:
         """A neighbour's NMPC plan, stamped when it was published (the solve's time)."""
@@ -429,15 +430,16 @@ class AgentProcess:
             targets = tuple(sorted(bearings))
             with self._lock:
                 stamps = self.core.bearing_stamps(list(targets))
-                ranges = self.core.detections.fresh_ranges(now)
-            ranges_of = tuple(sorted(ranges))
+                seen = self.core.detections.fresh(now)
+            ranges_of = tuple(sorted(seen))
             self._publish["bearings"].put(
                 agent_id=self.id, yaw_rad=yaw_rad,
                 yaw_rate_rad_s=float(state.rates_body_rad_s[2]), targets=targets,
                 bearings=np.array([bearings[j] for j in targets]).reshape(-1, 3),
                 measured_stamp_s=np.array(stamps, float), ranges_of=ranges_of,
-                ranges_m=np.array([ranges[j][0] for j in ranges_of]),
-                ranges_stamp_s=np.array([ranges[j][1] for j in ranges_of]))
+                ranges_m=np.array([seen[j][1] for j in ranges_of]),
+                ranges_stamp_s=np.array([seen[j][2] for j in ranges_of]),
+                ranges_directions=np.array([seen[j][0] for j in ranges_of]).reshape(-1, 3))
         every_status = max(int(self.config.rate_hz / self.config.status_hz), 1)
         if self.steps % every_status == 0:
             self.publish_status(now, step, bearings, reference)

@@ -243,16 +243,15 @@ def deliver_measurements(cores: list[AgentCore], swarm: SimulatedSwarm, desired:
         bearings = np.array([published[j] for j in targets]).reshape(-1, 3)
         lost = (loss_rng.random(len(cores)) < setup.neighbour_loss if loss_rng is not None
                 else None)
-        ranges = publisher.detections.fresh_ranges(now) if setup.camera_detections else None
+        seen = publisher.detections.fresh(now) if setup.camera_detections else None
         for other, core in enumerate(cores):
             if other == index or (lost is not None and lost[other]):
                 continue
             radio.send(now, partial(core.on_neighbour_yaw, publisher.agent_id, yaw, now))
             radio.send(now, partial(core.on_neighbour_bearings, publisher.agent_id, targets,
                                     bearings, stamps))
-            if ranges is not None:
-                radio.send(now, partial(core.on_neighbour_detection_ranges, publisher.agent_id,
-                                        ranges))
+            if seen is not None:
+                radio.send(now, partial(core.on_neighbour_detections, publisher.agent_id, seen))
     if radio.delay_s == 0.0:
         radio.deliver_due(now)
     return len(desired.edges) - len(measurements)

@@ -59,7 +59,7 @@ class SwarmObserver:
         self.solve_ms: dict[int, list[float]] = defaultdict(list)
         self.modes: dict[int, str] = {}
         self.errors: list[tuple[float, float]] = []
-        self.commands: list[tuple[float, str, str]] = []
+        self.gs_commands: list[tuple[float, str, str]] = []
         """(wall time received, command, target) of every ground-station command."""
         self.start_s: float | None = None
         self.end_s: float | None = None
@@ -70,7 +70,7 @@ class SwarmObserver:
         bus.subscribe(keys.expr(swarm, keys.Kind.AGENT_STATUS), m.AgentStatus, self._status)
         bus.subscribe(keys.sim_mocap(swarm), m.MocapFrame, self._mocap)
         bus.subscribe(keys.gs_formation(swarm), m.FormationRef, self._formation)
-        bus.subscribe(keys.gs_command(swarm), m.Command, self._command)
+        bus.subscribe(keys.gs_command(swarm), m.Command, self._gs_command)
 
     def _formation(self, msg: m.FormationRef, _key: str) -> None:
         """The ground station republishes its formation at 1 Hz; rebuild on a new revision."""
@@ -80,9 +80,9 @@ class SwarmObserver:
         with self._lock:
             self.target, self._formation_version = target, msg.version
 
-    def _command(self, msg: m.Command, _key: str) -> None:
+    def _gs_command(self, msg: m.Command, _key: str) -> None:
         with self._lock:
-            self.commands.append((time.time(), msg.command, str(msg.target)))
+            self.gs_commands.append((time.time(), msg.command, str(msg.target)))
 
     def flight_commands(self) -> list[tuple[float, str, str]]:
         """(t since start, command, target) of the ground station's commands from the start
@@ -92,7 +92,7 @@ class SwarmObserver:
                 return []
             end = self.end_s or float("inf")
             return [(round(t - self.start_s, 3), command, target)
-                    for t, command, target in self.commands
+                    for t, command, target in self.gs_commands
                     if self.start_s <= t <= end and command != "start"]
 
     def _join(self, key: str) -> None:

@@ -25,7 +25,10 @@ _VERSION_HINT = {4: "schema 4 sent a vehicle's state and bearings as two message
                     "(VehicleStateMsg on sim/<id>/state, SimBearings); schema 5 sends one "
                     "SimBearings with the state",
                 5: "schema 5 had no camera detections (SimBearings.detected*, "
-                   "AgentBearings.ranges*); schema 6 adds them, empty unless in use"}
+                   "AgentBearings.ranges*); schema 6 adds them, empty unless in use",
+                6: "schema 6 shared an agent's camera ranges without their directions; "
+                   "schema 7 adds AgentBearings.ranges_directions (the relay of what a "
+                   "third camera sees)"}
 
 
 def encode(msg: Message) -> bytes:

@@ -24,7 +24,7 @@ import numpy as np
 from protocol.errors import ProtocolError
 from protocol.fields import ID, Array, Bool, Edges, Float, FloatMap, Ids, Int, Spec, Str
 
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 """2: AgentStatus carries the vehicle's mode, offboard state and counters (and the agent
 loop's slipped time). 3: AgentBearings carries the agent's yaw and yaw rate (AgentYaw and the
 agent/<id>/yaw key are gone: one message per agent per tick for its neighbours); AgentStatus
@@ -108,6 +108,19 @@ def _empty_values() -> np.ndarray:
 
 EMPTY_VALUES = np.zeros(0)
 EMPTY_VALUES.setflags(write=False)
+
+
+NO_ROWS = np.zeros((0, 3))
+"""An empty (None, 3) array field's default (no detections)."""
+NO_ROWS.setflags(write=False)
+
+
+def _no_rows() -> np.ndarray:
+    return NO_ROWS
+
+
+def _rows(spec: Array) -> Any:
+    return field(metadata={"spec": spec}, repr=False, default_factory=_no_rows)
 
 
 _M = TypeVar("_M", bound="Message")
@@ -275,14 +288,18 @@ class AgentBearings(Message):
     ranges_of: tuple[int, ...] = _f(Ids(MAX_AGENTS), default=())
     """Schema 6: the agents its camera detects (SimBearings.detected), with ranges_m[k] (m,
     > 0) measured at ranges_stamp_s[k]; a range is the same from both ends, so the detected
-    agent may use it as its own d_hat (docs/math.md item 21). Empty without detections."""
+    agent may use it as its own d_hat (docs/math.md item 21). Schema 7: and the direction to
+    each, ranges_directions[k] (unit, agent_id's yaw frame), so that a vehicle this camera
+    sees with the receiver is placed relative to it (the relay). Empty without detections."""
     ranges_m: np.ndarray = _empty(Array((None,), limit=POSITION, max_rows=MAX_AGENTS))
     ranges_stamp_s: np.ndarray = _empty(Array((None,), limit=1e10, lo=0.0, max_rows=MAX_AGENTS))
+    ranges_directions: np.ndarray = _rows(Array((None, 3), unit=True, max_rows=MAX_AGENTS))
 
     def _validate(self) -> None:
         _lengths(self, "targets", "bearings", "measured_stamp_s")
-        if self.ranges_of or len(self.ranges_m) or len(self.ranges_stamp_s):
-            _lengths(self, "ranges_of", "ranges_m", "ranges_stamp_s")
+        if self.ranges_of or len(self.ranges_m) or len(self.ranges_stamp_s) \
+                or len(self.ranges_directions):
+            _lengths(self, "ranges_of", "ranges_m", "ranges_stamp_s", "ranges_directions")
             _positive(self, "ranges_m")
         if self.agent_id in self.targets or self.agent_id in self.ranges_of:
             raise ProtocolError("AgentBearings: an agent cannot measure itself")
@@ -356,19 +373,6 @@ class AgentTrajectory(Message):
 NO_STATE = EMPTY_VALUES
 """SimBearings' state fields when the sender has no onboard state (the mocap bridge)."""
 _state = _empty
-
-
-NO_ROWS = np.zeros((0, 3))
-"""An empty (None, 3) array field's default (no detections)."""
-NO_ROWS.setflags(write=False)
-
-
-def _no_rows() -> np.ndarray:
-    return NO_ROWS
-
-
-def _rows(spec: Array) -> Any:
-    return field(metadata={"spec": spec}, repr=False, default_factory=_no_rows)
 
 
 def _positive(msg: Message, name: str) -> None:

@@ -113,10 +113,11 @@ def test_the_range_a_neighbours_camera_measured_is_used_both_ways(
         avoiding_nmpc: BearingNmpc) -> None:
     """0 does not see 1, but 1's camera sees 0 and shares the range."""
     core = _core(avoiding_nmpc)
-    core.on_neighbour_detection_ranges(1, {0: (1.6, NOW_S), 2: (4.0, NOW_S)})
+    ahead = np.array([1.0, 0.0, 0.0])
+    core.on_neighbour_detections(1, {0: (-ahead, 1.6, NOW_S), 2: (ahead, 4.0, NOW_S)})
     assert core.step(NOW_S).mode is StepMode.FLYING
     assert core.slot_assignment["own"] == [(1, 1.6)]
-    core.on_neighbour_detection_ranges(1, {0: (math.nan, NOW_S)})  # refused, the last kept
+    core.on_neighbour_detections(1, {0: (-ahead, math.nan, NOW_S)})  # refused, the last kept
     core.step(NOW_S)
     assert core.slot_assignment["own"] == [(1, 1.6)]
 
@@ -138,3 +139,44 @@ def test_camera_detections_need_a_camera(tmp_path: Path) -> None:
     sim = subprocess.run([sys.executable, "-m", "launcher", "sim", "--camera-detections", "on",
                           "--duration", "0.1"], capture_output=True, text=True, timeout=120)
     assert sim.returncode == 2 and "--fov-deg" in sim.stdout + sim.stderr
+
+
+def test_a_relayed_detection_places_the_vehicle_a_third_camera_sees() -> None:
+    """CameraDetections.relayed_offsets against the world geometry: observer k sees i and j;
+    the offset of j from i in i's yaw frame is Rz(psi_i)^T (p_j - p_i), whatever the yaws."""
+    from agent.detections import CameraDetections
+    from formation.quaternion import rot_z
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        p_i, p_j, p_k = rng.normal(0.0, 2.0, (3, 3))
+        psi_i, psi_k = rng.uniform(-math.pi, math.pi, 2)
+        seen_by_k = {}
+        for target, p in ((0, p_i), (2, p_j)):
+            delta_yaw_k = rot_z(psi_k).T @ (p - p_k)
+            distance = float(np.linalg.norm(delta_yaw_k))
+            seen_by_k[target] = (delta_yaw_k / distance, distance, NOW_S)
+        detections = CameraDetections(max_age_s=0.3)
+        detections.add_observer(1, 0, seen_by_k)
+        offsets = detections.relayed_offsets(0, {1: float(psi_k - psi_i)}, NOW_S)
+        assert set(offsets) == {2}
+        assert np.allclose(offsets[2], rot_z(psi_i).T @ (p_j - p_i), atol=1e-9)
+        assert detections.range_of(1, NOW_S) == pytest.approx(seen_by_k[0][1])
+        assert detections.relayed_offsets(0, {}, NOW_S) == {}  # no relative yaw: nothing
+        assert detections.relayed_offsets(0, {1: 0.0}, NOW_S + 1.0) == {}  # stale
+
+
+def test_a_vehicle_only_a_third_camera_sees_is_guarded(avoiding_nmpc: BearingNmpc) -> None:
+    """0 sees only 1 (ahead, 2 m); 1's camera sees 0 behind it and 2 beside 0; 0 guards 2 at
+    the relayed distance, once it has 1's yaw (the relative yaw)."""
+    core = _core(avoiding_nmpc)
+    behind, left = np.array([-1.0, 0.0, 0.0]), np.array([-2.0, 0.6, 0.0])
+    relay = {0: (behind, 2.0, NOW_S), 2: (left / np.linalg.norm(left), float(np.linalg.norm(left)),
+                                         NOW_S)}
+    core.on_neighbour_detections(1, relay)
+    core.step(NOW_S)
+    assert core.slot_assignment["guarded"] == []  # 1's yaw unknown: the relay cannot turn
+    core.on_neighbour_yaw(1, 0.0, NOW_S)
+    core.step(NOW_S)
+    guarded = core.slot_assignment["guarded"]
+    assert [j for j, _ in guarded] == [2] and guarded[0][1] == pytest.approx(0.6)

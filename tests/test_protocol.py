@@ -72,7 +72,7 @@ SAMPLES: list[Message] = [
                 [0.1, 0.2, 0.3], [1.0, 0, 0], [0, 0, 9.81], True, (1, 5),
                 np.stack([unit(1, 1, 0), unit(1, -0.2, 0.1)]), [1.3, 4.0], **hdr("sim")),
     AgentBearings(3, 0.3, -0.1, (1,), unit(1, 0, 0)[None], [T0 - 0.02], (1, 5), [1.3, 4.0],
-                  [T0 - 0.02, T0 - 0.02], **hdr()),
+                  [T0 - 0.02, T0 - 0.02], np.stack([unit(1, 0, 0), unit(1, 0.5, 0)]), **hdr()),
     VehicleCommand(3, 14.7, [0.0, 0.1, -0.2], T0, T0 - 0.02, **hdr()),
     MocapFrame((0, 1), [[0, 0, 1.5], [1, 0, 1.5]], [0.0, 1.0], (2,), **hdr("sim")),
     FormationRef(2, "triangle", (0, 1, 2), ((0, 1), (1, 2), (2, 0)),
@@ -115,7 +115,9 @@ def test_bad_detections_are_refused(changes: dict) -> None:
         SimBearings(**{**values, **changes})
     shared = next(m for m in SAMPLES if isinstance(m, AgentBearings) and m.ranges_of)
     values = {name: getattr(shared, name) for name, _ in AgentBearings.field_specs()}
-    for bad in ({"ranges_of": (3, 5)}, {"ranges_m": [1.3, 0.0]}, {"ranges_stamp_s": [T0]}):
+    for bad in ({"ranges_of": (3, 5)}, {"ranges_m": [1.3, 0.0]}, {"ranges_stamp_s": [T0]},
+                {"ranges_directions": [[1.0, 0.0, 0.0]]},
+                {"ranges_directions": [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]}):
         with pytest.raises(ProtocolError):
             AgentBearings(**{**values, **bad})
 

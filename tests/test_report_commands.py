@@ -30,10 +30,10 @@ def test_the_observer_keeps_the_ground_stations_commands_in_flight() -> None:
         observer = SwarmObserver(observer_bus, load_formation(resolve_formation("fig4-3")))
         command = gs_bus.publisher(keys.gs_command(swarm), m.Command)
         deadline = time.monotonic() + 10.0
-        while not observer.commands and time.monotonic() < deadline:  # until routed
+        while not observer.gs_commands and time.monotonic() < deadline:  # until routed
             command.put(command="start", target="all")
             time.sleep(0.05)
-        assert observer.commands, "no command reached the observer"
+        assert observer.gs_commands, "no command reached the observer"
         assert observer.flight_commands() == []  # before the flight: nothing
         observer.start_s = time.time()
         command.put(command="start", target="all")  # the ground station's own start

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 from formation.metrics import THRESHOLD_DEG
+from formation.quaternion import rot_z
 from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmReport
 from protocol import SCHEMA_VERSION, keys
@@ -150,7 +152,8 @@ def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
     """camera4 with a 120 deg body camera, both constraints, the search and
     `--camera-detections on` in the simulator (docs/math.md item 21): its sensor frames
     carry detections with ranges near the true distances, every agent shares ranges in its
-    AgentBearings, and the formation flies without a contact. About 40 s (a 15 s flight)."""
+    AgentBearings with their directions (schema 7, the relay) near the true ones, and the
+    formation flies without a contact. About 40 s (a 15 s flight)."""
     from protocol import messages as m
 
     spec = load_formation(resolve_formation("tests/data/camera4.toml"))
@@ -163,9 +166,22 @@ def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
     shared: list[m.AgentBearings] = []
     ratios: list[float] = []
     truth: dict[int, np.ndarray] = {}
+    yaws: dict[int, float] = {}
+    direction_errors_deg: list[float] = []
 
     def on_mocap(msg: m.MocapFrame, _key: str) -> None:
         truth.update(zip(msg.ids, np.asarray(msg.positions)))
+        yaws.update(zip(msg.ids, np.asarray(msg.yaws, float)))
+
+    def on_shared(msg: m.AgentBearings, _key: str) -> None:
+        shared.append(msg)
+        k = msg.agent_id
+        for j, direction in zip(msg.ranges_of, msg.ranges_directions):
+            if j in truth and k in truth:  # the yaw-frame direction, turned to the world's
+                world = rot_z(yaws[k]) @ direction
+                delta = truth[j] - truth[k]
+                direction_errors_deg.append(math.degrees(math.acos(float(np.clip(
+                    world @ delta / np.linalg.norm(delta), -1.0, 1.0)))))
 
     def on_frame(msg: m.SimBearings, _key: str) -> None:
         frames.append(msg)
@@ -178,7 +194,7 @@ def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
         for i in spec.ids:
             watcher.bus.subscribe(keys.sim_bearings("default", i), m.SimBearings, on_frame)
             watcher.bus.subscribe(keys.agent_bearings("default", i), m.AgentBearings,
-                                  lambda msg, _k: shared.append(msg))
+                                  on_shared)
         watcher.wait_until(lambda: len(frames) > 200 and len(shared) > 200, 10,
                            "sensor frames and agents' bearings")
         swarm.proc.wait(90)
@@ -188,6 +204,8 @@ def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
     assert all(f.frame == "body" and np.all(f.detected_ranges_m > 0) for f in with_detections)
     assert len(ratios) > 100 and 0.9 < float(np.median(ratios)) < 1.1  # 10 % noise, 30 Hz truth
     assert {msg.agent_id for msg in shared if msg.ranges_of} == set(spec.ids)
+    assert len(direction_errors_deg) > 100 and float(np.median(direction_errors_deg)) < 5.0, \
+        np.percentile(direction_errors_deg, [50, 90])
     assert report.collisions == () and report.crashed == (), (report.collisions,
                                                               report.crashed)
     assert set(report.exit_codes.values()) == {0}, report.exit_codes
