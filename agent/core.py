@@ -19,7 +19,7 @@ from agent.bearing_age import (
     bearing_brought_to_now,
     observed_bearing_brought_to_now,
 )
-from agent.detections import CameraDetections
+from agent.detections import CameraDetections, guard_distance
 from agent.fallback import braking_hover_command, level_hover_command
 from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
@@ -560,11 +560,11 @@ class AgentCore:
         if self.detections.relayed:  # what another camera sees of this agent and of j
             turns = {k: t for k in self.detections.relayed
                      if (t := self.relative_yaw(k, now_s)) is not None}
-            for j, offset in self.detections.relayed_offsets(self.agent_id, turns,
-                                                             now_s).items():
+            for j, (offset, sigma) in self.detections.relayed_offsets(self.agent_id, turns,
+                                                                      now_s).items():
                 distance = float(np.linalg.norm(offset))
                 if distance > 0.0:
-                    found[j] = (distance, offset / distance)
+                    found[j] = (guard_distance(distance, sigma), offset / distance)
         for j, (direction, distance, _) in self.detections.fresh(now_s).items():
             found[j] = (distance, direction)  # measured now: before the shape's estimate
         others = sorted((distance, j, direction) for j, (distance, direction) in found.items()

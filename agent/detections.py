@@ -15,6 +15,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+RANGE_SIGMA = 0.1
+"""The relative standard deviation assumed of a detection's range (the emulated detector's,
+simulator.sensors.DETECTION_RANGE_NOISE; an onboard detector states its own)."""
+
+
+def guard_distance(distance_m: float, sigma_m: float) -> float:
+    """A relayed vehicle's distance to guard: two standard deviations short of the estimate
+    (an overestimate lets a pair close), never below half of it."""
+    return max(distance_m - 2.0 * sigma_m, 0.5 * distance_m)
+
 
 @dataclass
 class CameraDetections:
@@ -51,14 +61,15 @@ class CameraDetections:
         self.relayed[observer] = valid
 
     def relayed_offsets(self, own_id: int, relative_yaw: dict[int, float], now_s: float
-                        ) -> dict[int, np.ndarray]:
+                        ) -> dict[int, tuple[np.ndarray, float]]:
         """Target -> its position minus this agent's, in this agent's yaw frame, from an
         observer k whose camera sees both (fresh): Rz(psi_k - psi_i) (d_kj b_kj - d_ki b_ki),
-        with b the directions in k's yaw frame and psi_k - psi_i from `relative_yaw`. The
-        first observer that places a target is kept."""
+        with b the directions in k's yaw frame and psi_k - psi_i from `relative_yaw`, and the
+        standard deviation of its length from the two ranges' errors,
+        RANGE_SIGMA sqrt(r_ki^2 + r_kj^2). The first observer that places a target is kept."""
         from formation.quaternion import rot_z
 
-        out: dict[int, np.ndarray] = {}
+        out: dict[int, tuple[np.ndarray, float]] = {}
         for k, seen in self.relayed.items():
             mine = seen.get(own_id)
             turn = relative_yaw.get(k)
@@ -68,7 +79,8 @@ class CameraDetections:
             for j, (direction, distance, stamp) in seen.items():
                 if j == own_id or not self._fresh(stamp, now_s):
                     continue
-                out.setdefault(j, rot_z(turn) @ (direction * distance - me_from_k))
+                sigma = RANGE_SIGMA * math.hypot(mine[1], distance)
+                out.setdefault(j, (rot_z(turn) @ (direction * distance - me_from_k), sigma))
         return out
 
     def fresh(self, now_s: float) -> dict[int, tuple[np.ndarray, float, float]]:

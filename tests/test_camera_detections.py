@@ -160,7 +160,9 @@ def test_a_relayed_detection_places_the_vehicle_a_third_camera_sees() -> None:
         detections.add_observer(1, 0, seen_by_k)
         offsets = detections.relayed_offsets(0, {1: float(psi_k - psi_i)}, NOW_S)
         assert set(offsets) == {2}
-        assert np.allclose(offsets[2], rot_z(psi_i).T @ (p_j - p_i), atol=1e-9)
+        offset, sigma = offsets[2]
+        assert np.allclose(offset, rot_z(psi_i).T @ (p_j - p_i), atol=1e-9)
+        assert sigma == pytest.approx(0.1 * math.hypot(seen_by_k[0][1], seen_by_k[2][1]))
         assert detections.range_of(1, NOW_S) == pytest.approx(seen_by_k[0][1])
         assert detections.relayed_offsets(0, {}, NOW_S) == {}  # no relative yaw: nothing
         assert detections.relayed_offsets(0, {1: 0.0}, NOW_S + 1.0) == {}  # stale
@@ -168,7 +170,8 @@ def test_a_relayed_detection_places_the_vehicle_a_third_camera_sees() -> None:
 
 def test_a_vehicle_only_a_third_camera_sees_is_guarded(avoiding_nmpc: BearingNmpc) -> None:
     """0 sees only 1 (ahead, 2 m); 1's camera sees 0 behind it and 2 beside 0; 0 guards 2 at
-    the relayed distance, once it has 1's yaw (the relative yaw)."""
+    the relayed distance less two standard deviations (never below half of it), once it has
+    1's yaw (the relative yaw)."""
     core = _core(avoiding_nmpc)
     behind, left = np.array([-1.0, 0.0, 0.0]), np.array([-2.0, 0.6, 0.0])
     relay = {0: (behind, 2.0, NOW_S), 2: (left / np.linalg.norm(left), float(np.linalg.norm(left)),
@@ -179,4 +182,6 @@ def test_a_vehicle_only_a_third_camera_sees_is_guarded(avoiding_nmpc: BearingNmp
     core.on_neighbour_yaw(1, 0.0, NOW_S)
     core.step(NOW_S)
     guarded = core.slot_assignment["guarded"]
-    assert [j for j, _ in guarded] == [2] and guarded[0][1] == pytest.approx(0.6)
+    sigma = 0.1 * math.hypot(2.0, float(np.linalg.norm(left)))  # the two ranges' errors
+    expected = max(0.6 - 2.0 * sigma, 0.3)  # 0.6 m away, guarded two sigmas short of it
+    assert [j for j, _ in guarded] == [2] and guarded[0][1] == pytest.approx(expected)
