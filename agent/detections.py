@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from formation.quaternion import rot_z
+
 RANGE_SIGMA = 0.1
 """The relative standard deviation assumed of a detection's range (the emulated detector's,
 simulator.sensors.DETECTION_RANGE_NOISE; an onboard detector states its own)."""
@@ -67,8 +69,6 @@ class CameraDetections:
         with b the directions in k's yaw frame and psi_k - psi_i from `relative_yaw`, and the
         standard deviation of its length from the two ranges' errors,
         RANGE_SIGMA sqrt(r_ki^2 + r_kj^2). The first observer that places a target is kept."""
-        from formation.quaternion import rot_z
-
         out: dict[int, tuple[np.ndarray, float]] = {}
         for k, seen in self.relayed.items():
             mine = seen.get(own_id)

@@ -60,7 +60,9 @@ class SwarmObserver:
         self.modes: dict[int, str] = {}
         self.errors: list[tuple[float, float]] = []
         self.gs_commands: list[tuple[float, str, str]] = []
-        """(wall time received, command, target) of every ground-station command."""
+        """(wall time received, command, target) of every new ground-station command."""
+        self._last_gs_command: dict[str, str] = {}
+        """Target -> the last command to it (a repeat of it is not new)."""
         self.start_s: float | None = None
         self.end_s: float | None = None
         """When the flight ended (the launcher began stopping the swarm)."""
@@ -81,8 +83,13 @@ class SwarmObserver:
             self.target, self._formation_version = target, msg.version
 
     def _gs_command(self, msg: m.Command, _key: str) -> None:
+        """A ground-station command, unless it repeats the last one to the same target (the
+        ground station repeats its latest mode command at 1 Hz for late joiners)."""
+        entry = (msg.command, str(msg.target))
         with self._lock:
-            self.gs_commands.append((time.time(), msg.command, str(msg.target)))
+            if self._last_gs_command.get(entry[1]) != entry[0]:
+                self._last_gs_command[entry[1]] = entry[0]
+                self.gs_commands.append((time.time(), *entry))
 
     def flight_commands(self) -> list[tuple[float, str, str]]:
         """(t since start, command, target) of the ground station's commands from the start

@@ -1,6 +1,6 @@
 """The swarm report's gs_commands: the observer (launcher.report.SwarmObserver) records what
 the ground station commands over a real Zenoh session, and the report keeps the in-flight
-ones with their time since the start, the start itself left out."""
+ones with their time since the start, the start itself and repeats left out."""
 
 from __future__ import annotations
 
@@ -38,6 +38,7 @@ def test_the_observer_keeps_the_ground_stations_commands_in_flight() -> None:
         observer.start_s = time.time()
         command.put(command="start", target="all")  # the ground station's own start
         command.put(command="hold", target="all")
+        command.put(command="hold", target="all")  # its 1 Hz repeat: not a new command
         command.put(command="land", target=2)
         deadline = time.monotonic() + 5.0
         while len(observer.flight_commands()) < 2 and time.monotonic() < deadline:
