@@ -20,7 +20,7 @@ from formation.metrics import (
 from formation.spec import FormationSpec
 from protocol import keys
 from protocol import messages as m
-from simulator.stats import SimStats
+from simulator.stats import SimStats, approach_from_json
 from transport.bus import Bus
 
 if TYPE_CHECKING:
@@ -188,6 +188,8 @@ class SwarmReport:
     crashed: tuple[int, ...] | None = None
     collisions: tuple[tuple[float, int, int], ...] | None = None
     """(simulated time s, id, id) of every vehicle-vehicle contact the simulator counted."""
+    closest_approach: tuple[float, int, int, float] | None = None
+    """(simulated time s, id, id, distance m): the closest two vehicles came."""
     sim_overruns: int | None = None
     """The simulator's real-time loop: ticks that ended late, and simulated time dropped."""
     sim_slipped_s: float | None = None
@@ -226,6 +228,7 @@ class SwarmReport:
         if values.get("collisions") is not None:
             values["collisions"] = tuple((float(t), int(a), int(b))
                                          for t, a, b in values["collisions"])
+        values["closest_approach"] = approach_from_json(values.get("closest_approach"))
         return cls(**values)
 
 
@@ -261,6 +264,7 @@ def build_report(observer: SwarmObserver | None, plan: SwarmPlan, sim: SimStats 
         commands_received=sim.commands_received if sim else None,
         failsafes=sim.failsafes if sim else None, crashed=sim.crashed if sim else None,
         collisions=sim.collisions if sim else None,
+        closest_approach=sim.closest_approach if sim else None,
         sim_overruns=sim.overruns if sim else None, sim_slipped_s=sim.slipped_s if sim else None,
         error_series=tuple((t, e) for t, e in series),
         gs_commands=tuple(observer.flight_commands()) if observer else (),

@@ -53,8 +53,19 @@ def report_summary(report: SwarmReport) -> str:
             f"time to 5 deg {'never' if t5 is None else f'{t5:.1f} s'}; command latency "
             f"p50 {report.latency_ms_p50 or 0:.2f} ms p99 {report.latency_ms_p99 or 0:.2f} ms; "
             f"simulator slipped {report.sim_slipped_s or 0:.2f} s"
+            + approach_summary(report)
             + "".join(f"; ground station: {command} ({target}) at {t:.2f} s"
                       for t, command, target in report.gs_commands))
+
+
+def approach_summary(report: SwarmReport) -> str:
+    """The closest approach and every vehicle-vehicle contact, for the summary line."""
+    text = ""
+    if report.closest_approach is not None:
+        t, a, b, distance = report.closest_approach
+        text = f"; closest approach {distance:.2f} m ({a}-{b} at {t:.1f} s)"
+    return text + "".join(f"; contact {a}-{b} at {t:.2f} s"
+                          for t, a, b in report.collisions or ())
 
 
 def check_swarm_realtime_priority(priority: int) -> None:

@@ -351,7 +351,13 @@ class SimProcess:
             crashed=tuple(int(self.ids[k]) for k in np.nonzero(self.swarm.crashed())[0]),
             collisions=tuple((c.time_s, int(self.ids[c.a]), int(self.ids[c.b]))
                              for c in self.swarm.contacts()),
+            closest_approach=self._closest_approach(),
             overruns=loop.overruns, slipped_s=loop.slipped_s * self.options.speed)
+
+    def _closest_approach(self) -> tuple[float, int, int, float] | None:
+        closest = self.swarm.closest_approach()
+        return None if closest is None else (closest.time_s, int(self.ids[closest.a]),
+                                             int(self.ids[closest.b]), closest.distance_m)
 
     def write_stats(self, path: Path) -> None:
         """The stats as JSON, replaced atomically (a reader never sees half a file)."""

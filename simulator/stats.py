@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,8 @@ class SimStats:
     """Ids of the vehicles that crashed."""
     collisions: tuple[tuple[float, int, int], ...] = ()
     """(simulated time s, id, id) of every vehicle-vehicle contact (simulator/world.py)."""
+    closest_approach: tuple[float, int, int, float] | None = None
+    """(simulated time s, id, id, distance m) of the closest two vehicles came."""
     overruns: int = 0
     """Real-time loop ticks that ended after their period (transport.realtime)."""
     slipped_s: float = 0.0
@@ -50,4 +53,13 @@ class SimStats:
         if "collisions" in values:
             values["collisions"] = tuple((float(t), int(a), int(b))
                                          for t, a, b in values["collisions"])
+        values["closest_approach"] = approach_from_json(values.get("closest_approach"))
         return cls(**values)
+
+
+def approach_from_json(raw: Any) -> tuple[float, int, int, float] | None:
+    """A closest approach read back from JSON: (time s, id, id, distance m) or None."""
+    if raw is None:
+        return None
+    t, a, b, d = raw
+    return float(t), int(a), int(b), float(d)

@@ -58,7 +58,8 @@ _MODE_DTYPE = f"U{max(len(mode.value) for mode in CommandMode)}"
 
 @dataclass(frozen=True)
 class Contact:
-    """Two vehicles (indices a < b) came closer than the contact distance at time_s."""
+    """Two vehicles (indices a < b) were distance_m apart at time_s: a contact (closer than
+    the contact distance), or a flight's closest approach (closest_approach())."""
 
     time_s: float
     a: int
@@ -116,6 +117,7 @@ class SimulatedSwarm:
         self._pairs = np.triu_indices(n, 1)
         self._touching = np.zeros(len(self._pairs[0]), bool)
         self._contacts: list[Contact] = []
+        self._closest: Contact | None = None
         self._step_count = 0
         self._requested_s = 0.0
         self.reset_hover(np.zeros((n, 3)) + [0.0, 0.0, 1.0], np.zeros(n))
@@ -141,6 +143,7 @@ class SimulatedSwarm:
         self._on_ground[:] = s[:, 2] <= 0.0
         self._touching[:] = False
         self._contacts.clear()
+        self._closest = None
         self._rate.reset(np.zeros((self.n, 3)))
         self._step_count, self._requested_s = 0, 0.0
 
@@ -240,6 +243,10 @@ class SimulatedSwarm:
         for k in np.flatnonzero(touching & ~self._touching):
             self._contacts.append(Contact(self.time_s, int(a[k]), int(b[k]), float(gaps[k])))
         self._touching = touching
+        nearest = int(np.argmin(gaps)) if len(gaps) else -1
+        if nearest >= 0 and (self._closest is None or gaps[nearest] < self._closest.distance_m):
+            self._closest = Contact(self.time_s, int(a[nearest]), int(b[nearest]),
+                                    float(gaps[nearest]))
 
     def _ground_contact(self) -> None:
         s = self._state
@@ -295,6 +302,10 @@ class SimulatedSwarm:
     def contacts(self) -> list[Contact]:
         """Every vehicle-vehicle collision so far (a pair counts again after it separated)."""
         return list(self._contacts)
+
+    def closest_approach(self) -> Contact | None:
+        """The smallest distance between two vehicles so far (None with one vehicle)."""
+        return self._closest
 
     def sensed_state(self, index: int) -> VehicleState:
         """Noisy onboard estimate of vehicle `index` (sensed_states([index])[0])."""

@@ -17,6 +17,7 @@ import numpy as np
 
 from formation.metrics import error_to_angle_deg, frame_error
 from formation.spec import FormationSpec
+from launcher.report import SwarmReport
 from protocol import keys
 from protocol import messages as m
 from transport.session import open_bus
@@ -121,6 +122,17 @@ class Watcher:
 
     def close(self) -> None:
         self.bus.close()
+
+
+def apart_story(report: SwarmReport) -> str:
+    """Why a flight that should keep its vehicles apart did not: its contacts, crashes, its
+    closest approach and every warning its processes logged (a CI failure says what
+    happened)."""
+    warnings = [line for log in sorted(Path(report.logs).glob("*.log"))
+                for line in log.read_text(errors="replace").splitlines()
+                if " WARNING " in line or " ERROR " in line] if report.logs else []
+    return "\n".join([f"collisions {report.collisions}, crashed {report.crashed}, closest "
+                      f"approach {report.closest_approach}", *warnings[-40:]])
 
 
 @contextlib.contextmanager

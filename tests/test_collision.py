@@ -52,9 +52,33 @@ def test_two_vehicles_flown_into_each_other_collide_once_with_time_and_pair() ->
     assert 0.5 < contact.time_s < 3.0
     gap = np.linalg.norm(swarm.positions_world[0] - swarm.positions_world[1])
     assert gap > 1.0  # flown through each other (no rigid bodies), counted once
+    closest = swarm.closest_approach()
+    assert closest is not None and (closest.a, closest.b) == (0, 1)
+    assert closest.distance_m <= contact.distance_m and closest.time_s >= contact.time_s
     swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 5.0, 5.0]]),
                       np.zeros(3))
-    assert swarm.contacts() == []
+    assert swarm.contacts() == [] and swarm.closest_approach() is None
+
+
+def test_the_closest_approach_is_the_smallest_gap_between_any_two_vehicles() -> None:
+    """Sampled every physics step from the true positions, the smallest gap of the flight is
+    the one the world reports, with its time and pair (here 0 passes 2 about 0.8 m away;
+    the world checks at the start of each inner-loop tick, so one step's sample is left for
+    the next call, and the flight goes on past the pass)."""
+    swarm = SimulatedSwarm(VehicleParams(), 3, physics_dt_s=5e-3, noise=False)
+    swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [3.0, 0.0, 5.0], [1.5, 2.0, 5.0]]), np.zeros(3))
+    swarm.command_velocity_yaw_rate(0, VelocityYawRate(np.array([0.6, 0.4, 0.0]), 0.0))
+    sampled = []
+    for _ in range(1200):
+        swarm.advance(5e-3)
+        p = swarm.positions_world
+        sampled.append(min((float(np.linalg.norm(p[i] - p[j])), swarm.time_s, i, j)
+                           for i, j in ((0, 1), (0, 2), (1, 2))))
+    distance, time_s, a, b = min(sampled)
+    closest = swarm.closest_approach()
+    assert closest is not None and (closest.a, closest.b) == (a, b) == (0, 2)
+    assert closest.distance_m == pytest.approx(distance, abs=1e-9)
+    assert closest.time_s == pytest.approx(time_s, abs=5e-3) and 2.0 < closest.time_s < 5.0
 
 
 def test_sim_stats_carry_collisions_through_json() -> None:

@@ -15,7 +15,8 @@ from simulator.stats import SimStats
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "runtime.md"
 SIM = SimStats(commands_received=1200, failsafes=1, rejected_messages=3, latency_ms_p50=21.0,
-               latency_ms_p99=80.5, crashed=(2,), overruns=4, slipped_s=0.25)
+               latency_ms_p99=80.5, crashed=(2,), collisions=((3.25, 0, 2),),
+               closest_approach=(3.26, 0, 2, 0.21), overruns=4, slipped_s=0.25)
 
 
 def documented_report_keys() -> set[str]:
@@ -32,6 +33,7 @@ def test_sim_stats_round_trip():
     assert SimStats.from_json(SIM.to_json()) == SIM
     raw = json.loads(SIM.to_json())
     assert raw["crashed"] == [2] and raw["slipped_s"] == 0.25
+    assert raw["closest_approach"] == [3.26, 0, 2, 0.21]
     assert SimStats.from_json('{"failsafes": 2, "a_newer_key": 1}') == SimStats(failsafes=2)
 
 
@@ -55,7 +57,9 @@ def test_swarm_report_round_trip_and_documented_keys():
     assert not missing, f"documented keys not in the report: {missing}"
     assert raw["error_series"] == [[0.0, 0.5], [0.1, 0.05]]
     assert raw["gs_commands"] == [[0.45, "hold", "all"]]
-    assert "ground station: hold (all) at 0.45 s" in report_summary(full)
+    summary = report_summary(full)
+    assert "ground station: hold (all) at 0.45 s" in summary
+    assert "closest approach 0.21 m (0-2 at 3.3 s); contact 0-2 at 3.25 s" in summary
 
 
 def test_a_report_without_simulator_stats_has_no_sim_numbers():

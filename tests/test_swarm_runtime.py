@@ -19,7 +19,7 @@ from formation.spec import load_formation, resolve_formation
 from launcher.report import SwarmReport
 from protocol import SCHEMA_VERSION, keys
 from tests.conftest import free_port
-from tests.swarm_observer import flying_swarm, pid_alive
+from tests.swarm_observer import apart_story, flying_swarm, pid_alive
 
 pytestmark = [pytest.mark.serial, pytest.mark.slow]
 SPEC = load_formation(resolve_formation("fig4-3"))
@@ -143,8 +143,7 @@ def test_swarm_with_avoidance_the_shape_and_the_plans_converges_apart(tmp_path):
         swarm.proc.wait(60)
         report = SwarmReport.from_json(swarm.report.read_text())
         assert report.final_error_deg is not None and report.final_error_deg <= THRESHOLD_DEG
-        assert report.collisions == () and report.crashed == (), (report.collisions,
-                                                                  report.crashed)
+        assert report.collisions == () and report.crashed == (), apart_story(report)
         assert set(report.exit_codes.values()) == {0}, report.exit_codes
 
 
@@ -206,7 +205,6 @@ def test_camera_swarm_with_detections_carries_and_shares_ranges(tmp_path):
     assert {msg.agent_id for msg in shared if msg.ranges_of} == set(spec.ids)
     assert len(direction_errors_deg) > 100 and float(np.median(direction_errors_deg)) < 5.0, \
         np.percentile(direction_errors_deg, [50, 90])
-    assert report.collisions == () and report.crashed == (), (report.collisions,
-                                                              report.crashed)
+    assert report.collisions == () and report.crashed == (), apart_story(report)
     assert set(report.exit_codes.values()) == {0}, report.exit_codes
     assert report.final_error_deg is not None and report.final_error_deg <= THRESHOLD_DEG

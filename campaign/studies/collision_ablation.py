@@ -226,23 +226,32 @@ def contact_slots(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
 
 def contact_sightings(spec: Any, contact: tuple[float, int, int], times: np.ndarray,
                       trace: list[tuple[float, np.ndarray, np.ndarray]],
-                      quaternions: list[np.ndarray], fov_deg: float) -> dict[str, int]:
+                      quaternions: list[np.ndarray], fov_deg: float) -> dict[str, Any]:
     """Over the TRACE_BEFORE_S before a contact, in how many steps each camera saw what of the
     pair (true geometry, no noise: the cone and DETECTION_RANGE_M of emulate_detections):
     "a_sees_b", "b_sees_a", and "third_sees_both" (some other vehicle's camera had both in
-    view: what a relay of its detections could tell them), out of "steps"."""
+    view: what a relay of its detections could tell them), out of "steps". And, over the
+    whole flight up to the contact, how long before it each was last so
+    ("a_saw_b_s_before", ...: None if never): what a memory of lost detections could use."""
     t_c, a, b = contact
     i, j = spec.ids.index(a), spec.ids.index(b)
-    window = [k for k, t in enumerate(times) if t_c - TRACE_BEFORE_S <= t <= t_c]
-    counts = {"steps": len(window), "a_sees_b": 0, "b_sees_a": 0, "third_sees_both": 0}
-    for k in window:
+    counts: dict[str, Any] = {"steps": 0, "a_sees_b": 0, "b_sees_a": 0, "third_sees_both": 0}
+    last: dict[str, float | None] = {"a_sees_b": None, "b_sees_a": None,
+                                     "third_sees_both": None}
+    for k in (k for k, t in enumerate(times) if t <= t_c):
         seen = {(d.observer, d.target) for d in emulate_detections(
             trace[k][1], quaternions[k], fov_deg, range_noise=0.0)}
-        counts["a_sees_b"] += (i, j) in seen
-        counts["b_sees_a"] += (j, i) in seen
-        counts["third_sees_both"] += any((o, i) in seen and (o, j) in seen
-                                         for o in range(spec.n) if o not in (i, j))
-    return counts
+        now = {"a_sees_b": (i, j) in seen, "b_sees_a": (j, i) in seen,
+               "third_sees_both": any((o, i) in seen and (o, j) in seen
+                                      for o in range(spec.n) if o not in (i, j))}
+        in_window = times[k] >= t_c - TRACE_BEFORE_S
+        counts["steps"] += in_window
+        for name, yes in now.items():
+            counts[name] += yes and in_window
+            if yes:
+                last[name] = float(t_c - times[k])
+    return {**counts, **{name.replace("_sees_", "_saw_") + "_s_before": value
+                         for name, value in last.items()}}
 
 
 def closest_approach(spec: Any, times: np.ndarray,
@@ -345,12 +354,19 @@ def summary(rows: list[dict]) -> list[str]:
     return lines
 
 
-def sightings_summary(sightings: dict[str, int] | None) -> str:
-    """'; seen in steps: a->b 0, b->a 0, by a third 4 of 6' (empty without a camera)."""
+def sightings_summary(sightings: dict[str, Any] | None) -> str:
+    """'; seen in steps: a->b 0, b->a 0, by a third 4 of 6; last seen before: a->b 1.20 s,
+    b->a never, by a third 0.03 s' (empty without a camera)."""
     if not sightings:
         return ""
+    def ago(name: str) -> str:
+        value = sightings.get(f"{name}_s_before")
+        return "never" if value is None else f"{value:.2f} s"
+
     return (f"; seen in steps: a->b {sightings['a_sees_b']}, b->a {sightings['b_sees_a']},"
-            f" by a third {sightings['third_sees_both']} of {sightings['steps']}")
+            f" by a third {sightings['third_sees_both']} of {sightings['steps']}; last seen"
+            f" before: a->b {ago('a_saw_b')}, b->a {ago('b_saw_a')},"
+            f" by a third {ago('third_saw_both')}")
 
 
 def sides_summary(contact: list, sides: list[dict] | None) -> str:
