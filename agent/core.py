@@ -20,7 +20,7 @@ from agent.bearing_age import (
     observed_bearing_brought_to_now,
 )
 from agent.detections import CameraDetections, guard_distance
-from agent.fallback import braking_hover_command, level_hover_command
+from agent.fallback import braking_hover_command, clearance_velocity, level_hover_command
 from agent.modes import DHatMode, FovSearch, HoldReason, SolverStatus, StepMode
 from agent.neighbour_plans import NeighbourPlans
 from agent.reference import FormationReference
@@ -440,12 +440,27 @@ class AgentCore:
         if reference is None or (not bearings and not observed):
             self._forget_plan()
             return ControlStep(braking_hover_command(self.state, self.params,
-                                                     self._search_yaw_rate(reference)), None,
+                                                     self._search_yaw_rate(reference),
+                                                     self._hold_clearance(now_s)), None,
                                StepMode.HOLD, solver_status=None,
                                hold_reason=HoldReason.NO_DATA, data_ages_s=ages)
         if self.config.controller == "rigidity":
             return self._rigidity_step(reference, stamped_state.value, bearings, observed, ages)
         return self._mpc_step(reference, stamped_state.value, bearings, observed, ages, now_s)
+
+    def _hold_clearance(self, now_s: float) -> np.ndarray | None:
+        """A hold's velocity away from the vehicles its camera (or a relay) places within
+        2 d_min, with NMPC collision avoidance on (fallback.clearance_velocity; docs/math.md
+        item 21 (d)); None: brake to rest (no avoidance, or nothing detected)."""
+        if self.nmpc is None or not self.nmpc.config.collision_avoidance:
+            return None
+        detected = {j: entry for j, entry in self._detected_others(now_s).items()
+                    if j not in self.departed}
+        if not detected:
+            return None
+        return clearance_velocity([(direction, distance)
+                                   for distance, direction in detected.values()],
+                                  2.0 * self.nmpc.config.min_distance_m)
 
     def _search_yaw_rate(self, reference: FormationReference | None) -> float:
         """The yaw rate of a hold for want of data: search_yaw_rate_rad_s when the agent
@@ -557,6 +572,18 @@ class AgentCore:
                 if j != self.agent_id and distance > 0.0:
                     found[j] = (distance, turn @ (position - own) / distance)
         now_s = self._state.stamp_s if self._state is not None else -math.inf
+        found.update(self._detected_others(now_s))  # measured now: before the shape's estimate
+        others = sorted((distance, j, direction) for j, (distance, direction) in found.items()
+                        if j not in slotted and j not in self.departed
+                        and distance <= GUARD_RADIUS_M)
+        free = config.slots - len(targets)
+        return [(j, direction, distance) for distance, j, direction in others[:free]]
+
+    def _detected_others(self, now_s: float) -> dict[int, tuple[float, np.ndarray]]:
+        """Id -> (distance to guard, unit direction in the yaw frame) of every vehicle this
+        agent's camera detects now, or another camera places relative to it (the relay, at
+        its lower bound: guard_distance); the own camera's detection wins."""
+        found: dict[int, tuple[float, np.ndarray]] = {}
         if self.detections.relayed:  # what another camera sees of this agent and of j
             turns = {k: t for k in self.detections.relayed
                      if (t := self.relative_yaw(k, now_s)) is not None}
@@ -566,12 +593,8 @@ class AgentCore:
                 if distance > 0.0:
                     found[j] = (guard_distance(distance, sigma), offset / distance)
         for j, (direction, distance, _) in self.detections.fresh(now_s).items():
-            found[j] = (distance, direction)  # measured now: before the shape's estimate
-        others = sorted((distance, j, direction) for j, (distance, direction) in found.items()
-                        if j not in slotted and j not in self.departed
-                        and distance <= GUARD_RADIUS_M)
-        free = config.slots - len(targets)
-        return [(j, direction, distance) for distance, j, direction in others[:free]]
+            found[j] = (distance, direction)
+        return found
 
     def _unseen_slots(self, reference: FormationReference, targets: list[int],
                       observed: list[ObservedBearing], free: int, now_s: float

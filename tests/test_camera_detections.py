@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from agent.core import AgentCore, AgentCoreConfig
+from agent.fallback import CLEARANCE_GAIN_1_S, CLEARANCE_SPEED_M_S, clearance_velocity
 from agent.modes import DHatMode, StepMode
 from agent.nmpc import BearingNmpc, NmpcConfig
 from agent.reference import reference_from_spec
@@ -23,6 +24,7 @@ from formation.spec import FormationSpec
 from formation.types import VehicleState
 from formation.vehicle import VehicleParams
 from simulator.sensors import DETECTION_RANGE_M, emulate_detections
+from simulator.world import SimulatedSwarm
 
 NOW_S = 10.0
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
@@ -185,3 +187,46 @@ def test_a_vehicle_only_a_third_camera_sees_is_guarded(avoiding_nmpc: BearingNmp
     sigma = 0.1 * math.hypot(2.0, float(np.linalg.norm(left)))  # the two ranges' errors
     expected = max(0.6 - 2.0 * sigma, 0.3)  # 0.6 m away, guarded two sigmas short of it
     assert [j for j, _ in guarded] == [2] and guarded[0][1] == pytest.approx(expected)
+
+
+def test_clearance_velocity_pushes_horizontally_away_and_is_capped() -> None:
+    ahead, up_left = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.6, 0.8])
+    assert np.all(clearance_velocity([(ahead, 1.3)], 1.2) == 0.0)  # outside the radius
+    push = clearance_velocity([(ahead, 1.0)], 1.2)
+    assert push == pytest.approx([-CLEARANCE_GAIN_1_S * 0.2, 0.0, 0.0])
+    sideways = clearance_velocity([(up_left, 1.1)], 1.2)  # never down: horizontal only
+    assert sideways[2] == 0.0 and sideways[1] < 0.0 and sideways[0] == pytest.approx(0.0)
+    close = clearance_velocity([(ahead, 0.1), (-up_left, 0.2)], 1.2)
+    assert float(np.linalg.norm(close)) == pytest.approx(CLEARANCE_SPEED_M_S)
+
+
+def _hold_flight(nmpc: BearingNmpc, detect: bool) -> float:
+    """Agent 0 holds (no bearing of its neighbour) 0.8 m behind vehicle 2, which hovers in
+    its cone; flown 3 s in the simulated world on the core's hold commands, its camera's
+    detections fed back (true ranges). Returns the final distance between the two."""
+    swarm = SimulatedSwarm(VehicleParams(), 3, physics_dt_s=5e-3, noise=False)
+    swarm.reset_hover(np.array([[0.0, 0.0, 5.0], [9.0, 9.0, 5.0], [0.8, 0.0, 5.0]]), np.zeros(3))
+    core = AgentCore(0, VehicleParams(), AgentCoreConfig(d_hat_mode=DHatMode.SHAPE), nmpc)
+    core.set_reference(reference_from_spec(_line()))
+    for _ in range(150):
+        state = swarm.sensed_state(0)
+        core.on_state(state)
+        if detect:
+            seen = emulate_detections(swarm.positions_world, swarm.quaternions, 120.0,
+                                      range_noise=0.0, observers=np.array([0]))
+            bearings = np.array([d.bearing_body for d in seen]).reshape(-1, 3)
+            core.on_detections([d.target for d in seen], bearings,
+                               [d.distance_m for d in seen], state.stamp_s)
+        step = core.step(state.stamp_s)
+        assert step.mode is StepMode.HOLD
+        swarm.command_thrust_rates(0, step.thrust_rates)
+        swarm.advance(0.02)
+    return float(np.linalg.norm(swarm.positions_world[2] - swarm.positions_world[0]))
+
+
+def test_a_hold_backs_away_from_what_its_camera_detects(avoiding_nmpc: BearingNmpc) -> None:
+    """A hold for want of data brakes to rest; with collision avoidance on and a vehicle
+    detected within 2 d_min (1.2 m), it backs away from it instead, slowing as it nears 2 d_min
+    (docs/math.md item 21 (d)); it does not fly on. Without the detection it stays put."""
+    assert _hold_flight(avoiding_nmpc, detect=False) == pytest.approx(0.8, abs=0.05)
+    assert 1.1 < _hold_flight(avoiding_nmpc, detect=True) < 1.5  # the loops lag: 1.34 m

@@ -4,6 +4,8 @@ each last did, on a scripted three-vehicle flight whose views are known by const
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -31,6 +33,7 @@ def test_sightings_count_the_window_and_date_the_last_view_of_each_camera() -> N
     trace = scripted_flight(times)
     quaternions = [np.tile(LEVEL, (3, 1)) for _ in times]
     sightings = contact_sightings(spec, (2.0, 0, 1), times, trace, quaternions, 120.0)
+    assert json.loads(json.dumps(sightings)) == sightings  # plain numbers: the study's JSON
     window = int(np.sum(times >= 2.0 - TRACE_BEFORE_S))
     assert sightings["steps"] == window
     assert sightings["a_sees_b"] == 0 and sightings["b_sees_a"] == window  # 1 behind 0 sees it

@@ -244,7 +244,7 @@ def contact_sightings(spec: Any, contact: tuple[float, int, int], times: np.ndar
         now = {"a_sees_b": (i, j) in seen, "b_sees_a": (j, i) in seen,
                "third_sees_both": any((o, i) in seen and (o, j) in seen
                                       for o in range(spec.n) if o not in (i, j))}
-        in_window = times[k] >= t_c - TRACE_BEFORE_S
+        in_window = bool(times[k] >= t_c - TRACE_BEFORE_S)
         counts["steps"] += in_window
         for name, yes in now.items():
             counts[name] += yes and in_window

@@ -5,8 +5,9 @@
 
 Only the draws both flew count. Per group and in all: runs, below 5 deg, median time to 5 deg
 (never = infinite), median final error and e(2 s) (deg), peak tilt median / p95 / max (deg),
-peak speed median / max (m/s), contact runs (closer than two arm lengths); and in how many
-paired runs the second settles faster or slower than the first.
+peak speed median / max (m/s), contact runs (closer than two arm lengths); in how many
+paired runs the second settles faster or slower than the first; and, with exact sign tests on
+the draws where the two differ, the runs with a contact, closer than d_min - 0.05 m, failed.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -72,7 +74,41 @@ def markdown(first: dict[tuple[str, int], RunRecord], second: dict[tuple[str, in
     slower = sum(_t5(second[k]) > _t5(first[k]) for k in keys)
     lines.append(f"\nPaired over {len(keys)} draws: {labels[1]} reaches 5 deg sooner in "
                  f"{faster}, later in {slower}, at the same 0.1 s sample in the rest.")
+    lines += [changed_line(name, labels[1], [(test(first[k]), test(second[k])) for k in keys])
+              for name, test in outcome_tests(first[keys[0]] if keys else None).items()]
     return "\n".join(lines)
+
+
+def outcome_tests(sample: RunRecord | None) -> dict[str, Callable[[RunRecord], bool]]:
+    """The per-run outcomes whose paired changes are counted: a contact, a pair closer than
+    d_min - 0.05 m (the campaign's d_min, from its factors; 0.6 m if not recorded), a
+    failure."""
+    d_min = float((sample.factors if sample else {}).get("min_distance_m", 0.6))
+    contact = VehicleParams().contact_distance_m
+    return {"runs with a contact": lambda r: r.collided(contact),
+            f"runs closer than d_min - 0.05 m ({d_min - 0.05:.2f} m)":
+                lambda r: r.min_pair_distance_m is not None
+                and r.min_pair_distance_m < d_min - 0.05,
+            "failed runs": lambda r: not r.converged}
+
+
+def changed_line(name: str, label: str, pairs: list[tuple[bool, bool]]) -> str:
+    """'runs with a contact: 6 -> 5 with B (1 fewer, 0 more; sign test p = 1)'."""
+    before, after = sum(a for a, _ in pairs), sum(b for _, b in pairs)
+    fewer = sum(a and not b for a, b in pairs)
+    more = sum(b and not a for a, b in pairs)
+    return (f"- {name}: {before} -> {after} with {label} ({fewer} fewer, {more} more; "
+            f"sign test p = {sign_test_p(fewer, more):.3g})")
+
+
+def sign_test_p(fewer: int, more: int) -> float:
+    """The exact two-sided sign test of `fewer` against `more` discordant pairs (1.0 with
+    none): twice the binomial(n, 1/2) tail of the smaller count, at most 1."""
+    n = fewer + more
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(fewer, more) + 1)) / 2 ** n
+    return min(1.0, 2.0 * tail)
 
 
 def main() -> None:
