@@ -415,6 +415,9 @@ class BearingNmpc:
         self._variable_lower_dm = ca.DM(self.variable_lower)
         self._variable_upper_dm = ca.DM(self.variable_upper)
         self._plan: Plan | None = None
+        self.last_inputs: NmpcInputs | None = None
+        """The inputs of the latest solve (not copied): what a study reads back of the
+        problem just solved (parameters_for(last_inputs)); None before the first."""
 
     # ------------------------------------------------------------------ public
     def reset(self) -> None:
@@ -431,6 +434,7 @@ class BearingNmpc:
         return None if stored is None else Plan(*stored)
 
     def solve(self, inputs: NmpcInputs) -> NmpcResult:
+        self.last_inputs = inputs
         if self.native is not None:
             return self._solve_native(self.native, inputs)
         start = time.perf_counter()

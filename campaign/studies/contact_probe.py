@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.nmpc import BearingNmpc, IpoptReference, NmpcInputs, NmpcResult
+from agent.nmpc import BearingNmpc, IpoptReference
 from agent.nmpc_model import merge_variables
 from campaign.studies.collision_ablation import VARIANTS, slot_kinds
 from campaign.studies.switch_sequences import SEQUENCES, fly
@@ -33,26 +33,10 @@ from formation.quaternion import rot_z
 from simulator.world import SimulatedSwarm
 
 
-class PlanRecorder:
-    """Wraps BearingNmpc.solve: keeps each solver's last parameters, yaw and plan."""
-
-    def __init__(self) -> None:
-        self.last: dict[int, tuple[np.ndarray, float]] = {}
-        self._original = BearingNmpc.solve
-
-    def __enter__(self) -> PlanRecorder:
-        recorder, original = self, self._original
-
-        def solve(nmpc: BearingNmpc, inputs: NmpcInputs) -> NmpcResult:
-            parameters, psi0 = nmpc.parameters_for(inputs)
-            result = original(nmpc, inputs)
-            recorder.last[id(nmpc)] = (parameters, psi0)
-            return result
-        setattr(BearingNmpc, "solve", solve)  # noqa: B010 (restored on exit)
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        setattr(BearingNmpc, "solve", self._original)  # noqa: B010
+def last_problem(nmpc: BearingNmpc) -> tuple[np.ndarray, float] | None:
+    """The parameters and psi0 of the NMPC's latest solve (BearingNmpc.last_inputs), or None
+    before its first."""
+    return None if nmpc.last_inputs is None else nmpc.parameters_for(nmpc.last_inputs)
 
 
 def slot_index(core: Any, other: int) -> int | None:
@@ -67,16 +51,17 @@ def slot_index(core: Any, other: int) -> int | None:
     return None
 
 
-def plan_margins(core: Any, recorder: PlanRecorder, other: int,
+def plan_margins(core: Any, other: int,
                  references: dict[int, IpoptReference] | None = None) -> tuple[float, float]:
     """(first-node, smallest) separation margin of the core's plan against `other`'s slot;
     with `references`, of ipopt's converged solution of the same step instead (warm-started
     from the plan)."""
     nmpc = core.nmpc
     index = slot_index(core, other)
-    if index is None or nmpc.plan is None or id(nmpc) not in recorder.last:
+    problem = last_problem(nmpc)
+    if index is None or nmpc.plan is None or problem is None:
         return math.nan, math.nan
-    parameters, _ = recorder.last[id(nmpc)]
+    parameters, _ = problem
     w = merge_variables(nmpc.plan.states, nmpc.plan.inputs)
     if references is not None:
         reference = references.setdefault(id(nmpc), IpoptReference(nmpc))
@@ -87,13 +72,14 @@ def plan_margins(core: Any, recorder: PlanRecorder, other: int,
     return float(per_node[0]), float(np.min(per_node))
 
 
-def predicted_world_path(core: Any, recorder: PlanRecorder, position: np.ndarray
+def predicted_world_path(core: Any, position: np.ndarray
                          ) -> np.ndarray | None:
     """The core's plan's positions in the world frame (nodes 0..Np)."""
     nmpc = core.nmpc
-    if nmpc.plan is None or id(nmpc) not in recorder.last:
+    problem = last_problem(nmpc)
+    if nmpc.plan is None or problem is None:
         return None
-    psi0 = recorder.last[id(nmpc)][1]
+    psi0 = problem[1]
     return position + nmpc.plan.states[:, 7:10] @ rot_z(psi0).T
 
 
@@ -120,7 +106,6 @@ def main() -> None:
     if args.variant not in VARIANTS:
         parser.error(f"--variant {args.variant!r}: one of {', '.join(VARIANTS)}")
     steps: list[dict] = []
-    recorder = PlanRecorder()
     references: dict[int, IpoptReference] = {}
 
     def probe(swarm: SimulatedSwarm, cores: list) -> None:
@@ -136,18 +121,17 @@ def main() -> None:
             kind, d_hat = slot_kinds(core).get(j, ("none", math.nan))
             row[side] = {"kind": kind, "ratio": d_hat / row["d"],
                          "shape": core.shape_estimate is not None,
-                         "margins": plan_margins(core, recorder, j),
-                         "ipopt": (plan_margins(core, recorder, j, references)
+                         "margins": plan_margins(core, j),
+                         "ipopt": (plan_margins(core, j, references)
                                    if args.ipopt and args.start <= swarm.time_s <= args.end
                                    else (math.nan, math.nan)),
-                         "path": predicted_world_path(core, recorder, p[i]),
+                         "path": predicted_world_path(core, p[i]),
                          "horizon": (core.nmpc.structure.horizon_steps,
                                      core.nmpc.structure.interval_s,
                                      core.nmpc.config.min_distance_m)}
         steps.append(row)
 
-    with recorder:
-        result = fly(args.agents, args.seed, args.variant, args.kind, probe=probe)
+    result = fly(args.agents, args.seed, args.variant, args.kind, probe=probe)
     print(f"contacts {result['contacts']}; closest {result['min_pair_distance_m']:.2f} m at "
           f"{result['closest_t_s']:.2f} s {result['closest_pair']}")
     times = np.array([s["t"] for s in steps])
