@@ -16,7 +16,8 @@ the push (a few centimetres) must not raise the hold.
 Hold: any agent outside the box shrunk by safety_margin_m on every side (strictly outside)
 returns (zero M_d, hold=True). Only run it while flying: agents on the ground are outside.
 The ground station arms the hold only once the whole formation has been inside the margin
-(until then `check_margin=False` brings it in: only motion toward the centre is kept).
+by the standoff (`ready_to_arm`: hysteresis; until then `check_margin=False` brings it in:
+only motion toward the centre is kept).
 
 Arena TOML: see deploy/groundstation/arena-default.toml.
 """
@@ -80,6 +81,16 @@ class ArenaAutopilot:
         p = np.asarray(positions_world, float).reshape(-1, 3)
         c = self.config
         return bool(np.any(p < c.inner_min) or np.any(p > c.inner_max))
+
+    def ready_to_arm(self, positions_world: np.ndarray) -> bool:
+        """Every agent inside the margin by the standoff (where a push stops): the hold arms
+        there, not at the margin itself, so a formation that has just crossed the margin
+        and drifts a few centimetres back out (its own convergence, mocap noise) is not
+        held at once. A non-finite position is never ready."""
+        p = np.asarray(positions_world, float).reshape(-1, 3)
+        c = self.config
+        return bool(np.all(np.isfinite(p)) and np.all(p >= c.stop_min)
+                    and np.all(p <= c.stop_max))
 
     def update(self, positions_world: np.ndarray, pilot: TrivialMotion, *,
                check_margin: bool = True) -> tuple[TrivialMotion, bool]:

@@ -12,7 +12,8 @@ published. In order:
    'start' the ground station sends, whoever triggered it);
 5. the sequence's timed switches (a switch publishes the formation with a new version);
 6. M_d = pilot + the sequence's steering leg, then the arena autopilot (20 Hz, per axis).
-   Its hold is armed once the formation is inside the safety margin; leaving the margin
+   Its hold is armed once the formation is inside the safety margin by the arena's standoff
+   (hysteresis: ArenaAutopilot.ready_to_arm); leaving the margin
    then sends 'hold' once and zeroes M_d until the next 'start' (which brings the
    formation back in before re-arming).
 """
@@ -70,7 +71,8 @@ class DirectorState:
     landing: bool = False
     arena_hold: bool = False
     arena_armed: bool = False
-    """The formation has been inside the arena's safety margin (leaving it now holds)."""
+    """The formation has been inside the arena's safety margin by its standoff
+    (ArenaAutopilot.ready_to_arm); leaving the margin now holds."""
     connected: bool = True
     pilot_motion: TrivialMotion = field(default_factory=TrivialMotion)
     last_event: str | None = None
@@ -221,9 +223,10 @@ class FlightDirector:
             return TrivialMotion()
         rows = [list(frame.ids).index(i) for i in ids]
         positions = np.asarray(frame.positions)[rows]
-        if not self.state.arena_armed and not self.autopilot.outside_margin(positions):
+        if not self.state.arena_armed and self.autopilot.ready_to_arm(positions):
             self.state.arena_armed = True
-            LOG.info("arena: the formation is inside the safety margin, hold armed")
+            LOG.info("arena: the formation is inside the safety margin by the standoff, "
+                     "hold armed")
         motion, hold = self.autopilot.update(positions, pilot,
                                              check_margin=self.state.arena_armed)
         if not self.state.arena_armed:
