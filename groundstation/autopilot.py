@@ -13,6 +13,10 @@ the safety margin and then by a standoff. Expansion (s_F' > 0) is scaled by the 
 clearance the same way. Under a steady push the formation so approaches the standoff line
 exponentially and stops there, standoff_m inside the margin: the agents' own settling after
 the push (a few centimetres) must not raise the hold.
+Motion toward a wall is also capped at the speed from which the formation, flying on for
+response_lag_s and then braking at brake_m_s2, stops at that line (wall_speed_limit): a
+2.5 m/s dash reversed 1.5 m later overshoots by its lag, and the linear band alone let an E3
+dash graze the margin.
 Hold: any agent outside the box shrunk by safety_margin_m on every side (strictly outside)
 returns (zero M_d, hold=True). Only run it while flying: agents on the ground are outside.
 The ground station arms the hold only once the whole formation has been inside the margin
@@ -50,6 +54,12 @@ class ArenaConfig:
     scale_gain_1_s: float = 0.8
     max_velocity_m_s: float = 1.5
     max_scale_rate_m_s: float = 0.5
+    brake_m_s2: float = 4.0
+    """The formation's assumed deceleration when its motion toward a wall is cut
+    (wall_speed_limit)."""
+    response_lag_s: float = 0.3
+    """How long the formation keeps flying a cut motion before it brakes (the agents'
+    tracking of M_d: after a 2.5 m/s dash is reversed it flies on for about 0.3 s)."""
     drives: frozenset[str] = frozenset({"vx", "vz", "scale_rate"})
     rate_hz: float = 20.0
 
@@ -121,12 +131,23 @@ class ArenaAutopilot:
         for k in range(3):
             clearance = clear_max[k] if velocity[k] > 0 else clear_min[k]
             velocity[k] *= float(np.clip(clearance / d, 0.0, 1.0))
+            limit = wall_speed_limit(clearance, c.brake_m_s2, c.response_lag_s)
+            velocity[k] = float(np.clip(velocity[k], -limit, limit))
         if scale_rate > 0:
             clearance = float(min(clear_max.min(), clear_min.min()))
             scale_rate *= float(np.clip(clearance / d, 0.0, 1.0))
         motion = TrivialMotion((float(velocity[0]), float(velocity[1]), float(velocity[2])),
                                float(yaw_rate), float(scale_rate))
         return motion, False
+
+
+def wall_speed_limit(clearance_m: float, brake_m_s2: float, lag_s: float) -> float:
+    """The fastest a formation may fly toward a wall clearance_m away and still stop short
+    of it: flying on for lag_s and then braking at brake_m_s2 covers v lag + v^2 / (2 a)
+    <= clearance, so v = a (sqrt(lag^2 + 2 clearance / a) - lag); 0 at or past the line."""
+    if clearance_m <= 0.0:
+        return 0.0
+    return brake_m_s2 * (float(np.sqrt(lag_s ** 2 + 2.0 * clearance_m / brake_m_s2)) - lag_s)
 
 
 def _vector3(table: dict, key: str, where: str, path: ConfigPath,
@@ -163,7 +184,8 @@ def arena_from_dict(data: dict, path: ConfigPath = None) -> ArenaConfig:
                                  "standoff_m"}, path)
     point = _table(data, "set_point", {"centre", "scale_m"}, path)
     gains = _table(data, "gains", {"position_1_s", "scale_1_s"}, path)
-    limits = _table(data, "limits", {"velocity_m_s", "scale_rate_m_s"}, path)
+    limits = _table(data, "limits", {"velocity_m_s", "scale_rate_m_s", "brake_m_s2",
+                                       "response_lag_s"}, path)
     lo = _vector3(box, "min", "box.", path, d.box_min_m)
     hi = _vector3(box, "max", "box.", path, d.box_max_m)
     margin = _positive(box, "safety_margin_m", "box.", path, d.safety_margin_m, True)
@@ -192,6 +214,9 @@ def arena_from_dict(data: dict, path: ConfigPath = None) -> ArenaConfig:
         max_velocity_m_s=_positive(limits, "velocity_m_s", "limits.", path, d.max_velocity_m_s),
         max_scale_rate_m_s=_positive(limits, "scale_rate_m_s", "limits.", path,
                                      d.max_scale_rate_m_s),
+        brake_m_s2=_positive(limits, "brake_m_s2", "limits.", path, d.brake_m_s2),
+        response_lag_s=_positive(limits, "response_lag_s", "limits.", path,
+                                 d.response_lag_s, True),
         drives=frozenset(drives),
         rate_hz=_positive(data, "rate_hz", "", path, d.rate_hz),
     )

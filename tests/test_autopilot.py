@@ -10,7 +10,13 @@ import pytest
 from formation.quaternion import rot_z
 from formation.spec import load_formation, resolve_formation
 from formation.trivial import TrivialMotion, formation_scale, map_trivial_motion
-from groundstation.autopilot import ArenaAutopilot, ArenaConfig, default_arena_path, load_arena
+from groundstation.autopilot import (
+    ArenaAutopilot,
+    ArenaConfig,
+    default_arena_path,
+    load_arena,
+    wall_speed_limit,
+)
 
 DT = 1.0 / 20.0
 
@@ -93,3 +99,38 @@ def test_leaving_the_safety_margin_triggers_hold():
     assert hold and motion == TrivialMotion()
     positions[2] = [0.0, 0.0, -0.1]
     assert autopilot.update(positions, TrivialMotion())[1]
+
+
+@pytest.mark.parametrize("clearance", [0.05, 0.5, 1.5, 4.0])
+def test_the_wall_speed_limit_stops_a_lagging_formation_at_the_line(clearance):
+    """Flown on for the lag and then braked at the assumed deceleration, a formation at the
+    limit covers exactly the clearance (integrated in small steps, not from the formula)."""
+    brake, lag, dt = 4.0, 0.3, 1e-5
+    v = wall_speed_limit(clearance, brake, lag)
+    covered, t, speed = 0.0, 0.0, v
+    while speed > 0.0:
+        covered += speed * dt
+        t += dt
+        if t > lag:
+            speed -= brake * dt
+    assert covered == pytest.approx(clearance, rel=1e-3)
+    assert wall_speed_limit(0.0, brake, lag) == 0.0 and wall_speed_limit(-0.1, brake, lag) == 0.0
+
+
+def test_a_dash_toward_a_wall_is_capped_by_the_clearance_left():
+    """A 2.5 m/s pilot push toward +y: with room it passes (but for the linear band), and
+    closer to the wall it is cut to the speed the formation can stop from."""
+    autopilot = ArenaAutopilot(load_arena(default_arena_path()))
+    dash = TrivialMotion((0.0, 2.5, 0.0), 0.0, 0.0)
+    far = start_positions(centre=(0.0, -1.0, 2.0))
+    near = start_positions(centre=(0.0, 1.0, 2.0))
+    fast = autopilot.update(far, dash)[0].velocity_world[1]
+    slow = autopilot.update(near, dash)[0].velocity_world[1]
+    config = autopilot.config
+    clearance = config.stop_max[1] - (near[:, 1].mean()
+                                      + np.max(np.linalg.norm(near - near.mean(0), axis=1)))
+    assert fast == pytest.approx(2.5)
+    assert slow == pytest.approx(min(2.5 * clearance / config.push_back_distance_m,
+                                     wall_speed_limit(clearance, config.brake_m_s2,
+                                                      config.response_lag_s)))
+    assert slow < 2.0
