@@ -58,8 +58,10 @@ class ArenaConfig:
     """The formation's assumed deceleration when its motion toward a wall is cut
     (wall_speed_limit)."""
     response_lag_s: float = 0.3
-    """How long the formation keeps flying a cut motion before it brakes (the agents'
-    tracking of M_d: after a 2.5 m/s dash is reversed it flies on for about 0.3 s)."""
+    """How long the formation keeps flying a cut motion before it brakes. With 4 m/s^2 a
+    conservative model of the agents' tracking of M_d: after E3's 2.5 m/s dash is reversed
+    the centroid peaks at 2.9-3.1 m/s and stops 0.47-0.53 s later, about 0.8 m on, where
+    the model stops from 2.5 m/s in 1.5 m."""
     drives: frozenset[str] = frozenset({"vx", "vz", "scale_rate"})
     rate_hz: float = 20.0
 
