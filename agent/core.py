@@ -454,8 +454,7 @@ class AgentCore:
         item 21 (d)); None: brake to rest (no avoidance, or nothing detected)."""
         if self.nmpc is None or not self.nmpc.config.collision_avoidance:
             return None
-        detected = {j: entry for j, entry in self._detected_others(now_s).items()
-                    if j not in self.departed}
+        detected = self._detected_others(now_s)
         if not detected:
             return None
         return clearance_velocity([(direction, distance)
@@ -582,7 +581,8 @@ class AgentCore:
     def _detected_others(self, now_s: float) -> dict[int, tuple[float, np.ndarray]]:
         """Id -> (distance to guard, unit direction in the yaw frame) of every vehicle this
         agent's camera detects now, or another camera places relative to it (the relay, at
-        its lower bound: guard_distance); the own camera's detection wins."""
+        its lower bound: guard_distance); the own camera's detection wins. Departed agents
+        are left out."""
         found: dict[int, tuple[float, np.ndarray]] = {}
         if self.detections.relayed:  # what another camera sees of this agent and of j
             turns = {k: t for k in self.detections.relayed
@@ -594,7 +594,7 @@ class AgentCore:
                     found[j] = (guard_distance(distance, sigma), offset / distance)
         for j, (direction, distance, _) in self.detections.fresh(now_s).items():
             found[j] = (distance, direction)
-        return found
+        return {j: entry for j, entry in found.items() if j not in self.departed}
 
     def _unseen_slots(self, reference: FormationReference, targets: list[int],
                       observed: list[ObservedBearing], free: int, now_s: float

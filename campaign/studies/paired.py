@@ -19,7 +19,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from agent.collision_flags import DEFAULT_MIN_DISTANCE_M
 from campaign.montecarlo import RunRecord
+from campaign.studies.collision import SLACK_TOLERANCE_M
 from formation.metrics import error_to_angle_deg
 from formation.vehicle import VehicleParams
 
@@ -81,14 +83,15 @@ def markdown(first: dict[tuple[str, int], RunRecord], second: dict[tuple[str, in
 
 def outcome_tests(sample: RunRecord | None) -> dict[str, Callable[[RunRecord], bool]]:
     """The per-run outcomes whose paired changes are counted: a contact, a pair closer than
-    d_min - 0.05 m (the campaign's d_min, from its factors; 0.6 m if not recorded), a
+    d_min - SLACK_TOLERANCE_M (the campaign's d_min, from its factors; the default if not
+    recorded), a
     failure."""
-    d_min = float((sample.factors if sample else {}).get("min_distance_m", 0.6))
-    contact = VehicleParams().contact_distance_m
+    d_min = float((sample.factors if sample else {}).get("min_distance_m",
+                                                        DEFAULT_MIN_DISTANCE_M))
+    contact, below = VehicleParams().contact_distance_m, d_min - SLACK_TOLERANCE_M
     return {"runs with a contact": lambda r: r.collided(contact),
-            f"runs closer than d_min - 0.05 m ({d_min - 0.05:.2f} m)":
-                lambda r: r.min_pair_distance_m is not None
-                and r.min_pair_distance_m < d_min - 0.05,
+            f"runs closer than d_min - {SLACK_TOLERANCE_M} m ({below:.2f} m)":
+                lambda r: r.min_pair_distance_m is not None and r.min_pair_distance_m < below,
             "failed runs": lambda r: not r.converged}
 
 
